@@ -1,0 +1,142 @@
+//! The scorer's input, exactly per the paper: the candidate rectangle is cut out and rotated
+//! so that its long axis is horizontal, the rows above and below it are zero-filled so that the
+//! aspect ratio is kept (the rectangle sits in an L x L square, L = its long side), and the
+//! square is scaled to 24 x 24.
+
+use crate::geometry::Grasp;
+use crate::image::RgbImage;
+use rayon::prelude::*;
+
+/// Side of a patch.
+pub const PATCH: usize = 24;
+/// f32 values per patch (3 x 24 x 24, channel-major).
+pub const PATCH_LEN: usize = 3 * PATCH * PATCH;
+
+/// The long axis (unit vector in column/row space) and the long and short side of a grasp.
+fn long_axis(g: &Grasp) -> ((f64, f64), f64, f64) {
+    let (c, s) = (g.theta.cos(), g.theta.sin());
+    if g.w >= g.h { ((c, -s), g.w, g.h) } else { ((s, c), g.h, g.w) }
+}
+
+/// Cuts one patch into `out` (length [`PATCH_LEN`], CHW, values in [0, 1]). Output column u
+/// runs along the long axis, row v across it (the perpendicular rotated +90 deg on screen,
+/// so theta = 0 gives the unrotated image); each output pixel samples the frame bilinearly at
+/// its centre.
+pub fn cut_patch(frame: &RgbImage, g: &Grasp, out: &mut [f32]) {
+    assert_eq!(out.len(), PATCH_LEN, "patch buffer must hold 3 x 24 x 24 values");
+    let ((ex, ey), long, short) = long_axis(g);
+    let (px, py) = (-ey, ex);
+    let step = long / PATCH as f64;
+    let half_short = short / 2.0;
+    let plane = PATCH * PATCH;
+    for v in 0..PATCH {
+        let b = (v as f64 + 0.5) * step - long / 2.0;
+        for u in 0..PATCH {
+            let idx = v * PATCH + u;
+            if b.abs() > half_short {
+                out[idx] = 0.0;
+                out[plane + idx] = 0.0;
+                out[2 * plane + idx] = 0.0;
+                continue;
+            }
+            let a = (u as f64 + 0.5) * step - long / 2.0;
+            let rgb = frame.bilinear(g.x + a * ex + b * px, g.y + a * ey + b * py);
+            out[idx] = rgb[0] / 255.0;
+            out[plane + idx] = rgb[1] / 255.0;
+            out[2 * plane + idx] = rgb[2] / 255.0;
+        }
+    }
+}
+
+/// Cuts the patches of a whole batch in parallel: `grasps.len() * PATCH_LEN` values.
+pub fn cut_patches(frame: &RgbImage, grasps: &[Grasp]) -> Vec<f32> {
+    let mut out = vec![0f32; grasps.len() * PATCH_LEN];
+    cut_patches_into(frame, grasps, &mut out);
+    out
+}
+
+/// As [`cut_patches`], into a caller's buffer (reused across iterations by scorers).
+pub fn cut_patches_into(frame: &RgbImage, grasps: &[Grasp], out: &mut [f32]) {
+    assert_eq!(out.len(), grasps.len() * PATCH_LEN);
+    out.par_chunks_mut(PATCH_LEN).zip(grasps.par_iter()).for_each(|(o, g)| cut_patch(frame, g, o));
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A frame whose red channel is the column, green the row, blue constant.
+    fn ramp() -> RgbImage {
+        let mut img = RgbImage::new(224, 224);
+        for y in 0..224 {
+            for x in 0..224 {
+                img.put(x, y, [x as u8, y as u8, 77]);
+            }
+        }
+        img
+    }
+
+    fn at(p: &[f32], c: usize, v: usize, u: usize) -> f32 {
+        p[c * PATCH * PATCH + v * PATCH + u] * 255.0
+    }
+
+    #[test]
+    fn horizontal_rectangle_is_cut_unrotated_with_zero_rows() {
+        // w = 24 (long), h = 12, centred at (50.5, 60.5): step 1 px, sample points are integer
+        // pixels (39 + u, 49 + v); rows v < 6 and v >= 18 lie outside the 12-px jaw: zero.
+        let mut p = vec![0f32; PATCH_LEN];
+        cut_patch(&ramp(), &Grasp::new(50.5, 60.5, 0.0, 12.0, 24.0), &mut p);
+        for v in 0..PATCH {
+            for u in 0..PATCH {
+                if (6..18).contains(&v) {
+                    assert!((at(&p, 0, v, u) - (39 + u) as f32).abs() < 1e-3, "v{v} u{u}");
+                    assert!((at(&p, 1, v, u) - (49 + v) as f32).abs() < 1e-3);
+                    assert!((at(&p, 2, v, u) - 77.0).abs() < 1e-3);
+                } else {
+                    assert_eq!(at(&p, 0, v, u), 0.0);
+                    assert_eq!(at(&p, 2, v, u), 0.0);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn vertical_opening_runs_up_the_image() {
+        // theta = +90 deg: the opening axis points up on screen, so u runs to smaller rows and
+        // v (perpendicular, +90 deg on screen from the axis) to larger columns.
+        let mut p = vec![0f32; PATCH_LEN];
+        cut_patch(&ramp(), &Grasp::new(100.5, 100.5, std::f64::consts::FRAC_PI_2, 24.0, 48.0), &mut p);
+        // step 2 px: a = 2u + 1 - 24, b = 2v + 1 - 24 (inside the 24-px jaw for v in 6..18);
+        // x = 100.5 + b, y = 100.5 - a.
+        for &(u, v) in &[(0usize, 6usize), (5, 12), (23, 17), (12, 9)] {
+            let a = 2.0 * u as f32 + 1.0 - 24.0;
+            let b = 2.0 * v as f32 + 1.0 - 24.0;
+            assert!((at(&p, 0, v, u) - (100.5 + b)).abs() < 1e-2, "red u{u} v{v}");
+            assert!((at(&p, 1, v, u) - (100.5 - a)).abs() < 1e-2, "green u{u} v{v}");
+        }
+    }
+
+    #[test]
+    fn jaw_longer_than_opening_puts_the_jaw_axis_horizontal() {
+        // h = 24 > w = 12 at theta = 0: the long axis is the jaw axis (down the image).
+        let mut p = vec![0f32; PATCH_LEN];
+        cut_patch(&ramp(), &Grasp::new(50.5, 60.5, 0.0, 24.0, 12.0), &mut p);
+        // e_long = (0, 1), e_perp = (-1, 0): x = 50.5 - b, y = 60.5 + a.
+        let (u, v) = (3usize, 10usize);
+        assert!((at(&p, 0, v, u) - (50.5 - (v as f32 - 11.5))).abs() < 1e-3);
+        assert!((at(&p, 1, v, u) - (60.5 + (u as f32 - 11.5))).abs() < 1e-3);
+        assert_eq!(at(&p, 1, 0, 0), 0.0);
+    }
+
+    #[test]
+    fn batch_equals_one_by_one() {
+        let img = ramp();
+        let gs: Vec<Grasp> = (0..37).map(|i| Grasp::new(60.0 + i as f64, 90.0, 0.1 * i as f64, 10.0 + i as f64 % 7.0, 30.0)).collect();
+        let all = cut_patches(&img, &gs);
+        let mut one = vec![0f32; PATCH_LEN];
+        for (i, g) in gs.iter().enumerate() {
+            cut_patch(&img, g, &mut one);
+            assert_eq!(&all[i * PATCH_LEN..(i + 1) * PATCH_LEN], &one[..]);
+        }
+    }
+}
