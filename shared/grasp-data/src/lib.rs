@@ -1,1 +1,14 @@
+//! Cornell Grasp Dataset files: rectangle-file parsing, the folder layout, the object map,
+//! image-wise and object-wise folds, and a synthetic generator that writes the same layout so
+//! tests need no external data.
 
+pub mod dataset;
+pub mod error;
+pub mod folds;
+pub mod image_io;
+pub mod objects;
+pub mod rect_file;
+pub mod synthetic;
+
+pub use dataset::{Dataset, LoadedSample, Sample};
+pub use error::DataError;

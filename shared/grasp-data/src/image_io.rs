@@ -1,0 +1,17 @@
+//! PNG decoding/encoding into the core's image type, with errors naming the file.
+
+use crate::error::DataError;
+use grasp_core::RgbImage;
+use std::path::Path;
+
+pub fn load_rgb(path: &Path) -> Result<RgbImage, DataError> {
+    let img = image::open(path).map_err(|e| DataError::file(path, format!("cannot decode image: {e}")))?;
+    let rgb = img.to_rgb8();
+    let (w, h) = rgb.dimensions();
+    Ok(RgbImage::from_raw(w as usize, h as usize, rgb.into_raw()).expect("decoder returned w*h*3 bytes"))
+}
+
+pub fn save_png(img: &RgbImage, path: &Path) -> Result<(), DataError> {
+    image::save_buffer_with_format(path, &img.data, img.width as u32, img.height as u32, image::ExtendedColorType::Rgb8, image::ImageFormat::Png)
+        .map_err(|e| DataError::file(path, format!("cannot write PNG: {e}")))
+}
