@@ -1,1 +1,186 @@
-fn main(){}
+//! `grasp`: the one-shot commands of the grasp-detection pipeline (detect, eval, train,
+//! synth, bench). Thin wiring around the shared crates.
+
+mod bench;
+mod config;
+mod dataset_path;
+mod draw;
+mod eval;
+mod model_path;
+mod progress;
+mod report;
+mod scorers;
+mod train_cmd;
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand};
+use config::Overrides;
+use std::path::PathBuf;
+
+#[derive(Parser)]
+#[command(name = "grasp", version, about = "Two-stage grasp detection (PSO proposals + GraspingNet scoring) on Cornell-style images", long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+/// Which scorer the swarm asks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum ScorerArg {
+    /// Score by the best match with the labels (tests the search without a CNN).
+    Oracle,
+    /// GraspingNet from --model (default: the shipped model).
+    Cnn,
+}
+
+#[derive(clap::Args)]
+struct ScorerOpts {
+    /// Scorer: the CNN (default) or the label oracle.
+    #[arg(long, value_enum)]
+    scorer: Option<ScorerArg>,
+    /// GraspingNet checkpoint (default: models/graspnet-default.gnet).
+    #[arg(long, value_name = "FILE")]
+    model: Option<PathBuf>,
+    /// Inference precision of the CNN: f32 or bf16.
+    #[arg(long, default_value = "f32")]
+    precision: grasp_model::Precision,
+}
+
+impl ScorerOpts {
+    fn build(&self) -> Result<scorers::Scorers> {
+        match (self.scorer, &self.model) {
+            (Some(ScorerArg::Oracle), Some(_)) => anyhow::bail!("--scorer oracle and --model exclude each other"),
+            (Some(ScorerArg::Oracle), None) => Ok(scorers::Scorers::oracle()),
+            (_, m) => {
+                let path = match m {
+                    Some(p) => p.clone(),
+                    None => model_path::default_model().context("no --model given and the shipped models/graspnet-default.gnet is missing (train one with `grasp train`, or use --scorer oracle)")?,
+                };
+                let mut s = scorers::Scorers::model(&path)?;
+                s.set_precision(self.precision);
+                Ok(s)
+            }
+        }
+    }
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Detect grasps in images: JSON grasps in original pixels, and a PNG with them drawn.
+    Detect {
+        /// Images (PNG/JPEG). With the oracle scorer they must sit in a Cornell folder (labels next to them).
+        #[arg(required = true)]
+        images: Vec<PathBuf>,
+        /// Folder for the annotated PNGs.
+        #[arg(long, default_value = "out/detect")]
+        out: PathBuf,
+        /// Write the JSON here instead of stdout.
+        #[arg(long, value_name = "FILE")]
+        json: Option<PathBuf>,
+        #[command(flatten)]
+        scorer: ScorerOpts,
+        #[command(flatten)]
+        overrides: Overrides,
+        /// No progress bar.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Run detection on every image of a Cornell dataset (or judge external predictions) and report accuracy and speed.
+    Eval {
+        /// Cornell-layout folder (default: ../shared/datasets/cornell-sample).
+        #[arg(long, value_name = "DIR")]
+        dataset: Option<PathBuf>,
+        /// Judge these predictions (JSON lines, original pixels, best first) instead of running the detector.
+        #[arg(long, value_name = "FILE.jsonl")]
+        predictions: Option<PathBuf>,
+        #[command(flatten)]
+        scorer: ScorerOpts,
+        #[command(flatten)]
+        overrides: Overrides,
+        /// Write the JSON report here.
+        #[arg(long, value_name = "OUT")]
+        json: Option<PathBuf>,
+        /// Write annotated images (labels green, top-1 red, other top-k orange) into this folder.
+        #[arg(long, value_name = "DIR")]
+        annotate: Option<PathBuf>,
+        /// Evaluate only held-out fold I of K (with --fold).
+        #[arg(long, value_name = "K", requires = "fold")]
+        folds: Option<usize>,
+        #[arg(long, value_name = "I", requires = "folds")]
+        fold: Option<usize>,
+        /// Fold kind: object-wise (unseen objects) or image-wise.
+        #[arg(long, default_value = "object")]
+        split: grasp_data::folds::SplitKind,
+        /// Seed of the fold assignment.
+        #[arg(long = "fold-seed", default_value_t = 0)]
+        fold_seed: u64,
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Train a GraspingNet checkpoint.
+    Train(train_cmd::TrainArgs),
+    /// Write a synthetic Cornell-layout dataset (for tests and demos without the real data).
+    Synth {
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+        #[arg(long, default_value_t = 24)]
+        images: usize,
+        #[arg(long, default_value_t = 8)]
+        objects: usize,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
+    /// Benchmarks: patch-extraction throughput, PSO overhead per iteration, CNN scorer throughput.
+    Bench(bench::BenchArgs),
+}
+
+fn main() {
+    if let Err(e) = real_main() {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn real_main() -> Result<()> {
+    match Cli::parse().cmd {
+        Cmd::Detect { images, out, json, scorer, overrides, quiet } => {
+            let cfg = overrides.resolve()?;
+            let scorers = scorer.build()?;
+            let doc = eval::detect_images(&images, &cfg, &scorers, &out, quiet)?;
+            let text = serde_json::to_string_pretty(&doc)?;
+            match json {
+                Some(p) => std::fs::write(&p, text + "\n").with_context(|| format!("cannot write {}", p.display()))?,
+                None => println!("{text}"),
+            }
+            Ok(())
+        }
+        Cmd::Eval { dataset, predictions, scorer, overrides, json, annotate, folds, fold, split, fold_seed, quiet } => {
+            let root = dataset_path::dataset_or_default(dataset)?;
+            let ds = grasp_data::Dataset::open(&root)?;
+            let cfg = overrides.resolve()?;
+            let report = match predictions {
+                Some(p) => eval::evaluate_predictions(&ds, &p, cfg.pso.top_k)?,
+                None => {
+                    let scorers = scorer.build()?;
+                    let held_out = match (folds, fold) {
+                        (Some(k), Some(i)) => Some(train_cmd::fold_indices(&ds, k, i, split, fold_seed)?.1),
+                        _ => None,
+                    };
+                    eval::evaluate_detector(&ds, held_out.as_deref(), &cfg, &scorers, annotate.as_deref(), quiet)?
+                }
+            };
+            print!("{}", report.table());
+            if let Some(p) = json {
+                report::write_json(&report, &p)?;
+            }
+            Ok(())
+        }
+        Cmd::Train(args) => train_cmd::run(args),
+        Cmd::Synth { out, images, objects, seed } => {
+            grasp_data::synthetic::generate(&out, &grasp_data::synthetic::SyntheticSpec { images, objects, seed, first_number: 100 })?;
+            println!("wrote {images} synthetic images of {objects} objects to {}", out.display());
+            Ok(())
+        }
+        Cmd::Bench(args) => bench::run(args),
+    }
+}

@@ -1,1 +1,16 @@
+//! GraspingNet in tch: the second stage of the detector. Architectures ([`arch`]), the scored
+//! network with its metadata ([`net`]), single-file checkpoints ([`checkpoint`]), the CNN
+//! batch scorer the PSO engine asks ([`scorer`]) and training ([`train`]).
 
+pub mod arch;
+pub mod checkpoint;
+pub mod data;
+pub mod net;
+pub mod scorer;
+pub mod train;
+
+pub use arch::{Architecture, ModelSpec};
+pub use checkpoint::CheckpointError;
+pub use net::{GraspNet, ModelMeta, Precision};
+pub use scorer::CnnScorer;
+pub use tch;

@@ -1,0 +1,28 @@
+#!/usr/bin/env bash
+# Idempotent set-up: libtorch for tch 0.27 from PyPI's torch 2.15.0 in a cache outside the
+# clone (so fresh clones and CI runs reuse it), linked into the repo as .libtorch, plus the
+# Python readers the tests use to read Parquet back. Safe to run any number of times.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+TORCH_VERSION=2.15.0
+CACHE="${GRASP_CACHE:-$HOME/.cache/grasp-pipeline}"
+VENV="$CACHE/venv-torch-$TORCH_VERSION"
+PY="$VENV/bin/python"
+
+have_torch() {
+  [ -x "$PY" ] && "$PY" -c "import torch, sys; sys.exit(0 if torch.__version__.split('+')[0] == '$TORCH_VERSION' else 1)" 2>/dev/null
+}
+
+if ! have_torch; then
+  echo "setup: installing torch==$TORCH_VERSION into $VENV (about 1 minute, 5 GB)"
+  mkdir -p "$CACHE"
+  rm -rf "$VENV"
+  python3 -m venv "$VENV"
+  "$VENV/bin/pip" install --quiet --disable-pip-version-check "torch==$TORCH_VERSION"
+  have_torch || { echo "setup: torch $TORCH_VERSION did not import from $VENV" >&2; exit 1; }
+fi
+
+TORCH_DIR="$("$PY" -c 'import torch, pathlib; print(pathlib.Path(torch.__file__).parent)' 2>/dev/null)"
+ln -sfn "$TORCH_DIR" .libtorch
+echo "setup: libtorch at $TORCH_DIR (linked as .libtorch)"

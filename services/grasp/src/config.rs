@@ -1,0 +1,99 @@
+//! The detector's TOML configuration (configs/grasp.toml) and the CLI overrides on top of it.
+
+use anyhow::{Context, Result};
+use grasp_core::pso::PsoConfig;
+use std::path::{Path, PathBuf};
+
+/// Where the crop is centred.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum CenterMode {
+    /// Object centre estimated from the image (the method's preprocessing).
+    Image,
+    /// Centre of the positive labels, as GR-ConvNet's evaluation crops (for comparisons).
+    Labels,
+}
+
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DetectorConfig {
+    /// Run seed: each image's swarm is seeded from (seed, image id).
+    pub seed: u64,
+    pub center: CenterMode,
+    /// Use the dataset's background images (when the object map names them) for the object
+    /// estimate.
+    pub use_backgrounds: bool,
+    pub pso: PsoConfig,
+}
+
+impl Default for DetectorConfig {
+    fn default() -> Self {
+        Self { seed: 0, center: CenterMode::Image, use_backgrounds: true, pso: PsoConfig::default() }
+    }
+}
+
+impl DetectorConfig {
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read config {}", path.display()))?;
+        let cfg: DetectorConfig = toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        cfg.pso.validate().map_err(|e| anyhow::anyhow!("{}: [pso] {e}", path.display()))?;
+        Ok(cfg)
+    }
+}
+
+/// Overrides shared by `detect` and `eval`.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct Overrides {
+    /// TOML config (see configs/grasp.toml); built-in defaults (the same values) without it.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Run seed.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Grasps to return per image (multigrasp); eval reports top-1 and top-k.
+    #[arg(long = "top-k", value_name = "K")]
+    pub top_k: Option<usize>,
+    /// Crop centre: estimated from the image, or the labels' centre (eval only).
+    #[arg(long, value_enum)]
+    pub center: Option<CenterMode>,
+    /// Particles per swarm.
+    #[arg(long = "swarm-size", value_name = "N")]
+    pub swarm_size: Option<usize>,
+    /// Search iterations after initialisation.
+    #[arg(long = "max-iter", value_name = "N")]
+    pub max_iter: Option<usize>,
+    /// Stop once the best score reaches this (> 1 never stops early).
+    #[arg(long = "prob", value_name = "P")]
+    pub prob_threshold: Option<f32>,
+    /// PSO inertia weight.
+    #[arg(long)]
+    pub w: Option<f64>,
+    /// PSO cognitive coefficient.
+    #[arg(long)]
+    pub c1: Option<f64>,
+    /// PSO social coefficient.
+    #[arg(long)]
+    pub c2: Option<f64>,
+}
+
+impl Overrides {
+    pub fn resolve(&self) -> Result<DetectorConfig> {
+        let mut cfg = match &self.config {
+            Some(p) => DetectorConfig::load(p)?,
+            None => DetectorConfig::default(),
+        };
+        if let Some(v) = self.seed {
+            cfg.seed = v;
+        }
+        if let Some(v) = self.center {
+            cfg.center = v;
+        }
+        let p = &mut cfg.pso;
+        macro_rules! set {
+            ($($field:ident),*) => { $( if let Some(v) = self.$field { p.$field = v; } )* };
+        }
+        set!(top_k, swarm_size, max_iter, prob_threshold, w, c1, c2);
+        p.validate().map_err(|e| anyhow::anyhow!("invalid PSO settings: {e}"))?;
+        Ok(cfg)
+    }
+}

@@ -1,0 +1,148 @@
+//! The `grasp eval` report: a JSON document other tools depend on (keys listed in the issue
+//! contract) and the same summary as a readable table.
+
+use grasp_core::detect::Detected;
+use serde::Serialize;
+
+#[derive(Debug, Clone, Serialize)]
+pub struct PerImage {
+    pub image: String,
+    pub top1: bool,
+    pub topk: bool,
+    pub top1_iou20: bool,
+    pub topk_iou20: bool,
+    pub best_iou: f64,
+    /// Gated IoU of each judged prediction (the first k), best first.
+    pub ious: Vec<f64>,
+    /// NaN (no prediction) is written as null.
+    pub best_angle_err_deg: Option<f64>,
+    pub ms: Option<f64>,
+    pub evaluations: Option<usize>,
+    pub iterations: Option<usize>,
+    /// Best first, original pixels.
+    pub grasps: Vec<Detected>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Skipped {
+    pub image: String,
+    pub error: String,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct EvalReport {
+    pub dataset: String,
+    /// "oracle", "model:<file>" or "predictions:<file>".
+    pub scorer: String,
+    pub top_k: usize,
+    pub images: usize,
+    pub accuracy_top1: f64,
+    pub accuracy_topk: f64,
+    pub accuracy_top1_iou20: f64,
+    pub accuracy_topk_iou20: f64,
+    pub ms_per_image_mean: Option<f64>,
+    pub ms_per_image_p95: Option<f64>,
+    pub evaluations_per_image_mean: Option<f64>,
+    pub iterations_per_image_mean: Option<f64>,
+    /// Wall clock from the first image in to the last result out, start-up excluded.
+    pub images_per_second: Option<f64>,
+    pub skipped: Vec<Skipped>,
+    /// The detector configuration (absent when judging external predictions).
+    pub config: Option<serde_json::Value>,
+    pub per_image: Vec<PerImage>,
+}
+
+fn mean(v: &[f64]) -> Option<f64> {
+    (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+}
+
+/// Nearest-rank 95th percentile.
+pub fn p95(v: &[f64]) -> Option<f64> {
+    if v.is_empty() {
+        return None;
+    }
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    let rank = ((0.95 * s.len() as f64).ceil() as usize).clamp(1, s.len());
+    Some(s[rank - 1])
+}
+
+impl EvalReport {
+    /// Aggregates per-image results. `wall_s` is the wall clock of the whole loop.
+    pub fn new(dataset: String, scorer: String, top_k: usize, per_image: Vec<PerImage>, skipped: Vec<Skipped>, wall_s: Option<f64>, config: Option<serde_json::Value>) -> Self {
+        let n = per_image.len();
+        let frac = |f: fn(&PerImage) -> bool| if n == 0 { 0.0 } else { per_image.iter().filter(|p| f(p)).count() as f64 / n as f64 };
+        let ms: Vec<f64> = per_image.iter().filter_map(|p| p.ms).collect();
+        let evals: Vec<f64> = per_image.iter().filter_map(|p| p.evaluations.map(|e| e as f64)).collect();
+        let iters: Vec<f64> = per_image.iter().filter_map(|p| p.iterations.map(|e| e as f64)).collect();
+        EvalReport {
+            dataset,
+            scorer,
+            top_k,
+            images: n,
+            accuracy_top1: frac(|p| p.top1),
+            accuracy_topk: frac(|p| p.topk),
+            accuracy_top1_iou20: frac(|p| p.top1_iou20),
+            accuracy_topk_iou20: frac(|p| p.topk_iou20),
+            ms_per_image_mean: mean(&ms),
+            ms_per_image_p95: p95(&ms),
+            evaluations_per_image_mean: mean(&evals),
+            iterations_per_image_mean: mean(&iters),
+            images_per_second: wall_s.filter(|&s| s > 0.0 && n > 0).map(|s| n as f64 / s),
+            skipped,
+            config,
+            per_image,
+        }
+    }
+
+    /// The summary as a table.
+    pub fn table(&self) -> String {
+        let pct = |v: f64| format!("{:.1}%", 100.0 * v);
+        let opt = |v: Option<f64>, d: usize| v.map_or("-".to_string(), |x| format!("{x:.d$}"));
+        let k = self.top_k;
+        let rows: Vec<(String, String)> = vec![
+            ("dataset".into(), self.dataset.clone()),
+            ("scorer".into(), self.scorer.clone()),
+            ("images".into(), format!("{} ({} skipped)", self.images, self.skipped.len())),
+            ("top-1 accuracy (IoU > 0.25)".into(), pct(self.accuracy_top1)),
+            (format!("top-{k} accuracy (IoU > 0.25)"), pct(self.accuracy_topk)),
+            ("top-1 accuracy (IoU > 0.20)".into(), pct(self.accuracy_top1_iou20)),
+            (format!("top-{k} accuracy (IoU > 0.20)"), pct(self.accuracy_topk_iou20)),
+            ("ms per image (mean)".into(), opt(self.ms_per_image_mean, 2)),
+            ("ms per image (p95)".into(), opt(self.ms_per_image_p95, 2)),
+            ("evaluations per image".into(), opt(self.evaluations_per_image_mean, 1)),
+            ("images per second".into(), opt(self.images_per_second, 2)),
+        ];
+        let wk = rows.iter().map(|r| r.0.len()).max().unwrap_or(0);
+        let mut s = String::new();
+        for (key, v) in rows {
+            s.push_str(&format!("  {key:<wk$}  {v}\n"));
+        }
+        for sk in &self.skipped {
+            s.push_str(&format!("  skipped {}: {}\n", sk.image, sk.error));
+        }
+        s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn p95_is_nearest_rank() {
+        let v: Vec<f64> = (1..=20).map(f64::from).collect();
+        assert_eq!(p95(&v), Some(19.0));
+        assert_eq!(p95(&[3.0]), Some(3.0));
+        assert_eq!(p95(&[]), None);
+    }
+}
+
+/// Writes the report as pretty JSON.
+pub fn write_json(r: &EvalReport, path: &std::path::Path) -> anyhow::Result<()> {
+    use anyhow::Context;
+    if let Some(d) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(d).with_context(|| format!("cannot create {}", d.display()))?;
+    }
+    std::fs::write(path, serde_json::to_string_pretty(r)? + "\n").with_context(|| format!("cannot write {}", path.display()))
+}

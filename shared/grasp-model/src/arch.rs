@@ -1,0 +1,151 @@
+//! Network architectures.
+//!
+//! "Final GraspingNet" as the paper describes it cannot run on a 24x24 input (seven stride-2
+//! valid convolutions shrink 24 -> 22 -> 10 -> 4 -> 1 -> nothing), so two readings are built:
+//! - `final-s2`: stride 2 with padding 1 on conv2-8 (22 -> 11 -> 6 -> 3 -> 2 -> 1 -> 1 -> 1);
+//! - `final-block`: stride 2 only on the first conv of each block (conv2, conv5), padding 1
+//!   everywhere after conv1 (22 -> 11 -> 11 -> 11 -> 6 -> 6 -> 6 -> 6), 2-3x the compute.
+//!
+//! Both end in global average pooling, dropout, a 1x1 "ascending" conv (written as a linear
+//! layer: on a 1x1 map they are the same), ReLU, dropout and a 1x1 "reducing" conv to 2
+//! classes. `alexnet` is the paper's "Simplified AlexNet" baseline (3 conv + 3 max-pool +
+//! 2 FC). With `size_features`, the rectangle's opening and jaw (frame pixels, scaled) join
+//! the pooled features: resizing every patch to 24x24 throws the scale away, and the
+//! prototype's failures were mostly rectangles of the right angle but the wrong size.
+//! DESIGN.md records which one ships and why.
+
+use tch::nn;
+use tch::Tensor;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Architecture {
+    FinalS2,
+    FinalBlock,
+    Alexnet,
+}
+
+impl std::str::FromStr for Architecture {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "final-s2" => Ok(Self::FinalS2),
+            "final-block" => Ok(Self::FinalBlock),
+            "alexnet" => Ok(Self::Alexnet),
+            _ => Err(format!("unknown architecture {s:?}: expected final-s2, final-block or alexnet")),
+        }
+    }
+}
+
+impl std::fmt::Display for Architecture {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Self::FinalS2 => "final-s2",
+            Self::FinalBlock => "final-block",
+            Self::Alexnet => "alexnet",
+        })
+    }
+}
+
+/// Everything needed to rebuild the network before loading weights.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ModelSpec {
+    pub arch: Architecture,
+    /// Width of the 1x1 ascending layer.
+    pub hidden: i64,
+    pub dropout: f64,
+    /// Feed (w / 72, h / 32) of the rectangle (frame pixels) beside the pooled features.
+    pub size_features: bool,
+    /// Patch side (24 in the paper).
+    pub input_size: i64,
+}
+
+impl Default for ModelSpec {
+    fn default() -> Self {
+        Self { arch: Architecture::FinalS2, hidden: 256, dropout: 0.5, size_features: true, input_size: 24 }
+    }
+}
+
+/// Scale of the size features: the upper ends of the default search limits.
+pub const SIZE_SCALE: [f32; 2] = [72.0, 32.0];
+
+pub struct Net {
+    features: nn::SequentialT,
+    head_up: nn::Linear,
+    head_down: nn::Linear,
+    spec: ModelSpec,
+    pooled: i64,
+}
+
+fn conv_bn(p: &nn::Path, name: &str, i: i64, o: i64, stride: i64, padding: i64) -> nn::SequentialT {
+    let c = nn::ConvConfig { stride, padding, bias: false, ..Default::default() };
+    nn::seq_t()
+        .add(nn::conv2d(p / format!("{name}_conv"), i, o, 3, c))
+        .add(nn::batch_norm2d(p / format!("{name}_bn"), o, Default::default()))
+        .add_fn(|x| x.relu())
+}
+
+impl Net {
+    pub fn new(p: &nn::Path, spec: &ModelSpec) -> Net {
+        let (features, pooled) = match spec.arch {
+            Architecture::FinalS2 | Architecture::FinalBlock => {
+                let block = spec.arch == Architecture::FinalBlock;
+                // (out channels, stride) of conv2..conv8.
+                let plan: [(i64, i64); 7] = if block {
+                    [(64, 2), (64, 1), (64, 1), (128, 2), (128, 1), (128, 1), (128, 1)]
+                } else {
+                    [(64, 2), (64, 2), (64, 2), (128, 2), (128, 2), (128, 2), (128, 2)]
+                };
+                let mut s = nn::seq_t().add(conv_bn(p, "conv1", 3, 32, 1, 0));
+                let mut inp = 32;
+                for (k, (o, st)) in plan.iter().enumerate() {
+                    s = s.add(conv_bn(p, &format!("conv{}", k + 2), inp, *o, *st, 1));
+                    inp = *o;
+                }
+                (s.add_fn(|x| x.mean_dim(&[2i64, 3][..], false, tch::Kind::Float)), 128)
+            }
+            Architecture::Alexnet => {
+                let c = |pad: i64| nn::ConvConfig { padding: pad, ..Default::default() };
+                let s = nn::seq_t()
+                    .add(nn::conv2d(p / "conv1", 3, 32, 5, c(2)))
+                    .add_fn(|x| x.relu().max_pool2d_default(2))
+                    .add(nn::conv2d(p / "conv2", 32, 64, 3, c(1)))
+                    .add_fn(|x| x.relu().max_pool2d_default(2))
+                    .add(nn::conv2d(p / "conv3", 64, 128, 3, c(1)))
+                    .add_fn(|x| x.relu().max_pool2d_default(2).flatten(1, -1));
+                let side = spec.input_size / 8;
+                (s, 128 * side * side)
+            }
+        };
+        let extra = if spec.size_features { 2 } else { 0 };
+        Net {
+            head_up: nn::linear(p / "head_up", pooled + extra, spec.hidden, Default::default()),
+            head_down: nn::linear(p / "head_down", spec.hidden, 2, Default::default()),
+            features,
+            spec: spec.clone(),
+            pooled,
+        }
+    }
+
+    /// Logits [N, 2] for patches [N, 3, S, S] in [0, 1] and sizes [N, 2] (already scaled).
+    pub fn forward(&self, patches: &Tensor, sizes: Option<&Tensor>, train: bool) -> Tensor {
+        let x = (patches * 2.0 - 1.0).apply_t(&self.features, train);
+        debug_assert_eq!(x.size()[1], self.pooled);
+        let x = match (self.spec.size_features, sizes) {
+            (true, Some(s)) => Tensor::cat(&[x, s.to_kind(patches.kind())], 1),
+            (true, None) => panic!("this model needs the rectangle sizes"),
+            (false, _) => x,
+        };
+        x.dropout(self.spec.dropout, train)
+            .apply(&self.head_up)
+            .relu()
+            .dropout(self.spec.dropout, train)
+            .apply(&self.head_down)
+    }
+}
+
+impl std::fmt::Debug for Net {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "Net({:?})", self.spec)
+    }
+}

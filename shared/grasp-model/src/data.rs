@@ -1,0 +1,208 @@
+//! Training patches. Positives are the labelled rectangles, jittered (translation, scale,
+//! rotation); negatives must cover what the swarm will visit: the dataset's cneg rectangles,
+//! random rectangles over the whole frame (background too), perturbed positives that fail the
+//! metric (angle off by > 30 deg, or IoU < 0.25), and mined hard negatives.
+
+use crate::net::GraspNet;
+use grasp_core::metric::Labels;
+use grasp_core::patch::{PATCH_LEN, cut_patch};
+use grasp_core::preprocess::{CenterSource, PreparedFrame, prepare};
+use grasp_core::pso::SizeLimits;
+use grasp_core::rng::Rng;
+use grasp_core::{Grasp, wrap_angle};
+use grasp_data::LoadedSample;
+use std::f64::consts::{FRAC_PI_2, PI};
+
+/// A training image in frame coordinates.
+pub struct TrainImage {
+    pub id: String,
+    pub frame: PreparedFrame,
+    pub positives: Vec<Grasp>,
+    pub negatives: Vec<Grasp>,
+    /// Positive labels in frame coordinates, for the metric checks of generated negatives.
+    pub labels: Labels,
+    /// Negatives found by hard-negative mining.
+    pub mined: Vec<Grasp>,
+}
+
+impl TrainImage {
+    pub fn new(s: &LoadedSample, center: CenterSource, use_background: bool) -> Self {
+        let frame = prepare(&s.image, if use_background { s.background.as_ref() } else { None }, center);
+        let to_frame = |r: &grasp_core::Rectangle| frame.transform.rect_to_frame(r);
+        let pos_rects: Vec<_> = s.positives.iter().map(to_frame).collect();
+        TrainImage {
+            id: s.id.clone(),
+            positives: pos_rects.iter().map(|r| r.to_grasp()).collect(),
+            negatives: s.negatives.iter().map(|r| to_frame(r).to_grasp()).collect(),
+            labels: Labels::new(&pos_rects),
+            mined: Vec::new(),
+            frame,
+        }
+    }
+
+    /// Clearly not a grasp: fails the metric against every label with a margin.
+    pub fn clearly_negative(&self, g: &Grasp) -> bool {
+        self.labels.max_iou(g) < 0.15
+    }
+}
+
+/// How many patches of each kind an epoch draws.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SamplingConfig {
+    /// Jittered copies of each positive per epoch.
+    pub positive_copies: usize,
+    /// Random rectangles per image per epoch.
+    pub random_negatives: usize,
+    /// Perturbed positives per image per epoch.
+    pub perturbed_negatives: usize,
+    pub translate_px: f64,
+    pub scale_frac: f64,
+    pub rotate_deg: f64,
+    /// Limits the random and perturbed rectangles are kept in: where the swarm searches.
+    pub limits: SizeLimits,
+}
+
+impl Default for SamplingConfig {
+    fn default() -> Self {
+        Self { positive_copies: 6, random_negatives: 10, perturbed_negatives: 14, translate_px: 3.0, scale_frac: 0.12, rotate_deg: 12.0, limits: SizeLimits::default() }
+    }
+}
+
+/// Patches with their size features and class labels (1 = graspable).
+#[derive(Debug, Default, Clone)]
+pub struct PatchSet {
+    pub patches: Vec<f32>,
+    pub sizes: Vec<f32>,
+    pub labels: Vec<i64>,
+}
+
+impl PatchSet {
+    pub fn len(&self) -> usize {
+        self.labels.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.labels.is_empty()
+    }
+
+    pub fn positives(&self) -> usize {
+        self.labels.iter().filter(|&&l| l == 1).count()
+    }
+
+    fn push(&mut self, img: &TrainImage, g: &Grasp, label: i64) {
+        let at = self.patches.len();
+        self.patches.resize(at + PATCH_LEN, 0.0);
+        cut_patch(&img.frame.image, g, &mut self.patches[at..]);
+        self.sizes.extend(GraspNet::size_features(std::slice::from_ref(g)));
+        self.labels.push(label);
+    }
+}
+
+fn jitter(g: &Grasp, c: &SamplingConfig, rng: &mut Rng) -> Grasp {
+    let t = c.translate_px;
+    let s = 1.0 + rng.range(-c.scale_frac, c.scale_frac);
+    Grasp::new(
+        g.x + rng.range(-t, t),
+        g.y + rng.range(-t, t),
+        wrap_angle(g.theta + rng.range(-c.rotate_deg, c.rotate_deg).to_radians()),
+        g.h * (1.0 + rng.range(-c.scale_frac, c.scale_frac)),
+        g.w * s,
+    )
+}
+
+fn random_rect(c: &SamplingConfig, rng: &mut Rng) -> Grasp {
+    let l = &c.limits;
+    let (h, w) = l.correct(rng.range(l.h_min, l.h_max), rng.range(l.w_min, l.w_max));
+    Grasp::new(rng.range(0.0, 224.0), rng.range(0.0, 224.0), rng.range(-FRAC_PI_2, FRAC_PI_2), h, w)
+}
+
+/// A positive moved so that it fails the metric: rotated by 35-90 deg, shifted off its place,
+/// or with the opening or jaw far too large or small.
+fn perturb(g: &Grasp, c: &SamplingConfig, rng: &mut Rng) -> Grasp {
+    let mut p = *g;
+    match rng.below(4) {
+        0 => {
+            let d = rng.range(35.0, 90.0).to_radians() * if rng.f64() < 0.5 { -1.0 } else { 1.0 };
+            p.theta = wrap_angle(p.theta + d);
+        }
+        1 => {
+            let a = rng.range(0.0, 2.0 * PI);
+            let r = rng.range(0.6, 1.6) * g.w.max(g.h);
+            p.x += r * a.cos();
+            p.y += r * a.sin();
+        }
+        2 => p.w *= if rng.f64() < 0.5 { rng.range(1.8, 3.0) } else { rng.range(0.25, 0.5) },
+        _ => p.h *= rng.range(2.0, 3.5),
+    }
+    let (h, w) = c.limits.correct(p.h, p.w);
+    Grasp { h, w, ..p }
+}
+
+/// One epoch's patches (freshly jittered) from `images`.
+pub fn epoch_set(images: &[TrainImage], c: &SamplingConfig, rng: &mut Rng) -> PatchSet {
+    let mut set = PatchSet::default();
+    for img in images {
+        for g in &img.positives {
+            set.push(img, g, 1);
+            for _ in 1..c.positive_copies.max(1) {
+                set.push(img, &jitter(g, c, rng), 1);
+            }
+        }
+        for g in &img.negatives {
+            // cneg rectangles are sometimes near-positives; keep only the clear ones.
+            let j = jitter(g, c, rng);
+            if img.clearly_negative(&j) {
+                set.push(img, &j, 0);
+            }
+        }
+        for g in &img.mined {
+            set.push(img, &jitter(g, c, rng), 0);
+        }
+        push_generated_negatives(&mut set, img, c, rng);
+    }
+    set
+}
+
+fn push_generated_negatives(set: &mut PatchSet, img: &TrainImage, c: &SamplingConfig, rng: &mut Rng) {
+    let mut tries = 0;
+    let mut added = 0;
+    while added < c.random_negatives && tries < c.random_negatives * 10 {
+        tries += 1;
+        let g = random_rect(c, rng);
+        if img.clearly_negative(&g) {
+            set.push(img, &g, 0);
+            added += 1;
+        }
+    }
+    if img.positives.is_empty() {
+        return;
+    }
+    let (mut tries, mut added) = (0, 0);
+    while added < c.perturbed_negatives && tries < c.perturbed_negatives * 10 {
+        tries += 1;
+        let base = img.positives[rng.below(img.positives.len())];
+        let g = perturb(&base, c, rng);
+        if img.clearly_negative(&g) {
+            set.push(img, &g, 0);
+            added += 1;
+        }
+    }
+}
+
+/// A fixed validation set: the labelled positives unjittered, the cneg rectangles, and
+/// generated negatives from a fixed seed.
+pub fn validation_set(images: &[TrainImage], c: &SamplingConfig, seed: u64) -> PatchSet {
+    let mut rng = Rng::new(seed ^ 0x5eed_0f_5a11);
+    let mut set = PatchSet::default();
+    for img in images {
+        for g in &img.positives {
+            set.push(img, g, 1);
+        }
+        for g in img.negatives.iter().filter(|g| img.clearly_negative(g)) {
+            set.push(img, g, 0);
+        }
+        push_generated_negatives(&mut set, img, c, &mut rng);
+    }
+    set
+}

@@ -1,0 +1,152 @@
+//! A GraspingNet with its metadata: builds, scores batches of patches, saves and loads.
+
+use crate::arch::{ModelSpec, Net, SIZE_SCALE};
+use crate::checkpoint::{self, CheckpointError};
+use grasp_core::Grasp;
+use grasp_core::patch::{PATCH, PATCH_LEN};
+use std::path::Path;
+use tch::{Device, Kind, Tensor, nn};
+
+/// Numeric precision of inference.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Precision {
+    F32,
+    /// Weights and activations in bfloat16 (CPU AMX/AVX-512 BF16, or CUDA).
+    Bf16,
+}
+
+impl std::str::FromStr for Precision {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "f32" | "fp32" => Ok(Self::F32),
+            "bf16" => Ok(Self::Bf16),
+            _ => Err(format!("unknown precision {s:?}: expected f32 or bf16")),
+        }
+    }
+}
+
+/// Everything a checkpoint records besides the weights.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ModelMeta {
+    pub spec: ModelSpec,
+    /// The training configuration, as given.
+    pub training: serde_json::Value,
+    pub dataset_fingerprint: String,
+    /// Validation figures (patch accuracy etc.).
+    pub validation: serde_json::Value,
+    pub created_unix: u64,
+}
+
+impl ModelMeta {
+    pub fn untrained(spec: ModelSpec) -> Self {
+        Self { spec, training: serde_json::Value::Null, dataset_fingerprint: String::new(), validation: serde_json::Value::Null, created_unix: 0 }
+    }
+}
+
+pub struct GraspNet {
+    pub(crate) vs: nn::VarStore,
+    pub(crate) net: Net,
+    pub meta: ModelMeta,
+    precision: Precision,
+    /// A bf16 copy of the weights, made on demand.
+    half: Option<(nn::VarStore, Net)>,
+}
+
+impl std::fmt::Debug for GraspNet {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "GraspNet({:?}, {:?}, {:?})", self.meta.spec, self.vs.device(), self.precision)
+    }
+}
+
+impl GraspNet {
+    /// A freshly initialised network on `device`.
+    pub fn new(spec: ModelSpec, device: Device) -> Self {
+        let vs = nn::VarStore::new(device);
+        let net = Net::new(&vs.root(), &spec);
+        GraspNet { vs, net, meta: ModelMeta::untrained(spec), precision: Precision::F32, half: None }
+    }
+
+    pub(crate) fn from_parts(vs: nn::VarStore, net: Net, meta: ModelMeta) -> Self {
+        GraspNet { vs, net, meta, precision: Precision::F32, half: None }
+    }
+
+    /// Loads a checkpoint onto CUDA when available, else the CPU.
+    pub fn load(path: &Path) -> Result<Self, CheckpointError> {
+        checkpoint::load(path, Device::cuda_if_available())
+    }
+
+    /// Loads a checkpoint and insists on its architecture.
+    pub fn load_expecting(path: &Path, spec: &ModelSpec) -> Result<Self, CheckpointError> {
+        let net = Self::load(path)?;
+        if &net.meta.spec != spec {
+            return Err(CheckpointError::Architecture { path: path.to_path_buf(), found: format!("{:?}", net.meta.spec), expected: format!("{spec:?}") });
+        }
+        Ok(net)
+    }
+
+    pub fn save(&self, path: &Path) -> Result<(), CheckpointError> {
+        checkpoint::save(self, path)
+    }
+
+    pub fn device(&self) -> Device {
+        self.vs.device()
+    }
+
+    pub fn precision(&self) -> Precision {
+        self.precision
+    }
+
+    /// Switches inference precision (training always runs in f32).
+    pub fn set_precision(&mut self, p: Precision) {
+        self.precision = p;
+        if p == Precision::Bf16 && self.half.is_none() {
+            let mut vs = nn::VarStore::new(self.vs.device());
+            let net = Net::new(&vs.root(), &self.meta.spec);
+            vs.copy(&self.vs).expect("same architecture");
+            vs.bfloat16();
+            self.half = Some((vs, net));
+        }
+    }
+
+    /// Drops the bf16 copy (after training changed the weights).
+    pub(crate) fn invalidate_half(&mut self) {
+        self.half = None;
+        if self.precision == Precision::Bf16 {
+            self.set_precision(Precision::Bf16);
+        }
+    }
+
+    /// The size features of grasps (frame pixels), scaled as the network expects.
+    pub fn size_features(grasps: &[Grasp]) -> Vec<f32> {
+        grasps.iter().flat_map(|g| [g.w as f32 / SIZE_SCALE[0], g.h as f32 / SIZE_SCALE[1]]).collect()
+    }
+
+    /// Graspable probabilities of `n` patches (`n * PATCH_LEN` values, see grasp_core::patch)
+    /// with their size features (`n * 2` values), in one forward pass.
+    pub fn score_patches(&self, patches: &[f32], sizes: &[f32]) -> Vec<f32> {
+        let n = patches.len() / PATCH_LEN;
+        assert_eq!(patches.len(), n * PATCH_LEN, "patch buffer is not a whole number of patches");
+        if n == 0 {
+            return Vec::new();
+        }
+        let dev = self.vs.device();
+        let s = PATCH as i64;
+        let (net, kind) = match (&self.precision, &self.half) {
+            (Precision::Bf16, Some((_, net))) => (net, Kind::BFloat16),
+            _ => (&self.net, Kind::Float),
+        };
+        tch::no_grad(|| {
+            let x = Tensor::from_slice(patches).view([n as i64, 3, s, s]).to_device(dev).to_kind(kind);
+            let sz = self.meta.spec.size_features.then(|| Tensor::from_slice(sizes).view([n as i64, 2]).to_device(dev).to_kind(kind));
+            let p = net.forward(&x, sz.as_ref(), false).to_kind(Kind::Float).softmax(-1, Kind::Float).select(1, 1).to_device(Device::Cpu);
+            Vec::<f32>::try_from(&p).expect("1-D float tensor")
+        })
+    }
+
+    /// Number of parameters (weights and BatchNorm statistics).
+    pub fn parameter_count(&self) -> usize {
+        self.vs.variables().values().map(|t| t.numel()).sum()
+    }
+}

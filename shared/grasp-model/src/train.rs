@@ -1,0 +1,199 @@
+//! Training: SGD with momentum, step learning-rate decay, freshly augmented patches every
+//! epoch, validation each epoch, and optional rounds of hard-negative mining (run the swarm
+//! with the current model on the training images, add its high-scoring rectangles that are
+//! clearly not grasps, train on).
+
+use crate::arch::ModelSpec;
+use crate::data::{PatchSet, SamplingConfig, TrainImage, epoch_set, validation_set};
+use crate::net::GraspNet;
+use crate::scorer::CnnScorer;
+use grasp_core::patch::{PATCH, PATCH_LEN};
+use grasp_core::pso::{PsoConfig, run};
+use grasp_core::rng::{Rng, frame_seed};
+use indicatif::{ProgressBar, ProgressStyle};
+use tch::{Device, Kind, Tensor, nn, nn::OptimizerConfig};
+
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrainConfig {
+    pub spec: ModelSpec,
+    pub epochs: usize,
+    pub batch_size: usize,
+    pub lr: f64,
+    pub momentum: f64,
+    pub weight_decay: f64,
+    /// Learning rate x `lr_decay` every this many epochs (paper: 60).
+    pub lr_step_epochs: usize,
+    pub lr_decay: f64,
+    pub seed: u64,
+    pub sampling: SamplingConfig,
+    /// Hard-negative mining rounds after the main training (0 = off).
+    pub hard_negative_rounds: usize,
+    /// Epochs trained after each mining round.
+    pub hard_negative_epochs: usize,
+    /// Mined rectangles kept per image and round (highest scores first).
+    pub hard_negatives_per_image: usize,
+    /// Only rectangles scoring above this are mined.
+    pub hard_negative_min_score: f32,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            spec: ModelSpec::default(),
+            epochs: 40,
+            batch_size: 128,
+            lr: 0.02,
+            momentum: 0.9,
+            weight_decay: 5e-4,
+            lr_step_epochs: 15,
+            lr_decay: 0.2,
+            seed: 0,
+            sampling: SamplingConfig::default(),
+            hard_negative_rounds: 0,
+            hard_negative_epochs: 8,
+            hard_negatives_per_image: 8,
+            hard_negative_min_score: 0.5,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct EpochStats {
+    pub epoch: usize,
+    pub lr: f64,
+    pub loss: f64,
+    pub train_accuracy: f64,
+    pub val_accuracy: Option<f64>,
+    pub patches: usize,
+}
+
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct TrainReport {
+    pub epochs: Vec<EpochStats>,
+    pub train_images: usize,
+    pub val_images: usize,
+    pub mined_negatives: usize,
+    pub seconds: f64,
+}
+
+fn batch_tensors(set: &PatchSet, idx: &[usize], dev: Device) -> (Tensor, Tensor, Tensor) {
+    let s = PATCH as i64;
+    let mut p = Vec::with_capacity(idx.len() * PATCH_LEN);
+    let mut sz = Vec::with_capacity(idx.len() * 2);
+    let mut l = Vec::with_capacity(idx.len());
+    for &i in idx {
+        p.extend_from_slice(&set.patches[i * PATCH_LEN..(i + 1) * PATCH_LEN]);
+        sz.extend_from_slice(&set.sizes[i * 2..i * 2 + 2]);
+        l.push(set.labels[i]);
+    }
+    let n = idx.len() as i64;
+    (Tensor::from_slice(&p).view([n, 3, s, s]).to_device(dev), Tensor::from_slice(&sz).view([n, 2]).to_device(dev), Tensor::from_slice(&l).to_device(dev))
+}
+
+/// Patch accuracy of the network (eval mode) on a set.
+pub fn accuracy(net: &GraspNet, set: &PatchSet) -> f64 {
+    if set.is_empty() {
+        return f64::NAN;
+    }
+    let mut correct = 0usize;
+    for chunk in (0..set.len()).collect::<Vec<_>>().chunks(512) {
+        let lo = chunk[0];
+        let hi = lo + chunk.len();
+        let probs = net.score_patches(&set.patches[lo * PATCH_LEN..hi * PATCH_LEN], &set.sizes[lo * 2..hi * 2]);
+        correct += probs.iter().zip(&set.labels[lo..hi]).filter(|(p, l)| (**p >= 0.5) == (**l == 1)).count();
+    }
+    correct as f64 / set.len() as f64
+}
+
+fn style(what: &str) -> ProgressStyle {
+    ProgressStyle::with_template(&format!("{what} [{{elapsed_precise}}] {{bar:30}} {{pos}}/{{len}} {{msg}}")).expect("valid template")
+}
+
+/// Trains a network on `train` images, validating on `val` (may be empty).
+pub fn train(train: &mut [TrainImage], val: &[TrainImage], cfg: &TrainConfig, pso: &PsoConfig, quiet: bool) -> (GraspNet, TrainReport) {
+    let t0 = std::time::Instant::now();
+    tch::manual_seed(cfg.seed as i64);
+    let dev = Device::cuda_if_available();
+    let mut net = GraspNet::new(cfg.spec.clone(), dev);
+    let val_set = validation_set(val, &cfg.sampling, cfg.seed);
+    let mut rng = Rng::new(cfg.seed);
+    let mut opt = nn::Sgd { momentum: cfg.momentum, dampening: 0.0, wd: cfg.weight_decay, nesterov: true }.build(&net.vs, cfg.lr).expect("optimizer");
+    let total = cfg.epochs + cfg.hard_negative_rounds * cfg.hard_negative_epochs;
+    let pb = if quiet { ProgressBar::hidden() } else { ProgressBar::new(total as u64).with_style(style("train")) };
+    let mut stats = Vec::new();
+    let mut mined_total = 0;
+    let mut epoch = 0;
+    for round in 0..=cfg.hard_negative_rounds {
+        if round > 0 {
+            pb.set_message(format!("mining hard negatives (round {round})"));
+            mined_total += mine_hard_negatives(&net, train, cfg, pso, round);
+        }
+        let epochs = if round == 0 { cfg.epochs } else { cfg.hard_negative_epochs };
+        for _ in 0..epochs {
+            let lr = cfg.lr * cfg.lr_decay.powi((epoch / cfg.lr_step_epochs.max(1)) as i32);
+            opt.set_lr(lr);
+            let set = epoch_set(train, &cfg.sampling, &mut rng);
+            let mut order: Vec<usize> = (0..set.len()).collect();
+            rng.shuffle(&mut order);
+            let (mut loss_sum, mut correct, mut seen) = (0.0, 0i64, 0usize);
+            for idx in order.chunks(cfg.batch_size.max(2)) {
+                if idx.len() < 2 {
+                    continue; // BatchNorm needs two samples
+                }
+                let (x, s, y) = batch_tensors(&set, idx, dev);
+                let logits = net.net.forward(&x, Some(&s), true);
+                let loss = logits.cross_entropy_for_logits(&y);
+                opt.backward_step(&loss);
+                loss_sum += loss.double_value(&[]) * idx.len() as f64;
+                correct += logits.argmax(-1, false).eq_tensor(&y).sum(Kind::Int64).int64_value(&[]);
+                seen += idx.len();
+            }
+            net.invalidate_half();
+            let val_accuracy = (!val_set.is_empty()).then(|| accuracy(&net, &val_set));
+            let st = EpochStats { epoch, lr, loss: loss_sum / seen.max(1) as f64, train_accuracy: correct as f64 / seen.max(1) as f64, val_accuracy, patches: set.len() };
+            pb.set_message(format!("loss {:.3} acc {:.3} val {}", st.loss, st.train_accuracy, val_accuracy.map_or("-".into(), |v| format!("{v:.3}"))));
+            pb.inc(1);
+            stats.push(st);
+            epoch += 1;
+        }
+    }
+    pb.finish_and_clear();
+    let report = TrainReport { epochs: stats, train_images: train.len(), val_images: val.len(), mined_negatives: mined_total, seconds: t0.elapsed().as_secs_f64() };
+    (net, report)
+}
+
+/// Runs the swarm with the current model on each training image and keeps its high-scoring
+/// rectangles that clearly fail the metric (IoU < 0.15 against every label after the angle
+/// gate): many high-scoring "wrong" rectangles near the object are plausible unlabelled grasps,
+/// and mining those makes the net conservative.
+fn mine_hard_negatives(net: &GraspNet, images: &mut [TrainImage], cfg: &TrainConfig, pso: &PsoConfig, round: usize) -> usize {
+    let mut added = 0;
+    for img in images.iter_mut() {
+        let mut found: Vec<(f32, grasp_core::Grasp)> = Vec::new();
+        let mut scorer = CnnScorer::new(net, &img.frame.image);
+        let seed = frame_seed(cfg.seed.wrapping_add(round as u64), &img.id);
+        let _ = run(pso, img.frame.prior, seed, &mut scorer, |rec| {
+            for (g, &s) in rec.particles.iter().zip(rec.scores) {
+                if s >= cfg.hard_negative_min_score {
+                    found.push((s, *g));
+                }
+            }
+        });
+        found.sort_by(|a, b| b.0.total_cmp(&a.0));
+        let mut kept = 0;
+        for (_, g) in found {
+            if kept >= cfg.hard_negatives_per_image {
+                break;
+            }
+            // Far from every label: not merely an unlabelled variant of a labelled grasp.
+            let far = img.positives.iter().all(|p| (p.x - g.x).hypot(p.y - g.y) > 0.5 * p.w.max(p.h) || grasp_core::wrap_angle(p.theta - g.theta).abs() > 50f64.to_radians());
+            if far && img.clearly_negative(&g) {
+                img.mined.push(g);
+                kept += 1;
+            }
+        }
+        added += kept;
+    }
+    added
+}
