@@ -97,3 +97,36 @@ impl Overrides {
         Ok(cfg)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shipped_config_equals_built_in_defaults() {
+        let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/grasp.toml");
+        assert_eq!(DetectorConfig::load(&p).unwrap(), DetectorConfig::default());
+    }
+
+    #[test]
+    fn bad_config_names_file_and_field() {
+        let dir = std::env::temp_dir().join(format!("grasp-cfg-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("bad.toml");
+        std::fs::write(&p, "seed = 1\n[pso]\nswarm_sise = 3\n").unwrap();
+        let e = format!("{:#}", DetectorConfig::load(&p).unwrap_err());
+        assert!(e.contains("bad.toml") && e.contains("swarm_sise"), "{e}");
+        std::fs::write(&p, "[pso]\nswarm_size = 0\n").unwrap();
+        let e = format!("{:#}", DetectorConfig::load(&p).unwrap_err());
+        assert!(e.contains("swarm_size must be > 0"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn overrides_win_over_the_file() {
+        let o = Overrides { seed: Some(9), w: Some(0.4), top_k: Some(1), ..Default::default() };
+        let c = o.resolve().unwrap();
+        assert_eq!((c.seed, c.pso.w, c.pso.top_k), (9, 0.4, 1));
+        assert!(Overrides { swarm_size: Some(0), ..Default::default() }.resolve().is_err());
+    }
+}

@@ -119,6 +119,8 @@ enum Cmd {
     },
     /// Train a GraspingNet checkpoint.
     Train(train_cmd::TrainArgs),
+    /// k-fold cross-validation: train on k-1 folds, detect on the held-out one, pool all folds (--folds K, --out DIR).
+    Crossval(train_cmd::TrainArgs),
     /// Write a synthetic Cornell-layout dataset (for tests and demos without the real data).
     Synth {
         #[arg(long, value_name = "DIR")]
@@ -176,6 +178,7 @@ fn real_main() -> Result<()> {
             Ok(())
         }
         Cmd::Train(args) => train_cmd::run(args),
+        Cmd::Crossval(args) => train_cmd::crossval(args),
         Cmd::Synth { out, images, objects, seed } => {
             grasp_data::synthetic::generate(&out, &grasp_data::synthetic::SyntheticSpec { images, objects, seed, first_number: 100 })?;
             println!("wrote {images} synthetic images of {objects} objects to {}", out.display());

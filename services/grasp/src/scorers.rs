@@ -24,6 +24,11 @@ impl Scorers {
         Ok(Scorers::Cnn { net, path: path.to_path_buf() })
     }
 
+    /// A scorer around a network already in memory (cross-validation).
+    pub fn from_net(net: GraspNet, path: &Path) -> Self {
+        Scorers::Cnn { net, path: path.to_path_buf() }
+    }
+
     pub fn name(&self) -> String {
         match self {
             Scorers::Oracle => "oracle".into(),

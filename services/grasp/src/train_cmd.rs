@@ -1,14 +1,15 @@
 //! `grasp train`: builds the training images (the detector's own preprocessing), trains, and
 //! writes one checkpoint with its metadata.
 
-use crate::config::{CenterMode, Overrides};
+use crate::config::{CenterMode, DetectorConfig, Overrides};
 use crate::eval::labels_center;
 use anyhow::{Context, Result};
 use grasp_core::preprocess::CenterSource;
 use grasp_data::Dataset;
 use grasp_data::folds::{SplitKind, complement, k_folds};
 use grasp_model::data::TrainImage;
-use grasp_model::train::{TrainConfig, train};
+use grasp_model::GraspNet;
+use grasp_model::train::{TrainConfig, TrainReport, train};
 use std::path::PathBuf;
 
 #[derive(clap::Args)]
@@ -16,13 +17,14 @@ pub struct TrainArgs {
     /// Cornell-layout folder (default: ../shared/datasets/cornell-sample).
     #[arg(long, value_name = "DIR")]
     dataset: Option<PathBuf>,
-    /// Checkpoint to write.
+    /// Checkpoint to write (crossval: a folder for the per-fold reports).
     #[arg(long, value_name = "FILE")]
     out: PathBuf,
     /// Train on all folds but I of K (validating on fold I); without it, train on every image.
-    #[arg(long, value_name = "K", requires = "fold")]
+    /// (crossval: the number of folds, default 5.)
+    #[arg(long, value_name = "K")]
     folds: Option<usize>,
-    #[arg(long, value_name = "I", requires = "folds")]
+    #[arg(long, value_name = "I")]
     fold: Option<usize>,
     /// Fold kind: object-wise (held-out objects unseen) or image-wise.
     #[arg(long, default_value = "object")]
@@ -37,6 +39,9 @@ pub struct TrainArgs {
     /// Architecture: final-s2, final-block or alexnet.
     #[arg(long)]
     arch: Option<grasp_model::Architecture>,
+    /// Channel multiplier (1.0 = the paper's filters, 0.5 = half of each).
+    #[arg(long)]
+    width: Option<f64>,
     /// Turn the rectangle-size input off (the paper's plain patch classifier).
     #[arg(long = "no-size-features")]
     no_size_features: bool,
@@ -73,30 +78,34 @@ pub fn load_train_config(path: Option<&PathBuf>) -> Result<TrainConfig> {
     }
 }
 
-pub fn run(a: TrainArgs) -> Result<()> {
-    let root = crate::dataset_path::dataset_or_default(a.dataset.clone())?;
-    let ds = Dataset::open(&root)?;
-    let det = a.overrides.resolve()?;
-    let mut cfg = load_train_config(a.train_config.as_ref())?;
-    if let Some(e) = a.epochs {
-        cfg.epochs = e;
+impl TrainArgs {
+    /// The training config: file (or defaults) with the flags on top.
+    fn train_config(&self) -> Result<TrainConfig> {
+        let mut cfg = load_train_config(self.train_config.as_ref())?;
+        if let Some(e) = self.epochs {
+            cfg.epochs = e;
+        }
+        if let Some(x) = self.arch {
+            cfg.spec.arch = x;
+        }
+        if let Some(w) = self.width {
+            cfg.spec.width = w;
+        }
+        if self.no_size_features {
+            cfg.spec.size_features = false;
+        }
+        if let Some(r) = self.hard_negative_rounds {
+            cfg.hard_negative_rounds = r;
+        }
+        if let Some(s) = self.train_seed {
+            cfg.seed = s;
+        }
+        Ok(cfg)
     }
-    if let Some(x) = a.arch {
-        cfg.spec.arch = x;
-    }
-    if a.no_size_features {
-        cfg.spec.size_features = false;
-    }
-    if let Some(r) = a.hard_negative_rounds {
-        cfg.hard_negative_rounds = r;
-    }
-    if let Some(s) = a.train_seed {
-        cfg.seed = s;
-    }
-    let (train_idx, val_idx) = match (a.folds, a.fold) {
-        (Some(k), Some(i)) => fold_indices(&ds, k, i, a.split, a.fold_seed)?,
-        _ => ((0..ds.samples.len()).collect(), Vec::new()),
-    };
+}
+
+/// Trains on `train_idx`, validating on `val_idx`, and fills the checkpoint metadata.
+pub fn train_model(ds: &Dataset, train_idx: &[usize], val_idx: &[usize], cfg: &TrainConfig, det: &DetectorConfig, split: Option<(usize, usize, SplitKind, u64)>, quiet: bool) -> Result<(GraspNet, TrainReport)> {
     let build = |idx: &[usize]| -> Vec<TrainImage> {
         idx.iter()
             .filter_map(|&i| match ds.samples[i].load() {
@@ -114,18 +123,18 @@ pub fn run(a: TrainArgs) -> Result<()> {
             })
             .collect()
     };
-    let mut train_images = build(&train_idx);
-    let val_images = build(&val_idx);
-    anyhow::ensure!(!train_images.is_empty(), "no training images could be loaded from {}", root.display());
-    if !a.quiet {
-        eprintln!("training {} on {} images (validation: {}), {} epochs", cfg.spec.arch, train_images.len(), val_images.len(), cfg.epochs);
+    let mut train_images = build(train_idx);
+    let val_images = build(val_idx);
+    anyhow::ensure!(!train_images.is_empty(), "no training images could be loaded from {}", ds.root.display());
+    if !quiet {
+        eprintln!("training {} (width {}) on {} images (validation: {}), {} epochs", cfg.spec.arch, cfg.spec.width, train_images.len(), val_images.len(), cfg.epochs);
     }
-    let (mut net, report) = train(&mut train_images, &val_images, &cfg, &det.pso, a.quiet);
+    let (mut net, report) = train(&mut train_images, &val_images, cfg, &det.pso, quiet);
     let last = report.epochs.last();
     net.meta.training = serde_json::json!({
         "config": cfg,
-        "dataset": root.display().to_string(),
-        "folds": a.folds, "fold": a.fold, "split": format!("{:?}", a.split), "fold_seed": a.fold_seed,
+        "dataset": ds.root.display().to_string(),
+        "split": split.map(|(k, i, kind, seed)| serde_json::json!({"folds": k, "fold": i, "kind": format!("{kind:?}"), "seed": seed})),
         "train_images": train_idx.iter().map(|&i| ds.samples[i].id.clone()).collect::<Vec<_>>(),
         "center": det.center,
         "seconds": report.seconds,
@@ -138,6 +147,24 @@ pub fn run(a: TrainArgs) -> Result<()> {
         "mined_negatives": report.mined_negatives,
     });
     net.meta.created_unix = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
+    Ok((net, report))
+}
+
+pub fn run(a: TrainArgs) -> Result<()> {
+    let root = crate::dataset_path::dataset_or_default(a.dataset.clone())?;
+    let ds = Dataset::open(&root)?;
+    let det = a.overrides.resolve()?;
+    let cfg = a.train_config()?;
+    let (train_idx, val_idx, split) = match (a.folds, a.fold) {
+        (Some(k), Some(i)) => {
+            let (t, v) = fold_indices(&ds, k, i, a.split, a.fold_seed)?;
+            (t, v, Some((k, i, a.split, a.fold_seed)))
+        }
+        (None, None) => ((0..ds.samples.len()).collect(), Vec::new(), None),
+        _ => anyhow::bail!("--folds K and --fold I go together"),
+    };
+    let (net, report) = train_model(&ds, &train_idx, &val_idx, &cfg, &det, split, a.quiet)?;
+    let last = report.epochs.last();
     net.save(&a.out)?;
     if let Some(p) = &a.report {
         std::fs::write(p, serde_json::to_string_pretty(&report)? + "\n").with_context(|| format!("cannot write {}", p.display()))?;
@@ -150,5 +177,39 @@ pub fn run(a: TrainArgs) -> Result<()> {
         last.map_or(f64::NAN, |e| e.train_accuracy),
         last.and_then(|e| e.val_accuracy).map_or("-".into(), |v| format!("{v:.3}"))
     );
+    Ok(())
+}
+
+/// `grasp crossval`: k-fold cross-validation of training + detection. Each fold's model is
+/// trained on the other folds and the detector is evaluated on the held-out fold; the report
+/// pools every held-out image (so all images are judged once, by a model that never saw them).
+pub fn crossval(a: TrainArgs) -> Result<()> {
+    let root = crate::dataset_path::dataset_or_default(a.dataset.clone())?;
+    let ds = Dataset::open(&root)?;
+    let det = a.overrides.resolve()?;
+    let cfg = a.train_config()?;
+    let k = a.folds.unwrap_or(5);
+    std::fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
+    let (mut rows, mut skipped, mut wall) = (Vec::new(), Vec::new(), 0.0);
+    let mut fold_figures = Vec::new();
+    for i in 0..k {
+        let (t, v) = fold_indices(&ds, k, i, a.split, a.fold_seed)?;
+        let (net, report) = train_model(&ds, &t, &v, &cfg, &det, Some((k, i, a.split, a.fold_seed)), a.quiet)?;
+        let path = a.out.join(format!("fold{i}.gnet"));
+        net.save(&path)?;
+        let scorers = crate::scorers::Scorers::from_net(net, &path);
+        let r = crate::eval::evaluate_detector(&ds, Some(&v), &det, &scorers, None, a.quiet)?;
+        eprintln!("fold {i}/{k}: {} images, top-1 {:.3}, top-{} {:.3}, {:.1} ms/image, patch val acc {:.3}", r.images, r.accuracy_top1, r.top_k, r.accuracy_topk, r.ms_per_image_mean.unwrap_or(f64::NAN), report.epochs.last().and_then(|e| e.val_accuracy).unwrap_or(f64::NAN));
+        fold_figures.push(serde_json::json!({"fold": i, "images": r.images, "accuracy_top1": r.accuracy_top1, "accuracy_topk": r.accuracy_topk, "train_seconds": report.seconds}));
+        wall += r.per_image.len() as f64 / r.images_per_second.unwrap_or(f64::INFINITY);
+        rows.extend(r.per_image);
+        skipped.extend(r.skipped);
+    }
+    let mut config = serde_json::to_value(&det)?;
+    config["training"] = serde_json::to_value(&cfg)?;
+    config["crossval"] = serde_json::json!({"folds": k, "split": format!("{:?}", a.split), "fold_seed": a.fold_seed, "per_fold": fold_figures});
+    let report = crate::report::EvalReport::new(ds.root.display().to_string(), format!("crossval:{}", a.out.display()), det.pso.top_k, rows, skipped, Some(wall), Some(config));
+    print!("{}", report.table());
+    crate::report::write_json(&report, &a.out.join("crossval.json"))?;
     Ok(())
 }

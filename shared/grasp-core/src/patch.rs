@@ -9,7 +9,8 @@ use rayon::prelude::*;
 
 /// Side of a patch.
 pub const PATCH: usize = 24;
-/// f32 values per patch (3 x 24 x 24, channel-major).
+/// f32 values per patch (24 x 24 x 3, row-major with interleaved R, G, B: the layout of the
+/// image itself, which the CNN reads as a channels-last tensor, its fastest path on CPU).
 pub const PATCH_LEN: usize = 3 * PATCH * PATCH;
 
 /// The long axis (unit vector in column/row space) and the long and short side of a grasp.
@@ -18,7 +19,7 @@ fn long_axis(g: &Grasp) -> ((f64, f64), f64, f64) {
     if g.w >= g.h { ((c, -s), g.w, g.h) } else { ((s, c), g.h, g.w) }
 }
 
-/// Cuts one patch into `out` (length [`PATCH_LEN`], CHW, values in [0, 1]). Output column u
+/// Cuts one patch into `out` (length [`PATCH_LEN`], HWC, values in [0, 1]). Output column u
 /// runs along the long axis, row v across it (the perpendicular rotated +90 deg on screen,
 /// so theta = 0 gives the unrotated image); each output pixel samples the frame bilinearly at
 /// its centre.
@@ -28,22 +29,19 @@ pub fn cut_patch(frame: &RgbImage, g: &Grasp, out: &mut [f32]) {
     let (px, py) = (-ey, ex);
     let step = long / PATCH as f64;
     let half_short = short / 2.0;
-    let plane = PATCH * PATCH;
     for v in 0..PATCH {
         let b = (v as f64 + 0.5) * step - long / 2.0;
         for u in 0..PATCH {
-            let idx = v * PATCH + u;
+            let idx = (v * PATCH + u) * 3;
             if b.abs() > half_short {
-                out[idx] = 0.0;
-                out[plane + idx] = 0.0;
-                out[2 * plane + idx] = 0.0;
+                out[idx..idx + 3].fill(0.0);
                 continue;
             }
             let a = (u as f64 + 0.5) * step - long / 2.0;
             let rgb = frame.bilinear(g.x + a * ex + b * px, g.y + a * ey + b * py);
-            out[idx] = rgb[0] / 255.0;
-            out[plane + idx] = rgb[1] / 255.0;
-            out[2 * plane + idx] = rgb[2] / 255.0;
+            for c in 0..3 {
+                out[idx + c] = rgb[c] / 255.0;
+            }
         }
     }
 }
@@ -77,7 +75,7 @@ mod tests {
     }
 
     fn at(p: &[f32], c: usize, v: usize, u: usize) -> f32 {
-        p[c * PATCH * PATCH + v * PATCH + u] * 255.0
+        p[(v * PATCH + u) * 3 + c] * 255.0
     }
 
     #[test]

@@ -58,11 +58,18 @@ pub struct ModelSpec {
     pub size_features: bool,
     /// Patch side (24 in the paper).
     pub input_size: i64,
+    /// Channel multiplier (1.0 = the paper's 32/64/128 filters; 0.5 = 16/32/64, ~4x cheaper).
+    #[serde(default = "one")]
+    pub width: f64,
+}
+
+fn one() -> f64 {
+    1.0
 }
 
 impl Default for ModelSpec {
     fn default() -> Self {
-        Self { arch: Architecture::FinalS2, hidden: 256, dropout: 0.5, size_features: true, input_size: 24 }
+        Self { arch: Architecture::FinalS2, hidden: 256, dropout: 0.5, size_features: true, input_size: 24, width: 1.0 }
     }
 }
 
@@ -87,34 +94,35 @@ fn conv_bn(p: &nn::Path, name: &str, i: i64, o: i64, stride: i64, padding: i64) 
 
 impl Net {
     pub fn new(p: &nn::Path, spec: &ModelSpec) -> Net {
+        let c = |n: i64| ((n as f64 * spec.width).round() as i64).max(4);
         let (features, pooled) = match spec.arch {
             Architecture::FinalS2 | Architecture::FinalBlock => {
                 let block = spec.arch == Architecture::FinalBlock;
                 // (out channels, stride) of conv2..conv8.
                 let plan: [(i64, i64); 7] = if block {
-                    [(64, 2), (64, 1), (64, 1), (128, 2), (128, 1), (128, 1), (128, 1)]
+                    [(c(64), 2), (c(64), 1), (c(64), 1), (c(128), 2), (c(128), 1), (c(128), 1), (c(128), 1)]
                 } else {
-                    [(64, 2), (64, 2), (64, 2), (128, 2), (128, 2), (128, 2), (128, 2)]
+                    [(c(64), 2), (c(64), 2), (c(64), 2), (c(128), 2), (c(128), 2), (c(128), 2), (c(128), 2)]
                 };
-                let mut s = nn::seq_t().add(conv_bn(p, "conv1", 3, 32, 1, 0));
-                let mut inp = 32;
+                let mut s = nn::seq_t().add(conv_bn(p, "conv1", 3, c(32), 1, 0));
+                let mut inp = c(32);
                 for (k, (o, st)) in plan.iter().enumerate() {
                     s = s.add(conv_bn(p, &format!("conv{}", k + 2), inp, *o, *st, 1));
                     inp = *o;
                 }
-                (s.add_fn(|x| x.mean_dim(&[2i64, 3][..], false, tch::Kind::Float)), 128)
+                (s.add_fn(|x| x.mean_dim(&[2i64, 3][..], false, x.kind())), inp)
             }
             Architecture::Alexnet => {
-                let c = |pad: i64| nn::ConvConfig { padding: pad, ..Default::default() };
+                let pad = |pad: i64| nn::ConvConfig { padding: pad, ..Default::default() };
                 let s = nn::seq_t()
-                    .add(nn::conv2d(p / "conv1", 3, 32, 5, c(2)))
+                    .add(nn::conv2d(p / "conv1", 3, c(32), 5, pad(2)))
                     .add_fn(|x| x.relu().max_pool2d_default(2))
-                    .add(nn::conv2d(p / "conv2", 32, 64, 3, c(1)))
+                    .add(nn::conv2d(p / "conv2", c(32), c(64), 3, pad(1)))
                     .add_fn(|x| x.relu().max_pool2d_default(2))
-                    .add(nn::conv2d(p / "conv3", 64, 128, 3, c(1)))
+                    .add(nn::conv2d(p / "conv3", c(64), c(128), 3, pad(1)))
                     .add_fn(|x| x.relu().max_pool2d_default(2).flatten(1, -1));
                 let side = spec.input_size / 8;
-                (s, 128 * side * side)
+                (s, c(128) * side * side)
             }
         };
         let extra = if spec.size_features { 2 } else { 0 };

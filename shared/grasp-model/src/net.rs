@@ -7,6 +7,12 @@ use grasp_core::patch::{PATCH, PATCH_LEN};
 use std::path::Path;
 use tch::{Device, Kind, Tensor, nn};
 
+/// `n` HWC patches as an [n, 3, s, s] tensor with channels-last strides (a permuted view, no
+/// copy): libtorch's CPU convolutions run about 1.5x faster on that layout.
+pub fn patches_tensor(patches: &[f32], n: usize, s: i64) -> Tensor {
+    Tensor::from_slice(patches).view([n as i64, s, s, 3]).permute([0, 3, 1, 2])
+}
+
 /// Numeric precision of inference.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -138,7 +144,7 @@ impl GraspNet {
             _ => (&self.net, Kind::Float),
         };
         tch::no_grad(|| {
-            let x = Tensor::from_slice(patches).view([n as i64, 3, s, s]).to_device(dev).to_kind(kind);
+            let x = patches_tensor(patches, n, s).to_device(dev).to_kind(kind);
             let sz = self.meta.spec.size_features.then(|| Tensor::from_slice(sizes).view([n as i64, 2]).to_device(dev).to_kind(kind));
             let p = net.forward(&x, sz.as_ref(), false).to_kind(Kind::Float).softmax(-1, Kind::Float).select(1, 1).to_device(Device::Cpu);
             Vec::<f32>::try_from(&p).expect("1-D float tensor")

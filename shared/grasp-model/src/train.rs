@@ -88,7 +88,7 @@ fn batch_tensors(set: &PatchSet, idx: &[usize], dev: Device) -> (Tensor, Tensor,
         l.push(set.labels[i]);
     }
     let n = idx.len() as i64;
-    (Tensor::from_slice(&p).view([n, 3, s, s]).to_device(dev), Tensor::from_slice(&sz).view([n, 2]).to_device(dev), Tensor::from_slice(&l).to_device(dev))
+    (crate::net::patches_tensor(&p, idx.len(), s).to_device(dev), Tensor::from_slice(&sz).view([n, 2]).to_device(dev), Tensor::from_slice(&l).to_device(dev))
 }
 
 /// Patch accuracy of the network (eval mode) on a set.
