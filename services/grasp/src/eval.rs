@@ -102,7 +102,8 @@ pub fn evaluate_detector(ds: &Dataset, indices: Option<&[usize]>, cfg: &Detector
                 rows.push(per_image(&s.id, &v, r.grasps, Some(r.ms), Some(r.evaluations), Some(r.iterations)));
             }
             Err(e) => {
-                pb.println(format!("warning: skipping {}: {e:#}", sample.id));
+                // Through the bar so the line survives redraws; eprintln also when the bar is hidden.
+                pb.suspend(|| eprintln!("warning: skipping {}: {e:#}", sample.id));
                 skipped.push(Skipped { image: sample.id.clone(), error: format!("{e:#}") });
             }
         }

@@ -64,6 +64,7 @@ pub struct EpochStats {
     pub lr: f64,
     pub loss: f64,
     pub train_accuracy: f64,
+    /// Balanced accuracy on the validation patches.
     pub val_accuracy: Option<f64>,
     pub patches: usize,
 }
@@ -91,19 +92,42 @@ fn batch_tensors(set: &PatchSet, idx: &[usize], dev: Device) -> (Tensor, Tensor,
     (crate::net::patches_tensor(&p, idx.len(), s).to_device(dev), Tensor::from_slice(&sz).view([n, 2]).to_device(dev), Tensor::from_slice(&l).to_device(dev))
 }
 
-/// Patch accuracy of the network (eval mode) on a set.
+/// Scores of every patch of a set (eval mode), in chunks of 512.
+pub fn score_set(net: &GraspNet, set: &PatchSet) -> Vec<f32> {
+    let mut out = Vec::with_capacity(set.len());
+    for lo in (0..set.len()).step_by(512) {
+        let hi = (lo + 512).min(set.len());
+        out.extend(net.score_patches(&set.patches[lo * PATCH_LEN..hi * PATCH_LEN], &set.sizes[lo * 2..hi * 2]));
+    }
+    out
+}
+
+/// Balanced accuracy (mean of the true-positive and true-negative rates at 0.5): validation
+/// sets hold far more negatives than positives, where plain accuracy flatters a net that
+/// rejects everything.
+pub fn balanced_accuracy(scores: &[f32], labels: &[i64]) -> f64 {
+    let (mut tp, mut p, mut tn, mut n) = (0usize, 0usize, 0usize, 0usize);
+    for (&s, &l) in scores.iter().zip(labels) {
+        if l == 1 {
+            p += 1;
+            tp += usize::from(s >= 0.5);
+        } else {
+            n += 1;
+            tn += usize::from(s < 0.5);
+        }
+    }
+    if p == 0 || n == 0 {
+        return f64::NAN;
+    }
+    0.5 * (tp as f64 / p as f64 + tn as f64 / n as f64)
+}
+
+/// Balanced patch accuracy of the network on a set.
 pub fn accuracy(net: &GraspNet, set: &PatchSet) -> f64 {
     if set.is_empty() {
         return f64::NAN;
     }
-    let mut correct = 0usize;
-    for chunk in (0..set.len()).collect::<Vec<_>>().chunks(512) {
-        let lo = chunk[0];
-        let hi = lo + chunk.len();
-        let probs = net.score_patches(&set.patches[lo * PATCH_LEN..hi * PATCH_LEN], &set.sizes[lo * 2..hi * 2]);
-        correct += probs.iter().zip(&set.labels[lo..hi]).filter(|(p, l)| (**p >= 0.5) == (**l == 1)).count();
-    }
-    correct as f64 / set.len() as f64
+    balanced_accuracy(&score_set(net, set), &set.labels)
 }
 
 fn style(what: &str) -> ProgressStyle {

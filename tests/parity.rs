@@ -1,24 +1,17 @@
 //! Metric parity with the reference (GR-ConvNet) evaluation: the CLI judges the reference's
 //! own predictions exactly as its evaluation code did, image by image and grasp by grasp.
 
-use std::path::PathBuf;
+mod common;
+use common::{bin, shared_datasets};
 use std::process::Command;
-
-fn shared() -> Option<PathBuf> {
-    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/datasets");
-    if p.join("parity").is_dir() { Some(p) } else {
-        eprintln!("skipping: {} not present", p.display());
-        None
-    }
-}
 
 #[test]
 fn reproduces_every_reference_verdict() {
-    let Some(root) = shared() else { return };
+    let Some(root) = shared_datasets() else { return };
     let preds = root.join("parity/grconvnet_predictions_sample.jsonl");
     let dir = tempfile::tempdir().unwrap();
     let json = dir.path().join("parity.json");
-    let out = Command::new(env!("CARGO_BIN_EXE_grasp"))
+    let out = Command::new(bin("grasp"))
         .args(["eval", "--dataset"])
         .arg(root.join("cornell-sample"))
         .arg("--predictions")

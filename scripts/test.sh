@@ -1,0 +1,9 @@
+#!/usr/bin/env bash
+# The whole test suite on a fresh machine: set-up (idempotent), one release build of tests and
+# binaries, every test. `.ci/run` calls this.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bash scripts/setup.sh
+source scripts/env.sh
+cargo build --release --workspace --all-targets
+cargo test --release --workspace --no-fail-fast

@@ -1,0 +1,98 @@
+//! GraspingNet: learning on synthetic data, checkpoint round trips and rejection of bad files.
+
+use grasp_core::preprocess::CenterSource;
+use grasp_core::rng::Rng;
+use grasp_data::Dataset;
+use grasp_data::synthetic::{SyntheticSpec, generate};
+use grasp_model::data::{SamplingConfig, TrainImage, validation_set};
+use grasp_model::train::{TrainConfig, balanced_accuracy, score_set, train};
+use grasp_model::{Architecture, CheckpointError, GraspNet, ModelSpec};
+
+fn images(dir: &std::path::Path, n: usize, objects: usize, seed: u64) -> Vec<TrainImage> {
+    generate(dir, &SyntheticSpec { images: n, objects, seed, first_number: 100 }).unwrap();
+    let ds = Dataset::open(dir).unwrap();
+    ds.samples.iter().map(|s| TrainImage::new(&s.load().unwrap(), CenterSource::Image, true)).collect()
+}
+
+fn tiny() -> TrainConfig {
+    TrainConfig { spec: ModelSpec { width: 0.25, hidden: 32, ..ModelSpec::default() }, epochs: 6, lr_step_epochs: 4, batch_size: 64, seed: 3, ..TrainConfig::default() }
+}
+
+#[test]
+fn a_tiny_model_trained_briefly_beats_a_random_scorer_on_unseen_objects() {
+    let d = tempfile::tempdir().unwrap();
+    let mut train_imgs = images(&d.path().join("train"), 10, 5, 11);
+    let val = images(&d.path().join("val"), 4, 4, 99);
+    let (net, report) = train(&mut train_imgs, &val, &tiny(), &Default::default(), true);
+    assert_eq!(report.epochs.len(), 6);
+    assert!(report.epochs.last().unwrap().loss < report.epochs[0].loss, "loss falls: {:?}", report.epochs);
+    let set = validation_set(&val, &SamplingConfig::default(), 7);
+    let trained = balanced_accuracy(&score_set(&net, &set), &set.labels);
+    let mut rng = Rng::new(1);
+    let random: Vec<f32> = (0..set.len()).map(|_| rng.f64() as f32).collect();
+    let chance = balanced_accuracy(&random, &set.labels);
+    assert!(trained > 0.75, "trained balanced accuracy {trained}");
+    assert!(trained > chance + 0.2, "trained {trained} vs random {chance}");
+}
+
+#[test]
+fn save_load_round_trip_gives_identical_scores() {
+    let d = tempfile::tempdir().unwrap();
+    let mut imgs = images(&d.path().join("data"), 3, 2, 5);
+    let cfg = TrainConfig { epochs: 1, ..tiny() };
+    let (net, _) = train(&mut imgs, &[], &cfg, &Default::default(), true);
+    let path = d.path().join("m.gnet");
+    net.save(&path).unwrap();
+    let back = GraspNet::load(&path).unwrap();
+    assert_eq!(back.meta, net.meta);
+    let set = validation_set(&imgs, &SamplingConfig::default(), 1);
+    assert_eq!(score_set(&net, &set), score_set(&back, &set), "bit-identical scores after the round trip");
+    assert!(GraspNet::load_expecting(&path, &cfg.spec).is_ok());
+    let other = ModelSpec { arch: Architecture::Alexnet, ..cfg.spec.clone() };
+    match GraspNet::load_expecting(&path, &other) {
+        Err(CheckpointError::Architecture { .. }) => {}
+        other => panic!("expected an architecture error, got {other:?}"),
+    }
+}
+
+#[test]
+fn corrupt_truncated_and_foreign_files_are_rejected_clearly() {
+    let d = tempfile::tempdir().unwrap();
+    let net = GraspNet::new(ModelSpec { width: 0.25, ..ModelSpec::default() }, tch::Device::Cpu);
+    let path = d.path().join("m.gnet");
+    net.save(&path).unwrap();
+    let bytes = std::fs::read(&path).unwrap();
+
+    let flipped = d.path().join("flipped.gnet");
+    let mut b = bytes.clone();
+    let mid = b.len() / 2;
+    b[mid] ^= 0x40;
+    std::fs::write(&flipped, &b).unwrap();
+    let e = GraspNet::load(&flipped).unwrap_err().to_string();
+    assert!(e.contains("flipped.gnet") && e.contains("corrupt") && e.contains("checksum"), "{e}");
+
+    let truncated = d.path().join("truncated.gnet");
+    std::fs::write(&truncated, &bytes[..bytes.len() - 100]).unwrap();
+    let e = GraspNet::load(&truncated).unwrap_err().to_string();
+    assert!(e.contains("corrupt") && e.contains("truncated"), "{e}");
+
+    let foreign = d.path().join("foreign.pt");
+    std::fs::write(&foreign, b"PK\x03\x04 a zip file, not ours").unwrap();
+    let e = GraspNet::load(&foreign).unwrap_err().to_string();
+    assert!(e.contains("not a GraspNet checkpoint"), "{e}");
+}
+
+#[test]
+fn every_architecture_scores_a_batch() {
+    let mut rng = Rng::new(2);
+    let patches: Vec<f32> = (0..5 * grasp_core::patch::PATCH_LEN).map(|_| rng.f64() as f32).collect();
+    let sizes = vec![0.5f32; 10];
+    for arch in [Architecture::FinalS2, Architecture::FinalBlock, Architecture::Alexnet] {
+        for size_features in [true, false] {
+            let net = GraspNet::new(ModelSpec { arch, size_features, width: 0.5, ..ModelSpec::default() }, tch::Device::Cpu);
+            let s = net.score_patches(&patches, &sizes);
+            assert_eq!(s.len(), 5);
+            assert!(s.iter().all(|p| (0.0..=1.0).contains(p)), "{arch}: {s:?}");
+        }
+    }
+}

@@ -1,0 +1,137 @@
+//! The `grasp` CLI end to end on synthetic Cornell-layout data: real files, real processes.
+
+mod common;
+use common::{grasp, json, ok, synth};
+
+const CONTRACT_KEYS: [&str; 9] = [
+    "images",
+    "accuracy_top1",
+    "accuracy_topk",
+    "accuracy_top1_iou20",
+    "ms_per_image_mean",
+    "ms_per_image_p95",
+    "evaluations_per_image_mean",
+    "images_per_second",
+    "per_image",
+];
+
+#[test]
+fn eval_with_the_oracle_finds_grasps_and_honours_the_report_contract() {
+    let d = tempfile::tempdir().unwrap();
+    let data = d.path().join("data");
+    synth(&data, 6, 3);
+    let report = d.path().join("r.json");
+    let annotated = d.path().join("ann");
+    let out = ok(&grasp(&["eval", "--dataset", data.to_str().unwrap(), "--scorer", "oracle", "--top-k", "3", "--seed", "2", "--json", report.to_str().unwrap(), "--annotate", annotated.to_str().unwrap(), "--quiet"]));
+    assert!(out.contains("top-1 accuracy (IoU > 0.25)"), "table printed: {out}");
+    let r = json(&report);
+    for k in CONTRACT_KEYS {
+        assert!(r.get(k).is_some(), "report lacks {k}");
+    }
+    assert_eq!(r["images"], 6);
+    assert!(r["accuracy_top1"].as_f64().unwrap() >= 5.0 / 6.0, "oracle top-1 {}", r["accuracy_top1"]);
+    assert!(r["evaluations_per_image_mean"].as_f64().unwrap() > 0.0);
+    let img = &r["per_image"][0];
+    for k in ["image", "top1", "topk", "best_iou", "best_angle_err_deg"] {
+        assert!(img.get(k).is_some(), "per_image lacks {k}");
+    }
+    assert!(img["grasps"].as_array().unwrap().len() <= 3);
+    let png = std::fs::read(annotated.join("pcd0100.png")).unwrap();
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+}
+
+#[test]
+fn same_seed_same_grasps_other_seed_other_grasps() {
+    let d = tempfile::tempdir().unwrap();
+    let data = d.path().join("data");
+    synth(&data, 2, 2);
+    let run = |seed: &str, name: &str| {
+        let p = d.path().join(name);
+        ok(&grasp(&["eval", "--dataset", data.to_str().unwrap(), "--scorer", "oracle", "--seed", seed, "--json", p.to_str().unwrap(), "--quiet"]));
+        json(&p)["per_image"].as_array().unwrap().iter().map(|i| i["grasps"].clone()).collect::<Vec<_>>()
+    };
+    assert_eq!(run("1", "a.json"), run("1", "b.json"));
+    assert_ne!(run("1", "a.json"), run("2", "c.json"));
+}
+
+#[test]
+fn corrupt_and_truncated_images_are_reported_and_the_rest_goes_on() {
+    let d = tempfile::tempdir().unwrap();
+    let data = d.path().join("data");
+    synth(&data, 4, 2);
+    std::fs::write(data.join("pcd0101r.png"), b"definitely not a png").unwrap();
+    let full = std::fs::read(data.join("pcd0102r.png")).unwrap();
+    std::fs::write(data.join("pcd0102r.png"), &full[..full.len() / 3]).unwrap();
+    std::fs::write(data.join("pcd0103cpos.txt"), "1 2 \r\n3 4 \r\nfive 6 \r\n7 8\r\n").unwrap();
+    let report = d.path().join("r.json");
+    let out = grasp(&["eval", "--dataset", data.to_str().unwrap(), "--scorer", "oracle", "--json", report.to_str().unwrap(), "--quiet"]);
+    ok(&out);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("pcd0101r.png") && stderr.contains("pcd0102r.png"), "warnings name the files: {stderr}");
+    assert!(stderr.contains("pcd0103cpos.txt:3"), "a bad label file is named with its line: {stderr}");
+    let r = json(&report);
+    assert_eq!(r["images"], 1, "only pcd0100 is intact");
+    let skipped: Vec<&str> = r["skipped"].as_array().unwrap().iter().map(|s| s["image"].as_str().unwrap()).collect();
+    assert_eq!(skipped, ["pcd0101", "pcd0102", "pcd0103"]);
+    assert_eq!(r["per_image"][0]["image"], "pcd0100");
+}
+
+#[test]
+fn detect_writes_grasps_in_original_pixels_and_a_png() {
+    let d = tempfile::tempdir().unwrap();
+    let data = d.path().join("data");
+    synth(&data, 2, 1);
+    let out_dir = d.path().join("det");
+    let j = d.path().join("det.json");
+    let img = data.join("pcd0100r.png");
+    ok(&grasp(&["detect", img.to_str().unwrap(), "--scorer", "oracle", "--top-k", "2", "--out", out_dir.to_str().unwrap(), "--json", j.to_str().unwrap()]));
+    let doc = json(&j);
+    let first = &doc[0];
+    assert_eq!(first["width"], 640);
+    let g = &first["grasps"][0];
+    let (x, y) = (g["x"].as_f64().unwrap(), g["y"].as_f64().unwrap());
+    assert!((0.0..640.0).contains(&x) && (0.0..480.0).contains(&y));
+    assert!(g["w"].as_f64().unwrap() > 10.0, "opening in original pixels");
+    assert!(std::path::Path::new(first["annotated"].as_str().unwrap()).is_file());
+}
+
+#[test]
+fn bad_input_gives_clear_errors_and_nonzero_exit() {
+    let d = tempfile::tempdir().unwrap();
+    let cfg = d.path().join("bad.toml");
+    std::fs::write(&cfg, "[pso]\nswarm_size = \"many\"\n").unwrap();
+    let data = d.path().join("data");
+    synth(&data, 1, 1);
+    let out = grasp(&["eval", "--dataset", data.to_str().unwrap(), "--scorer", "oracle", "--config", cfg.to_str().unwrap()]);
+    assert!(!out.status.success());
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert!(e.contains("bad.toml") && e.contains("swarm_size"), "{e}");
+    let out = grasp(&["eval", "--dataset", "/no/such/dataset", "--scorer", "oracle"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("/no/such/dataset"));
+    let preds = d.path().join("p.jsonl");
+    std::fs::write(&preds, "{\"image\": \"pcd0100\", \"grasps\": []}\n{oops\n").unwrap();
+    let out = grasp(&["eval", "--dataset", data.to_str().unwrap(), "--predictions", preds.to_str().unwrap()]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("p.jsonl:2"), "{}", String::from_utf8_lossy(&out.stderr));
+    let bad_model = d.path().join("m.gnet");
+    std::fs::write(&bad_model, b"GRASPNET\x01garbage").unwrap();
+    let out = grasp(&["eval", "--dataset", data.to_str().unwrap(), "--model", bad_model.to_str().unwrap()]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("corrupt"), "{}", String::from_utf8_lossy(&out.stderr));
+}
+
+#[test]
+fn train_then_eval_with_the_checkpoint() {
+    let d = tempfile::tempdir().unwrap();
+    let data = d.path().join("data");
+    synth(&data, 6, 3);
+    let model = d.path().join("m.gnet");
+    let out = ok(&grasp(&["train", "--dataset", data.to_str().unwrap(), "--out", model.to_str().unwrap(), "--epochs", "2", "--width", "0.25", "--folds", "3", "--fold", "0", "--quiet"]));
+    assert!(out.contains("wrote") && model.is_file(), "{out}");
+    let report = d.path().join("r.json");
+    ok(&grasp(&["eval", "--dataset", data.to_str().unwrap(), "--model", model.to_str().unwrap(), "--folds", "3", "--fold", "0", "--swarm-size", "16", "--max-iter", "3", "--json", report.to_str().unwrap(), "--quiet"]));
+    let r = json(&report);
+    assert_eq!(r["scorer"].as_str().unwrap(), format!("model:{}", model.display()));
+    assert!(r["images"].as_u64().unwrap() >= 1 && r["images"].as_u64().unwrap() < 6, "held-out fold only");
+}
