@@ -43,7 +43,7 @@ struct ScorerOpts {
     model: Option<PathBuf>,
     /// Inference precision of the CNN: f32 or bf16.
     #[arg(long, default_value = "f32")]
-    precision: grasp_model::Precision,
+    pub(crate) precision: grasp_model::Precision,
 }
 
 impl ScorerOpts {
@@ -103,11 +103,15 @@ enum Cmd {
         /// Write annotated images (labels green, top-1 red, other top-k orange) into this folder.
         #[arg(long, value_name = "DIR")]
         annotate: Option<PathBuf>,
-        /// Evaluate only held-out fold I of K (with --fold).
-        #[arg(long, value_name = "K", requires = "fold")]
+        /// Evaluate only held-out fold I of K (with --fold), or every fold with --fold-models.
+        #[arg(long, value_name = "K")]
         folds: Option<usize>,
-        #[arg(long, value_name = "I", requires = "folds")]
+        #[arg(long, value_name = "I", requires = "folds", conflicts_with = "fold_models")]
         fold: Option<usize>,
+        /// Cross-validated evaluation with the models `grasp crossval` wrote: fold I's images
+        /// are scored by DIR/foldI.gnet, and all folds are pooled into one report.
+        #[arg(long = "fold-models", value_name = "DIR", requires = "folds")]
+        fold_models: Option<PathBuf>,
         /// Fold kind: object-wise (unseen objects) or image-wise.
         #[arg(long, default_value = "object")]
         split: grasp_data::folds::SplitKind,
@@ -156,20 +160,21 @@ fn real_main() -> Result<()> {
             }
             Ok(())
         }
-        Cmd::Eval { dataset, predictions, scorer, overrides, json, annotate, folds, fold, split, fold_seed, quiet } => {
+        Cmd::Eval { dataset, predictions, scorer, overrides, json, annotate, folds, fold, fold_models, split, fold_seed, quiet } => {
             let root = dataset_path::dataset_or_default(dataset)?;
             let ds = grasp_data::Dataset::open(&root)?;
             let cfg = overrides.resolve()?;
             let report = match predictions {
                 Some(p) => eval::evaluate_predictions(&ds, &p, cfg.pso.top_k)?,
-                None => {
-                    let scorers = scorer.build()?;
-                    let held_out = match (folds, fold) {
-                        (Some(k), Some(i)) => Some(train_cmd::fold_indices(&ds, k, i, split, fold_seed)?.1),
-                        _ => None,
-                    };
-                    eval::evaluate_detector(&ds, held_out.as_deref(), &cfg, &scorers, annotate.as_deref(), quiet)?
-                }
+                None => match (folds, fold, fold_models) {
+                    (Some(k), None, Some(dir)) => train_cmd::evaluate_folds(&ds, k, split, fold_seed, &dir, &cfg, scorer.precision, annotate.as_deref(), quiet)?,
+                    (Some(k), Some(i), None) => {
+                        let held_out = train_cmd::fold_indices(&ds, k, i, split, fold_seed)?.1;
+                        eval::evaluate_detector(&ds, Some(&held_out), &cfg, &scorer.build()?, annotate.as_deref(), quiet)?
+                    }
+                    (None, None, None) => eval::evaluate_detector(&ds, None, &cfg, &scorer.build()?, annotate.as_deref(), quiet)?,
+                    _ => anyhow::bail!("--folds K needs --fold I or --fold-models DIR"),
+                },
             };
             print!("{}", report.table());
             if let Some(p) = json {

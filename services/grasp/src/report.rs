@@ -95,6 +95,20 @@ impl EvalReport {
         }
     }
 
+    /// One report from several (the folds of a cross-validation): per-image rows concatenated,
+    /// figures recomputed, wall clocks added.
+    pub fn pooled(parts: Vec<EvalReport>, scorer: String, config: Option<serde_json::Value>) -> Self {
+        let dataset = parts.first().map(|p| p.dataset.clone()).unwrap_or_default();
+        let top_k = parts.first().map_or(1, |p| p.top_k);
+        let wall: f64 = parts.iter().filter_map(|p| p.images_per_second.map(|ips| p.images as f64 / ips)).sum();
+        let (mut rows, mut skipped) = (Vec::new(), Vec::new());
+        for p in parts {
+            rows.extend(p.per_image);
+            skipped.extend(p.skipped);
+        }
+        EvalReport::new(dataset, scorer, top_k, rows, skipped, Some(wall), config)
+    }
+
     /// The summary as a table.
     pub fn table(&self) -> String {
         let pct = |v: f64| format!("{:.1}%", 100.0 * v);

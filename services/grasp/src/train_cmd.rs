@@ -180,6 +180,22 @@ pub fn run(a: TrainArgs) -> Result<()> {
     Ok(())
 }
 
+/// Pooled cross-validated evaluation: fold i's held-out images scored by `dir/fold{i}.gnet`.
+#[allow(clippy::too_many_arguments)]
+pub fn evaluate_folds(ds: &Dataset, k: usize, split: SplitKind, seed: u64, dir: &std::path::Path, det: &DetectorConfig, precision: grasp_model::Precision, annotate: Option<&std::path::Path>, quiet: bool) -> Result<crate::report::EvalReport> {
+    let mut parts = Vec::new();
+    for i in 0..k {
+        let (_, held_out) = fold_indices(ds, k, i, split, seed)?;
+        let path = dir.join(format!("fold{i}.gnet"));
+        let mut scorers = crate::scorers::Scorers::model(&path)?;
+        scorers.set_precision(precision);
+        parts.push(crate::eval::evaluate_detector(ds, Some(&held_out), det, &scorers, annotate, quiet)?);
+    }
+    let mut config = serde_json::to_value(det)?;
+    config["crossval"] = serde_json::json!({"folds": k, "split": format!("{split:?}"), "fold_seed": seed, "models": dir.display().to_string()});
+    Ok(crate::report::EvalReport::pooled(parts, format!("crossval:{}", dir.display()), Some(config)))
+}
+
 /// `grasp crossval`: k-fold cross-validation of training + detection. Each fold's model is
 /// trained on the other folds and the detector is evaluated on the held-out fold; the report
 /// pools every held-out image (so all images are judged once, by a model that never saw them).
@@ -190,7 +206,7 @@ pub fn crossval(a: TrainArgs) -> Result<()> {
     let cfg = a.train_config()?;
     let k = a.folds.unwrap_or(5);
     std::fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
-    let (mut rows, mut skipped, mut wall) = (Vec::new(), Vec::new(), 0.0);
+    let mut parts = Vec::new();
     let mut fold_figures = Vec::new();
     for i in 0..k {
         let (t, v) = fold_indices(&ds, k, i, a.split, a.fold_seed)?;
@@ -201,15 +217,24 @@ pub fn crossval(a: TrainArgs) -> Result<()> {
         let r = crate::eval::evaluate_detector(&ds, Some(&v), &det, &scorers, None, a.quiet)?;
         eprintln!("fold {i}/{k}: {} images, top-1 {:.3}, top-{} {:.3}, {:.1} ms/image, patch val acc {:.3}", r.images, r.accuracy_top1, r.top_k, r.accuracy_topk, r.ms_per_image_mean.unwrap_or(f64::NAN), report.epochs.last().and_then(|e| e.val_accuracy).unwrap_or(f64::NAN));
         fold_figures.push(serde_json::json!({"fold": i, "images": r.images, "accuracy_top1": r.accuracy_top1, "accuracy_topk": r.accuracy_topk, "train_seconds": report.seconds}));
-        wall += r.per_image.len() as f64 / r.images_per_second.unwrap_or(f64::INFINITY);
-        rows.extend(r.per_image);
-        skipped.extend(r.skipped);
+        parts.push(r);
     }
     let mut config = serde_json::to_value(&det)?;
     config["training"] = serde_json::to_value(&cfg)?;
     config["crossval"] = serde_json::json!({"folds": k, "split": format!("{:?}", a.split), "fold_seed": a.fold_seed, "per_fold": fold_figures});
-    let report = crate::report::EvalReport::new(ds.root.display().to_string(), format!("crossval:{}", a.out.display()), det.pso.top_k, rows, skipped, Some(wall), Some(config));
+    let report = crate::report::EvalReport::pooled(parts, format!("crossval:{}", a.out.display()), Some(config));
     print!("{}", report.table());
     crate::report::write_json(&report, &a.out.join("crossval.json"))?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shipped_train_config_equals_built_in_defaults() {
+        let p = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../configs/train.toml");
+        assert_eq!(load_train_config(Some(&p)).unwrap(), TrainConfig::default());
+    }
 }

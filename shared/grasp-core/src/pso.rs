@@ -46,7 +46,11 @@ impl Default for SizeLimits {
     fn default() -> Self {
         // Opening 10-72 px and jaw 8-32 px: the 2nd-98th percentiles of the Cornell labels in
         // the 224 frame (method.md, "lessons"); wider ranges let the CNN over-rate big jaws.
-        Self { w_min: 10.0, w_max: 72.0, h_min: 8.0, h_max: 32.0, aspect_min: 0.6, aspect_max: 6.0, area_min: 100.0, area_max: 1800.0 }
+        // Opening >= jaw (aspect >= 1): the patch puts the LONG axis horizontal, so a rectangle
+        // and the same one with w and h swapped (theta + 90 deg) give the same patch, and the
+        // net cannot tell the opening from the jaw. With aspect < 1 allowed, most top-1
+        // failures were exactly that swap (angle error ~80-90 deg); 90% of labels have w >= h.
+        Self { w_min: 10.0, w_max: 72.0, h_min: 8.0, h_max: 32.0, aspect_min: 1.0, aspect_max: 6.0, area_min: 100.0, area_max: 1800.0 }
     }
 }
 

@@ -56,6 +56,8 @@ pub struct SamplingConfig {
     pub random_negatives: usize,
     /// Perturbed positives per image per epoch.
     pub perturbed_negatives: usize,
+    /// Random rectangles near the object (where the swarm starts) per image per epoch.
+    pub local_negatives: usize,
     pub translate_px: f64,
     pub scale_frac: f64,
     pub rotate_deg: f64,
@@ -65,7 +67,7 @@ pub struct SamplingConfig {
 
 impl Default for SamplingConfig {
     fn default() -> Self {
-        Self { positive_copies: 6, random_negatives: 10, perturbed_negatives: 14, translate_px: 3.0, scale_frac: 0.12, rotate_deg: 12.0, limits: SizeLimits::default() }
+        Self { positive_copies: 6, random_negatives: 6, perturbed_negatives: 10, local_negatives: 10, translate_px: 3.0, scale_frac: 0.12, rotate_deg: 12.0, limits: SizeLimits::default() }
     }
 }
 
@@ -117,6 +119,15 @@ fn random_rect(c: &SamplingConfig, rng: &mut Rng) -> Grasp {
     Grasp::new(rng.range(0.0, 224.0), rng.range(0.0, 224.0), rng.range(-FRAC_PI_2, FRAC_PI_2), h, w)
 }
 
+/// A random rectangle within the swarm prior's disc: the region the search starts in.
+fn local_rect(img: &TrainImage, c: &SamplingConfig, rng: &mut Rng) -> Grasp {
+    let l = &c.limits;
+    let pr = img.frame.prior;
+    let (r, a) = (pr.radius * 1.3 * rng.f64().sqrt(), rng.range(0.0, 2.0 * PI));
+    let (h, w) = l.correct(rng.range(l.h_min, l.h_max), rng.range(l.w_min, l.w_max));
+    Grasp::new(pr.center.x + r * a.cos(), pr.center.y + r * a.sin(), rng.range(-FRAC_PI_2, FRAC_PI_2), h, w)
+}
+
 /// A positive moved so that it fails the metric: rotated by 35-90 deg, shifted off its place,
 /// or with the opening or jaw far too large or small.
 fn perturb(g: &Grasp, c: &SamplingConfig, rng: &mut Rng) -> Grasp {
@@ -165,14 +176,15 @@ pub fn epoch_set(images: &[TrainImage], c: &SamplingConfig, rng: &mut Rng) -> Pa
 }
 
 fn push_generated_negatives(set: &mut PatchSet, img: &TrainImage, c: &SamplingConfig, rng: &mut Rng) {
-    let mut tries = 0;
-    let mut added = 0;
-    while added < c.random_negatives && tries < c.random_negatives * 10 {
-        tries += 1;
-        let g = random_rect(c, rng);
-        if img.clearly_negative(&g) {
-            set.push(img, &g, 0);
-            added += 1;
+    for (count, local) in [(c.random_negatives, false), (c.local_negatives, true)] {
+        let (mut tries, mut added) = (0, 0);
+        while added < count && tries < count * 10 {
+            tries += 1;
+            let g = if local { local_rect(img, c, rng) } else { random_rect(c, rng) };
+            if img.clearly_negative(&g) {
+                set.push(img, &g, 0);
+                added += 1;
+            }
         }
     }
     if img.positives.is_empty() {

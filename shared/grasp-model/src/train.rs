@@ -26,6 +26,7 @@ pub struct TrainConfig {
     pub lr_step_epochs: usize,
     pub lr_decay: f64,
     pub seed: u64,
+    pub label_smoothing: f64,
     pub sampling: SamplingConfig,
     /// Hard-negative mining rounds after the main training (0 = off).
     pub hard_negative_rounds: usize,
@@ -49,6 +50,7 @@ impl Default for TrainConfig {
             lr_step_epochs: 15,
             lr_decay: 0.2,
             seed: 0,
+            label_smoothing: 0.1,
             sampling: SamplingConfig::default(),
             hard_negative_rounds: 0,
             hard_negative_epochs: 8,
@@ -167,7 +169,9 @@ pub fn train(train: &mut [TrainImage], val: &[TrainImage], cfg: &TrainConfig, ps
                 }
                 let (x, s, y) = batch_tensors(&set, idx, dev);
                 let logits = net.net.forward(&x, Some(&s), true);
-                let loss = logits.cross_entropy_for_logits(&y);
+                // Label smoothing keeps the logits bounded, so good rectangles do not all
+                // saturate at p = 1.0 and the swarm can still rank them.
+                let loss = logits.cross_entropy_loss(&y, None::<Tensor>, tch::Reduction::Mean, -100, cfg.label_smoothing);
                 opt.backward_step(&loss);
                 loss_sum += loss.double_value(&[]) * idx.len() as f64;
                 correct += logits.argmax(-1, false).eq_tensor(&y).sum(Kind::Int64).int64_value(&[]);
