@@ -28,6 +28,9 @@ pub struct BenchArgs {
     /// Architecture of the untrained network when no model is given.
     #[arg(long, default_value = "final-s2")]
     arch: Architecture,
+    /// Channel multiplier of the untrained network when no model is given.
+    #[arg(long, default_value_t = 1.0)]
+    width: f64,
     /// Batch sizes for the scorer bench.
     #[arg(long, value_delimiter = ',', default_value = "32,64,128,256,512,1024")]
     batches: Vec<usize>,
@@ -58,6 +61,21 @@ fn timed(secs: f64, mut f: impl FnMut()) -> (usize, Duration) {
         n += 1;
     }
     (n, t0.elapsed())
+}
+
+fn bench_preprocess(secs: f64) {
+    let mut rng = Rng::new(4);
+    let mut img = RgbImage::new(640, 480);
+    for v in img.data.iter_mut() {
+        *v = 180 + rng.below(40) as u8;
+    }
+    let bg = img.clone();
+    for (label, b) in [("without background", None), ("with background image", Some(&bg))] {
+        let (n, t) = timed(secs, || {
+            let _ = grasp_core::preprocess::prepare(&img, b, grasp_core::preprocess::CenterSource::Image);
+        });
+        println!("preprocess (object estimate + 300->224 crop) {label}: {:.2} ms per 640x480 image", t.as_secs_f64() / n as f64 * 1e3);
+    }
 }
 
 fn bench_patches(secs: f64) {
@@ -110,7 +128,7 @@ fn bench_pso(secs: f64) {
 fn bench_scorer(a: &BenchArgs) -> Result<()> {
     let (mut net, label) = match a.model.clone().or_else(crate::model_path::default_model) {
         Some(p) => (GraspNet::load(&p)?, format!("{}", p.display())),
-        None => (GraspNet::new(ModelSpec { arch: a.arch, ..ModelSpec::default() }, tch::Device::cuda_if_available()), format!("untrained {}", a.arch)),
+        None => (GraspNet::new(ModelSpec { arch: a.arch, width: a.width, ..ModelSpec::default() }, tch::Device::cuda_if_available()), format!("untrained {} width {}", a.arch, a.width)),
     };
     println!("scorer: {label} on {:?}, {} torch threads", net.device(), tch::get_num_threads());
     let mut rng = Rng::new(5);
@@ -139,6 +157,7 @@ fn bench_scorer(a: &BenchArgs) -> Result<()> {
 
 pub fn run(a: BenchArgs) -> Result<()> {
     if matches!(a.what, What::Patches | What::All) {
+        bench_preprocess(a.seconds);
         bench_patches(a.seconds);
     }
     if matches!(a.what, What::Pso | What::All) {

@@ -42,7 +42,7 @@ impl Default for TrainConfig {
     fn default() -> Self {
         Self {
             spec: ModelSpec::default(),
-            epochs: 40,
+            epochs: 20,
             batch_size: 128,
             lr: 0.02,
             momentum: 0.9,
@@ -52,7 +52,7 @@ impl Default for TrainConfig {
             seed: 0,
             label_smoothing: 0.1,
             sampling: SamplingConfig::default(),
-            hard_negative_rounds: 0,
+            hard_negative_rounds: 1,
             hard_negative_epochs: 8,
             hard_negatives_per_image: 8,
             hard_negative_min_score: 0.5,

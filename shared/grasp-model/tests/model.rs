@@ -96,3 +96,19 @@ fn every_architecture_scores_a_batch() {
         }
     }
 }
+
+#[test]
+fn training_is_deterministic_for_a_seed() {
+    let d = tempfile::tempdir().unwrap();
+    let imgs = || images(&d.path().join("data"), 3, 2, 8);
+    let mut a = imgs();
+    let cfg = TrainConfig { epochs: 2, ..tiny() };
+    let (n1, r1) = train(&mut a, &[], &cfg, &Default::default(), true);
+    let mut b = imgs();
+    let (n2, r2) = train(&mut b, &[], &cfg, &Default::default(), true);
+    let set = validation_set(&a, &SamplingConfig::default(), 1);
+    assert_eq!(r1.epochs.iter().map(|e| e.loss).collect::<Vec<_>>(), r2.epochs.iter().map(|e| e.loss).collect::<Vec<_>>());
+    assert_eq!(score_set(&n1, &set), score_set(&n2, &set));
+    let (n3, _) = train(&mut imgs(), &[], &TrainConfig { seed: 4, ..cfg }, &Default::default(), true);
+    assert_ne!(score_set(&n1, &set), score_set(&n3, &set), "another seed trains another net");
+}
