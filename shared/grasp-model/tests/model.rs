@@ -15,11 +15,20 @@ fn images(dir: &std::path::Path, n: usize, objects: usize, seed: u64) -> Vec<Tra
 }
 
 fn tiny() -> TrainConfig {
-    TrainConfig { spec: ModelSpec { width: 0.25, hidden: 32, ..ModelSpec::default() }, epochs: 6, lr_step_epochs: 4, batch_size: 64, seed: 3, ..TrainConfig::default() }
+    TrainConfig { spec: ModelSpec { width: 0.25, hidden: 32, ..ModelSpec::default() }, epochs: 6, lr_step_epochs: 4, batch_size: 64, seed: 3, hard_negative_rounds: 0, ..TrainConfig::default() }
+}
+
+/// libtorch's default generator (weight init, dropout) is process-wide: tests that train in
+/// parallel threads would draw from each other's stream. Training tests take this lock.
+static TORCH_RNG: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn lock() -> std::sync::MutexGuard<'static, ()> {
+    TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner())
 }
 
 #[test]
 fn a_tiny_model_trained_briefly_beats_a_random_scorer_on_unseen_objects() {
+    let _g = lock();
     let d = tempfile::tempdir().unwrap();
     let mut train_imgs = images(&d.path().join("train"), 10, 5, 11);
     let val = images(&d.path().join("val"), 4, 4, 99);
@@ -37,6 +46,7 @@ fn a_tiny_model_trained_briefly_beats_a_random_scorer_on_unseen_objects() {
 
 #[test]
 fn save_load_round_trip_gives_identical_scores() {
+    let _g = lock();
     let d = tempfile::tempdir().unwrap();
     let mut imgs = images(&d.path().join("data"), 3, 2, 5);
     let cfg = TrainConfig { epochs: 1, ..tiny() };
@@ -99,6 +109,7 @@ fn every_architecture_scores_a_batch() {
 
 #[test]
 fn training_is_deterministic_for_a_seed() {
+    let _g = lock();
     let d = tempfile::tempdir().unwrap();
     let imgs = || images(&d.path().join("data"), 3, 2, 8);
     let mut a = imgs();
@@ -111,4 +122,20 @@ fn training_is_deterministic_for_a_seed() {
     assert_eq!(score_set(&n1, &set), score_set(&n2, &set));
     let (n3, _) = train(&mut imgs(), &[], &TrainConfig { seed: 4, ..cfg }, &Default::default(), true);
     assert_ne!(score_set(&n1, &set), score_set(&n3, &set), "another seed trains another net");
+}
+
+#[test]
+fn hard_negative_mining_adds_only_clear_negatives_and_trains_on() {
+    let _g = lock();
+    let d = tempfile::tempdir().unwrap();
+    let mut imgs = images(&d.path().join("data"), 4, 2, 21);
+    let cfg = TrainConfig { epochs: 2, hard_negative_rounds: 1, hard_negative_epochs: 1, hard_negative_min_score: 0.0, ..tiny() };
+    let pso = grasp_core::pso::PsoConfig { swarm_size: 16, max_iter: 3, ..Default::default() };
+    let (_, report) = train(&mut imgs, &[], &cfg, &pso, true);
+    assert_eq!(report.epochs.len(), 3, "2 epochs + 1 after the mining round");
+    let mined: usize = imgs.iter().map(|i| i.mined.len()).sum();
+    assert_eq!(mined, report.mined_negatives);
+    assert!(mined > 0, "with min score 0 the swarm's wrong rectangles are mined");
+    assert!(imgs.iter().all(|i| i.mined.iter().all(|g| i.clearly_negative(g))));
+    assert!(imgs.iter().all(|i| i.mined.len() <= cfg.hard_negatives_per_image));
 }
