@@ -135,3 +135,37 @@ fn train_then_eval_with_the_checkpoint() {
     assert_eq!(r["scorer"].as_str().unwrap(), format!("model:{}", model.display()));
     assert!(r["images"].as_u64().unwrap() >= 1 && r["images"].as_u64().unwrap() < 6, "held-out fold only");
 }
+
+#[test]
+fn the_shipped_model_is_the_default_scorer() {
+    let d = tempfile::tempdir().unwrap();
+    let data = d.path().join("data");
+    synth(&data, 1, 1);
+    let j = d.path().join("det.json");
+    let img = data.join("pcd0100r.png");
+    // No --model and no --scorer: the CNN with models/graspnet-default.gnet.
+    ok(&grasp(&["detect", img.to_str().unwrap(), "--swarm-size", "16", "--max-iter", "3", "--out", d.path().join("o").to_str().unwrap(), "--json", j.to_str().unwrap()]));
+    let doc = json(&j);
+    let grasps = doc[0]["grasps"].as_array().unwrap();
+    assert!(!grasps.is_empty());
+    let s = grasps[0]["score"].as_f64().unwrap();
+    assert!((0.0..=1.0).contains(&s), "a CNN probability: {s}");
+    assert!(grasps.windows(2).all(|w| w[0]["score"].as_f64() >= w[1]["score"].as_f64()), "best first");
+}
+
+#[test]
+fn label_centred_eval_runs_and_differs_from_image_centred() {
+    let d = tempfile::tempdir().unwrap();
+    let data = d.path().join("data");
+    synth(&data, 2, 1);
+    let run = |center: &str| {
+        let p = d.path().join(format!("{center}.json"));
+        ok(&grasp(&["eval", "--dataset", data.to_str().unwrap(), "--scorer", "oracle", "--center", center, "--swarm-size", "16", "--max-iter", "4", "--json", p.to_str().unwrap(), "--quiet"]));
+        json(&p)
+    };
+    let (a, b) = (run("image"), run("labels"));
+    assert_eq!(a["config"]["center"], "image");
+    assert_eq!(b["config"]["center"], "labels");
+    assert_eq!(b["images"], 2);
+    assert_ne!(a["per_image"][0]["grasps"], b["per_image"][0]["grasps"], "another crop, another search");
+}
