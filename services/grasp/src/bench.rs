@@ -126,7 +126,7 @@ fn bench_pso(secs: f64) {
 }
 
 fn bench_scorer(a: &BenchArgs) -> Result<()> {
-    let (mut net, label) = match a.model.clone().or_else(crate::model_path::default_model) {
+    let (mut net, label) = match a.model.clone().or_else(crate::defaults::default_model) {
         Some(p) => (GraspNet::load(&p)?, format!("{}", p.display())),
         None => (GraspNet::new(ModelSpec { arch: a.arch, width: a.width, ..ModelSpec::default() }, tch::Device::cuda_if_available()), format!("untrained {} width {}", a.arch, a.width)),
     };

@@ -25,7 +25,7 @@ pub fn labels_center(positives: &[Rectangle]) -> Option<Point> {
     })
 }
 
-fn per_image(id: &str, v: &ImageVerdict, grasps: Vec<Detected>, ms: Option<f64>, evals: Option<usize>, iters: Option<usize>) -> PerImage {
+fn per_image(id: &str, v: ImageVerdict, grasps: Vec<Detected>, ms: Option<f64>, evals: Option<usize>, iters: Option<usize>) -> PerImage {
     PerImage {
         image: id.to_string(),
         top1: v.top1,
@@ -33,7 +33,7 @@ fn per_image(id: &str, v: &ImageVerdict, grasps: Vec<Detected>, ms: Option<f64>,
         top1_iou20: v.top1_iou20,
         topk_iou20: v.topk_iou20,
         best_iou: v.best_iou,
-        ious: v.ious.clone(),
+        ious: v.ious,
         best_angle_err_deg: Some(v.best_angle_err_deg).filter(|a| a.is_finite()),
         ms,
         evaluations: evals,
@@ -99,7 +99,7 @@ pub fn evaluate_detector(ds: &Dataset, indices: Option<&[usize]>, cfg: &Detector
                 if let Some(d) = annotate_dir {
                     annotate(&s, &r.grasps, &d.join(format!("{}.png", s.id)))?;
                 }
-                rows.push(per_image(&s.id, &v, r.grasps, Some(r.ms), Some(r.evaluations), Some(r.iterations)));
+                rows.push(per_image(&s.id, v, r.grasps, Some(r.ms), Some(r.evaluations), Some(r.iterations)));
             }
             Err(e) => {
                 // Through the bar so the line survives redraws; eprintln also when the bar is hidden.
@@ -151,7 +151,7 @@ pub fn evaluate_predictions(ds: &Dataset, path: &Path, top_k: usize) -> Result<E
         };
         let grasps: Vec<Detected> = p.grasps.iter().map(|g| Detected { x: g.x, y: g.y, theta: g.theta, w: g.w, h: g.h, score: g.score.unwrap_or(f32::NAN) }).collect();
         let v = judge(&grasps.iter().map(Detected::grasp).collect::<Vec<_>>(), &Labels::new(&positives), top_k);
-        rows.push(per_image(&p.image, &v, grasps, None, None, None));
+        rows.push(per_image(&p.image, v, grasps, None, None, None));
     }
     Ok(EvalReport::new(ds.root.display().to_string(), format!("predictions:{}", path.display()), top_k, rows, skipped, None, None))
 }

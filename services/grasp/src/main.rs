@@ -3,10 +3,9 @@
 
 mod bench;
 mod config;
-mod dataset_path;
+mod defaults;
 mod draw;
 mod eval;
-mod model_path;
 mod progress;
 mod report;
 mod scorers;
@@ -54,7 +53,7 @@ impl ScorerOpts {
             (_, m) => {
                 let path = match m {
                     Some(p) => p.clone(),
-                    None => model_path::default_model().context("no --model given and the shipped models/graspnet-default.gnet is missing (train one with `grasp train`, or use --scorer oracle)")?,
+                    None => defaults::default_model().with_context(|| format!("no --model given and the shipped {} is missing (train one with `grasp train`, or use --scorer oracle)", defaults::DEFAULT_MODEL))?,
                 };
                 let mut s = scorers::Scorers::model(&path)?;
                 s.set_precision(self.precision);
@@ -161,7 +160,7 @@ fn real_main() -> Result<()> {
             Ok(())
         }
         Cmd::Eval { dataset, predictions, scorer, overrides, json, annotate, folds, fold, fold_models, split, fold_seed, quiet } => {
-            let root = dataset_path::dataset_or_default(dataset)?;
+            let root = defaults::dataset_or_default(dataset)?;
             let ds = grasp_data::Dataset::open(&root)?;
             let cfg = overrides.resolve()?;
             let report = match predictions {

@@ -36,6 +36,12 @@ impl Scorers {
         }
     }
 
+    pub fn set_precision(&mut self, p: grasp_model::Precision) {
+        if let Scorers::Cnn { net, .. } = self {
+            net.set_precision(p);
+        }
+    }
+
     pub fn needs_labels(&self) -> bool {
         matches!(self, Scorers::Oracle)
     }
@@ -45,14 +51,6 @@ impl Scorers {
         match self {
             Scorers::Oracle => Box::new(OracleScorer::new(labels_in_frame)),
             Scorers::Cnn { net, .. } => Box::new(CnnScorer::new(net, &frame.image)),
-        }
-    }
-}
-
-impl Scorers {
-    pub fn set_precision(&mut self, p: grasp_model::Precision) {
-        if let Scorers::Cnn { net, .. } = self {
-            net.set_precision(p);
         }
     }
 }

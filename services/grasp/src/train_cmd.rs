@@ -151,7 +151,7 @@ pub fn train_model(ds: &Dataset, train_idx: &[usize], val_idx: &[usize], cfg: &T
 }
 
 pub fn run(a: TrainArgs) -> Result<()> {
-    let root = crate::dataset_path::dataset_or_default(a.dataset.clone())?;
+    let root = crate::defaults::dataset_or_default(a.dataset.clone())?;
     let ds = Dataset::open(&root)?;
     let det = a.overrides.resolve()?;
     let cfg = a.train_config()?;
@@ -200,7 +200,7 @@ pub fn evaluate_folds(ds: &Dataset, k: usize, split: SplitKind, seed: u64, dir: 
 /// trained on the other folds and the detector is evaluated on the held-out fold; the report
 /// pools every held-out image (so all images are judged once, by a model that never saw them).
 pub fn crossval(a: TrainArgs) -> Result<()> {
-    let root = crate::dataset_path::dataset_or_default(a.dataset.clone())?;
+    let root = crate::defaults::dataset_or_default(a.dataset.clone())?;
     let ds = Dataset::open(&root)?;
     let det = a.overrides.resolve()?;
     let cfg = a.train_config()?;

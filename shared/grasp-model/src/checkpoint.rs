@@ -36,12 +36,6 @@ fn fnv(parts: &[&[u8]]) -> u64 {
     h
 }
 
-/// A short hash of a checkpoint file's content (model fingerprint for run metadata).
-pub fn fingerprint(path: &Path) -> Result<String, CheckpointError> {
-    let bytes = std::fs::read(path).map_err(|e| CheckpointError::Io { path: path.to_path_buf(), msg: e.to_string() })?;
-    Ok(format!("{:016x}", fnv(&[&bytes])))
-}
-
 pub fn save(net: &GraspNet, path: &Path) -> Result<(), CheckpointError> {
     let io = |e: String| CheckpointError::Io { path: path.to_path_buf(), msg: e };
     let meta = serde_json::to_vec_pretty(&net.meta).map_err(|e| io(e.to_string()))?;
@@ -90,7 +84,7 @@ pub fn load(path: &Path, device: Device) -> Result<GraspNet, CheckpointError> {
     }
     let meta: ModelMeta = serde_json::from_slice(meta).map_err(|e| corrupt(format!("metadata: {e}")))?;
     let tensors = Tensor::load_multi_from_stream(Cursor::new(weights)).map_err(|e| corrupt(format!("weights: {e}")))?;
-    let mut vs = nn::VarStore::new(device);
+    let vs = nn::VarStore::new(device);
     let net = Net::new(&vs.root(), &meta.spec);
     let arch_err = |m: String| CheckpointError::Architecture { path: path.to_path_buf(), found: m, expected: format!("{:?}", meta.spec) };
     let stored: std::collections::HashMap<String, Tensor> = tensors.into_iter().collect();
@@ -108,6 +102,5 @@ pub fn load(path: &Path, device: Device) -> Result<GraspNet, CheckpointError> {
         }
         Ok(())
     })?;
-    vs.set_kind(tch::Kind::Float);
     Ok(GraspNet::from_parts(vs, net, meta))
 }

@@ -175,29 +175,32 @@ pub fn epoch_set(images: &[TrainImage], c: &SamplingConfig, rng: &mut Rng) -> Pa
     set
 }
 
+#[derive(Clone, Copy)]
+enum Generated {
+    Random,
+    Local,
+    Perturbed,
+}
+
+/// Draws each kind of generated negative until its count is reached (or ten times the count
+/// has been tried), keeping only rectangles that clearly fail the metric.
 fn push_generated_negatives(set: &mut PatchSet, img: &TrainImage, c: &SamplingConfig, rng: &mut Rng) {
-    for (count, local) in [(c.random_negatives, false), (c.local_negatives, true)] {
+    for (count, kind) in [(c.random_negatives, Generated::Random), (c.local_negatives, Generated::Local), (c.perturbed_negatives, Generated::Perturbed)] {
+        if matches!(kind, Generated::Perturbed) && img.positives.is_empty() {
+            continue;
+        }
         let (mut tries, mut added) = (0, 0);
         while added < count && tries < count * 10 {
             tries += 1;
-            let g = if local { local_rect(img, c, rng) } else { random_rect(c, rng) };
+            let g = match kind {
+                Generated::Random => random_rect(c, rng),
+                Generated::Local => local_rect(img, c, rng),
+                Generated::Perturbed => perturb(&img.positives[rng.below(img.positives.len())], c, rng),
+            };
             if img.clearly_negative(&g) {
                 set.push(img, &g, 0);
                 added += 1;
             }
-        }
-    }
-    if img.positives.is_empty() {
-        return;
-    }
-    let (mut tries, mut added) = (0, 0);
-    while added < c.perturbed_negatives && tries < c.perturbed_negatives * 10 {
-        tries += 1;
-        let base = img.positives[rng.below(img.positives.len())];
-        let g = perturb(&base, c, rng);
-        if img.clearly_negative(&g) {
-            set.push(img, &g, 0);
-            added += 1;
         }
     }
 }

@@ -201,13 +201,14 @@ fn mine_hard_negatives(net: &GraspNet, images: &mut [TrainImage], cfg: &TrainCon
         let mut found: Vec<(f32, grasp_core::Grasp)> = Vec::new();
         let mut scorer = CnnScorer::new(net, &img.frame.image);
         let seed = frame_seed(cfg.seed.wrapping_add(round as u64), &img.id);
-        let _ = run(pso, img.frame.prior, seed, &mut scorer, |rec| {
+        run(pso, img.frame.prior, seed, &mut scorer, |rec| {
             for (g, &s) in rec.particles.iter().zip(rec.scores) {
                 if s >= cfg.hard_negative_min_score {
                     found.push((s, *g));
                 }
             }
-        });
+        })
+        .expect("the in-process CNN scorer never fails");
         found.sort_by(|a, b| b.0.total_cmp(&a.0));
         let mut kept = 0;
         for (_, g) in found {
