@@ -4,41 +4,14 @@ use anyhow::{Context, Result};
 use grasp_core::pso::PsoConfig;
 use std::path::{Path, PathBuf};
 
-/// Where the crop is centred.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
-#[serde(rename_all = "lowercase")]
-pub enum CenterMode {
-    /// Object centre estimated from the image (the method's preprocessing).
-    Image,
-    /// Centre of the positive labels, as GR-ConvNet's evaluation crops (for comparisons).
-    Labels,
-}
+pub use grasp_core::config::{CenterMode, DetectorConfig};
 
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct DetectorConfig {
-    /// Run seed: each image's swarm is seeded from (seed, image id).
-    pub seed: u64,
-    pub center: CenterMode,
-    /// Use the dataset's background images (when the object map names them) for the object
-    /// estimate.
-    pub use_backgrounds: bool,
-    pub pso: PsoConfig,
-}
-
-impl Default for DetectorConfig {
-    fn default() -> Self {
-        Self { seed: 0, center: CenterMode::Image, use_backgrounds: true, pso: PsoConfig::default() }
-    }
-}
-
-impl DetectorConfig {
-    pub fn load(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read config {}", path.display()))?;
-        let cfg: DetectorConfig = toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-        cfg.pso.validate().map_err(|e| anyhow::anyhow!("{}: [pso] {e}", path.display()))?;
-        Ok(cfg)
-    }
+/// Reads a detector config; errors name the file and the offending key.
+pub fn load_detector_config(path: &Path) -> Result<DetectorConfig> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read config {}", path.display()))?;
+    let cfg: DetectorConfig = toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    cfg.pso.validate().map_err(|e| anyhow::anyhow!("{}: [pso] {e}", path.display()))?;
+    Ok(cfg)
 }
 
 /// Overrides shared by `detect` and `eval`.
@@ -53,8 +26,8 @@ pub struct Overrides {
     /// Grasps to return per image (multigrasp); eval reports top-1 and top-k.
     #[arg(long = "top-k", value_name = "K")]
     pub top_k: Option<usize>,
-    /// Crop centre: estimated from the image, or the labels' centre (eval only).
-    #[arg(long, value_enum)]
+    /// Crop centre: `image` (estimated from the image) or `labels` (the labels' centre; eval only).
+    #[arg(long)]
     pub center: Option<CenterMode>,
     /// Particles per swarm.
     #[arg(long = "swarm-size", value_name = "N")]
@@ -79,7 +52,7 @@ pub struct Overrides {
 impl Overrides {
     pub fn resolve(&self) -> Result<DetectorConfig> {
         let mut cfg = match &self.config {
-            Some(p) => DetectorConfig::load(p)?,
+            Some(p) => load_detector_config(p)?,
             None => DetectorConfig::default(),
         };
         if let Some(v) = self.seed {
@@ -105,7 +78,7 @@ mod tests {
     #[test]
     fn shipped_config_equals_built_in_defaults() {
         let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/grasp.toml");
-        assert_eq!(DetectorConfig::load(&p).unwrap(), DetectorConfig::default());
+        assert_eq!(load_detector_config(&p).unwrap(), DetectorConfig::default());
     }
 
     #[test]
@@ -114,10 +87,10 @@ mod tests {
         std::fs::create_dir_all(&dir).unwrap();
         let p = dir.join("bad.toml");
         std::fs::write(&p, "seed = 1\n[pso]\nswarm_sise = 3\n").unwrap();
-        let e = format!("{:#}", DetectorConfig::load(&p).unwrap_err());
+        let e = format!("{:#}", load_detector_config(&p).unwrap_err());
         assert!(e.contains("bad.toml") && e.contains("swarm_sise"), "{e}");
         std::fs::write(&p, "[pso]\nswarm_size = 0\n").unwrap();
-        let e = format!("{:#}", DetectorConfig::load(&p).unwrap_err());
+        let e = format!("{:#}", load_detector_config(&p).unwrap_err());
         assert!(e.contains("swarm_size must be > 0"), "{e}");
         std::fs::remove_dir_all(&dir).unwrap();
     }

@@ -1,7 +1,7 @@
 //! `grasp eval`: the detector over every image of a dataset, or external predictions, judged by
 //! the rectangle metric.
 
-use crate::config::{CenterMode, DetectorConfig};
+use crate::config::DetectorConfig;
 use crate::draw;
 use crate::progress::bar;
 use crate::report::{EvalReport, PerImage, Skipped};
@@ -9,21 +9,11 @@ use crate::scorers::Scorers;
 use anyhow::{Context, Result};
 use grasp_core::detect::{Detected, detect};
 use grasp_core::metric::{ImageVerdict, Labels, judge};
-use grasp_core::preprocess::{CenterSource, prepare};
+use grasp_core::preprocess::prepare;
 use grasp_core::rng::frame_seed;
-use grasp_core::{Point, Rectangle};
 use grasp_data::{Dataset, LoadedSample};
 use std::path::Path;
 use std::time::Instant;
-
-/// Centre of the labels as GR-ConvNet computes it: the mean of all corners, truncated to int.
-pub fn labels_center(positives: &[Rectangle]) -> Option<Point> {
-    let n = positives.len() * 4;
-    (n > 0).then(|| {
-        let (sx, sy) = positives.iter().flat_map(|r| r.corners).fold((0.0, 0.0), |(a, b), p| (a + p.x, b + p.y));
-        Point::new((sx / n as f64).trunc(), (sy / n as f64).trunc())
-    })
-}
 
 fn per_image(id: &str, v: ImageVerdict, grasps: Vec<Detected>, ms: Option<f64>, evals: Option<usize>, iters: Option<usize>) -> PerImage {
     PerImage {
@@ -53,10 +43,7 @@ pub struct ImageRun {
 /// Preprocesses and searches one loaded sample.
 pub fn run_image(s: &LoadedSample, cfg: &DetectorConfig, scorers: &Scorers) -> Result<ImageRun> {
     let t0 = Instant::now();
-    let center = match cfg.center {
-        CenterMode::Image => CenterSource::Image,
-        CenterMode::Labels => CenterSource::Given(labels_center(&s.positives).with_context(|| format!("{}: --center labels needs positive labels", s.id))?),
-    };
+    let center = cfg.center_source(&s.positives).map_err(|e| anyhow::anyhow!("{}: {e}", s.id))?;
     let bg = if cfg.use_backgrounds { s.background.as_ref() } else { None };
     let frame = prepare(&s.image, bg, center);
     let labels_in_frame = if scorers.needs_labels() { s.positives.iter().map(|r| frame.transform.rect_to_frame(r)).collect() } else { Vec::new() };

@@ -2,7 +2,7 @@
 //! writes one checkpoint with its metadata.
 
 use crate::config::{CenterMode, DetectorConfig, Overrides};
-use crate::eval::labels_center;
+use grasp_core::config::labels_center;
 use anyhow::{Context, Result};
 use grasp_core::preprocess::CenterSource;
 use grasp_data::Dataset;

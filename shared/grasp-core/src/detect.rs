@@ -2,8 +2,8 @@
 //! [`BatchScorer`], its grasps mapped back to original pixels.
 
 use crate::geometry::Grasp;
-use crate::preprocess::PreparedFrame;
-use crate::pso::{BatchScorer, PsoConfig, ScoreError, StepRecord, run};
+use crate::preprocess::{CropTransform, PreparedFrame};
+use crate::pso::{BatchScorer, PsoConfig, ScoreError, StepRecord, SwarmResult, run};
 
 /// A grasp with its score, in original image pixels.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -41,13 +41,21 @@ pub fn detect(
     observe: impl FnMut(&StepRecord<'_>),
 ) -> Result<Detection, ScoreError> {
     let res = run(cfg, frame.prior, seed, scorer, observe)?;
-    let grasps = res
-        .grasps
-        .iter()
-        .map(|s| {
-            let g = frame.transform.to_original(&s.grasp);
-            Detected { x: g.x, y: g.y, theta: g.theta, w: g.w, h: g.h, score: s.score }
-        })
-        .collect();
-    Ok(Detection { grasps, iterations: res.iterations, evaluations: res.evaluations, converged: res.converged })
+    Ok(Detection::from_swarm(&res, &frame.transform))
+}
+
+impl Detection {
+    /// A finished swarm's answer in original pixels: the one mapping used in-process and by the
+    /// distributed orchestrator, so both report the same numbers.
+    pub fn from_swarm(res: &SwarmResult, transform: &CropTransform) -> Self {
+        let grasps = res
+            .grasps
+            .iter()
+            .map(|s| {
+                let g = transform.to_original(&s.grasp);
+                Detected { x: g.x, y: g.y, theta: g.theta, w: g.w, h: g.h, score: s.score }
+            })
+            .collect();
+        Detection { grasps, iterations: res.iterations, evaluations: res.evaluations, converged: res.converged }
+    }
 }

@@ -5,6 +5,7 @@
 //! Nothing here does I/O: files, transports and models live in other crates, so the same code
 //! runs in-process, in the distributed services and in tests.
 
+pub mod config;
 pub mod detect;
 pub mod geometry;
 pub mod image;

@@ -15,15 +15,20 @@ fn splitmix64(state: &mut u64) -> u64 {
     z ^ (z >> 31)
 }
 
-/// Seed of one frame's swarm: FNV-1a of the frame key mixed with the run seed. Depends only on
-/// these two values, never on arrival order or on which scorer answered.
-pub fn frame_seed(run_seed: u64, frame_key: &str) -> u64 {
+/// FNV-1a, 64 bit: a cheap, stable fingerprint (frame keys, checkpoint files).
+pub fn fnv1a64(bytes: &[u8]) -> u64 {
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for b in frame_key.bytes() {
+    for &b in bytes {
         h ^= u64::from(b);
         h = h.wrapping_mul(0x0000_0100_0000_01B3);
     }
-    let mut s = h ^ run_seed.rotate_left(17);
+    h
+}
+
+/// Seed of one frame's swarm: FNV-1a of the frame key mixed with the run seed. Depends only on
+/// these two values, never on arrival order or on which scorer answered.
+pub fn frame_seed(run_seed: u64, frame_key: &str) -> u64 {
+    let mut s = fnv1a64(frame_key.as_bytes()) ^ run_seed.rotate_left(17);
     splitmix64(&mut s)
 }
 

@@ -1,0 +1,158 @@
+//! The configuration of a cell (configs/local.toml): one file every service of the cell reads,
+//! each taking its own table.
+
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CellConfig {
+    /// Name of the cell; processes of different cells never see each other.
+    pub cell: String,
+    /// Only "iceoryx2" (one host) for now.
+    pub transport: String,
+    /// Checkpoint the scorers load; empty picks the shipped default model.
+    pub model: PathBuf,
+    /// Scorer processes `grasp up` starts.
+    pub scorers: usize,
+    pub supervisor: SupervisorConfig,
+    pub orchestrator: OrchestratorConfig,
+    pub scorer: ScorerConfig,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RestartPolicy {
+    /// A scorer that dies is restarted; any other process dying stops the cell.
+    Scorers,
+    /// Any process dying stops the cell.
+    Never,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SupervisorConfig {
+    pub restart: RestartPolicy,
+    /// Restarts allowed over the cell's life before it stops.
+    pub max_restarts: usize,
+    /// How long children get to exit after SIGTERM before SIGKILL, ms.
+    pub stop_timeout_ms: u64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct OrchestratorConfig {
+    /// Swarms (frames) searched at once; 0 picks 2 per live scorer plus 2.
+    pub frames_in_flight: usize,
+    /// Candidate rows per Parquet row group (each group is flushed to disk when full).
+    pub candidate_row_group: usize,
+    /// Result rows per row group.
+    pub result_row_group: usize,
+    /// Poll interval when idle, us (the loop spins briefly before it sleeps).
+    pub idle_sleep_us: u64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ScorerConfig {
+    /// Torch (and patch-cutting) threads per scorer; 0 divides the cores among the scorers.
+    pub threads: usize,
+    /// Batches (of any frames) merged into one forward pass at most.
+    pub max_merged_batches: usize,
+    /// Frames cached at most (least recently used are dropped; the orchestrator resends them).
+    pub cache_frames: usize,
+    pub idle_sleep_us: u64,
+}
+
+impl Default for CellConfig {
+    fn default() -> Self {
+        CellConfig {
+            cell: "local".into(),
+            transport: "iceoryx2".into(),
+            model: PathBuf::new(),
+            scorers: 1,
+            supervisor: SupervisorConfig::default(),
+            orchestrator: OrchestratorConfig::default(),
+            scorer: ScorerConfig::default(),
+        }
+    }
+}
+
+impl Default for SupervisorConfig {
+    fn default() -> Self {
+        SupervisorConfig { restart: RestartPolicy::Scorers, max_restarts: 10, stop_timeout_ms: 5000 }
+    }
+}
+
+impl Default for OrchestratorConfig {
+    fn default() -> Self {
+        OrchestratorConfig { frames_in_flight: 0, candidate_row_group: 65_536, result_row_group: 1024, idle_sleep_us: 200 }
+    }
+}
+
+impl Default for ScorerConfig {
+    fn default() -> Self {
+        ScorerConfig { threads: 0, max_merged_batches: 8, cache_frames: 64, idle_sleep_us: 200 }
+    }
+}
+
+impl CellConfig {
+    /// Reads and checks a cell config; errors name the file (and the key TOML complains about).
+    pub fn load(path: &Path) -> Result<Self, String> {
+        let text = std::fs::read_to_string(path).map_err(|e| format!("cannot read cell config {}: {e}", path.display()))?;
+        let cfg: CellConfig = toml::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
+        cfg.validate().map_err(|e| format!("{}: {e}", path.display()))?;
+        Ok(cfg)
+    }
+
+    pub fn validate(&self) -> Result<(), String> {
+        crate::iceoryx::validate_cell_name(&self.cell).map_err(|e| e.to_string())?;
+        if self.transport != "iceoryx2" {
+            return Err(format!("transport = {:?}: only \"iceoryx2\" is built (zenoh comes next)", self.transport));
+        }
+        if self.scorers == 0 || self.scorers > 64 {
+            return Err(format!("scorers = {}: must be 1..=64", self.scorers));
+        }
+        if self.scorer.max_merged_batches == 0 || self.scorer.cache_frames == 0 {
+            return Err("[scorer] max_merged_batches and cache_frames must be > 0".into());
+        }
+        if self.orchestrator.candidate_row_group == 0 || self.orchestrator.result_row_group == 0 {
+            return Err("[orchestrator] row group sizes must be > 0".into());
+        }
+        Ok(())
+    }
+
+    /// Swarms in flight for `scorers` live scorers.
+    pub fn frames_in_flight(&self, scorers: usize) -> usize {
+        match self.orchestrator.frames_in_flight {
+            0 => 2 * scorers.max(1) + 2,
+            n => n,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shipped_local_config_is_valid_and_equals_the_defaults() {
+        let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/local.toml");
+        assert_eq!(CellConfig::load(&p).unwrap(), CellConfig::default());
+    }
+
+    #[test]
+    fn bad_cell_configs_name_the_file_and_the_problem() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("cell.toml");
+        std::fs::write(&p, "scorers = 2\n[scorer]\nthreds = 1\n").unwrap();
+        let e = CellConfig::load(&p).unwrap_err();
+        assert!(e.contains("cell.toml") && e.contains("threds"), "{e}");
+        std::fs::write(&p, "cell = \"a b\"\n").unwrap();
+        assert!(CellConfig::load(&p).unwrap_err().contains("cell name"));
+        std::fs::write(&p, "transport = \"zenoh\"\n").unwrap();
+        assert!(CellConfig::load(&p).unwrap_err().contains("zenoh"));
+        std::fs::write(&p, "scorers = 0\n").unwrap();
+        assert!(CellConfig::load(&p).unwrap_err().contains("scorers = 0"));
+    }
+}

@@ -1,0 +1,77 @@
+//! Numbers in payloads: little-endian, copied out element by element, so a payload needs no
+//! particular alignment in shared memory.
+
+use grasp_core::Grasp;
+
+pub const GRASP_BYTES: usize = 5 * 8;
+
+pub fn put_grasps(out: &mut [u8], grasps: &[Grasp]) {
+    for (chunk, g) in out.chunks_exact_mut(GRASP_BYTES).zip(grasps) {
+        for (c, v) in chunk.chunks_exact_mut(8).zip([g.x, g.y, g.theta, g.h, g.w]) {
+            c.copy_from_slice(&v.to_le_bytes());
+        }
+    }
+}
+
+pub fn get_grasps(bytes: &[u8], out: &mut Vec<Grasp>) {
+    out.clear();
+    out.extend(bytes.chunks_exact(GRASP_BYTES).map(|c| {
+        let v = |i: usize| f64::from_le_bytes(c[i * 8..i * 8 + 8].try_into().unwrap());
+        Grasp::new(v(0), v(1), v(2), v(3), v(4))
+    }));
+}
+
+pub fn f64s_to_bytes(v: &[f64]) -> Vec<u8> {
+    v.iter().flat_map(|x| x.to_le_bytes()).collect()
+}
+
+pub fn bytes_to_f64s(b: &[u8]) -> Vec<f64> {
+    b.chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().unwrap())).collect()
+}
+
+pub fn put_f32s(out: &mut [u8], v: &[f32]) {
+    for (c, x) in out.chunks_exact_mut(4).zip(v) {
+        c.copy_from_slice(&x.to_le_bytes());
+    }
+}
+
+pub fn get_f32s(b: &[u8], out: &mut Vec<f32>) {
+    out.clear();
+    out.extend(b.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())));
+}
+
+/// Rectangles as 8 f64 per rectangle (4 corners).
+pub fn rects_to_bytes(r: &[grasp_core::Rectangle]) -> Vec<u8> {
+    f64s_to_bytes(&r.iter().flat_map(|r| r.corners.iter().flat_map(|p| [p.x, p.y])).collect::<Vec<_>>())
+}
+
+pub fn bytes_to_rects(b: &[u8]) -> Vec<grasp_core::Rectangle> {
+    bytes_to_f64s(b)
+        .chunks_exact(8)
+        .map(|c| grasp_core::Rectangle { corners: [0, 1, 2, 3].map(|i| grasp_core::Point::new(c[2 * i], c[2 * i + 1])) })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn grasps_scores_and_rectangles_round_trip_exactly() {
+        let gs = vec![Grasp::new(1.5, -2.25, 0.1, 7.0, 33.3), Grasp::new(f64::MIN_POSITIVE, 1e300, -1.5, 0.0, 1.0)];
+        let mut buf = vec![0u8; gs.len() * GRASP_BYTES];
+        put_grasps(&mut buf, &gs);
+        let mut back = Vec::new();
+        get_grasps(&buf, &mut back);
+        assert_eq!(back, gs);
+        let s = [0.25f32, 1.0, f32::NAN];
+        let mut b = vec![0u8; 12];
+        put_f32s(&mut b, &s);
+        let mut sb = Vec::new();
+        get_f32s(&b, &mut sb);
+        assert_eq!(sb[..2], s[..2]);
+        assert!(sb[2].is_nan());
+        let r = grasp_core::Rectangle { corners: [0, 1, 2, 3].map(|i| grasp_core::Point::new(i as f64 + 0.5, 300.7 - i as f64)) };
+        assert_eq!(bytes_to_rects(&rects_to_bytes(&[r])), vec![r]);
+    }
+}

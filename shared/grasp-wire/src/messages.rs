@@ -1,0 +1,150 @@
+//! The `#[repr(C)]` headers of every message. Payload sections are listed beside each header.
+//! A header's `type_name` carries a version: two builds that disagree on a layout do not connect
+//! (iceoryx2 refuses the service) instead of misreading each other.
+
+use iceoryx2::prelude::ZeroCopySend;
+
+/// `grasp run` -> camera-ingest, preprocess, swarm-orchestrator. Payload: the [`crate::job::JobSpec`]
+/// as JSON (control plane: once per run).
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("grasp.JobHeader.v1")]
+pub struct JobHeader {
+    pub run: u64,
+}
+
+/// What a frame or prepared frame carries.
+pub mod frame_status {
+    /// A decoded image.
+    pub const OK: u32 = 0;
+    /// The source could not be read or decoded; the ERROR section says why.
+    pub const UNREADABLE: u32 = 1;
+    /// No more frames in this run; `seq` is the number of frames sent.
+    pub const END: u32 = 2;
+}
+
+/// camera-ingest -> preprocess. Sections: [`FrameHeader::IMAGE`] (RGB8 rows), `BACKGROUND` (RGB8, same
+/// size, may be empty), `LABELS` (positive rectangles, 8 f64 each), `SOURCE_ID`, `SOURCE_PATH`,
+/// `ERROR` (UTF-8).
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("grasp.FrameHeader.v1")]
+pub struct FrameHeader {
+    pub run: u64,
+    /// 0-based position of the frame in its run.
+    pub seq: u64,
+    /// Wall clock at ingest, ns since the Unix epoch.
+    pub stamp_ns: u64,
+    pub camera: u32,
+    pub status: u32,
+    pub width: u32,
+    pub height: u32,
+    pub sections: [u32; 6],
+}
+
+impl FrameHeader {
+    pub const IMAGE: usize = 0;
+    pub const BACKGROUND: usize = 1;
+    pub const LABELS: usize = 2;
+    pub const SOURCE_ID: usize = 3;
+    pub const SOURCE_PATH: usize = 4;
+    pub const ERROR: usize = 5;
+}
+
+/// preprocess -> swarm-orchestrator. Sections: `IMAGE` (the prepared 224x224 RGB8 frame),
+/// `LABELS` (original pixels, 8 f64 each), `SOURCE_ID`, `SOURCE_PATH`, `ERROR`.
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("grasp.PreparedHeader.v1")]
+pub struct PreparedHeader {
+    pub run: u64,
+    pub seq: u64,
+    pub stamp_ns: u64,
+    pub camera: u32,
+    pub status: u32,
+    pub width: u32,
+    pub height: u32,
+    /// Crop transform: original = origin + frame / scale.
+    pub origin: [f64; 2],
+    pub scale: f64,
+    /// Swarm prior: centre x, y, radius, size, frame width, frame height.
+    pub prior: [f64; 6],
+    /// Preprocessing time, ns.
+    pub prep_ns: u64,
+    pub sections: [u32; 5],
+}
+
+impl PreparedHeader {
+    pub const IMAGE: usize = 0;
+    pub const LABELS: usize = 1;
+    pub const SOURCE_ID: usize = 2;
+    pub const SOURCE_PATH: usize = 3;
+    pub const ERROR: usize = 4;
+}
+
+/// What a work message asks of a scorer.
+pub mod work_kind {
+    /// Cache this prepared frame (payload: RGB8 `width` x `height`) under `frame`.
+    pub const FRAME: u32 = 0;
+    /// Score `n` particles (payload: 5 f64 each, x y theta h w) of the cached `frame`.
+    pub const BATCH: u32 = 1;
+    /// Drop the cached `frame`: its swarm is done.
+    pub const FORGET: u32 = 2;
+}
+
+/// swarm-orchestrator -> one cnn-scorer (each scorer has its own work topic).
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("grasp.WorkHeader.v1")]
+pub struct WorkHeader {
+    pub kind: u32,
+    pub n: u32,
+    pub run: u64,
+    /// Frame key within the run (the frame's `seq`).
+    pub frame: u64,
+    /// Unique per dispatch within the orchestrator; the reply carries it back.
+    pub batch: u64,
+    pub width: u32,
+    pub height: u32,
+}
+
+pub mod score_status {
+    pub const OK: u32 = 0;
+    /// The scorer has no cached frame for this batch (it joined late or restarted).
+    pub const UNKNOWN_FRAME: u32 = 1;
+    /// The batch was malformed; never retried.
+    pub const REJECTED: u32 = 2;
+}
+
+/// one cnn-scorer -> swarm-orchestrator. Payload: `n` f32 scores (graspable probability).
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("grasp.ScoresHeader.v1")]
+pub struct ScoresHeader {
+    pub status: u32,
+    pub n: u32,
+    pub run: u64,
+    pub frame: u64,
+    pub batch: u64,
+    /// Fingerprint of the checkpoint that scored the batch.
+    pub model: u64,
+    /// Patch cutting + forward pass for this batch (its share of a merged pass), ns.
+    pub busy_ns: u64,
+}
+
+pub mod result_kind {
+    /// One frame's outcome; payload: [`crate::job::FrameOutcome`] as JSON.
+    pub const FRAME: u32 = 0;
+    /// The run is finished; payload: [`crate::job::RunSummary`] as JSON.
+    pub const DONE: u32 = 1;
+}
+
+/// swarm-orchestrator -> whoever follows the run (`grasp run`).
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("grasp.ResultHeader.v1")]
+pub struct ResultHeader {
+    pub kind: u32,
+    pub run: u64,
+    pub seq: u64,
+}

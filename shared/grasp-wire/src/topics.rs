@@ -1,0 +1,42 @@
+//! Every topic of a cell, with the one [`Qos`] both of its ends ask for.
+
+use crate::transport::Qos;
+
+/// The prepared frame is 224 x 224 RGB8.
+const PREPARED_FRAME_BYTES: usize = 224 * 224 * 3;
+
+/// Jobs from `grasp run` to the cell (three receivers: ingest, preprocess, orchestrator).
+pub const JOBS: &str = "grasp/jobs";
+pub const JOBS_QOS: Qos = Qos { buffer: 8, max_senders: 4, max_receivers: 4, initial_bytes: 4096 };
+
+/// Decoded camera frames (with background and labels when the source has them).
+pub const FRAMES: &str = "grasp/frames";
+pub const FRAMES_QOS: Qos = Qos { buffer: 2, max_senders: 2, max_receivers: 2, initial_bytes: 2 * 640 * 480 * 3 + 4096 };
+
+/// Prepared frames, preprocess -> orchestrator. The small buffer is the pipeline's
+/// back-pressure: a full orchestrator stops preprocessing, which stops ingest.
+pub const PREPARED: &str = "grasp/prepared";
+pub const PREPARED_QOS: Qos = Qos { buffer: 2, max_senders: 2, max_receivers: 2, initial_bytes: PREPARED_FRAME_BYTES + 4096 };
+
+/// Per-frame results and the end-of-run summary, orchestrator -> followers of the run.
+pub const RESULTS: &str = "grasp/results";
+pub const RESULTS_QOS: Qos = Qos { buffer: 256, max_senders: 2, max_receivers: 4, initial_bytes: 8192 };
+
+/// Work for one scorer: frames to cache, batches to score, frames to forget. The orchestrator
+/// bounds what it has outstanding per scorer below `buffer`.
+pub fn work(scorer: &str) -> String {
+    format!("grasp/scorer/{scorer}/work")
+}
+pub const WORK_QOS: Qos = Qos { buffer: 256, max_senders: 1, max_receivers: 1, initial_bytes: PREPARED_FRAME_BYTES };
+
+/// Scores back from one scorer.
+pub fn scores(scorer: &str) -> String {
+    format!("grasp/scorer/{scorer}/scores")
+}
+pub const SCORES_QOS: Qos = Qos { buffer: 256, max_senders: 1, max_receivers: 1, initial_bytes: 4096 };
+
+/// Node names: `<role>/<id>`; scorers are found by this prefix.
+pub const SCORER_NODE_PREFIX: &str = "cnn-scorer/";
+pub const ORCHESTRATOR_NODE: &str = "swarm-orchestrator";
+pub const PREPROCESS_NODE: &str = "preprocess";
+pub const INGEST_NODE: &str = "camera-ingest";
