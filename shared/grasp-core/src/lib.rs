@@ -11,6 +11,7 @@ pub mod geometry;
 pub mod image;
 pub mod metric;
 pub mod oracle;
+pub mod outcome;
 pub mod patch;
 pub mod preprocess;
 pub mod pso;

@@ -133,9 +133,9 @@ pub struct ScoresHeader {
 }
 
 pub mod result_kind {
-    /// One frame's outcome; payload: [`crate::job::FrameOutcome`] as JSON.
+    /// One frame's outcome; payload: [`grasp_core::outcome::FrameOutcome`] as JSON.
     pub const FRAME: u32 = 0;
-    /// The run is finished; payload: [`crate::job::RunSummary`] as JSON.
+    /// The run is finished; payload: [`grasp_core::outcome::RunSummary`] as JSON.
     pub const DONE: u32 = 1;
 }
 
