@@ -5,6 +5,7 @@
 pub mod dataset;
 pub mod error;
 pub mod folds;
+pub mod frame_source;
 pub mod image_io;
 pub mod objects;
 pub mod rect_file;

@@ -139,3 +139,26 @@ fn hard_negative_mining_adds_only_clear_negatives_and_trains_on() {
     assert!(imgs.iter().all(|i| i.mined.iter().all(|g| i.clearly_negative(g))));
     assert!(imgs.iter().all(|i| i.mined.len() <= cfg.hard_negatives_per_image));
 }
+
+/// The pipeline's scorer may merge the batches of several frames into one forward pass; the
+/// swarm's results stay identical to the in-process detector only if a patch's score does not
+/// depend on what else shares its pass.
+#[test]
+fn a_patch_scores_the_same_alone_or_merged_with_other_frames_batches() {
+    let model = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/graspnet-default.gnet");
+    let net = GraspNet::load(&model).unwrap();
+    let d = tempfile::tempdir().unwrap();
+    let imgs = images(d.path(), 2, 2, 5);
+    let mut rng = Rng::new(9);
+    let mut batch = |img: &TrainImage, n: usize| {
+        let grasps: Vec<grasp_core::Grasp> = (0..n).map(|_| grasp_core::Grasp::new(rng.range(40.0, 180.0), rng.range(40.0, 180.0), rng.range(-1.5, 1.5), rng.range(8.0, 30.0), rng.range(20.0, 80.0))).collect();
+        (grasp_core::patch::cut_patches(&img.frame.image, &grasps), GraspNet::size_features(&grasps))
+    };
+    let (a, sa) = batch(&imgs[0], 48);
+    let (b, sb) = batch(&imgs[1], 37);
+    let alone_a = net.score_patches(&a, &sa);
+    let alone_b = net.score_patches(&b, &sb);
+    let merged = net.score_patches(&[a.clone(), b.clone()].concat(), &[sa.clone(), sb.clone()].concat());
+    assert_eq!(merged[..48], alone_a[..], "frame A's scores changed when merged");
+    assert_eq!(merged[48..], alone_b[..], "frame B's scores changed when merged");
+}

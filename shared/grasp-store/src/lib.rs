@@ -9,7 +9,7 @@ pub mod writer;
 pub mod reader;
 
 pub use reader::{ResultRow, read_results, read_kv_metadata, count_rows};
-pub use writer::{CandidateBatch, RunMeta, RunWriter, StoreError};
+pub use writer::{CandidateBatch, RunMeta, RunWriter, StoreError, write_summary};
 
 pub const CANDIDATES_FILE: &str = "candidates.parquet";
 pub const RESULTS_FILE: &str = "results.parquet";

@@ -259,9 +259,10 @@ impl RunWriter {
         self.results.flush().map_err(|e| io_err(&path, e))
     }
 
-    /// Writes what is buffered, closes both files and writes `run.json`. Returns the bytes of
-    /// candidates.parquet (0 without candidates).
-    pub fn finish(mut self, summary: &impl serde::Serialize) -> Result<u64, StoreError> {
+    /// Writes what is buffered and closes both files. Returns the bytes of candidates.parquet
+    /// (0 without candidates). The summary is written separately ([`write_summary`]) since it
+    /// reports these bytes.
+    pub fn finish(mut self) -> Result<u64, StoreError> {
         self.write_candidates()?;
         self.write_results()?;
         let mut cand_bytes = 0;
@@ -271,15 +272,8 @@ impl RunWriter {
             cand_bytes = std::fs::metadata(&path).map_err(|e| io_err(&path, e))?.len();
         }
         let path = self.dir.join(crate::RESULTS_FILE);
-        let dir = self.dir.clone();
         self.results.close().map_err(|e| io_err(&path, e))?;
-        write_summary(&dir, summary)?;
         Ok(cand_bytes)
-    }
-
-    /// (Re)writes run.json atomically.
-    pub fn write_summary(&self, summary: &impl serde::Serialize) -> Result<(), StoreError> {
-        write_summary(&self.dir, summary)
     }
 }
 

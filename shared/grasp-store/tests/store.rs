@@ -36,7 +36,9 @@ fn a_run_round_trips_through_parquet_with_row_groups_and_metadata() {
     w.add_result(&outcome(0, vec![d, d], None)).unwrap();
     w.add_result(&outcome(1, vec![], Some("img1.png: not a PNG".into()))).unwrap();
     assert_eq!(w.candidate_rows(), 12);
-    let bytes = w.finish(&serde_json::json!({"run": 7})).unwrap();
+    let dir_path = w.dir().to_path_buf();
+    let bytes = w.finish().unwrap();
+    write_summary(&dir_path, &serde_json::json!({"run": 7})).unwrap();
     assert!(bytes > 0);
 
     let (rows, groups) = count_rows(&dir.path().join(CANDIDATES_FILE)).unwrap();

@@ -1,0 +1,130 @@
+//! camera-ingest: waits for jobs and replays each job's source folder as frames, stamped with
+//! (run, camera, sequence, source id, time), as fast as preprocess accepts them or at the job's
+//! rate. An image that cannot be read becomes an UNREADABLE frame naming the file, so the run
+//! reports it and goes on.
+
+use clap::Parser;
+use grasp_data::frame_source::{FrameItem, frames_in};
+use grasp_service::{Idle, ServiceArgs, ServiceError, exit_with};
+use grasp_wire::codec::rects_to_bytes;
+use grasp_wire::job::JobSpec;
+use grasp_wire::messages::{FrameHeader, JobHeader, frame_status};
+use grasp_wire::{Iceoryx, Receiver, Sender, Stop, Transport, sections, topics};
+use std::time::{Duration, Instant, SystemTime};
+
+#[derive(Parser)]
+#[command(name = "camera-ingest", about = "Replays image folders into a grasp cell as frames (started by `grasp up`)")]
+struct Args {
+    #[command(flatten)]
+    service: ServiceArgs,
+}
+
+fn main() {
+    grasp_service::init_logging();
+    let args = Args::parse();
+    exit_with("camera-ingest", run(&args));
+}
+
+fn run(args: &Args) -> Result<(), ServiceError> {
+    let cfg = args.service.cell_config().map_err(ServiceError::Config)?;
+    let t = Iceoryx::join(&cfg.cell, topics::INGEST_NODE)?;
+    let mut jobs = t.receiver::<JobHeader>(topics::JOBS, topics::JOBS_QOS)?;
+    let mut frames = t.sender::<FrameHeader>(topics::FRAMES, topics::FRAMES_QOS)?;
+    tracing::info!(cell = cfg.cell, "camera-ingest ready");
+    let mut idle = Idle::new(Duration::from_micros(200), Duration::from_millis(2));
+    loop {
+        let job = jobs.recv(|_, payload| serde_json::from_slice::<JobSpec>(payload))?;
+        match job {
+            Some(Ok(job)) => {
+                idle.worked();
+                if replay(&t, &mut frames, &job).is_err() {
+                    return Ok(());
+                }
+            }
+            Some(Err(e)) => tracing::error!("ignoring a malformed job: {e}"),
+            None => {
+                if idle.pause(&t).is_err() {
+                    return Ok(());
+                }
+            }
+        }
+    }
+}
+
+fn now_ns() -> u64 {
+    SystemTime::now().duration_since(SystemTime::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
+}
+
+/// One job's frames, then the END marker. `Err(Stop)` when the process was asked to stop.
+fn replay(t: &Iceoryx, out: &mut impl Sender<FrameHeader>, job: &JobSpec) -> Result<(), Stop> {
+    let items = match frames_in(std::path::Path::new(&job.source)) {
+        Ok(items) => items,
+        Err(e) => {
+            // A job whose source cannot be listed still ends, so `grasp run` reports it.
+            tracing::error!(run = job.run, "cannot list frames: {e}");
+            Vec::new()
+        }
+    };
+    tracing::info!(run = job.run, frames = items.len(), source = job.source, "replaying");
+    let period = (job.rate_hz > 0.0).then(|| Duration::from_secs_f64(1.0 / job.rate_hz));
+    let start = Instant::now();
+    for (seq, item) in items.iter().enumerate() {
+        if let Some(p) = period {
+            let due = start + p * seq as u32;
+            while Instant::now() < due {
+                t.wait(due.saturating_duration_since(Instant::now()).min(Duration::from_millis(5)))?;
+            }
+        }
+        let (header, payload) = frame_message(job, seq as u64, item);
+        deliver(t, out, &header, &payload)?;
+    }
+    let end = FrameHeader { run: job.run, seq: items.len() as u64, stamp_ns: now_ns(), camera: job.camera, status: frame_status::END, ..Default::default() };
+    deliver(t, out, &end, &[])
+}
+
+fn frame_message(job: &JobSpec, seq: u64, item: &FrameItem) -> (FrameHeader, Vec<u8>) {
+    let path = item.path.display().to_string();
+    let mut h = FrameHeader { run: job.run, seq, stamp_ns: now_ns(), camera: job.camera, ..Default::default() };
+    match item.load() {
+        Ok(s) => {
+            let bg = if job.detector.use_backgrounds { s.background.as_ref().map_or(&[][..], |b| &b.data[..]) } else { &[] };
+            let labels = rects_to_bytes(&s.positives);
+            let parts: [&[u8]; 6] = [&s.image.data, bg, &labels, item.id.as_bytes(), path.as_bytes(), b""];
+            h.status = frame_status::OK;
+            (h.width, h.height) = (s.image.width as u32, s.image.height as u32);
+            h.sections = sections::lens(&parts);
+            let mut buf = vec![0; sections::total(&h.sections)];
+            sections::write(&mut buf, &parts);
+            (h, buf)
+        }
+        Err(e) => {
+            tracing::warn!(run = job.run, file = path, "unreadable frame: {e}");
+            let err = e.to_string();
+            let parts: [&[u8]; 6] = [b"", b"", b"", item.id.as_bytes(), path.as_bytes(), err.as_bytes()];
+            h.status = frame_status::UNREADABLE;
+            h.sections = sections::lens(&parts);
+            let mut buf = vec![0; sections::total(&h.sections)];
+            sections::write(&mut buf, &parts);
+            (h, buf)
+        }
+    }
+}
+
+/// Sends once preprocess is connected and has room: its full buffer is the back-pressure that
+/// paces the replay.
+fn deliver(t: &Iceoryx, out: &mut impl Sender<FrameHeader>, h: &FrameHeader, payload: &[u8]) -> Result<(), Stop> {
+    let mut warned = Instant::now();
+    loop {
+        if out.receivers() > 0 {
+            match out.send_bytes(h, payload) {
+                Ok(n) if n > 0 => return Ok(()),
+                Ok(_) => {}
+                Err(e) => tracing::error!("sending frame {}: {e}", h.seq),
+            }
+        } else if warned.elapsed() > Duration::from_secs(5) {
+            tracing::warn!("waiting for preprocess to connect");
+            warned = Instant::now();
+        }
+        t.wait(Duration::from_micros(100))?;
+    }
+}

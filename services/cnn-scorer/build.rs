@@ -1,0 +1,9 @@
+// Embed libtorch's lib directory as an rpath so that binaries and tests find libtorch_cpu.so
+// at run time without LD_LIBRARY_PATH. torch-sys exports the directory it linked against.
+fn main() {
+    println!("cargo:rerun-if-env-changed=DEP_TCH_LIBTORCH_LIB");
+    if let Ok(lib) = std::env::var("DEP_TCH_LIBTORCH_LIB") {
+        let lib = std::fs::canonicalize(&lib).map(|p| p.display().to_string()).unwrap_or(lib);
+        println!("cargo:rustc-link-arg=-Wl,-rpath,{lib}");
+    }
+}

@@ -1,0 +1,165 @@
+//! cnn-scorer: holds GraspingNet (CPU, or CUDA when available), caches the prepared frames the
+//! orchestrator sends it, and answers each particle batch with one score per particle. The
+//! batches waiting when it is free (of any frames) go through one forward pass together; a
+//! patch's score does not depend on its neighbours in the pass (tested in grasp-model).
+
+mod cache;
+
+use cache::FrameCache;
+use clap::Parser;
+use grasp_core::patch::{PATCH_LEN, cut_patches_into};
+use grasp_core::{Grasp, RgbImage};
+use grasp_model::GraspNet;
+use grasp_service::{Idle, ServiceArgs, ServiceError, exit_with};
+use grasp_wire::codec::{get_grasps, put_f32s};
+use grasp_wire::messages::{ScoresHeader, WorkHeader, score_status, work_kind};
+use grasp_wire::{Iceoryx, Receiver, Sender, Transport, topics};
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+#[derive(Parser)]
+#[command(name = "cnn-scorer", about = "Scores particle batches for a grasp cell (started by `grasp up`; start more to scale)")]
+struct Args {
+    #[command(flatten)]
+    service: ServiceArgs,
+    /// Scorer id, unique in the cell (default: the process id).
+    #[arg(long)]
+    id: Option<String>,
+    /// Checkpoint (overrides the cell config's `model`).
+    #[arg(long, value_name = "FILE")]
+    model: Option<PathBuf>,
+    /// Torch threads (overrides `[scorer] threads`; 0 divides the cores among the cell's scorers).
+    #[arg(long)]
+    threads: Option<usize>,
+}
+
+fn main() {
+    grasp_service::init_logging();
+    let args = Args::parse();
+    exit_with("cnn-scorer", run(&args));
+}
+
+struct Pending {
+    header: WorkHeader,
+    grasps: Vec<Grasp>,
+}
+
+fn run(args: &Args) -> Result<(), ServiceError> {
+    let cfg = args.service.cell_config().map_err(ServiceError::Config)?;
+    let model = args.model.clone().unwrap_or_else(|| cfg.model.clone());
+    if model.as_os_str().is_empty() {
+        return Err(ServiceError::Config("no model: set `model` in the cell config or pass --model".into()));
+    }
+    let bytes = std::fs::read(&model).map_err(|e| ServiceError::Config(format!("cannot read model {}: {e}", model.display())))?;
+    let fingerprint = grasp_core::rng::fnv1a64(&bytes);
+    let net = GraspNet::load(&model).map_err(|e| ServiceError::Config(e.to_string()))?;
+    let threads = match args.threads.unwrap_or(cfg.scorer.threads) {
+        0 => (std::thread::available_parallelism().map_or(1, |n| n.get()) / cfg.scorers).max(1),
+        n => n,
+    };
+    tch::set_num_threads(threads as i32);
+    let _ = rayon::ThreadPoolBuilder::new().num_threads(threads).build_global();
+    let id = args.id.clone().unwrap_or_else(|| std::process::id().to_string());
+    let t = Iceoryx::join(&cfg.cell, &format!("{}{id}", topics::SCORER_NODE_PREFIX))?;
+    let mut work = t.receiver::<WorkHeader>(&topics::work(&id), topics::WORK_QOS)?;
+    let mut scores = t.sender::<ScoresHeader>(&topics::scores(&id), topics::SCORES_QOS)?;
+    tracing::info!(cell = cfg.cell, id, model = %model.display(), fingerprint = format!("{fingerprint:016x}"), threads, device = ?net.device(), "cnn-scorer ready");
+
+    let mut cache = FrameCache::new(cfg.scorer.cache_frames);
+    let mut pending: Vec<Pending> = Vec::new();
+    let mut replies: Vec<(ScoresHeader, Vec<f32>)> = Vec::new();
+    let mut patches: Vec<f32> = Vec::new();
+    let mut idle = Idle::new(Duration::from_micros(300), Duration::from_micros(cfg.scorer.idle_sleep_us));
+    loop {
+        while pending.len() < cfg.scorer.max_merged_batches {
+            let got = work.recv(|h, p| take(h, p, &mut cache, &mut pending, &mut replies, fingerprint))?;
+            if got.is_none() {
+                break;
+            }
+        }
+        if !pending.is_empty() {
+            score(&net, &mut cache, &mut pending, &mut patches, &mut replies, fingerprint);
+        }
+        if replies.is_empty() {
+            if idle.pause(&t).is_err() {
+                return Ok(());
+            }
+            continue;
+        }
+        idle.worked();
+        for (h, s) in replies.drain(..) {
+            if send_reply(&t, &mut scores, &h, &s).is_err() {
+                return Ok(());
+            }
+        }
+    }
+}
+
+/// Handles one work message: frames are cached or forgotten at once, batches queue for the
+/// next forward pass (or are answered UNKNOWN_FRAME).
+fn take(h: &WorkHeader, p: &[u8], cache: &mut FrameCache, pending: &mut Vec<Pending>, replies: &mut Vec<(ScoresHeader, Vec<f32>)>, model: u64) {
+    let key = (h.run, h.frame);
+    let reply = |status| ScoresHeader { status, n: 0, run: h.run, frame: h.frame, batch: h.batch, model, busy_ns: 0 };
+    match h.kind {
+        work_kind::FRAME => match RgbImage::from_raw(h.width as usize, h.height as usize, p.to_vec()) {
+            Some(img) => cache.insert(key, img),
+            None => tracing::error!(frame = h.frame, "frame payload is not {}x{} RGB; ignored", h.width, h.height),
+        },
+        work_kind::FORGET => cache.remove(key),
+        work_kind::BATCH => {
+            let mut grasps = Vec::with_capacity(h.n as usize);
+            get_grasps(p, &mut grasps);
+            if grasps.len() != h.n as usize {
+                replies.push((reply(score_status::REJECTED), Vec::new()));
+            } else if cache.contains(key) {
+                cache.touch(key);
+                pending.push(Pending { header: *h, grasps });
+            } else {
+                replies.push((reply(score_status::UNKNOWN_FRAME), Vec::new()));
+            }
+        }
+        k => tracing::error!("unknown work kind {k}; ignored"),
+    }
+}
+
+/// One forward pass over every pending batch.
+fn score(net: &GraspNet, cache: &mut FrameCache, pending: &mut Vec<Pending>, patches: &mut Vec<f32>, replies: &mut Vec<(ScoresHeader, Vec<f32>)>, model: u64) {
+    let t0 = Instant::now();
+    let total: usize = pending.iter().map(|b| b.grasps.len()).sum();
+    patches.resize(total * PATCH_LEN, 0.0);
+    let mut sizes = Vec::with_capacity(total * 2);
+    let mut at = 0;
+    for b in pending.iter() {
+        let frame = cache.get((b.header.run, b.header.frame)).expect("pending batches have cached frames");
+        let n = b.grasps.len() * PATCH_LEN;
+        cut_patches_into(frame, &b.grasps, &mut patches[at..at + n]);
+        sizes.extend(GraspNet::size_features(&b.grasps));
+        at += n;
+    }
+    let all = net.score_patches(patches, &sizes);
+    let busy = t0.elapsed().as_nanos() as u64;
+    let mut from = 0;
+    for b in pending.drain(..) {
+        let n = b.grasps.len();
+        let h = ScoresHeader { status: score_status::OK, n: n as u32, run: b.header.run, frame: b.header.frame, batch: b.header.batch, model, busy_ns: busy * n as u64 / total.max(1) as u64 };
+        replies.push((h, all[from..from + n].to_vec()));
+        from += n;
+    }
+}
+
+fn send_reply(t: &Iceoryx, out: &mut impl Sender<ScoresHeader>, h: &ScoresHeader, s: &[f32]) -> Result<(), grasp_wire::Stop> {
+    loop {
+        if out.receivers() == 0 {
+            // The orchestrator is gone (or restarting): it resends what it still needs.
+            return Ok(());
+        }
+        match out.send(h, s.len() * 4, |buf| put_f32s(buf, s)) {
+            Ok(n) if n > 0 => return Ok(()),
+            Ok(_) => t.wait(Duration::from_micros(50))?,
+            Err(e) => {
+                tracing::error!("sending scores of batch {}: {e}", h.batch);
+                return Ok(());
+            }
+        }
+    }
+}

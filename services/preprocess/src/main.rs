@@ -1,0 +1,129 @@
+//! preprocess: each frame's object estimate (Otsu on the difference to the background),
+//! the 300 x 300 crop around it scaled to 224 x 224, and the swarm prior — the core's
+//! `prepare`, the same call `grasp eval` makes in-process.
+
+use clap::Parser;
+use grasp_core::RgbImage;
+use grasp_core::config::DetectorConfig;
+use grasp_core::preprocess::prepare;
+use grasp_service::{Idle, ServiceArgs, ServiceError, exit_with};
+use grasp_wire::codec::bytes_to_rects;
+use grasp_wire::job::JobSpec;
+use grasp_wire::messages::{FrameHeader, JobHeader, PreparedHeader, frame_status};
+use grasp_wire::{Iceoryx, Receiver, Sender, Transport, sections, topics};
+use std::collections::HashMap;
+use std::time::{Duration, Instant};
+
+#[derive(Parser)]
+#[command(name = "preprocess", about = "Prepares a grasp cell's frames for the swarm (started by `grasp up`)")]
+struct Args {
+    #[command(flatten)]
+    service: ServiceArgs,
+}
+
+fn main() {
+    grasp_service::init_logging();
+    let args = Args::parse();
+    exit_with("preprocess", run(&args));
+}
+
+fn run(args: &Args) -> Result<(), ServiceError> {
+    let cfg = args.service.cell_config().map_err(ServiceError::Config)?;
+    let t = Iceoryx::join(&cfg.cell, topics::PREPROCESS_NODE)?;
+    let mut jobs = t.receiver::<JobHeader>(topics::JOBS, topics::JOBS_QOS)?;
+    let mut frames = t.receiver::<FrameHeader>(topics::FRAMES, topics::FRAMES_QOS)?;
+    let mut out = t.sender::<PreparedHeader>(topics::PREPARED, topics::PREPARED_QOS)?;
+    let mut detectors: HashMap<u64, DetectorConfig> = HashMap::new();
+    // A prepared frame the orchestrator had no room for yet: held (and no new frame taken)
+    // until it goes, which passes the back-pressure on to ingest.
+    let mut held: Option<(PreparedHeader, Vec<u8>)> = None;
+    let mut idle = Idle::new(Duration::from_micros(200), Duration::from_millis(1));
+    tracing::info!(cell = cfg.cell, "preprocess ready");
+    loop {
+        // Jobs first: a job is published to every stage at once, so draining jobs before
+        // frames guarantees a run's config is known before its first frame.
+        while let Some(job) = jobs.recv(|_, p| serde_json::from_slice::<JobSpec>(p))? {
+            match job {
+                Ok(j) => {
+                    detectors.insert(j.run, j.detector);
+                }
+                Err(e) => tracing::error!("ignoring a malformed job: {e}"),
+            }
+        }
+        if let Some((h, p)) = &held {
+            if out.receivers() > 0 && out.send_bytes(h, p)? > 0 {
+                if h.status == frame_status::END {
+                    detectors.remove(&h.run);
+                }
+                held = None;
+                idle.worked();
+            } else if idle.pause(&t).is_err() {
+                return Ok(());
+            }
+            continue;
+        }
+        match frames.recv(|h, p| prepare_frame(h, p, &detectors))? {
+            Some(msg) => {
+                held = Some(msg);
+                idle.worked();
+            }
+            None => {
+                if idle.pause(&t).is_err() {
+                    return Ok(());
+                }
+            }
+        }
+    }
+}
+
+/// The prepared message for one frame message (a failed frame keeps its source and error).
+fn prepare_frame(h: &FrameHeader, payload: &[u8], detectors: &HashMap<u64, DetectorConfig>) -> (PreparedHeader, Vec<u8>) {
+    let t0 = Instant::now();
+    let mut out = PreparedHeader { run: h.run, seq: h.seq, stamp_ns: h.stamp_ns, camera: h.camera, status: h.status, ..Default::default() };
+    if h.status == frame_status::END {
+        return (out, Vec::new());
+    }
+    let sec = |i| sections::get(payload, &h.sections, i);
+    let id = sec(FrameHeader::SOURCE_ID).map(|b| String::from_utf8_lossy(b).to_string()).unwrap_or_default();
+    let path = sec(FrameHeader::SOURCE_PATH).map(|b| b.to_vec()).unwrap_or_default();
+    let labels = sec(FrameHeader::LABELS).map(|b| b.to_vec()).unwrap_or_default();
+    let fail = |mut out: PreparedHeader, err: String| {
+        out.status = frame_status::UNREADABLE;
+        let parts: [&[u8]; 5] = [b"", &labels, id.as_bytes(), &path, err.as_bytes()];
+        out.sections = sections::lens(&parts);
+        let mut buf = vec![0; sections::total(&out.sections)];
+        sections::write(&mut buf, &parts);
+        (out, buf)
+    };
+    if h.status != frame_status::OK {
+        let err = sec(FrameHeader::ERROR).map(|b| String::from_utf8_lossy(b).to_string()).unwrap_or_else(|e| e);
+        return fail(out, err);
+    }
+    let Some(det) = detectors.get(&h.run) else {
+        return fail(out, format!("no job {} known to preprocess", h.run));
+    };
+    let (w, hgt) = (h.width as usize, h.height as usize);
+    let image = match sec(FrameHeader::IMAGE).ok().and_then(|b| RgbImage::from_raw(w, hgt, b.to_vec())) {
+        Some(i) => i,
+        None => return fail(out, format!("frame {} ({id}): image section is not {w}x{hgt} RGB", h.seq)),
+    };
+    let background = sec(FrameHeader::BACKGROUND).ok().filter(|b| !b.is_empty()).and_then(|b| RgbImage::from_raw(w, hgt, b.to_vec()));
+    let positives = bytes_to_rects(&labels);
+    let center = match det.center_source(&positives) {
+        Ok(c) => c,
+        Err(e) => return fail(out, format!("{id}: {e}")),
+    };
+    let frame = prepare(&image, background.as_ref(), center);
+    out.width = frame.image.width as u32;
+    out.height = frame.image.height as u32;
+    out.origin = [frame.transform.origin.x, frame.transform.origin.y];
+    out.scale = frame.transform.scale;
+    let p = frame.prior;
+    out.prior = [p.center.x, p.center.y, p.radius, p.size, p.frame_width, p.frame_height];
+    let parts: [&[u8]; 5] = [&frame.image.data, &labels, id.as_bytes(), &path, b""];
+    out.sections = sections::lens(&parts);
+    let mut buf = vec![0; sections::total(&out.sections)];
+    sections::write(&mut buf, &parts);
+    out.prep_ns = t0.elapsed().as_nanos() as u64;
+    (out, buf)
+}

@@ -1,0 +1,302 @@
+//! swarm-orchestrator: one particle swarm per prepared frame, many frames in flight. Each
+//! swarm iteration goes to one scorer as one batch; the PSO update runs when its scores come
+//! back. Every scored particle and every result goes to the run's Parquet files; results also
+//! go out on the results topic.
+//!
+//! Fault tolerance: scorers are found (and lost) through the transport's peer list. A batch
+//! whose scorer died, or that a scorer could not score because it lacked the frame, is sent
+//! again; since each swarm is seeded by (run seed, image id) and a patch's score does not
+//! depend on which scorer computed it, the run's results are the same either way.
+
+mod run;
+mod scorers;
+
+use clap::Parser;
+use grasp_service::{Idle, ServiceArgs, ServiceError, exit_with};
+use grasp_wire::codec::{GRASP_BYTES, bytes_to_rects, get_f32s, put_grasps};
+use grasp_wire::job::JobSpec;
+use grasp_wire::messages::{JobHeader, PreparedHeader, ResultHeader, ScoresHeader, WorkHeader, frame_status, result_kind, score_status, work_kind};
+use grasp_wire::{Iceoryx, Receiver, Sender, Transport, WireError, sections, topics};
+use run::Run;
+use scorers::Scorers;
+use std::collections::{HashMap, VecDeque};
+use std::time::{Duration, Instant};
+
+#[derive(Parser)]
+#[command(name = "swarm-orchestrator", about = "Runs the particle swarms of a grasp cell (started by `grasp up`)")]
+struct Args {
+    #[command(flatten)]
+    service: ServiceArgs,
+}
+
+fn main() {
+    grasp_service::init_logging();
+    let args = Args::parse();
+    exit_with("swarm-orchestrator", run(&args));
+}
+
+struct Orchestrator<T: Transport> {
+    scorers: Scorers<T>,
+    /// batch id -> (run, frame seq, scorer id)
+    inflight: HashMap<u64, (u64, u64, String)>,
+    /// Frames whose next batch waits for a scorer.
+    ready: VecDeque<u64>,
+    next_batch: u64,
+    jobs: VecDeque<JobSpec>,
+    run: Option<Run>,
+    results: T::Sender<ResultHeader>,
+    outbox: VecDeque<(ResultHeader, Vec<u8>)>,
+    scores: Vec<f32>,
+}
+
+fn run(args: &Args) -> Result<(), ServiceError> {
+    let cfg = args.service.cell_config().map_err(ServiceError::Config)?;
+    let t = Iceoryx::join(&cfg.cell, topics::ORCHESTRATOR_NODE)?;
+    let mut jobs = t.receiver::<JobHeader>(topics::JOBS, topics::JOBS_QOS)?;
+    let mut prepared = t.receiver::<PreparedHeader>(topics::PREPARED, topics::PREPARED_QOS)?;
+    let results = t.sender::<ResultHeader>(topics::RESULTS, topics::RESULTS_QOS)?;
+    let mut o: Orchestrator<Iceoryx> = Orchestrator { scorers: Scorers::new(), inflight: HashMap::new(), ready: VecDeque::new(), next_batch: 1, jobs: VecDeque::new(), run: None, results, outbox: VecDeque::new(), scores: Vec::new() };
+    let mut idle = Idle::new(Duration::from_micros(300), Duration::from_micros(cfg.orchestrator.idle_sleep_us));
+    let mut last_refresh = Instant::now() - Duration::from_secs(1);
+    tracing::info!(cell = cfg.cell, "swarm-orchestrator ready");
+    loop {
+        let mut worked = false;
+        while let Some(job) = jobs.recv(|_, p| serde_json::from_slice::<JobSpec>(p))? {
+            match job {
+                Ok(j) => o.jobs.push_back(j),
+                Err(e) => tracing::error!("ignoring a malformed job: {e}"),
+            }
+            worked = true;
+        }
+        if o.run.is_none()
+            && let Some(j) = o.jobs.pop_front()
+        {
+            o.run = Some(Run::start(j, cfg.orchestrator.candidate_row_group, cfg.orchestrator.result_row_group));
+            worked = true;
+        }
+        if last_refresh.elapsed() > Duration::from_millis(20) {
+            o.refresh(&t)?;
+            last_refresh = Instant::now();
+        }
+        worked |= o.receive_scores()?;
+        // Take new frames while there is room; none once the run's END arrived (the next
+        // run's frames wait until this run is closed).
+        let room = cfg.frames_in_flight(o.scorers.usable());
+        while let Some(r) = o.run.as_ref() {
+            if r.total.is_some() || r.slots.len() >= room {
+                break;
+            }
+            match prepared.recv(|h, p| o.take_prepared(h, p))? {
+                Some(()) => worked = true,
+                None => break,
+            }
+        }
+        worked |= o.dispatch()?;
+        if o.run.as_ref().is_some_and(Run::is_complete) {
+            let summary = o.run.take().expect("checked").close();
+            let h = ResultHeader { kind: result_kind::DONE, run: summary.run, seq: summary.frames };
+            o.outbox.push_back((h, serde_json::to_vec(&summary).unwrap_or_default()));
+            worked = true;
+        }
+        worked |= o.flush_results()?;
+        if worked {
+            idle.worked();
+        } else if idle.pause(&t).is_err() {
+            return Ok(());
+        }
+    }
+}
+
+impl<T: Transport> Orchestrator<T> {
+    fn refresh(&mut self, t: &T) -> Result<(), WireError> {
+        let peers = t.peers()?;
+        let change = self.scorers.refresh(t, &peers)?;
+        for id in change.joined {
+            tracing::info!(scorer = id, "scorer joined");
+            if let Some(r) = self.run.as_mut()
+                && !r.scorers_seen.contains(&id)
+            {
+                r.scorers_seen.push(id);
+            }
+        }
+        for (id, owed) in change.lost {
+            tracing::warn!(scorer = id, owed = owed.len(), "scorer lost; its batches go to the others");
+            for b in owed {
+                if let Some((run, seq, _)) = self.inflight.remove(&b) {
+                    self.requeue(run, seq);
+                }
+            }
+            if let Some(r) = self.run.as_mut() {
+                r.scorers_lost.push(id);
+            }
+        }
+        Ok(())
+    }
+
+    fn requeue(&mut self, run: u64, seq: u64) {
+        if let Some(r) = self.run.as_mut().filter(|r| r.job.run == run)
+            && let Some(slot) = r.slots.get_mut(&seq)
+        {
+            slot.batch = None;
+            r.resent += 1;
+            self.ready.push_back(seq);
+        }
+    }
+
+    fn take_prepared(&mut self, h: &PreparedHeader, p: &[u8]) {
+        let Some(r) = self.run.as_mut() else { return };
+        if h.run != r.job.run {
+            tracing::warn!(run = h.run, "dropping a frame of a run this orchestrator is not running");
+            return;
+        }
+        let text = |i| sections::get(p, &h.sections, i).map(|b| String::from_utf8_lossy(b).to_string()).unwrap_or_default();
+        match h.status {
+            frame_status::END => {
+                r.total = Some(h.seq);
+            }
+            frame_status::OK => {
+                r.mark_first_frame();
+                let frame = sections::get(p, &h.sections, PreparedHeader::IMAGE).map(<[u8]>::to_vec).unwrap_or_default();
+                let labels = sections::get(p, &h.sections, PreparedHeader::LABELS).map(bytes_to_rects).unwrap_or_default();
+                r.add_frame(h.seq, text(PreparedHeader::SOURCE_ID), text(PreparedHeader::SOURCE_PATH), h.camera, h.stamp_ns, h.prep_ns, h.width, h.height, frame, h.origin, h.scale, h.prior, labels);
+                self.ready.push_back(h.seq);
+            }
+            _ => {
+                r.mark_first_frame();
+                let run = r.job.run;
+                let o = r.fail_frame(h.seq, text(PreparedHeader::SOURCE_ID), text(PreparedHeader::SOURCE_PATH), h.camera, h.stamp_ns, text(PreparedHeader::ERROR));
+                self.publish(run, o);
+            }
+        }
+    }
+
+    fn publish(&mut self, run: u64, o: grasp_core::outcome::FrameOutcome) {
+        let h = ResultHeader { kind: result_kind::FRAME, run, seq: o.seq };
+        self.outbox.push_back((h, serde_json::to_vec(&o).unwrap_or_default()));
+    }
+
+    /// Sends every ready frame's pending batch to a scorer (its frame first, if that scorer
+    /// does not have it).
+    fn dispatch(&mut self) -> Result<bool, WireError> {
+        let Some(r) = self.run.as_mut() else { return Ok(false) };
+        let run = r.job.run;
+        let mut sent = false;
+        let mut retry = VecDeque::new();
+        while let Some(seq) = self.ready.pop_front() {
+            let Some(slot) = r.slots.get_mut(&seq) else { continue };
+            if slot.batch.is_some() {
+                continue;
+            }
+            let Some(id) = self.scorers.pick((run, seq)) else {
+                retry.push_back(seq);
+                break;
+            };
+            let link = self.scorers.links.get_mut(&id).expect("picked from links");
+            if !link.cached.contains(&(run, seq)) {
+                let h = WorkHeader { kind: work_kind::FRAME, n: 0, run, frame: seq, batch: 0, width: slot.width, height: slot.height };
+                if !link.send(&h, slot.frame.len(), |b| b.copy_from_slice(&slot.frame))? {
+                    retry.push_back(seq);
+                    continue;
+                }
+                link.cached.insert((run, seq));
+            }
+            let particles = slot.swarm.pending().expect("frames in flight have a pending batch");
+            let batch = self.next_batch;
+            let h = WorkHeader { kind: work_kind::BATCH, n: particles.len() as u32, run, frame: seq, batch, width: 0, height: 0 };
+            if !link.send(&h, particles.len() * GRASP_BYTES, |b| put_grasps(b, particles))? {
+                retry.push_back(seq);
+                continue;
+            }
+            self.next_batch += 1;
+            link.owed.insert(batch);
+            slot.batch = Some(batch);
+            self.inflight.insert(batch, (run, seq, id));
+            sent = true;
+        }
+        retry.extend(self.ready.drain(..));
+        self.ready = retry;
+        Ok(sent)
+    }
+
+    fn receive_scores(&mut self) -> Result<bool, WireError> {
+        let mut got = false;
+        let ids: Vec<String> = self.scorers.links.keys().cloned().collect();
+        for id in ids {
+            loop {
+                let link = self.scorers.links.get_mut(&id).expect("ids from links");
+                let scores = &mut self.scores;
+                let msg = link.scores.recv(|h: &ScoresHeader, p| {
+                    get_f32s(p, scores);
+                    *h
+                })?;
+                let Some(h) = msg else { break };
+                got = true;
+                self.on_scores(&id, &h)?;
+            }
+        }
+        Ok(got)
+    }
+
+    fn on_scores(&mut self, id: &str, h: &ScoresHeader) -> Result<(), WireError> {
+        let Some((run, seq, _)) = self.inflight.remove(&h.batch) else {
+            // Answer to a batch already resent elsewhere (its scorer was thought lost).
+            return Ok(());
+        };
+        let link = self.scorers.links.get_mut(id).expect("scores come from links");
+        link.owed.remove(&h.batch);
+        match h.status {
+            score_status::OK => {}
+            score_status::UNKNOWN_FRAME => {
+                link.cached.remove(&(run, seq));
+                self.requeue(run, seq);
+                return Ok(());
+            }
+            s => {
+                tracing::error!(scorer = id, batch = h.batch, status = s, "scorer rejected a batch");
+                self.requeue(run, seq);
+                return Ok(());
+            }
+        }
+        let Some(r) = self.run.as_mut().filter(|r| r.job.run == run) else { return Ok(()) };
+        let fp = format!("{:016x}", h.model);
+        if fp != r.job.model_fingerprint {
+            tracing::error!(scorer = id, model = fp, expected = r.job.model_fingerprint, "scorer runs another model; excluded");
+            link.excluded = true;
+            self.requeue(run, seq);
+            return Ok(());
+        }
+        match r.submit(seq, &self.scores, h.busy_ns) {
+            Ok(true) => {
+                if let Some(o) = r.finish_frame(seq) {
+                    for l in self.scorers.links.values_mut() {
+                        l.forget(run, seq);
+                    }
+                    self.publish(run, o);
+                }
+            }
+            Ok(false) => self.ready.push_back(seq),
+            Err(e) => {
+                tracing::error!(seq, "bad scores: {e}; batch resent");
+                self.requeue(run, seq);
+            }
+        }
+        Ok(())
+    }
+
+    /// Sends queued results; nobody listening drops them (they are in the Parquet files).
+    fn flush_results(&mut self) -> Result<bool, WireError> {
+        let mut sent = false;
+        while let Some((h, p)) = self.outbox.front() {
+            if self.results.receivers() == 0 {
+                self.outbox.clear();
+                break;
+            }
+            if self.results.send_bytes(h, p)? == 0 {
+                break;
+            }
+            self.outbox.pop_front();
+            sent = true;
+        }
+        Ok(sent)
+    }
+}

@@ -1,0 +1,205 @@
+//! One run in the orchestrator: its job, its Parquet writer, the swarms in flight and the
+//! counters its summary reports.
+
+use grasp_core::detect::{Detected, Detection};
+use grasp_core::metric::{Labels, judge};
+use grasp_core::outcome::{FailedFrame, FrameOutcome, RunSummary};
+use grasp_core::preprocess::CropTransform;
+use grasp_core::pso::{Phase, Swarm, SwarmPrior};
+use grasp_core::rng::frame_seed;
+use grasp_core::{Grasp, Point, Rectangle};
+use grasp_store::{CandidateBatch, RunMeta, RunWriter};
+use grasp_wire::job::JobSpec;
+use std::collections::BTreeMap;
+use std::time::{Instant, SystemTime};
+
+/// One frame's swarm.
+pub struct Slot {
+    pub image: String,
+    pub path: String,
+    pub camera: u32,
+    pub stamp_ns: u64,
+    /// Preprocessing plus scorer time spent on this frame, ns.
+    pub compute_ns: u64,
+    pub width: u32,
+    pub height: u32,
+    /// The prepared frame, kept to send to scorers that do not have it yet.
+    pub frame: Vec<u8>,
+    pub transform: CropTransform,
+    pub labels: Vec<Rectangle>,
+    pub swarm: Swarm,
+    /// The batch out for scoring, if one is.
+    pub batch: Option<u64>,
+}
+
+pub struct Run {
+    pub job: JobSpec,
+    writer: Option<RunWriter>,
+    pub slots: BTreeMap<u64, Slot>,
+    /// Frames in the run, known once its END marker arrived.
+    pub total: Option<u64>,
+    pub finished: u64,
+    pub failed: Vec<FailedFrame>,
+    pub first_frame: Option<Instant>,
+    pub error: Option<String>,
+    pub scorers_seen: Vec<String>,
+    pub scorers_lost: Vec<String>,
+    pub resent: u64,
+}
+
+fn now_ns() -> u64 {
+    SystemTime::now().duration_since(SystemTime::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
+}
+
+impl Run {
+    /// Starts a run: its directory and Parquet files. A run whose directory cannot be written
+    /// still runs (and reports the error) so `grasp run` gets an answer.
+    pub fn start(job: JobSpec, cand_group: usize, res_group: usize) -> Self {
+        let p = &job.detector.pso;
+        let kv = vec![
+            ("grasp.run_id".to_string(), job.run.to_string()),
+            ("grasp.run_name".to_string(), job.name.clone()),
+            ("grasp.source".to_string(), job.source.clone()),
+            ("grasp.detector".to_string(), serde_json::to_string(&job.detector).unwrap_or_default()),
+            ("grasp.pso.w".to_string(), p.w.to_string()),
+            ("grasp.pso.c1".to_string(), p.c1.to_string()),
+            ("grasp.pso.c2".to_string(), p.c2.to_string()),
+            ("grasp.pso.swarm_size".to_string(), p.swarm_size.to_string()),
+            ("grasp.pso.max_iter".to_string(), p.max_iter.to_string()),
+            ("grasp.pso.prob_threshold".to_string(), p.prob_threshold.to_string()),
+            ("grasp.pso.init_threshold".to_string(), p.init_threshold.to_string()),
+            ("grasp.seed".to_string(), job.detector.seed.to_string()),
+            ("grasp.model".to_string(), job.model.clone()),
+            ("grasp.model_fingerprint".to_string(), job.model_fingerprint.clone()),
+            ("grasp.revision".to_string(), job.revision.clone()),
+        ];
+        let meta = RunMeta { run: job.run, w: p.w, c1: p.c1, c2: p.c2, swarm_size: p.swarm_size as u32, kv };
+        let (writer, error) = match RunWriter::create(std::path::Path::new(&job.out_dir), meta, cand_group, res_group, job.log_candidates) {
+            Ok(w) => (Some(w), None),
+            Err(e) => {
+                tracing::error!(run = job.run, "{e}");
+                (None, Some(e.to_string()))
+            }
+        };
+        tracing::info!(run = job.run, name = job.name, out = job.out_dir, "run started");
+        Run { job, writer, slots: BTreeMap::new(), total: None, finished: 0, failed: Vec::new(), first_frame: None, error, scorers_seen: Vec::new(), scorers_lost: Vec::new(), resent: 0 }
+    }
+
+    pub fn is_complete(&self) -> bool {
+        self.total == Some(self.finished) && self.slots.is_empty()
+    }
+
+    pub fn mark_first_frame(&mut self) {
+        self.first_frame.get_or_insert_with(Instant::now);
+    }
+
+    /// A swarm for a prepared frame, seeded from (run seed, image id) alone.
+    #[allow(clippy::too_many_arguments)]
+    pub fn add_frame(&mut self, seq: u64, image: String, path: String, camera: u32, stamp_ns: u64, prep_ns: u64, width: u32, height: u32, frame: Vec<u8>, origin: [f64; 2], scale: f64, prior: [f64; 6], labels: Vec<Rectangle>) {
+        let prior = SwarmPrior { center: Point::new(prior[0], prior[1]), radius: prior[2], size: prior[3], frame_width: prior[4], frame_height: prior[5] };
+        let swarm = Swarm::new(self.job.detector.pso.clone(), prior, frame_seed(self.job.detector.seed, &image));
+        let transform = CropTransform { origin: Point::new(origin[0], origin[1]), scale };
+        self.slots.insert(seq, Slot { image, path, camera, stamp_ns, compute_ns: prep_ns, width, height, frame, transform, labels, swarm, batch: None });
+    }
+
+    /// Feeds one batch's scores to its swarm and logs the candidates. Returns whether the swarm
+    /// is done.
+    pub fn submit(&mut self, seq: u64, scores: &[f32], busy_ns: u64) -> Result<bool, String> {
+        let slot = self.slots.get_mut(&seq).ok_or_else(|| format!("no frame {seq} in flight"))?;
+        let particles: Vec<Grasp> = slot.swarm.pending().ok_or("swarm has no pending batch")?.to_vec();
+        let rec = slot.swarm.submit(scores)?;
+        slot.batch = None;
+        slot.compute_ns += busy_ns;
+        if let Some(w) = self.writer.as_mut() {
+            let phase = if rec.phase == Phase::Init { "init" } else { "search" };
+            let b = CandidateBatch { frame: seq, image: &slot.image, camera: slot.camera, iteration: rec.iteration as u32, phase, particles: &particles, scores, new_best: rec.new_best };
+            if let Err(e) = w.add_candidates(&b) {
+                self.error.get_or_insert(e.to_string());
+            }
+        }
+        Ok(slot.swarm.is_done())
+    }
+
+    /// The finished swarm's outcome (judged when the frame has labels), recorded.
+    pub fn finish_frame(&mut self, seq: u64) -> Option<FrameOutcome> {
+        let slot = self.slots.remove(&seq)?;
+        let res = slot.swarm.result();
+        let det = Detection::from_swarm(&res, &slot.transform);
+        let verdict = (!slot.labels.is_empty()).then(|| judge(&det.grasps.iter().map(Detected::grasp).collect::<Vec<_>>(), &Labels::new(&slot.labels), self.job.detector.pso.top_k).into());
+        let o = FrameOutcome {
+            seq,
+            image: slot.image,
+            path: slot.path,
+            camera: slot.camera,
+            grasps: det.grasps,
+            iterations: det.iterations,
+            evaluations: det.evaluations,
+            converged: det.converged,
+            latency_ms: now_ns().saturating_sub(slot.stamp_ns) as f64 / 1e6,
+            compute_ms: slot.compute_ns as f64 / 1e6,
+            verdict,
+            error: None,
+        };
+        self.record(&o);
+        Some(o)
+    }
+
+    /// A frame that could not be searched (unreadable image, preprocessing failure).
+    pub fn fail_frame(&mut self, seq: u64, image: String, path: String, camera: u32, stamp_ns: u64, error: String) -> FrameOutcome {
+        tracing::warn!(run = self.job.run, seq, file = path, "frame failed: {error}");
+        self.failed.push(FailedFrame { seq, image: image.clone(), path: path.clone(), error: error.clone() });
+        let o = FrameOutcome { seq, image, path, camera, grasps: Vec::new(), iterations: 0, evaluations: 0, converged: false, latency_ms: now_ns().saturating_sub(stamp_ns) as f64 / 1e6, compute_ms: 0.0, verdict: None, error: Some(error) };
+        self.record(&o);
+        o
+    }
+
+    fn record(&mut self, o: &FrameOutcome) {
+        self.finished += 1;
+        if let Some(w) = self.writer.as_mut()
+            && let Err(e) = w.add_result(o)
+        {
+            self.error.get_or_insert(e.to_string());
+        }
+    }
+
+    /// Closes the files and writes run.json.
+    pub fn close(mut self) -> RunSummary {
+        let candidate_rows = self.writer.as_ref().map_or(0, |w| w.candidate_rows());
+        let mut candidates_bytes = 0;
+        if let Some(w) = self.writer.take() {
+            match w.finish() {
+                Ok(b) => candidates_bytes = b,
+                Err(e) => {
+                    self.error.get_or_insert(e.to_string());
+                }
+            }
+        }
+        let frames = self.total.unwrap_or(self.finished);
+        let s = RunSummary {
+            run: self.job.run,
+            name: self.job.name.clone(),
+            out_dir: self.job.out_dir.clone(),
+            source: self.job.source.clone(),
+            frames,
+            frames_ok: frames - self.failed.len() as u64,
+            frames_failed: self.failed,
+            wall_s: self.first_frame.map_or(0.0, |t| t.elapsed().as_secs_f64()),
+            candidate_rows,
+            candidates_bytes,
+            bytes_per_candidate: (candidate_rows > 0).then(|| candidates_bytes as f64 / candidate_rows as f64),
+            scorers_seen: self.scorers_seen,
+            scorers_lost: self.scorers_lost,
+            batches_resent: self.resent,
+            model: self.job.model.clone(),
+            model_fingerprint: self.job.model_fingerprint.clone(),
+            revision: self.job.revision.clone(),
+            detector: self.job.detector.clone(),
+            error: self.error,
+        };
+        if let Err(e) = grasp_store::write_summary(std::path::Path::new(&self.job.out_dir), &s) {
+            tracing::error!(run = s.run, "{e}");
+        }
+        tracing::info!(run = s.run, frames = s.frames, failed = s.frames_failed.len(), wall_s = s.wall_s, "run finished");
+        s
+    }
+}

@@ -1,0 +1,89 @@
+//! The cell's scorers as the orchestrator sees them: found through the transport's peer list,
+//! one work and one scores topic each, what each has cached and what it owes.
+
+use grasp_wire::messages::{ScoresHeader, WorkHeader, work_kind};
+use grasp_wire::{Peer, Sender, Transport, WireError, topics};
+use std::collections::{BTreeMap, HashSet};
+
+pub struct ScorerLink<T: Transport> {
+    pub pid: i32,
+    pub work: T::Sender<WorkHeader>,
+    pub scores: T::Receiver<ScoresHeader>,
+    /// (run, frame) keys this scorer was sent.
+    pub cached: HashSet<(u64, u64)>,
+    /// Batch ids sent and not yet answered.
+    pub owed: HashSet<u64>,
+    /// Answered with another model than the job's: never used again.
+    pub excluded: bool,
+}
+
+impl<T: Transport> ScorerLink<T> {
+    /// Connected and allowed to take work.
+    pub fn usable(&self) -> bool {
+        !self.excluded && self.work.receivers() > 0
+    }
+
+    /// Sends one work message; `false` when the scorer's buffer is full (try again later).
+    pub fn send(&mut self, h: &WorkHeader, len: usize, fill: impl FnOnce(&mut [u8])) -> Result<bool, WireError> {
+        Ok(self.work.send(h, len, fill)? > 0)
+    }
+
+    pub fn forget(&mut self, run: u64, frame: u64) {
+        if self.cached.remove(&(run, frame)) {
+            let h = WorkHeader { kind: work_kind::FORGET, run, frame, ..Default::default() };
+            // Best effort: a scorer that misses it drops the frame from its LRU cache anyway.
+            let _ = self.work.send(&h, 0, |_| {});
+        }
+    }
+}
+
+/// What changed in the scorer set since the last refresh.
+pub struct Change {
+    pub joined: Vec<String>,
+    /// Scorers gone (dead, or replaced by a new process under the same id), with the batches
+    /// they owed.
+    pub lost: Vec<(String, Vec<u64>)>,
+}
+
+pub struct Scorers<T: Transport> {
+    pub links: BTreeMap<String, ScorerLink<T>>,
+}
+
+impl<T: Transport> Scorers<T> {
+    pub fn new() -> Self {
+        Scorers { links: BTreeMap::new() }
+    }
+
+    /// Matches the links to the live peers named `cnn-scorer/<id>`.
+    pub fn refresh(&mut self, t: &T, peers: &[Peer]) -> Result<Change, WireError> {
+        let live: BTreeMap<&str, i32> = peers.iter().filter_map(|p| p.name.strip_prefix(topics::SCORER_NODE_PREFIX).map(|id| (id, p.pid))).collect();
+        let mut change = Change { joined: Vec::new(), lost: Vec::new() };
+        let gone: Vec<String> = self.links.iter().filter(|(id, l)| live.get(id.as_str()) != Some(&l.pid)).map(|(id, _)| id.clone()).collect();
+        for id in gone {
+            let link = self.links.remove(&id).expect("listed above");
+            change.lost.push((id, link.owed.into_iter().collect()));
+        }
+        for (id, pid) in live {
+            if !self.links.contains_key(id) {
+                let work = t.sender::<WorkHeader>(&topics::work(id), topics::WORK_QOS)?;
+                let scores = t.receiver::<ScoresHeader>(&topics::scores(id), topics::SCORES_QOS)?;
+                self.links.insert(id.to_string(), ScorerLink { pid, work, scores, cached: HashSet::new(), owed: HashSet::new(), excluded: false });
+                change.joined.push(id.to_string());
+            }
+        }
+        Ok(change)
+    }
+
+    pub fn usable(&self) -> usize {
+        self.links.values().filter(|l| l.usable()).count()
+    }
+
+    /// The usable scorer owing the fewest batches, preferring one that has the frame cached.
+    pub fn pick(&self, key: (u64, u64)) -> Option<String> {
+        self.links
+            .iter()
+            .filter(|(_, l)| l.usable() && l.owed.len() < topics::WORK_QOS.buffer / 2)
+            .min_by_key(|(_, l)| (l.owed.len(), !l.cached.contains(&key)))
+            .map(|(id, _)| id.clone())
+    }
+}
