@@ -1,7 +1,6 @@
 //! The detector's TOML configuration (configs/grasp.toml) and the CLI overrides on top of it.
 
 use anyhow::{Context, Result};
-use grasp_core::pso::PsoConfig;
 use std::path::{Path, PathBuf};
 
 pub use grasp_core::config::{CenterMode, DetectorConfig};
@@ -20,6 +19,13 @@ pub struct Overrides {
     /// TOML config (see configs/grasp.toml); built-in defaults (the same values) without it.
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
+    #[command(flatten)]
+    pub flags: DetectorFlags,
+}
+
+/// Detector settings a flag can override (shared by detect, eval and run).
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct DetectorFlags {
     /// Run seed.
     #[arg(long)]
     pub seed: Option<u64>,
@@ -51,7 +57,14 @@ pub struct Overrides {
 
 impl Overrides {
     pub fn resolve(&self) -> Result<DetectorConfig> {
-        let mut cfg = match &self.config {
+        self.flags.resolve(self.config.as_deref())
+    }
+}
+
+impl DetectorFlags {
+    /// The detector config from `file` (or the defaults) with these flags on top.
+    pub fn resolve(&self, file: Option<&Path>) -> Result<DetectorConfig> {
+        let mut cfg = match file {
             Some(p) => load_detector_config(p)?,
             None => DetectorConfig::default(),
         };
@@ -97,9 +110,9 @@ mod tests {
 
     #[test]
     fn overrides_win_over_the_file() {
-        let o = Overrides { seed: Some(9), w: Some(0.4), top_k: Some(1), ..Default::default() };
+        let o = Overrides { flags: DetectorFlags { seed: Some(9), w: Some(0.4), top_k: Some(1), ..Default::default() }, ..Default::default() };
         let c = o.resolve().unwrap();
         assert_eq!((c.seed, c.pso.w, c.pso.top_k), (9, 0.4, 1));
-        assert!(Overrides { swarm_size: Some(0), ..Default::default() }.resolve().is_err());
+        assert!(DetectorFlags { swarm_size: Some(0), ..Default::default() }.resolve(None).is_err());
     }
 }

@@ -1,13 +1,15 @@
-//! `grasp`: the one-shot commands of the grasp-detection pipeline (detect, eval, train,
-//! synth, bench). Thin wiring around the shared crates.
+//! `grasp`: the commands of the grasp-detection pipeline (detect, eval, train, crossval,
+//! synth, bench; up and run for the distributed cell). Thin wiring around the shared crates.
 
 mod bench;
+mod cell;
 mod config;
 mod defaults;
 mod draw;
 mod eval;
 mod progress;
 mod report;
+mod run_cmd;
 mod scorers;
 mod train_cmd;
 
@@ -135,6 +137,12 @@ enum Cmd {
         #[arg(long, default_value_t = 1)]
         seed: u64,
     },
+    /// Start a local cell (camera-ingest, preprocess, swarm-orchestrator, N cnn-scorers over
+    /// iceoryx2) and supervise it until Ctrl-C / SIGTERM.
+    Up(run_cmd::UpArgs),
+    /// Run one batch job through a cell (starting one if none is up): every frame's candidates
+    /// and results land in a Parquet run directory; prints the `grasp eval` summary.
+    Run(run_cmd::RunArgs),
     /// Benchmarks: patch-extraction throughput, PSO overhead per iteration, CNN scorer throughput.
     Bench(bench::BenchArgs),
 }
@@ -188,6 +196,8 @@ fn real_main() -> Result<()> {
             println!("wrote {images} synthetic images of {objects} objects to {}", out.display());
             Ok(())
         }
+        Cmd::Up(args) => run_cmd::up(args),
+        Cmd::Run(args) => run_cmd::run(args),
         Cmd::Bench(args) => bench::run(args),
     }
 }

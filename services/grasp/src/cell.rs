@@ -1,0 +1,209 @@
+//! The launcher of a local cell (`grasp up`, and `grasp run` when no cell is up): starts
+//! camera-ingest, preprocess, swarm-orchestrator and N cnn-scorers, supervises them (reaps
+//! every child, restarts scorers or stops loudly per the cell config) and stops them cleanly,
+//! leaving no stale shared memory.
+
+use anyhow::{Context, Result, bail};
+use grasp_wire::Iceoryx;
+use grasp_wire::cell::{CellConfig, RestartPolicy};
+use grasp_wire::topics;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+struct Proc {
+    role: &'static str,
+    /// Scorer id (scorers only).
+    id: Option<String>,
+    child: Child,
+}
+
+pub struct Cell {
+    pub cfg: CellConfig,
+    config_path: Option<PathBuf>,
+    model: PathBuf,
+    bin_dir: PathBuf,
+    log: Option<PathBuf>,
+    threads: usize,
+    procs: Vec<Proc>,
+    next_scorer: usize,
+    restarts: usize,
+    stopped: bool,
+}
+
+/// Where the service binaries are: next to this `grasp` binary (one workspace build).
+fn bin_dir() -> Result<PathBuf> {
+    let exe = std::env::current_exe().context("cannot locate the grasp binary")?;
+    let dir = exe.parent().context("grasp binary has no parent folder")?.to_path_buf();
+    // Test binaries live in target/<profile>/deps; the services are one level up.
+    Ok(if dir.ends_with("deps") { dir.parent().unwrap_or(&dir).to_path_buf() } else { dir })
+}
+
+impl Cell {
+    /// Cleans what a crashed earlier cell of this name left, refuses to start beside a live
+    /// one, and starts every process.
+    pub fn start(cfg: CellConfig, config_path: Option<PathBuf>, model: PathBuf, log: Option<PathBuf>) -> Result<Cell> {
+        let cleaned = Iceoryx::clean_dead_nodes(&cfg.cell)?;
+        if cleaned > 0 {
+            eprintln!("cell {}: cleaned the resources of {cleaned} dead process(es) of an earlier cell", cfg.cell);
+        }
+        let live = Iceoryx::live_nodes(&cfg.cell)?;
+        if let Some(p) = live.iter().find(|p| p.name == topics::ORCHESTRATOR_NODE) {
+            bail!("cell {:?} is already up (swarm-orchestrator pid {}); stop it first or pick another --cell", cfg.cell, p.pid);
+        }
+        let bin_dir = bin_dir()?;
+        for b in ["camera-ingest", "preprocess", "swarm-orchestrator", "cnn-scorer"] {
+            if !bin_dir.join(b).is_file() {
+                bail!("{} not found next to grasp in {} (build the workspace: cargo build --release --workspace)", b, bin_dir.display());
+            }
+        }
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let threads = if cfg.scorer.threads > 0 { cfg.scorer.threads } else { (cores / cfg.scorers).max(1) };
+        let mut cell = Cell { cfg, config_path, model, bin_dir, log, threads, procs: Vec::new(), next_scorer: 0, restarts: 0, stopped: false };
+        for role in ["camera-ingest", "preprocess", "swarm-orchestrator"] {
+            cell.spawn(role, None)?;
+        }
+        for _ in 0..cell.cfg.scorers {
+            cell.spawn_scorer()?;
+        }
+        Ok(cell)
+    }
+
+    fn spawn_scorer(&mut self) -> Result<()> {
+        let id = format!("s{}", self.next_scorer);
+        self.next_scorer += 1;
+        self.spawn("cnn-scorer", Some(id))
+    }
+
+    fn spawn(&mut self, role: &'static str, id: Option<String>) -> Result<()> {
+        let mut cmd = Command::new(self.bin_dir.join(role));
+        if let Some(c) = &self.config_path {
+            cmd.arg("--config").arg(c);
+        }
+        cmd.arg("--cell").arg(&self.cfg.cell);
+        if let Some(id) = &id {
+            cmd.arg("--id").arg(id).arg("--model").arg(&self.model).arg("--threads").arg(self.threads.to_string());
+            // libtorch's OpenMP pool spins; keep it to the scorer's share of the cores.
+            cmd.env("OMP_NUM_THREADS", self.threads.to_string());
+        }
+        cmd.stdin(Stdio::null());
+        // Own process group: a terminal's Ctrl-C reaches only the launcher, which then stops
+        // the children in order instead of racing their exits against its restart policy.
+        std::os::unix::process::CommandExt::process_group(&mut cmd, 0);
+        if let Some(log) = &self.log {
+            let f = std::fs::OpenOptions::new().create(true).append(true).open(log).with_context(|| format!("cannot open cell log {}", log.display()))?;
+            cmd.stdout(f.try_clone()?).stderr(f);
+        }
+        let child = cmd.spawn().with_context(|| format!("cannot start {role}"))?;
+        self.procs.push(Proc { role, id, child });
+        Ok(())
+    }
+
+    /// Pids of the running scorers, by id.
+    pub fn scorer_pids(&self) -> Vec<(String, u32)> {
+        self.procs.iter().filter_map(|p| p.id.clone().map(|id| (id, p.child.id()))).collect()
+    }
+
+    /// Waits until every process has joined the cell.
+    pub fn wait_ready(&mut self, timeout: Duration) -> Result<()> {
+        let start = Instant::now();
+        loop {
+            self.supervise()?;
+            let live = Iceoryx::live_nodes(&self.cfg.cell)?;
+            let has = |n: &str| live.iter().any(|p| p.name == n);
+            let scorers = live.iter().filter(|p| p.name.starts_with(topics::SCORER_NODE_PREFIX)).count();
+            if has(topics::INGEST_NODE) && has(topics::PREPROCESS_NODE) && has(topics::ORCHESTRATOR_NODE) && scorers >= 1 {
+                return Ok(());
+            }
+            if start.elapsed() > timeout {
+                bail!("cell {}: processes did not come up within {:?} (see their log)", self.cfg.cell, timeout);
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    /// Reaps children that exited: a scorer is restarted when the policy allows, anything
+    /// else stops the cell with an error naming the process.
+    pub fn supervise(&mut self) -> Result<()> {
+        let mut i = 0;
+        while i < self.procs.len() {
+            let status = self.procs[i].child.try_wait()?;
+            let Some(status) = status else {
+                i += 1;
+                continue;
+            };
+            let p = self.procs.remove(i);
+            let who = match &p.id {
+                Some(id) => format!("{} {id} (pid {})", p.role, p.child.id()),
+                None => format!("{} (pid {})", p.role, p.child.id()),
+            };
+            let restart = p.role == "cnn-scorer" && self.cfg.supervisor.restart == RestartPolicy::Scorers && self.restarts < self.cfg.supervisor.max_restarts;
+            if restart {
+                self.restarts += 1;
+                eprintln!("cell {}: {who} exited ({status}); starting a new scorer ({} of {} restarts)", self.cfg.cell, self.restarts, self.cfg.supervisor.max_restarts);
+                self.spawn_scorer()?;
+            } else {
+                self.stop();
+                bail!("cell {}: {who} exited ({status}); the cell was stopped", self.cfg.cell);
+            }
+        }
+        Ok(())
+    }
+
+    /// SIGTERM to every child, SIGKILL to those still there after the stop timeout, every
+    /// child reaped, then the cell's stale resources removed.
+    pub fn stop(&mut self) {
+        if self.stopped {
+            return;
+        }
+        self.stopped = true;
+        for p in &self.procs {
+            // SAFETY: kill(2) on our own child's pid; it has not been reaped yet, so the pid
+            // cannot have been reused.
+            unsafe {
+                libc::kill(p.child.id() as libc::pid_t, libc::SIGTERM);
+            }
+        }
+        let deadline = Instant::now() + Duration::from_millis(self.cfg.supervisor.stop_timeout_ms);
+        for p in &mut self.procs {
+            loop {
+                match p.child.try_wait() {
+                    Ok(Some(_)) | Err(_) => break,
+                    Ok(None) if Instant::now() >= deadline => {
+                        eprintln!("cell {}: {} (pid {}) ignored SIGTERM; killing it", self.cfg.cell, p.role, p.child.id());
+                        let _ = p.child.kill();
+                        let _ = p.child.wait();
+                        break;
+                    }
+                    Ok(None) => std::thread::sleep(Duration::from_millis(10)),
+                }
+            }
+        }
+        self.procs.clear();
+        if let Err(e) = Iceoryx::clean_dead_nodes(&self.cfg.cell) {
+            eprintln!("cell {}: cleaning up: {e}", self.cfg.cell);
+        }
+    }
+}
+
+impl Drop for Cell {
+    fn drop(&mut self) {
+        self.stop();
+    }
+}
+
+/// The cell config from `--config` (or the built-in defaults), with the CLI's overrides.
+pub fn cell_config(path: Option<&Path>, cell: Option<&str>, scorers: Option<usize>) -> Result<CellConfig> {
+    let mut cfg = match path {
+        Some(p) => CellConfig::load(p).map_err(|e| anyhow::anyhow!(e))?,
+        None => CellConfig::default(),
+    };
+    if let Some(c) = cell {
+        cfg.cell = c.to_string();
+    }
+    if let Some(n) = scorers {
+        cfg.scorers = n;
+    }
+    cfg.validate().map_err(|e| anyhow::anyhow!(e))?;
+    Ok(cfg)
+}
