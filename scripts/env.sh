@@ -9,3 +9,7 @@ if [ -e .libtorch ]; then
   export LIBTORCH="$(cd .libtorch && pwd -P)"
 fi
 GRASP_BIN="$CARGO_TARGET_DIR/release/grasp"
+# The Python with pyarrow and duckdb (set up by setup.sh), for the Parquet read-back tests.
+if [ -e "$GRASP_CACHE/python" ]; then
+  export GRASP_PYTHON="$GRASP_CACHE/python"
+fi

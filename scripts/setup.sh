@@ -23,6 +23,18 @@ if ! have_torch; then
   have_torch || { echo "setup: torch $TORCH_VERSION did not import from $VENV" >&2; exit 1; }
 fi
 
+# Parquet readers outside the project, for the tests that read runs back.
+PYARROW_VERSION=26.0.1
+DUCKDB_VERSION=2.0.1
+if ! "$PY" -c "import pyarrow, duckdb, sys; sys.exit(0 if (pyarrow.__version__, duckdb.__version__) == ('$PYARROW_VERSION', '$DUCKDB_VERSION') else 1)" 2>/dev/null; then
+  echo "setup: installing pyarrow==$PYARROW_VERSION duckdb==$DUCKDB_VERSION into $VENV"
+  "$VENV/bin/pip" install --quiet --disable-pip-version-check "pyarrow==$PYARROW_VERSION" "duckdb==$DUCKDB_VERSION"
+fi
+# A launcher (not a symlink: a venv's python must be started by its own path).
+rm -f "$CACHE/python"
+printf '#!/bin/sh\nexec "%s" "$@"\n' "$PY" > "$CACHE/python"
+chmod +x "$CACHE/python"
+
 TORCH_DIR="$("$PY" -c 'import torch, pathlib; print(pathlib.Path(torch.__file__).parent)' 2>/dev/null)"
 ln -sfn "$TORCH_DIR" .libtorch
 echo "setup: libtorch at $TORCH_DIR (linked as .libtorch)"

@@ -39,3 +39,64 @@ pub fn synth(dir: &std::path::Path, images: usize, objects: usize) {
 pub fn json(path: &std::path::Path) -> serde_json::Value {
     serde_json::from_slice(&std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))).unwrap()
 }
+
+/// Pids of running processes started from `binary` with `--cell <cell>` on their command line.
+pub fn pids_of(binary: &str, cell: &str) -> Vec<i32> {
+    let mut pids = Vec::new();
+    for e in std::fs::read_dir("/proc").unwrap().flatten() {
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<i32>() else { continue };
+        let Ok(cmd) = std::fs::read(e.path().join("cmdline")) else { continue };
+        let args: Vec<String> = cmd.split(|&b| b == 0).map(|a| String::from_utf8_lossy(a).to_string()).collect();
+        let named = args.first().is_some_and(|a| a.ends_with(&format!("/{binary}")));
+        let in_cell = args.windows(2).any(|w| w[0] == "--cell" && w[1] == cell);
+        if named && in_cell && !is_zombie(pid) {
+            pids.push(pid);
+        }
+    }
+    pids
+}
+
+pub fn is_zombie(pid: i32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat")).map_or(true, |s| s.rsplit(')').next().is_some_and(|r| r.trim_start().starts_with('Z')))
+}
+
+/// CPU time (user + system clock ticks) a process has used.
+pub fn cpu_ticks(pid: i32) -> u64 {
+    let s = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
+    let fields: Vec<&str> = s.rsplit(')').next().unwrap_or("").split_whitespace().collect();
+    // After the command: state is field 0, utime field 11, stime field 12.
+    fields.get(11).and_then(|u| u.parse::<u64>().ok()).unwrap_or(0) + fields.get(12).and_then(|u| u.parse::<u64>().ok()).unwrap_or(0)
+}
+
+pub fn kill(pid: i32, signal: i32) {
+    // SAFETY: kill(2) has no memory-safety preconditions.
+    unsafe {
+        libc::kill(pid, signal);
+    }
+}
+
+/// Polls `cond` every 10 ms until it holds; panics with `what` after `secs`.
+pub fn wait_for(secs: u64, what: &str, mut cond: impl FnMut() -> bool) {
+    let start = std::time::Instant::now();
+    while !cond() {
+        assert!(start.elapsed().as_secs() < secs, "timed out after {secs} s waiting for {what}");
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+}
+
+/// `grasp eval` and `grasp run` reports agree frame by frame: same images, same grasps (bit
+/// for bit), same verdicts, same accuracies.
+pub fn assert_same_detections(eval: &serde_json::Value, run: &serde_json::Value) {
+    let (a, b) = (eval["per_image"].as_array().unwrap(), run["per_image"].as_array().unwrap());
+    assert_eq!(a.len(), b.len(), "images judged");
+    for (x, y) in a.iter().zip(b) {
+        assert_eq!(x["image"], y["image"]);
+        assert_eq!(x["grasps"], y["grasps"], "grasps of {}", x["image"]);
+        for k in ["top1", "topk", "top1_iou20", "topk_iou20", "best_iou", "evaluations", "iterations"] {
+            assert_eq!(x[k], y[k], "{k} of {}", x["image"]);
+        }
+    }
+    for k in ["images", "accuracy_top1", "accuracy_topk", "accuracy_top1_iou20", "accuracy_topk_iou20", "top_k", "config", "scorer"] {
+        assert_eq!(eval[k], run[k], "{k}");
+    }
+}

@@ -11,7 +11,7 @@ pub const DEFAULT_MODEL: &str = "models/graspnet-default.gnet";
 /// `rel` (relative to the repository root) where it exists.
 fn beside_repo(rel: &str) -> Option<PathBuf> {
     let built = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..").join(rel);
-    [PathBuf::from(rel), built].into_iter().find(|p| p.exists())
+    [PathBuf::from(rel), built].into_iter().find(|p| p.exists()).map(|p| std::fs::canonicalize(&p).unwrap_or(p))
 }
 
 pub fn default_model() -> Option<PathBuf> {

@@ -65,7 +65,10 @@ fn model_path(a: &UpArgs, cfg_model: &Path) -> Result<PathBuf> {
         None if !cfg_model.as_os_str().is_empty() => cfg_model.to_path_buf(),
         None => defaults::default_model().with_context(|| format!("no model configured and the shipped {} is missing", defaults::DEFAULT_MODEL))?,
     };
-    std::fs::canonicalize(&m).with_context(|| format!("model {} not found", m.display()))
+    if !m.is_file() {
+        bail!("model {} not found", m.display());
+    }
+    Ok(m)
 }
 
 fn model_fingerprint(path: &Path) -> Result<String> {
@@ -77,7 +80,7 @@ fn model_fingerprint(path: &Path) -> Result<String> {
 /// restart.
 pub fn up(a: UpArgs) -> Result<()> {
     let cfg = cell_config(a.config.as_deref(), a.cell.as_deref(), a.scorers)?;
-    let model = model_path(&a, &cfg.model)?;
+    let model = std::fs::canonicalize(model_path(&a, &cfg.model)?)?;
     let name = cfg.cell.clone();
     // The launcher's own node: it is how SIGINT/SIGTERM reach this loop.
     let t = Iceoryx::join(&name, &format!("grasp-up/{}", std::process::id()))?;
@@ -122,7 +125,7 @@ pub fn run(a: RunArgs) -> Result<()> {
         eprintln!("using the running cell {:?} (its scorers and model)", cfg.cell);
         None
     } else {
-        let mut c = Cell::start(cfg.clone(), a.cell.config.clone(), model.clone(), Some(out.join("cell.log")))?;
+        let mut c = Cell::start(cfg.clone(), a.cell.config.clone(), std::fs::canonicalize(&model)?, Some(out.join("cell.log")))?;
         c.wait_ready(Duration::from_secs(120))?;
         Some(c)
     };

@@ -71,7 +71,8 @@ fn run(args: &Args) -> Result<(), ServiceError> {
         if o.run.is_none()
             && let Some(j) = o.jobs.pop_front()
         {
-            o.run = Some(Run::start(j, cfg.orchestrator.candidate_row_group, cfg.orchestrator.result_row_group));
+            let present = o.scorers.links.keys().cloned().collect();
+            o.run = Some(Run::start(j, cfg.orchestrator.candidate_row_group, cfg.orchestrator.result_row_group, present));
             worked = true;
         }
         if last_refresh.elapsed() > Duration::from_millis(20) {
@@ -265,6 +266,7 @@ impl<T: Transport> Orchestrator<T> {
             self.requeue(run, seq);
             return Ok(());
         }
+        *r.batches_by_scorer.entry(id.to_string()).or_default() += 1;
         match r.submit(seq, &self.scores, h.busy_ns) {
             Ok(true) => {
                 if let Some(o) = r.finish_frame(seq) {

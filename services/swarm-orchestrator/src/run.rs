@@ -45,6 +45,7 @@ pub struct Run {
     pub scorers_seen: Vec<String>,
     pub scorers_lost: Vec<String>,
     pub resent: u64,
+    pub batches_by_scorer: std::collections::BTreeMap<String, u64>,
 }
 
 fn now_ns() -> u64 {
@@ -54,7 +55,7 @@ fn now_ns() -> u64 {
 impl Run {
     /// Starts a run: its directory and Parquet files. A run whose directory cannot be written
     /// still runs (and reports the error) so `grasp run` gets an answer.
-    pub fn start(job: JobSpec, cand_group: usize, res_group: usize) -> Self {
+    pub fn start(job: JobSpec, cand_group: usize, res_group: usize, scorers: Vec<String>) -> Self {
         let p = &job.detector.pso;
         let kv = vec![
             ("grasp.run_id".to_string(), job.run.to_string()),
@@ -82,7 +83,7 @@ impl Run {
             }
         };
         tracing::info!(run = job.run, name = job.name, out = job.out_dir, "run started");
-        Run { job, writer, slots: BTreeMap::new(), total: None, finished: 0, failed: Vec::new(), first_frame: None, error, scorers_seen: Vec::new(), scorers_lost: Vec::new(), resent: 0 }
+        Run { job, writer, slots: BTreeMap::new(), total: None, finished: 0, failed: Vec::new(), first_frame: None, error, scorers_seen: scorers, scorers_lost: Vec::new(), resent: 0, batches_by_scorer: Default::default() }
     }
 
     pub fn is_complete(&self) -> bool {
@@ -190,6 +191,7 @@ impl Run {
             scorers_seen: self.scorers_seen,
             scorers_lost: self.scorers_lost,
             batches_resent: self.resent,
+            batches_by_scorer: self.batches_by_scorer,
             model: self.job.model.clone(),
             model_fingerprint: self.job.model_fingerprint.clone(),
             revision: self.job.revision.clone(),

@@ -75,6 +75,8 @@ pub struct RunSummary {
     pub scorers_lost: Vec<String>,
     /// Batches sent again because their scorer died or had lost the frame.
     pub batches_resent: u64,
+    /// Batches each scorer scored.
+    pub batches_by_scorer: std::collections::BTreeMap<String, u64>,
     pub model: String,
     pub model_fingerprint: String,
     pub revision: String,

@@ -34,6 +34,12 @@ fn cell_config(cell: &str) -> Result<Config, WireError> {
     validate_cell_name(cell)?;
     let mut config = Config::default();
     config.global.prefix = FileName::new(format!("grasp_{cell}_").as_bytes()).map_err(err)?;
+    // Dead nodes are reclaimed at known points only: by the launcher before it starts and
+    // after it stopped a cell, and by the orchestrator when a scorer dies. Several processes
+    // cleaning the same dead node at once (every node does it on creation by default) race
+    // and can leave half-removed nodes that no one can reclaim later.
+    config.global.node.cleanup_dead_nodes_on_creation = false;
+    config.global.node.cleanup_dead_nodes_on_destruction = false;
     Ok(config)
 }
 
@@ -72,13 +78,13 @@ impl Iceoryx {
         Ok(cleaned)
     }
 
-    /// Live node names of `cell`, without joining it.
+    /// Live node names of `cell`, without joining it (and without reclaiming dead ones).
     pub fn live_nodes(cell: &str) -> Result<Vec<Peer>, WireError> {
-        list_live(&cell_config(cell)?)
+        list_nodes(&cell_config(cell)?, false)
     }
 }
 
-fn list_live(config: &Config) -> Result<Vec<Peer>, WireError> {
+fn list_nodes(config: &Config, reclaim_dead: bool) -> Result<Vec<Peer>, WireError> {
     let mut peers = Vec::new();
     let mut dead = Vec::new();
     Node::<ipc::Service>::list(config, |state| {
@@ -88,7 +94,7 @@ fn list_live(config: &Config) -> Result<Vec<Peer>, WireError> {
                     peers.push(Peer { name: d.name().as_str().to_string(), pid: view_pid(d) });
                 }
             }
-            NodeState::Dead(view) => dead.push(view),
+            NodeState::Dead(view) if reclaim_dead => dead.push(view),
             _ => {}
         }
         CallbackProgression::Continue
@@ -186,7 +192,7 @@ impl Transport for Iceoryx {
     }
 
     fn peers(&self) -> Result<Vec<Peer>, WireError> {
-        list_live(&self.config)
+        list_nodes(&self.config, true)
     }
 
     fn wait(&self, d: Duration) -> Result<(), Stop> {

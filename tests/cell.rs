@@ -1,0 +1,106 @@
+//! `grasp up`: a cell that starts over the remains of a crashed one, takes jobs from
+//! `grasp run`, gives work to a scorer that joins mid-run, and stops cleanly on SIGTERM
+//! leaving no stale shared memory.
+
+mod common;
+
+use common::*;
+use grasp_wire::Iceoryx;
+use std::process::{Child, Command};
+
+fn up(cell: &str) -> Child {
+    Command::new(bin("grasp")).args(["up", "--cell", cell, "--scorers", "1"]).spawn().unwrap()
+}
+
+fn orchestrator_live(cell: &str) -> bool {
+    Iceoryx::live_nodes(cell).unwrap().iter().any(|p| p.name == "swarm-orchestrator")
+}
+
+/// Files iceoryx2 keeps for the cell's nodes and services (the 16-byte global node counter,
+/// `*.global_mgmt`, is meant to persist).
+fn cell_files(cell: &str) -> Vec<String> {
+    fn walk(dir: &std::path::Path, prefix: &str, found: &mut Vec<String>) {
+        for e in std::fs::read_dir(dir).into_iter().flatten().flatten() {
+            let n = e.file_name().to_string_lossy().to_string();
+            if e.path().is_dir() {
+                walk(&e.path(), prefix, found);
+            } else if n.starts_with(prefix) && !n.ends_with(".global_mgmt") {
+                found.push(e.path().display().to_string());
+            }
+        }
+    }
+    let mut found = Vec::new();
+    for dir in ["/dev/shm", "/tmp/iceoryx2"] {
+        walk(std::path::Path::new(dir), &format!("grasp_{cell}_"), &mut found);
+    }
+    found
+}
+
+#[test]
+fn a_cell_starts_after_a_crash_takes_jobs_and_new_scorers_and_stops_cleanly() {
+    let cell = "e2e-cell";
+    // 1. A cell that crashes: every process killed with SIGKILL, nothing cleaned up.
+    let mut first = up(cell);
+    wait_for(120, "the first cell", || orchestrator_live(cell));
+    let services: Vec<i32> = ["camera-ingest", "preprocess", "swarm-orchestrator", "cnn-scorer"].iter().flat_map(|b| pids_of(b, cell)).collect();
+    assert_eq!(services.len(), 4, "four services in the cell");
+    kill(first.id() as i32, libc::SIGKILL);
+    first.wait().unwrap();
+    for &p in &services {
+        kill(p, libc::SIGKILL);
+    }
+    wait_for(30, "the crashed processes to go", || services.iter().all(|&p| is_zombie(p)));
+    // (Checked before anything lists the cell's nodes: listing reclaims dead nodes.)
+    assert!(!cell_files(cell).is_empty(), "a crash leaves files behind");
+
+    // 2. A new cell starts over them.
+    let mut second = up(cell);
+    wait_for(120, "the second cell", || orchestrator_live(cell));
+
+    // 3. A job through the running cell, with a scorer joining mid-run (the replay is paced
+    //    so the run outlasts the new scorer's start).
+    let d = tempfile::tempdir().unwrap();
+    let data = d.path().join("data");
+    synth(&data, 8, 4);
+    let run_dir = d.path().join("run");
+    let mut run = Command::new(bin("grasp"))
+        .args(["run", "--cell", cell, "--dataset", data.to_str().unwrap(), "--rate", "3", "--out", run_dir.to_str().unwrap(), "--json", d.path().join("run.json").to_str().unwrap(), "--quiet"])
+        .spawn()
+        .unwrap();
+    wait_for(60, "the run to start", || run_dir.join("results.parquet").exists());
+    let mut extra = Command::new(bin("cnn-scorer")).args(["--cell", cell, "--id", "extra", "--model", concat!(env!("CARGO_MANIFEST_DIR"), "/../models/graspnet-default.gnet"), "--threads", "1"]).spawn().unwrap();
+    assert!(run.wait().unwrap().success());
+    let s = json(&run_dir.join("run.json"));
+    assert_eq!(s["frames_ok"], 8, "{s}");
+    assert!(s["batches_by_scorer"]["extra"].as_u64().unwrap_or(0) > 0, "the scorer that joined mid-run got work: {s}");
+    let report = json(&d.path().join("run.json"));
+    assert_eq!(report["images"], 8);
+
+    // 4. SIGTERM stops the cell: exit 0, no process left, no stale shared memory.
+    kill(extra.id() as i32, libc::SIGTERM);
+    assert!(extra.wait().unwrap().success(), "a scorer exits 0 on SIGTERM");
+    kill(second.id() as i32, libc::SIGTERM);
+    let status = second.wait().unwrap();
+    assert!(status.success(), "grasp up exits 0 on SIGTERM: {status}");
+    for b in ["camera-ingest", "preprocess", "swarm-orchestrator", "cnn-scorer"] {
+        assert!(pids_of(b, cell).is_empty(), "{b} still running");
+    }
+    assert!(Iceoryx::live_nodes(cell).unwrap().is_empty());
+    assert_eq!(cell_files(cell), Vec::<String>::new(), "stale shared memory after a clean stop");
+}
+
+#[test]
+fn services_reject_bad_configuration_with_the_file_named() {
+    let d = tempfile::tempdir().unwrap();
+    let cfg = d.path().join("bad-cell.toml");
+    std::fs::write(&cfg, "cell = \"x\"\n[orchestrator]\nframes_in_flite = 3\n").unwrap();
+    for b in ["camera-ingest", "preprocess", "swarm-orchestrator", "cnn-scorer"] {
+        let o = Command::new(bin(b)).args(["--config", cfg.to_str().unwrap()]).output().unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{b}: {err}");
+        assert!(err.contains("bad-cell.toml") && err.contains("frames_in_flite"), "{b}: {err}");
+    }
+    let o = grasp(&["up", "--config", cfg.to_str().unwrap()]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("bad-cell.toml"));
+}

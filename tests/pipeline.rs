@@ -1,0 +1,152 @@
+//! The distributed pipeline over real processes: `grasp run` through a cell of camera-ingest,
+//! preprocess, swarm-orchestrator and cnn-scorer processes on iceoryx2, against the in-process
+//! `grasp eval`, with Parquet read back by pyarrow and DuckDB, bad images and a killed scorer.
+
+mod common;
+
+use common::*;
+use std::path::Path;
+use std::process::Command;
+
+fn eval_json(dataset: &Path, out: &Path) -> serde_json::Value {
+    ok(&grasp(&["eval", "--dataset", dataset.to_str().unwrap(), "--json", out.to_str().unwrap(), "--quiet"]));
+    json(out)
+}
+
+fn run_json(cell: &str, dataset: &Path, scorers: usize, run_dir: &Path, out: &Path) -> serde_json::Value {
+    let o = grasp(&["run", "--cell", cell, "--dataset", dataset.to_str().unwrap(), "--scorers", &scorers.to_string(), "--out", run_dir.to_str().unwrap(), "--json", out.to_str().unwrap(), "--quiet"]);
+    ok(&o);
+    json(out)
+}
+
+fn summary(run_dir: &Path) -> serde_json::Value {
+    json(&run_dir.join("run.json"))
+}
+
+#[test]
+fn run_with_one_and_three_scorers_equals_in_process_eval() {
+    let d = tempfile::tempdir().unwrap();
+    let data = d.path().join("data");
+    synth(&data, 8, 4);
+    let eval = eval_json(&data, &d.path().join("eval.json"));
+    for scorers in [1, 3] {
+        let run_dir = d.path().join(format!("run{scorers}"));
+        let run = run_json("e2e-equiv", &data, scorers, &run_dir, &d.path().join(format!("run{scorers}.json")));
+        assert_same_detections(&eval, &run);
+        assert_eq!(run["run_dir"], run_dir.canonicalize().unwrap().display().to_string());
+        let s = summary(&run_dir);
+        assert_eq!(s["frames"], 8);
+        assert_eq!(s["scorers_seen"].as_array().unwrap().len(), scorers, "{s}");
+        assert!(s["error"].is_null(), "{s}");
+    }
+}
+
+/// pyarrow and DuckDB (from PyPI, set up by scripts/setup.sh) read the run's files.
+#[test]
+fn parquet_runs_read_back_with_pyarrow_and_duckdb() {
+    let python = std::env::var("GRASP_PYTHON").expect("GRASP_PYTHON is not set: run the suite through scripts/test.sh (it installs pyarrow and duckdb)");
+    let d = tempfile::tempdir().unwrap();
+    let data = d.path().join("data");
+    synth(&data, 4, 2);
+    let run_dir = d.path().join("run");
+    let run = run_json("e2e-parquet", &data, 1, &run_dir, &d.path().join("run.json"));
+    let s = summary(&run_dir);
+    let script = r#"
+import json, sys
+import pyarrow.parquet as pq, duckdb
+run = sys.argv[1]
+cand = pq.read_table(f"{run}/candidates.parquet")
+res = pq.read_table(f"{run}/results.parquet")
+meta = {k.decode(): v.decode() for k, v in pq.read_metadata(f"{run}/results.parquet").metadata.items() if not k.startswith(b"ARROW")}
+pf = pq.ParquetFile(f"{run}/candidates.parquet")
+best = duckdb.sql(f"select frame, max(score) from read_parquet('{run}/candidates.parquet') group by frame order by frame").fetchall()
+top = duckdb.sql(f"select frame, score, x from read_parquet('{run}/results.parquet') where rank = 0 order by frame").fetchall()
+print(json.dumps({
+    "cand_rows": cand.num_rows, "cand_cols": cand.schema.names, "res_cols": res.schema.names,
+    "compression": pf.metadata.row_group(0).column(0).compression, "meta": meta,
+    "best": [b[1] for b in best], "top": [t[1] for t in top], "top_x": [t[2] for t in top],
+    "best_flags": duckdb.sql(f"select count(*) from read_parquet('{run}/candidates.parquet') where best_so_far").fetchall()[0][0],
+}))
+"#;
+    let out = Command::new(&python).arg("-c").arg(script).arg(&run_dir).output().expect("run python");
+    let doc: serde_json::Value = serde_json::from_str(&ok(&out)).unwrap();
+    assert_eq!(doc["cand_rows"], s["candidate_rows"]);
+    for c in ["run_id", "frame", "image", "camera", "iteration", "particle", "x", "y", "theta", "h", "w", "score", "best_so_far"] {
+        assert!(doc["cand_cols"].as_array().unwrap().iter().any(|n| n == c), "candidates lack {c}");
+    }
+    for c in ["rank", "x", "score", "iterations", "evaluations", "latency_ms", "top1", "topk", "pso_w", "pso_c1", "pso_c2"] {
+        assert!(doc["res_cols"].as_array().unwrap().iter().any(|n| n == c), "results lack {c}");
+    }
+    assert_eq!(doc["compression"], "ZSTD");
+    let meta = &doc["meta"];
+    for k in ["grasp.pso.w", "grasp.pso.c1", "grasp.pso.c2", "grasp.pso.swarm_size", "grasp.seed", "grasp.model_fingerprint", "grasp.revision", "grasp.detector"] {
+        assert!(meta[k].is_string(), "metadata lacks {k}: {meta}");
+    }
+    assert_eq!(meta["grasp.pso.swarm_size"], run["config"]["pso"]["swarm_size"].to_string());
+    // Each frame's best candidate is its top-1 result, and the report's top-1 is that grasp.
+    assert_eq!(doc["best"], doc["top"]);
+    let xs: Vec<f64> = run["per_image"].as_array().unwrap().iter().map(|p| p["grasps"][0]["x"].as_f64().unwrap()).collect();
+    assert_eq!(doc["top_x"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect::<Vec<_>>(), xs);
+    assert!(doc["best_flags"].as_u64().unwrap() >= 4, "every frame has at least one best-so-far row");
+}
+
+#[test]
+fn unreadable_images_are_reported_and_the_rest_of_the_run_is_unchanged() {
+    let d = tempfile::tempdir().unwrap();
+    let data = d.path().join("data");
+    synth(&data, 6, 3);
+    let eval_before = eval_json(&data, &d.path().join("before.json"));
+    let corrupt = data.join("pcd0101r.png");
+    std::fs::write(&corrupt, b"this is not a png").unwrap();
+    let truncated = data.join("pcd0104r.png");
+    let bytes = std::fs::read(&truncated).unwrap();
+    std::fs::write(&truncated, &bytes[..bytes.len() / 3]).unwrap();
+    let run_dir = d.path().join("run");
+    let run = run_json("e2e-corrupt", &data, 1, &run_dir, &d.path().join("run.json"));
+    let skipped: Vec<&str> = run["skipped"].as_array().unwrap().iter().map(|s| s["image"].as_str().unwrap()).collect();
+    assert_eq!(skipped, ["pcd0101", "pcd0104"]);
+    for s in run["skipped"].as_array().unwrap() {
+        assert!(s["error"].as_str().unwrap().contains("r.png"), "error names the file: {s}");
+    }
+    let s = summary(&run_dir);
+    assert_eq!((s["frames"].as_u64(), s["frames_ok"].as_u64()), (Some(6), Some(4)));
+    assert!(s["frames_failed"][0]["path"].as_str().unwrap().ends_with("pcd0101r.png"));
+    let log = std::fs::read_to_string(run_dir.join("cell.log")).unwrap();
+    assert!(log.contains("pcd0101r.png") && log.contains("pcd0104r.png"), "the log names both files:\n{log}");
+    // The other four frames are exactly what they were before the damage.
+    let kept: Vec<&serde_json::Value> = eval_before["per_image"].as_array().unwrap().iter().filter(|p| !skipped.contains(&p["image"].as_str().unwrap())).collect();
+    let got = run["per_image"].as_array().unwrap();
+    assert_eq!(kept.len(), got.len());
+    for (a, b) in kept.iter().zip(got) {
+        assert_eq!((&a["image"], &a["grasps"]), (&b["image"], &b["grasps"]));
+    }
+}
+
+#[test]
+fn a_scorer_killed_mid_run_loses_nothing() {
+    let d = tempfile::tempdir().unwrap();
+    let data = d.path().join("data");
+    synth(&data, 12, 4);
+    let eval = eval_json(&data, &d.path().join("eval.json"));
+    let cell = "e2e-kill";
+    let run_dir = d.path().join("run");
+    let out = d.path().join("run.json");
+    let mut child = Command::new(bin("grasp"))
+        .args(["run", "--cell", cell, "--dataset", data.to_str().unwrap(), "--scorers", "3", "--out", run_dir.to_str().unwrap(), "--json", out.to_str().unwrap(), "--quiet"])
+        .spawn()
+        .unwrap();
+    // Mid-run: a scorer that has already scored batches (used CPU), before the run ended.
+    let mut victim = None;
+    wait_for(120, "a busy scorer", || {
+        victim = pids_of("cnn-scorer", cell).into_iter().find(|&p| cpu_ticks(p) >= 30);
+        victim.is_some()
+    });
+    assert!(!run_dir.join("run.json").exists(), "the run ended before a scorer could be killed");
+    kill(victim.unwrap(), libc::SIGKILL);
+    let status = child.wait().unwrap();
+    assert!(status.success(), "grasp run failed after a scorer was killed: {status}");
+    let run = json(&out);
+    assert_same_detections(&eval, &run);
+    let s = summary(&run_dir);
+    assert!(!s["scorers_lost"].as_array().unwrap().is_empty(), "the orchestrator noticed the lost scorer: {s}");
+}
