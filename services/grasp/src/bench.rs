@@ -15,6 +15,11 @@ pub enum What {
     Patches,
     Pso,
     Scorer,
+    /// Round trip of one 64-particle batch between two processes (no forward pass).
+    Transport,
+    /// `grasp run` with 1 and 2 scorers against in-process `grasp eval`, side by side.
+    Pipeline,
+    /// patches, pso and scorer (the pipeline benches run on their own).
     All,
 }
 
@@ -34,6 +39,15 @@ pub struct BenchArgs {
     /// Batch sizes for the scorer bench.
     #[arg(long, value_delimiter = ',', default_value = "32,64,128,256,512,1024")]
     batches: Vec<usize>,
+    /// Dataset for the pipeline bench (default: ../shared/datasets/cornell-sample).
+    #[arg(long, value_name = "DIR")]
+    dataset: Option<PathBuf>,
+    /// Scorer counts for the pipeline bench.
+    #[arg(long, value_delimiter = ',', default_value = "1,2")]
+    scorers: Vec<usize>,
+    /// Round trips for the transport bench.
+    #[arg(long, default_value_t = 20000)]
+    trips: usize,
     /// Seconds per measurement.
     #[arg(long, default_value_t = 1.5)]
     seconds: f64,
@@ -165,6 +179,11 @@ pub fn run(a: BenchArgs) -> Result<()> {
     }
     if matches!(a.what, What::Scorer | What::All) {
         bench_scorer(&a)?;
+    }
+    match a.what {
+        What::Transport => crate::bench_pipeline::transport(a.trips)?,
+        What::Pipeline => crate::bench_pipeline::pipeline(a.dataset.clone(), &a.scorers)?,
+        _ => {}
     }
     Ok(())
 }

@@ -2,6 +2,7 @@
 //! synth, bench; up and run for the distributed cell). Thin wiring around the shared crates.
 
 mod bench;
+mod bench_pipeline;
 mod cell;
 mod config;
 mod defaults;
@@ -143,6 +144,12 @@ enum Cmd {
     /// Run one batch job through a cell (starting one if none is up): every frame's candidates
     /// and results land in a Parquet run directory; prints the `grasp eval` summary.
     Run(run_cmd::RunArgs),
+    /// The echo peer of `grasp bench transport` (internal).
+    #[command(name = "bench-echo", hide = true)]
+    BenchEcho {
+        #[arg(long)]
+        cell: String,
+    },
     /// Benchmarks: patch-extraction throughput, PSO overhead per iteration, CNN scorer throughput.
     Bench(bench::BenchArgs),
 }
@@ -199,5 +206,6 @@ fn real_main() -> Result<()> {
         Cmd::Up(args) => run_cmd::up(args),
         Cmd::Run(args) => run_cmd::run(args),
         Cmd::Bench(args) => bench::run(args),
+        Cmd::BenchEcho { cell } => bench_pipeline::echo(&cell),
     }
 }

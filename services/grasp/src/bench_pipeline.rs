@@ -1,0 +1,156 @@
+//! `grasp bench transport` and `grasp bench pipeline`: what the processes cost beyond the CNN.
+
+use crate::defaults;
+use anyhow::{Context, Result, bail};
+use grasp_core::Grasp;
+use grasp_service::Idle;
+use grasp_wire::codec::{GRASP_BYTES, get_grasps, put_f32s, put_grasps};
+use grasp_wire::messages::{ScoresHeader, WorkHeader, work_kind};
+use grasp_wire::{Iceoryx, Receiver, Sender, Transport, topics};
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+const ECHO_ID: &str = "bench-echo";
+
+/// The scorer's side of the round trip without the forward pass: decode the particles, answer
+/// one score each, on the scorer's topics with the scorer's idle strategy. Runs until stopped.
+pub fn echo(cell: &str) -> Result<()> {
+    let t = Iceoryx::join(cell, &format!("{}{ECHO_ID}", topics::SCORER_NODE_PREFIX))?;
+    let mut work = t.receiver::<WorkHeader>(&topics::work(ECHO_ID), topics::WORK_QOS)?;
+    let mut scores = t.sender::<ScoresHeader>(&topics::scores(ECHO_ID), topics::SCORES_QOS)?;
+    let mut idle = Idle::new(Duration::from_micros(300), Duration::from_micros(200));
+    let mut grasps: Vec<Grasp> = Vec::new();
+    let mut out: Vec<f32> = Vec::new();
+    loop {
+        let got = work.recv(|h, p| {
+            get_grasps(p, &mut grasps);
+            *h
+        })?;
+        let Some(h) = got else {
+            if idle.pause(&t).is_err() {
+                return Ok(());
+            }
+            continue;
+        };
+        idle.worked();
+        out.clear();
+        out.extend(grasps.iter().map(|g| (g.w / 100.0) as f32));
+        let reply = ScoresHeader { status: 0, n: out.len() as u32, run: h.run, frame: h.frame, batch: h.batch, model: 0, busy_ns: 0 };
+        scores.send(&reply, out.len() * 4, |b| put_f32s(b, &out))?;
+    }
+}
+
+/// Round trips of one 64-particle batch, orchestrator -> scorer -> orchestrator, between two
+/// processes, with encoding and decoding but no forward pass.
+pub fn transport(iterations: usize) -> Result<()> {
+    let cell = "bench-rtt".to_string();
+    let t = Iceoryx::join(&cell, "bench-orchestrator")?;
+    let mut peer = Command::new(std::env::current_exe()?).args(["bench-echo", "--cell", &cell]).spawn().context("cannot start the echo peer")?;
+    let result = (|| -> Result<Vec<f64>> {
+        let mut work = t.sender::<WorkHeader>(&topics::work(ECHO_ID), topics::WORK_QOS)?;
+        let mut scores = t.receiver::<ScoresHeader>(&topics::scores(ECHO_ID), topics::SCORES_QOS)?;
+        let start = Instant::now();
+        while work.receivers() == 0 {
+            if start.elapsed() > Duration::from_secs(30) {
+                bail!("the echo peer did not connect");
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        let particles: Vec<Grasp> = (0..64).map(|i| Grasp::new(100.0 + i as f64, 90.0, 0.1, 12.0, 40.0)).collect();
+        let mut got: Vec<f32> = Vec::new();
+        let mut rtts = Vec::with_capacity(iterations);
+        for i in 0..iterations + 200 {
+            let h = WorkHeader { kind: work_kind::BATCH, n: 64, run: 1, frame: 1, batch: i as u64, width: 0, height: 0 };
+            let t0 = Instant::now();
+            work.send(&h, 64 * GRASP_BYTES, |b| put_grasps(b, &particles))?;
+            loop {
+                let r = scores.recv(|h, p| {
+                    grasp_wire::codec::get_f32s(p, &mut got);
+                    h.batch
+                })?;
+                match r {
+                    Some(b) if b == i as u64 => break,
+                    Some(_) => {}
+                    None => std::hint::spin_loop(),
+                }
+                if t0.elapsed() > Duration::from_secs(5) {
+                    bail!("no reply to batch {i}");
+                }
+            }
+            if i >= 200 {
+                rtts.push(t0.elapsed().as_secs_f64() * 1e6);
+            }
+            assert_eq!(got.len(), 64);
+        }
+        Ok(rtts)
+    })();
+    // SAFETY: kill(2) on our own child.
+    unsafe {
+        libc::kill(peer.id() as libc::pid_t, libc::SIGTERM);
+    }
+    let _ = peer.wait();
+    let _ = Iceoryx::clean_dead_nodes(&cell);
+    let mut rtts = result?;
+    rtts.sort_by(f64::total_cmp);
+    let q = |f: f64| rtts[((rtts.len() as f64 * f) as usize).min(rtts.len() - 1)];
+    let mean = rtts.iter().sum::<f64>() / rtts.len() as f64;
+    println!("transport round trip (iceoryx2, 64 particles out, 64 scores back, 2 processes, no forward pass), {} trips:", rtts.len());
+    println!("  mean {mean:.1} us, p50 {:.1} us, p99 {:.1} us, max {:.1} us", q(0.5), q(0.99), rtts[rtts.len() - 1]);
+    Ok(())
+}
+
+struct Measured {
+    label: String,
+    images_per_s: f64,
+    ms_mean: f64,
+    top1: f64,
+    extra: String,
+}
+
+fn measured(label: &str, doc: &serde_json::Value, extra: String) -> Measured {
+    Measured {
+        label: label.to_string(),
+        images_per_s: doc["images_per_second"].as_f64().unwrap_or(f64::NAN),
+        ms_mean: doc["ms_per_image_mean"].as_f64().unwrap_or(f64::NAN),
+        top1: doc["accuracy_top1"].as_f64().unwrap_or(f64::NAN),
+        extra,
+    }
+}
+
+fn grasp_json(args: &[&str], json: &Path) -> Result<serde_json::Value> {
+    let out = Command::new(std::env::current_exe()?).args(args).args(["--json", json.to_str().context("utf-8 path")?, "--quiet"]).output()?;
+    if !out.status.success() {
+        bail!("grasp {} failed:\n{}", args.join(" "), String::from_utf8_lossy(&out.stderr));
+    }
+    Ok(serde_json::from_slice(&std::fs::read(json)?)?)
+}
+
+/// In-process `grasp eval` and `grasp run` with each scorer count, side by side on the same
+/// images (eval first and last, to show the machine's drift).
+pub fn pipeline(dataset: Option<PathBuf>, scorer_counts: &[usize]) -> Result<()> {
+    let data = defaults::dataset_or_default(dataset)?;
+    let data = data.to_str().context("utf-8 dataset path")?.to_string();
+    let tmp = std::env::temp_dir().join(format!("grasp-bench-pipeline-{}", std::process::id()));
+    std::fs::create_dir_all(&tmp)?;
+    let mut rows = Vec::new();
+    let eval = |n: usize| -> Result<Measured> { Ok(measured(&format!("eval (in-process) #{n}"), &grasp_json(&["eval", "--dataset", &data], &tmp.join(format!("eval{n}.json")))?, String::new())) };
+    rows.push(eval(1)?);
+    for &n in scorer_counts {
+        let run_dir = tmp.join(format!("run{n}"));
+        let doc = grasp_json(&["run", "--dataset", &data, "--cell", "bench-pipeline", "--scorers", &n.to_string(), "--out", run_dir.to_str().context("utf-8")?], &tmp.join(format!("run{n}.json")))?;
+        let s: serde_json::Value = serde_json::from_slice(&std::fs::read(run_dir.join(grasp_store::SUMMARY_FILE))?)?;
+        let extra = format!("{:.1} Parquet bytes/candidate ({} rows)", s["bytes_per_candidate"].as_f64().unwrap_or(f64::NAN), s["candidate_rows"]);
+        rows.push(measured(&format!("run, {n} scorer(s)"), &doc, extra));
+    }
+    rows.push(eval(2)?);
+    let base = (rows[0].images_per_s + rows[rows.len() - 1].images_per_s) / 2.0;
+    println!("pipeline vs in-process on {data} (same detector, model, seed):");
+    println!("  {:<24} {:>9} {:>12} {:>9} {:>10}", "", "images/s", "ms/image", "top-1", "vs eval");
+    for r in &rows {
+        println!("  {:<24} {:>9.2} {:>12.1} {:>8.1}% {:>9.1}%  {}", r.label, r.images_per_s, r.ms_mean, 100.0 * r.top1, 100.0 * r.images_per_s / base, r.extra);
+    }
+    println!("  (eval ms/image is one image's compute; run ms/image is ingest-to-result latency with frames queued)");
+    let _ = std::fs::remove_dir_all(&tmp);
+    Ok(())
+}

@@ -1,0 +1,66 @@
+//! The iceoryx2 backend with real shared memory (two nodes of one cell in this process):
+//! messages arrive whole and in order, a full receiver is reported and never overwritten, and
+//! peers are seen coming and going.
+
+use grasp_wire::messages::WorkHeader;
+use grasp_wire::{Iceoryx, Qos, Receiver, Sender, Transport};
+
+const QOS: Qos = Qos { buffer: 3, max_senders: 1, max_receivers: 1, initial_bytes: 64 };
+
+fn cell(tag: &str) -> String {
+    // Fixed names: iceoryx2 keeps a 16-byte counter per cell name, so per-pid names would pile up.
+    format!("wire-{tag}")
+}
+
+#[test]
+fn messages_arrive_whole_in_order_and_a_full_receiver_is_never_overwritten() {
+    let c = cell("order");
+    let a = Iceoryx::join(&c, "sender").unwrap();
+    let b = Iceoryx::join(&c, "receiver").unwrap();
+    let mut rx = b.receiver::<WorkHeader>("t/one", QOS).unwrap();
+    let mut tx = a.sender::<WorkHeader>("t/one", QOS).unwrap();
+    assert_eq!(tx.receivers(), 1);
+    // Larger than `initial_bytes`: the sender's pool grows.
+    let big: Vec<u8> = (0..1000u32).map(|i| (i % 251) as u8).collect();
+    for i in 0..3u64 {
+        let h = WorkHeader { kind: 1, n: i as u32, run: 9, frame: i, batch: 100 + i, width: 0, height: 0 };
+        assert_eq!(tx.send_bytes(&h, &big[..(i as usize + 1) * 300]).unwrap(), 1);
+    }
+    // The buffer holds 3: the fourth reaches nobody, and nothing earlier is lost.
+    let h4 = WorkHeader { batch: 103, ..Default::default() };
+    assert_eq!(tx.send_bytes(&h4, b"late").unwrap(), 0);
+    for i in 0..3u64 {
+        let (h, p) = rx.recv(|h, p| (*h, p.to_vec())).unwrap().expect("a waiting message");
+        assert_eq!((h.batch, h.frame, h.run), (100 + i, i, 9));
+        assert_eq!(p, big[..(i as usize + 1) * 300]);
+    }
+    assert!(rx.recv(|_, _| ()).unwrap().is_none());
+    // Room again: the retried message goes through.
+    assert_eq!(tx.send_bytes(&h4, b"late").unwrap(), 1);
+    assert_eq!(rx.recv(|h, p| (h.batch, p.to_vec())).unwrap(), Some((103, b"late".to_vec())));
+}
+
+#[test]
+fn peers_are_listed_by_name_and_leave_when_dropped() {
+    let c = cell("peers");
+    let me = Iceoryx::join(&c, "swarm-orchestrator").unwrap();
+    let other = Iceoryx::join(&c, "cnn-scorer/7").unwrap();
+    let names = |t: &Iceoryx| {
+        let mut n: Vec<String> = t.peers().unwrap().into_iter().map(|p| p.name).collect();
+        n.sort();
+        n
+    };
+    assert_eq!(names(&me), ["cnn-scorer/7", "swarm-orchestrator"]);
+    assert!(me.peers().unwrap().iter().all(|p| p.pid == std::process::id() as i32));
+    drop(other);
+    assert_eq!(names(&me), ["swarm-orchestrator"]);
+    // Cells are separate worlds.
+    let elsewhere = Iceoryx::join(&cell("elsewhere"), "x").unwrap();
+    assert_eq!(names(&elsewhere), ["x"]);
+}
+
+#[test]
+fn bad_cell_names_are_refused() {
+    assert!(Iceoryx::join("has space", "n").is_err());
+    assert!(Iceoryx::join("", "n").is_err());
+}
