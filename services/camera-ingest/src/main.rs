@@ -31,7 +31,7 @@ fn run(args: &Args) -> Result<(), ServiceError> {
     let mut jobs = t.receiver::<JobHeader>(topics::JOBS, topics::JOBS_QOS)?;
     let mut frames = t.sender::<FrameHeader>(topics::FRAMES, topics::FRAMES_QOS)?;
     tracing::info!(cell = cfg.cell, "camera-ingest ready");
-    let mut idle = Idle::new(Duration::from_micros(200), Duration::from_millis(2));
+    let mut idle = Idle::new(Duration::from_micros(50), Duration::from_millis(1), Duration::from_millis(5));
     loop {
         let job = jobs.recv(|_, payload| serde_json::from_slice::<JobSpec>(payload))?;
         match job {
@@ -114,6 +114,8 @@ fn frame_message(job: &JobSpec, seq: u64, item: &FrameItem) -> (FrameHeader, Vec
 /// paces the replay.
 fn deliver(t: &Iceoryx, out: &mut impl Sender<FrameHeader>, h: &FrameHeader, payload: &[u8]) -> Result<(), Stop> {
     let mut warned = Instant::now();
+    // Waiting on a full buffer is most of a replay: back off instead of polling hot.
+    let mut idle = Idle::new(Duration::ZERO, Duration::from_micros(100), Duration::from_millis(5));
     loop {
         if out.receivers() > 0 {
             match out.send_bytes(h, payload) {
@@ -125,6 +127,6 @@ fn deliver(t: &Iceoryx, out: &mut impl Sender<FrameHeader>, h: &FrameHeader, pay
             tracing::warn!("waiting for preprocess to connect");
             warned = Instant::now();
         }
-        t.wait(Duration::from_micros(100))?;
+        idle.pause(t)?;
     }
 }

@@ -69,7 +69,7 @@ fn run(args: &Args) -> Result<(), ServiceError> {
     let mut pending: Vec<Pending> = Vec::new();
     let mut replies: Vec<(ScoresHeader, Vec<f32>)> = Vec::new();
     let mut patches: Vec<f32> = Vec::new();
-    let mut idle = Idle::new(Duration::from_micros(300), Duration::from_micros(cfg.scorer.idle_sleep_us));
+    let mut idle = Idle::new(Duration::from_micros(100), Duration::from_micros(cfg.scorer.idle_sleep_us), Duration::from_micros(cfg.scorer.idle_sleep_max_us));
     loop {
         while pending.len() < cfg.scorer.max_merged_batches {
             let got = work.recv(|h, p| take(h, p, &mut cache, &mut pending, &mut replies, fingerprint))?;

@@ -19,7 +19,7 @@ pub fn echo(cell: &str) -> Result<()> {
     let t = Iceoryx::join(cell, &format!("{}{ECHO_ID}", topics::SCORER_NODE_PREFIX))?;
     let mut work = t.receiver::<WorkHeader>(&topics::work(ECHO_ID), topics::WORK_QOS)?;
     let mut scores = t.sender::<ScoresHeader>(&topics::scores(ECHO_ID), topics::SCORES_QOS)?;
-    let mut idle = Idle::new(Duration::from_micros(300), Duration::from_micros(200));
+    let mut idle = Idle::new(Duration::from_micros(100), Duration::from_micros(100), Duration::from_micros(2000));
     let mut grasps: Vec<Grasp> = Vec::new();
     let mut out: Vec<f32> = Vec::new();
     loop {

@@ -37,7 +37,7 @@ fn run(args: &Args) -> Result<(), ServiceError> {
     // A prepared frame the orchestrator had no room for yet: held (and no new frame taken)
     // until it goes, which passes the back-pressure on to ingest.
     let mut held: Option<(PreparedHeader, Vec<u8>)> = None;
-    let mut idle = Idle::new(Duration::from_micros(200), Duration::from_millis(1));
+    let mut idle = Idle::new(Duration::from_micros(50), Duration::from_micros(200), Duration::from_millis(2));
     tracing::info!(cell = cfg.cell, "preprocess ready");
     loop {
         // Jobs first: a job is published to every stage at once, so draining jobs before

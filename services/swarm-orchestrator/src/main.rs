@@ -56,7 +56,7 @@ fn run(args: &Args) -> Result<(), ServiceError> {
     let mut prepared = t.receiver::<PreparedHeader>(topics::PREPARED, topics::PREPARED_QOS)?;
     let results = t.sender::<ResultHeader>(topics::RESULTS, topics::RESULTS_QOS)?;
     let mut o: Orchestrator<Iceoryx> = Orchestrator { scorers: Scorers::new(), inflight: HashMap::new(), ready: VecDeque::new(), next_batch: 1, jobs: VecDeque::new(), run: None, results, outbox: VecDeque::new(), scores: Vec::new() };
-    let mut idle = Idle::new(Duration::from_micros(300), Duration::from_micros(cfg.orchestrator.idle_sleep_us));
+    let mut idle = Idle::new(Duration::from_micros(100), Duration::from_micros(cfg.orchestrator.idle_sleep_us), Duration::from_micros(cfg.orchestrator.idle_sleep_max_us));
     let mut last_refresh = Instant::now() - Duration::from_secs(1);
     tracing::info!(cell = cfg.cell, "swarm-orchestrator ready");
     loop {

@@ -48,8 +48,10 @@ pub struct OrchestratorConfig {
     pub candidate_row_group: usize,
     /// Result rows per row group.
     pub result_row_group: usize,
-    /// Poll interval when idle, us (the loop spins briefly before it sleeps).
+    /// Sleep when idle, us: starts at `idle_sleep_us` and doubles up to `idle_sleep_max_us`
+    /// (the loop spins briefly after work before it sleeps).
     pub idle_sleep_us: u64,
+    pub idle_sleep_max_us: u64,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -62,6 +64,7 @@ pub struct ScorerConfig {
     /// Frames cached at most (least recently used are dropped; the orchestrator resends them).
     pub cache_frames: usize,
     pub idle_sleep_us: u64,
+    pub idle_sleep_max_us: u64,
 }
 
 impl Default for CellConfig {
@@ -86,13 +89,13 @@ impl Default for SupervisorConfig {
 
 impl Default for OrchestratorConfig {
     fn default() -> Self {
-        OrchestratorConfig { frames_in_flight: 0, candidate_row_group: 65_536, result_row_group: 1024, idle_sleep_us: 200 }
+        OrchestratorConfig { frames_in_flight: 0, candidate_row_group: 65_536, result_row_group: 1024, idle_sleep_us: 100, idle_sleep_max_us: 2000 }
     }
 }
 
 impl Default for ScorerConfig {
     fn default() -> Self {
-        ScorerConfig { threads: 0, max_merged_batches: 8, cache_frames: 64, idle_sleep_us: 200 }
+        ScorerConfig { threads: 0, max_merged_batches: 8, cache_frames: 64, idle_sleep_us: 100, idle_sleep_max_us: 2000 }
     }
 }
 
