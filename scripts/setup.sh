@@ -24,11 +24,13 @@ if ! have_torch; then
 fi
 
 # Parquet readers outside the project, for the tests that read runs back.
+# PyYAML checks docker-compose.yml statically (no Docker engine on these machines).
 PYARROW_VERSION=26.0.1
 DUCKDB_VERSION=2.0.1
-if ! "$PY" -c "import pyarrow, duckdb, sys; sys.exit(0 if (pyarrow.__version__, duckdb.__version__) == ('$PYARROW_VERSION', '$DUCKDB_VERSION') else 1)" 2>/dev/null; then
-  echo "setup: installing pyarrow==$PYARROW_VERSION duckdb==$DUCKDB_VERSION into $VENV"
-  "$VENV/bin/pip" install --quiet --disable-pip-version-check "pyarrow==$PYARROW_VERSION" "duckdb==$DUCKDB_VERSION"
+PYYAML_VERSION=6.0.4
+if ! "$PY" -c "import pyarrow, duckdb, yaml, sys; sys.exit(0 if (pyarrow.__version__, duckdb.__version__, yaml.__version__) == ('$PYARROW_VERSION', '$DUCKDB_VERSION', '$PYYAML_VERSION') else 1)" 2>/dev/null; then
+  echo "setup: installing pyarrow==$PYARROW_VERSION duckdb==$DUCKDB_VERSION pyyaml==$PYYAML_VERSION into $VENV"
+  "$VENV/bin/pip" install --quiet --disable-pip-version-check "pyarrow==$PYARROW_VERSION" "duckdb==$DUCKDB_VERSION" "pyyaml==$PYYAML_VERSION"
 fi
 # A launcher (not a symlink: a venv's python must be started by its own path).
 rm -f "$CACHE/python"
