@@ -91,6 +91,24 @@ print(json.dumps({
 }
 
 #[test]
+fn a_plain_folder_of_pngs_runs_without_labels() {
+    let d = tempfile::tempdir().unwrap();
+    let data = d.path().join("data");
+    synth(&data, 3, 2);
+    let plain = d.path().join("plain");
+    std::fs::create_dir_all(&plain).unwrap();
+    for (i, n) in ["pcd0100r.png", "pcd0101r.png", "pcd0102r.png"].iter().enumerate() {
+        std::fs::copy(data.join(n), plain.join(format!("shot-{i}.png"))).unwrap();
+    }
+    let run_dir = d.path().join("run");
+    let run = run_json("e2e-plain", &plain, 1, &run_dir, &d.path().join("run.json"));
+    assert_eq!(run["images"], 0, "nothing to judge without labels");
+    let s = summary(&run_dir);
+    assert_eq!((s["frames"].as_u64(), s["frames_ok"].as_u64()), (Some(3), Some(3)), "{s}");
+    assert!(s["candidate_rows"].as_u64().unwrap() > 0);
+}
+
+#[test]
 fn unreadable_images_are_reported_and_the_rest_of_the_run_is_unchanged() {
     let d = tempfile::tempdir().unwrap();
     let data = d.path().join("data");
@@ -135,10 +153,14 @@ fn a_scorer_killed_mid_run_loses_nothing() {
         .args(["run", "--cell", cell, "--dataset", data.to_str().unwrap(), "--scorers", "3", "--out", run_dir.to_str().unwrap(), "--json", out.to_str().unwrap(), "--quiet"])
         .spawn()
         .unwrap();
-    // Mid-run: a scorer that has already scored batches (used CPU), before the run ended.
+    // Mid-run: the run has started (its files exist; the cell was up before the job went
+    // out), and a scorer has since spent CPU on batches (not on loading the model).
+    wait_for(120, "the run to start", || run_dir.join("results.parquet").exists());
+    let start: Vec<(i32, u64)> = pids_of("cnn-scorer", cell).into_iter().map(|p| (p, cpu_ticks(p))).collect();
+    assert_eq!(start.len(), 3);
     let mut victim = None;
     wait_for(120, "a busy scorer", || {
-        victim = pids_of("cnn-scorer", cell).into_iter().find(|&p| cpu_ticks(p) >= 30);
+        victim = start.iter().find(|&&(p, t0)| cpu_ticks(p) >= t0 + 10).map(|&(p, _)| p);
         victim.is_some()
     });
     assert!(!run_dir.join("run.json").exists(), "the run ended before a scorer could be killed");

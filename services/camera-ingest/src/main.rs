@@ -5,7 +5,7 @@
 
 use clap::Parser;
 use grasp_data::frame_source::{FrameItem, frames_in};
-use grasp_service::{Idle, ServiceArgs, ServiceError, exit_with};
+use grasp_service::{Idle, ServiceArgs, ServiceError};
 use grasp_wire::codec::rects_to_bytes;
 use grasp_wire::job::JobSpec;
 use grasp_wire::messages::{FrameHeader, JobHeader, frame_status};
@@ -20,9 +20,7 @@ struct Args {
 }
 
 fn main() {
-    grasp_service::init_logging();
-    let args = Args::parse();
-    exit_with("camera-ingest", run(&args));
+    grasp_service::main("camera-ingest", run)
 }
 
 fn run(args: &Args) -> Result<(), ServiceError> {

@@ -10,7 +10,7 @@ use clap::Parser;
 use grasp_core::patch::{PATCH_LEN, cut_patches_into};
 use grasp_core::{Grasp, RgbImage};
 use grasp_model::GraspNet;
-use grasp_service::{Idle, ServiceArgs, ServiceError, exit_with};
+use grasp_service::{Idle, ServiceArgs, ServiceError};
 use grasp_wire::codec::{get_grasps, put_f32s};
 use grasp_wire::messages::{ScoresHeader, WorkHeader, score_status, work_kind};
 use grasp_wire::{Iceoryx, Receiver, Sender, Transport, topics};
@@ -34,9 +34,7 @@ struct Args {
 }
 
 fn main() {
-    grasp_service::init_logging();
-    let args = Args::parse();
-    exit_with("cnn-scorer", run(&args));
+    grasp_service::main("cnn-scorer", run)
 }
 
 struct Pending {

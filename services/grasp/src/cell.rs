@@ -43,9 +43,9 @@ impl Cell {
     /// Cleans what a crashed earlier cell of this name left, refuses to start beside a live
     /// one, and starts every process.
     pub fn start(cfg: CellConfig, config_path: Option<PathBuf>, model: PathBuf, log: Option<PathBuf>) -> Result<Cell> {
-        let cleaned = Iceoryx::clean_dead_nodes(&cfg.cell)?;
+        let cleaned = Iceoryx::clean_dead_nodes(&cfg.cell)? + Iceoryx::purge_idle_cell(&cfg.cell)?;
         if cleaned > 0 {
-            eprintln!("cell {}: cleaned the resources of {cleaned} dead process(es) of an earlier cell", cfg.cell);
+            eprintln!("cell {}: cleaned up {cleaned} stale node(s)/file(s) of an earlier cell", cfg.cell);
         }
         let live = Iceoryx::live_nodes(&cfg.cell)?;
         if let Some(p) = live.iter().find(|p| p.name == topics::ORCHESTRATOR_NODE) {
@@ -180,7 +180,7 @@ impl Cell {
             }
         }
         self.procs.clear();
-        if let Err(e) = Iceoryx::clean_dead_nodes(&self.cfg.cell) {
+        if let Err(e) = Iceoryx::clean_dead_nodes(&self.cfg.cell).and_then(|_| Iceoryx::purge_idle_cell(&self.cfg.cell)) {
             eprintln!("cell {}: cleaning up: {e}", self.cfg.cell);
         }
     }

@@ -16,20 +16,7 @@ use std::path::Path;
 use std::time::Instant;
 
 fn per_image(id: &str, v: ImageVerdict, grasps: Vec<Detected>, ms: Option<f64>, evals: Option<usize>, iters: Option<usize>) -> PerImage {
-    PerImage {
-        image: id.to_string(),
-        top1: v.top1,
-        topk: v.topk,
-        top1_iou20: v.top1_iou20,
-        topk_iou20: v.topk_iou20,
-        best_iou: v.best_iou,
-        ious: v.ious,
-        best_angle_err_deg: Some(v.best_angle_err_deg).filter(|a| a.is_finite()),
-        ms,
-        evaluations: evals,
-        iterations: iters,
-        grasps,
-    }
+    PerImage::new(id.to_string(), v.into(), grasps, ms, evals, iters)
 }
 
 /// What one image gave: the grasps (original px), the search's counters and its time.

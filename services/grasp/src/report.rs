@@ -23,6 +23,26 @@ pub struct PerImage {
     pub grasps: Vec<Detected>,
 }
 
+impl PerImage {
+    /// One judged image, from the metric's verdict (NaN angles already turned into `None`).
+    pub fn new(image: String, v: grasp_core::outcome::Verdict, grasps: Vec<Detected>, ms: Option<f64>, evaluations: Option<usize>, iterations: Option<usize>) -> Self {
+        PerImage {
+            image,
+            top1: v.top1,
+            topk: v.topk,
+            top1_iou20: v.top1_iou20,
+            topk_iou20: v.topk_iou20,
+            best_iou: v.best_iou,
+            ious: v.ious,
+            best_angle_err_deg: v.best_angle_err_deg,
+            ms,
+            evaluations,
+            iterations,
+            grasps,
+        }
+    }
+}
+
 #[derive(Debug, Clone, Serialize)]
 pub struct Skipped {
     pub image: String,

@@ -82,9 +82,10 @@ pub fn up(a: UpArgs) -> Result<()> {
     let cfg = cell_config(a.config.as_deref(), a.cell.as_deref(), a.scorers)?;
     let model = std::fs::canonicalize(model_path(&a, &cfg.model)?)?;
     let name = cfg.cell.clone();
-    // The launcher's own node: it is how SIGINT/SIGTERM reach this loop.
-    let t = Iceoryx::join(&name, &format!("grasp-up/{}", std::process::id()))?;
     let mut cell = Cell::start(cfg, a.config.clone(), model.clone(), None)?;
+    // The launcher's own node (joined after the start-up clean-up, which needs the cell empty):
+    // it is how SIGINT/SIGTERM reach this loop.
+    let t = Iceoryx::join(&name, &format!("grasp-up/{}", std::process::id()))?;
     cell.wait_ready(Duration::from_secs(120))?;
     let pids: Vec<String> = cell.scorer_pids().iter().map(|(id, pid)| format!("{id}={pid}")).collect();
     eprintln!("cell {name} up: {} scorer(s) [{}], model {}; Ctrl-C stops it", cell.cfg.scorers, pids.join(" "), model.display());
@@ -92,6 +93,8 @@ pub fn up(a: UpArgs) -> Result<()> {
         cell.supervise()?;
         if t.wait(Duration::from_millis(50)).is_err() {
             eprintln!("cell {name}: stopping");
+            // Our node goes first, so the stop's clean-up finds the cell empty.
+            drop(t);
             cell.stop();
             eprintln!("cell {name}: stopped");
             return Ok(());
@@ -119,7 +122,6 @@ pub fn run(a: RunArgs) -> Result<()> {
     // A stale summary must never be mistaken for this run's.
     let _ = std::fs::remove_file(out.join(grasp_store::SUMMARY_FILE));
 
-    let t = Iceoryx::join(&cfg.cell, &format!("grasp-run/{}", std::process::id()))?;
     let up = Iceoryx::live_nodes(&cfg.cell)?.iter().any(|p| p.name == topics::ORCHESTRATOR_NODE);
     let mut cell = if up {
         eprintln!("using the running cell {:?} (its scorers and model)", cfg.cell);
@@ -129,6 +131,8 @@ pub fn run(a: RunArgs) -> Result<()> {
         c.wait_ready(Duration::from_secs(120))?;
         Some(c)
     };
+    // Joined after a cell we start has cleaned up (that needs the cell empty).
+    let t = Iceoryx::join(&cfg.cell, &format!("grasp-run/{}", std::process::id()))?;
     let mut results = t.receiver::<ResultHeader>(topics::RESULTS, topics::RESULTS_QOS)?;
     let mut jobs = t.sender::<JobHeader>(topics::JOBS, topics::JOBS_QOS)?;
     let job = JobSpec {
@@ -165,6 +169,8 @@ pub fn run(a: RunArgs) -> Result<()> {
     let pb = bar(total, "run", a.quiet);
     let mut outcomes: Vec<FrameOutcome> = Vec::new();
     let summary_path = out.join(grasp_store::SUMMARY_FILE);
+    // Once run.json exists every frame result has been delivered here; drain, then stop.
+    let mut ending = false;
     let summary: RunSummary = loop {
         let msg = results.recv(|h, p| (h.kind, h.run, p.to_vec()))?;
         match msg {
@@ -185,9 +191,14 @@ pub fn run(a: RunArgs) -> Result<()> {
                 if let Some(c) = cell.as_mut() {
                     c.supervise()?;
                 }
-                // Results are best effort; the summary on disk is the word that the run ended.
-                if summary_path.is_file() {
+                // The DONE message is best effort; the summary on disk is the word that the run
+                // ended (the orchestrator writes it after sending every frame result).
+                if ending {
                     break serde_json::from_str(&std::fs::read_to_string(&summary_path)?)?;
+                }
+                if summary_path.is_file() {
+                    ending = true;
+                    continue;
                 }
                 if t.wait(Duration::from_millis(2)).is_err() {
                     bail!("interrupted; the run's files so far are in {}", out.display());
@@ -196,6 +207,7 @@ pub fn run(a: RunArgs) -> Result<()> {
         }
     };
     pb.finish_and_clear();
+    drop((results, jobs, t));
     if let Some(mut c) = cell.take() {
         c.stop();
     }
@@ -235,20 +247,7 @@ fn report_of(source: &Path, model: &Path, s: &RunSummary, mut outcomes: Vec<Fram
     for o in outcomes {
         match (o.error, o.verdict) {
             (Some(e), _) => skipped.push(Skipped { image: o.image, error: e }),
-            (None, Some(v)) => rows.push(PerImage {
-                image: o.image,
-                top1: v.top1,
-                topk: v.topk,
-                top1_iou20: v.top1_iou20,
-                topk_iou20: v.topk_iou20,
-                best_iou: v.best_iou,
-                ious: v.ious,
-                best_angle_err_deg: v.best_angle_err_deg,
-                ms: Some(o.latency_ms),
-                evaluations: Some(o.evaluations),
-                iterations: Some(o.iterations),
-                grasps: o.grasps,
-            }),
+            (None, Some(v)) => rows.push(PerImage::new(o.image, v, o.grasps, Some(o.latency_ms), Some(o.evaluations), Some(o.iterations))),
             // No labels (a plain image folder): nothing to judge; it still counts as done.
             (None, None) => {}
         }

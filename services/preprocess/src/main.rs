@@ -6,7 +6,7 @@ use clap::Parser;
 use grasp_core::RgbImage;
 use grasp_core::config::DetectorConfig;
 use grasp_core::preprocess::prepare;
-use grasp_service::{Idle, ServiceArgs, ServiceError, exit_with};
+use grasp_service::{Idle, ServiceArgs, ServiceError};
 use grasp_wire::codec::bytes_to_rects;
 use grasp_wire::job::JobSpec;
 use grasp_wire::messages::{FrameHeader, JobHeader, PreparedHeader, frame_status};
@@ -22,9 +22,7 @@ struct Args {
 }
 
 fn main() {
-    grasp_service::init_logging();
-    let args = Args::parse();
-    exit_with("preprocess", run(&args));
+    grasp_service::main("preprocess", run)
 }
 
 fn run(args: &Args) -> Result<(), ServiceError> {

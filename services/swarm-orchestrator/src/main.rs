@@ -12,7 +12,7 @@ mod run;
 mod scorers;
 
 use clap::Parser;
-use grasp_service::{Idle, ServiceArgs, ServiceError, exit_with};
+use grasp_service::{Idle, ServiceArgs, ServiceError};
 use grasp_wire::codec::{GRASP_BYTES, bytes_to_rects, get_f32s, put_grasps};
 use grasp_wire::job::JobSpec;
 use grasp_wire::messages::{JobHeader, PreparedHeader, ResultHeader, ScoresHeader, WorkHeader, frame_status, result_kind, score_status, work_kind};
@@ -30,9 +30,7 @@ struct Args {
 }
 
 fn main() {
-    grasp_service::init_logging();
-    let args = Args::parse();
-    exit_with("swarm-orchestrator", run(&args));
+    grasp_service::main("swarm-orchestrator", run)
 }
 
 struct Orchestrator<T: Transport> {
@@ -93,7 +91,9 @@ fn run(args: &Args) -> Result<(), ServiceError> {
             }
         }
         worked |= o.dispatch()?;
-        if o.run.as_ref().is_some_and(Run::is_complete) {
+        // Close only once every frame result went out: run.json on disk tells `grasp run` the
+        // run is over, so nothing of it may still be waiting here.
+        if o.outbox.is_empty() && o.run.as_ref().is_some_and(Run::is_complete) {
             let summary = o.run.take().expect("checked").close();
             let h = ResultHeader { kind: result_kind::DONE, run: summary.run, seq: summary.frames };
             o.outbox.push_back((h, serde_json::to_vec(&summary).unwrap_or_default()));

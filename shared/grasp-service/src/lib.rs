@@ -39,6 +39,13 @@ pub fn init_logging() {
     let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_target(true).with_ansi(false).try_init();
 }
 
+/// A service binary's whole `main`: logging, flags, the body, the exit code.
+pub fn main<A: clap::Parser>(service: &str, body: impl FnOnce(&A) -> Result<(), ServiceError>) -> ! {
+    init_logging();
+    let args = A::parse();
+    exit_with(service, body(&args))
+}
+
 /// Runs a service's body: a clean stop exits 0, an error is logged and printed with the
 /// service's name and exits 1 (2 for bad configuration).
 pub fn exit_with(service: &str, result: Result<(), ServiceError>) -> ! {

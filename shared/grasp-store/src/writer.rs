@@ -208,11 +208,7 @@ impl RunWriter {
             Arc::new(Float32Array::from(c.score)),
             Arc::new(BooleanArray::from(c.best)),
         ];
-        let path = self.dir.join(crate::CANDIDATES_FILE);
-        let batch = RecordBatch::try_new(schema::candidates(), cols).map_err(|e| io_err(&path, e))?;
-        w.write(&batch).map_err(|e| io_err(&path, e))?;
-        // Close the row group now: the rows reach the file instead of waiting for close().
-        w.flush().map_err(|e| io_err(&path, e))
+        write_group(w, schema::candidates(), cols, &self.dir.join(crate::CANDIDATES_FILE))
     }
 
     fn write_results(&mut self) -> Result<(), StoreError> {
@@ -253,10 +249,7 @@ impl RunWriter {
             Arc::new(Float64Array::from(vec![m.c2; n])),
             Arc::new(UInt32Array::from(vec![m.swarm_size; n])),
         ];
-        let path = self.dir.join(crate::RESULTS_FILE);
-        let batch = RecordBatch::try_new(schema::results(), cols).map_err(|e| io_err(&path, e))?;
-        self.results.write(&batch).map_err(|e| io_err(&path, e))?;
-        self.results.flush().map_err(|e| io_err(&path, e))
+        write_group(&mut self.results, schema::results(), cols, &self.dir.join(crate::RESULTS_FILE))
     }
 
     /// Writes what is buffered and closes both files. Returns the bytes of candidates.parquet
@@ -275,6 +268,14 @@ impl RunWriter {
         self.results.close().map_err(|e| io_err(&path, e))?;
         Ok(cand_bytes)
     }
+}
+
+/// Writes the columns as one row group and flushes it: the rows reach the file now instead of
+/// waiting for close().
+fn write_group(w: &mut ArrowWriter<File>, schema: Arc<arrow_schema::Schema>, cols: Vec<ArrayRef>, path: &Path) -> Result<(), StoreError> {
+    let batch = RecordBatch::try_new(schema, cols).map_err(|e| io_err(path, e))?;
+    w.write(&batch).map_err(|e| io_err(path, e))?;
+    w.flush().map_err(|e| io_err(path, e))
 }
 
 /// Writes `dir/run.json` through a temporary file, so readers never see half a summary.

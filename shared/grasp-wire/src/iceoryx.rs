@@ -78,6 +78,25 @@ impl Iceoryx {
         Ok(cleaned)
     }
 
+    /// With no process of `cell` alive, removes every file iceoryx2 still keeps for it (its
+    /// persistent 16-byte node counter aside). A safety net after [`Self::clean_dead_nodes`]:
+    /// iceoryx2 can leave a half-removed dead node (no details file, so no config to clean it
+    /// with) that its API no longer reclaims. Returns the files removed; does nothing while any
+    /// node of the cell is alive.
+    pub fn purge_idle_cell(cell: &str) -> Result<usize, WireError> {
+        let config = cell_config(cell)?;
+        if !list_nodes(&config, false)?.is_empty() {
+            return Ok(0);
+        }
+        let prefix = format!("grasp_{cell}_");
+        let root = std::path::PathBuf::from(config.global.root_path().as_string().to_string());
+        let mut removed = 0;
+        for dir in [root.as_path(), std::path::Path::new("/dev/shm")] {
+            removed += purge(dir, &prefix);
+        }
+        Ok(removed)
+    }
+
     /// Live node names of `cell`, without joining it (and without reclaiming dead ones).
     pub fn live_nodes(cell: &str) -> Result<Vec<Peer>, WireError> {
         list_nodes(&cell_config(cell)?, false)
@@ -108,6 +127,25 @@ fn list_nodes(config: &Config, reclaim_dead: bool) -> Result<Vec<Peer>, WireErro
         }
     }
     Ok(peers)
+}
+
+/// Removes files named `prefix*` below `dir` (and node folders left empty by that).
+fn purge(dir: &std::path::Path, prefix: &str) -> usize {
+    let mut removed = 0;
+    for e in std::fs::read_dir(dir).into_iter().flatten().flatten() {
+        let path = e.path();
+        let name = e.file_name().to_string_lossy().to_string();
+        if path.is_dir() {
+            removed += purge(&path, prefix);
+            if removed > 0 && name.bytes().all(|b| b.is_ascii_digit()) {
+                // A node's folder (named by its id): gone once empty.
+                let _ = std::fs::remove_dir(&path);
+            }
+        } else if name.starts_with(prefix) && !name.ends_with(".global_mgmt") && std::fs::remove_file(&path).is_ok() {
+            removed += 1;
+        }
+    }
+    removed
 }
 
 fn view_pid(d: &iceoryx2::node::NodeDetails) -> i32 {
