@@ -139,3 +139,25 @@ print(json.dumps(out))
     }
     assert_eq!(services["grasp"]["entrypoint"][0], "grasp");
 }
+
+/// A job for another model than the running cell's scorers fails loudly, naming the model,
+/// instead of waiting for a scorer that will never come.
+#[test]
+fn a_job_for_another_model_than_the_cells_fails_with_the_reason() {
+    let cell = "e2e-model";
+    let d = tempfile::tempdir().unwrap();
+    let data = d.path().join("data");
+    synth(&data, 3, 2);
+    let other = d.path().join("other.gnet");
+    ok(&grasp(&["train", "--dataset", data.to_str().unwrap(), "--out", other.to_str().unwrap(), "--epochs", "1", "--width", "0.25", "--quiet"]));
+    let mut cellp = Command::new(bin("grasp")).args(["up", "--cell", cell, "--scorers", "1", "--model", other.to_str().unwrap()]).spawn().unwrap();
+    wait_for(120, "the cell", || orchestrator_live(cell));
+    // The job names the shipped model (the default); the cell's scorer runs `other`.
+    let o = grasp(&["run", "--cell", cell, "--dataset", data.to_str().unwrap(), "--out", d.path().join("run").to_str().unwrap(), "--quiet"]);
+    kill(cellp.id() as i32, libc::SIGTERM);
+    assert!(cellp.wait().unwrap().success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("no scorer in the cell runs the job's model"), "{err}");
+    let s = json(&d.path().join("run").join("run.json"));
+    assert_eq!(s["frames_failed"].as_array().unwrap().len(), 3, "{s}");
+}

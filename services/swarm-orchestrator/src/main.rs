@@ -35,8 +35,10 @@ fn main() {
 
 struct Orchestrator<T: Transport> {
     scorers: Scorers<T>,
-    /// batch id -> (run, frame seq, scorer id)
-    inflight: HashMap<u64, (u64, u64, String)>,
+    /// batch id -> (run, frame seq, scorer id, when sent)
+    inflight: HashMap<u64, (u64, u64, String, Instant)>,
+    /// A batch unanswered this long is sent again elsewhere (a scorer that hangs).
+    batch_timeout: Duration,
     /// Frames whose next batch waits for a scorer.
     ready: VecDeque<u64>,
     next_batch: u64,
@@ -53,7 +55,7 @@ fn run(args: &Args) -> Result<(), ServiceError> {
     let mut jobs = t.receiver::<JobHeader>(topics::JOBS, topics::JOBS_QOS)?;
     let mut prepared = t.receiver::<PreparedHeader>(topics::PREPARED, topics::PREPARED_QOS)?;
     let results = t.sender::<ResultHeader>(topics::RESULTS, topics::RESULTS_QOS)?;
-    let mut o: Orchestrator<Iceoryx> = Orchestrator { scorers: Scorers::new(), inflight: HashMap::new(), ready: VecDeque::new(), next_batch: 1, jobs: VecDeque::new(), run: None, results, outbox: VecDeque::new(), scores: Vec::new() };
+    let mut o: Orchestrator<Iceoryx> = Orchestrator { scorers: Scorers::new(), inflight: HashMap::new(), batch_timeout: Duration::from_millis(cfg.orchestrator.batch_timeout_ms), ready: VecDeque::new(), next_batch: 1, jobs: VecDeque::new(), run: None, results, outbox: VecDeque::new(), scores: Vec::new() };
     let mut idle = Idle::new(Duration::from_micros(100), Duration::from_micros(cfg.orchestrator.idle_sleep_us), Duration::from_micros(cfg.orchestrator.idle_sleep_max_us));
     let mut last_refresh = Instant::now() - Duration::from_secs(1);
     tracing::info!(cell = cfg.cell, "swarm-orchestrator ready");
@@ -123,7 +125,7 @@ impl<T: Transport> Orchestrator<T> {
         for (id, owed) in change.lost {
             tracing::warn!(scorer = id, owed = owed.len(), "scorer lost; its batches go to the others");
             for b in owed {
-                if let Some((run, seq, _)) = self.inflight.remove(&b) {
+                if let Some((run, seq, _, _)) = self.inflight.remove(&b) {
                     self.requeue(run, seq);
                 }
             }
@@ -131,7 +133,41 @@ impl<T: Transport> Orchestrator<T> {
                 r.scorers_lost.push(id);
             }
         }
+        let overdue: Vec<u64> = self.inflight.iter().filter(|(_, v)| v.3.elapsed() > self.batch_timeout).map(|(&b, _)| b).collect();
+        for b in overdue {
+            let (run, seq, id, _) = self.inflight.remove(&b).expect("listed above");
+            tracing::warn!(scorer = id, batch = b, "no answer within {:?}; batch sent again", self.batch_timeout);
+            if let Some(l) = self.scorers.links.get_mut(&id) {
+                l.owed.remove(&b);
+            }
+            self.requeue(run, seq);
+        }
+        self.fail_if_unscorable();
         Ok(())
+    }
+
+    /// A run none of whose scorers may score it (all run another model) cannot finish: its
+    /// frames fail with the reason instead of waiting forever.
+    fn fail_if_unscorable(&mut self) {
+        let Some(r) = self.run.as_mut() else { return };
+        let all_excluded = !self.scorers.links.is_empty() && self.scorers.links.values().all(|l| l.excluded);
+        if !all_excluded {
+            return;
+        }
+        let msg = format!("no scorer in the cell runs the job's model {} ({}); start the cell with that model or pass the cell's model to grasp run", r.job.model_fingerprint, r.job.model);
+        if r.error.is_none() {
+            tracing::error!(run = r.job.run, "{msg}");
+            r.error = Some(msg.clone());
+        }
+        r.unscorable = Some(msg.clone());
+        let seqs: Vec<u64> = r.slots.keys().copied().collect();
+        for seq in seqs {
+            let slot = r.slots.remove(&seq).expect("listed above");
+            let o = r.fail_frame(seq, slot.image, slot.path, slot.camera, slot.stamp_ns, msg.clone());
+            let run = r.job.run;
+            self.outbox.push_back((ResultHeader { kind: result_kind::FRAME, run, seq }, serde_json::to_vec(&o).unwrap_or_default()));
+        }
+        self.ready.clear();
     }
 
     fn requeue(&mut self, run: u64, seq: u64) {
@@ -154,6 +190,13 @@ impl<T: Transport> Orchestrator<T> {
         match h.status {
             frame_status::END => {
                 r.total = Some(h.seq);
+            }
+            frame_status::OK if r.unscorable.is_some() => {
+                r.mark_first_frame();
+                let run = r.job.run;
+                let msg = r.unscorable.clone().unwrap_or_default();
+                let o = r.fail_frame(h.seq, text(PreparedHeader::SOURCE_ID), text(PreparedHeader::SOURCE_PATH), h.camera, h.stamp_ns, msg);
+                self.publish(run, o);
             }
             frame_status::OK => {
                 r.mark_first_frame();
@@ -211,7 +254,7 @@ impl<T: Transport> Orchestrator<T> {
             self.next_batch += 1;
             link.owed.insert(batch);
             slot.batch = Some(batch);
-            self.inflight.insert(batch, (run, seq, id));
+            self.inflight.insert(batch, (run, seq, id, Instant::now()));
             sent = true;
         }
         retry.extend(self.ready.drain(..));
@@ -239,7 +282,7 @@ impl<T: Transport> Orchestrator<T> {
     }
 
     fn on_scores(&mut self, id: &str, h: &ScoresHeader) -> Result<(), WireError> {
-        let Some((run, seq, _)) = self.inflight.remove(&h.batch) else {
+        let Some((run, seq, _, _)) = self.inflight.remove(&h.batch) else {
             // Answer to a batch already resent elsewhere (its scorer was thought lost).
             return Ok(());
         };
@@ -264,6 +307,7 @@ impl<T: Transport> Orchestrator<T> {
             tracing::error!(scorer = id, model = fp, expected = r.job.model_fingerprint, "scorer runs another model; excluded");
             link.excluded = true;
             self.requeue(run, seq);
+            self.fail_if_unscorable();
             return Ok(());
         }
         *r.batches_by_scorer.entry(id.to_string()).or_default() += 1;

@@ -46,6 +46,8 @@ pub struct Run {
     pub scorers_lost: Vec<String>,
     pub resent: u64,
     pub batches_by_scorer: std::collections::BTreeMap<String, u64>,
+    /// Set when no scorer may score this run: later frames fail at once with this reason.
+    pub unscorable: Option<String>,
 }
 
 fn now_ns() -> u64 {
@@ -83,7 +85,7 @@ impl Run {
             }
         };
         tracing::info!(run = job.run, name = job.name, out = job.out_dir, "run started");
-        Run { job, writer, slots: BTreeMap::new(), total: None, finished: 0, failed: Vec::new(), first_frame: None, error, scorers_seen: scorers, scorers_lost: Vec::new(), resent: 0, batches_by_scorer: Default::default() }
+        Run { job, writer, slots: BTreeMap::new(), total: None, finished: 0, failed: Vec::new(), first_frame: None, error, scorers_seen: scorers, scorers_lost: Vec::new(), resent: 0, batches_by_scorer: Default::default(), unscorable: None }
     }
 
     pub fn is_complete(&self) -> bool {

@@ -48,6 +48,8 @@ pub struct OrchestratorConfig {
     pub candidate_row_group: usize,
     /// Result rows per row group.
     pub result_row_group: usize,
+    /// A batch unanswered this long (ms) is sent to another scorer (a hung scorer).
+    pub batch_timeout_ms: u64,
     /// Sleep when idle, us: starts at `idle_sleep_us` and doubles up to `idle_sleep_max_us`
     /// (the loop spins briefly after work before it sleeps).
     pub idle_sleep_us: u64,
@@ -89,7 +91,7 @@ impl Default for SupervisorConfig {
 
 impl Default for OrchestratorConfig {
     fn default() -> Self {
-        OrchestratorConfig { frames_in_flight: 0, candidate_row_group: 65_536, result_row_group: 1024, idle_sleep_us: 100, idle_sleep_max_us: 2000 }
+        OrchestratorConfig { frames_in_flight: 0, candidate_row_group: 65_536, result_row_group: 1024, batch_timeout_ms: 30_000, idle_sleep_us: 100, idle_sleep_max_us: 2000 }
     }
 }
 
