@@ -172,3 +172,21 @@ fn a_scorer_killed_mid_run_loses_nothing() {
     let s = summary(&run_dir);
     assert!(!s["scorers_lost"].as_array().unwrap().is_empty(), "the orchestrator noticed the lost scorer: {s}");
 }
+
+/// A scorer cache smaller than the frames in flight makes scorers drop frames that batches
+/// still need: they answer UNKNOWN_FRAME, the orchestrator resends, results stay the same.
+#[test]
+fn frames_dropped_from_a_scorer_cache_are_resent_and_results_do_not_change() {
+    let d = tempfile::tempdir().unwrap();
+    let data = d.path().join("data");
+    synth(&data, 4, 2);
+    let eval = eval_json(&data, &d.path().join("eval.json"));
+    let cfg = d.path().join("tiny-cache.toml");
+    std::fs::write(&cfg, "cell = \"e2e-cache\"\n[orchestrator]\nframes_in_flight = 4\n[scorer]\ncache_frames = 1\n").unwrap();
+    let run_dir = d.path().join("run");
+    let out = d.path().join("run.json");
+    ok(&grasp(&["run", "--config", cfg.to_str().unwrap(), "--dataset", data.to_str().unwrap(), "--scorers", "1", "--out", run_dir.to_str().unwrap(), "--json", out.to_str().unwrap(), "--quiet"]));
+    assert_same_detections(&eval, &json(&out));
+    let s = summary(&run_dir);
+    assert!(s["batches_resent"].as_u64().unwrap() > 0, "the tiny cache forced resends: {s}");
+}

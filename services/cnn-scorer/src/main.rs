@@ -123,16 +123,29 @@ fn take(h: &WorkHeader, p: &[u8], cache: &mut FrameCache, pending: &mut Vec<Pend
 /// One forward pass over every pending batch.
 fn score(net: &GraspNet, cache: &mut FrameCache, pending: &mut Vec<Pending>, patches: &mut Vec<f32>, replies: &mut Vec<(ScoresHeader, Vec<f32>)>, model: u64) {
     let t0 = Instant::now();
+    // A frame evicted from the cache after its batch was queued (more frames in flight than
+    // `cache_frames`): answer UNKNOWN_FRAME, the orchestrator sends the frame again.
+    pending.retain(|b| {
+        let cached = cache.contains((b.header.run, b.header.frame));
+        if !cached {
+            let h = ScoresHeader { status: score_status::UNKNOWN_FRAME, n: 0, run: b.header.run, frame: b.header.frame, batch: b.header.batch, model, busy_ns: 0 };
+            replies.push((h, Vec::new()));
+        }
+        cached
+    });
     let total: usize = pending.iter().map(|b| b.grasps.len()).sum();
     patches.resize(total * PATCH_LEN, 0.0);
     let mut sizes = Vec::with_capacity(total * 2);
     let mut at = 0;
     for b in pending.iter() {
-        let frame = cache.get((b.header.run, b.header.frame)).expect("pending batches have cached frames");
+        let frame = cache.get((b.header.run, b.header.frame)).expect("pending batches without a cached frame were answered above");
         let n = b.grasps.len() * PATCH_LEN;
         cut_patches_into(frame, &b.grasps, &mut patches[at..at + n]);
         sizes.extend(GraspNet::size_features(&b.grasps));
         at += n;
+    }
+    if total == 0 {
+        return;
     }
     let all = net.score_patches(patches, &sizes);
     let busy = t0.elapsed().as_nanos() as u64;
