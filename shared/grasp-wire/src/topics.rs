@@ -11,12 +11,13 @@ pub const JOBS_QOS: Qos = Qos { buffer: 8, max_senders: 4, max_receivers: 4, ini
 
 /// Decoded camera frames (with background and labels when the source has them).
 pub const FRAMES: &str = "grasp/frames";
-pub const FRAMES_QOS: Qos = Qos { buffer: 2, max_senders: 2, max_receivers: 2, initial_bytes: 2 * 640 * 480 * 3 + 4096 };
+pub const FRAMES_QOS: Qos = Qos { buffer: 1, max_senders: 2, max_receivers: 2, initial_bytes: 2 * 640 * 480 * 3 + 4096 };
 
-/// Prepared frames, preprocess -> orchestrator. The small buffer is the pipeline's
-/// back-pressure: a full orchestrator stops preprocessing, which stops ingest.
+/// Prepared frames, preprocess -> orchestrator. The one-frame buffers here and on FRAMES are
+/// the pipeline's back-pressure (a full orchestrator stops preprocessing, which stops ingest)
+/// and keep the queue short: buffers of 2 gave the same throughput and 0.3-0.5 s more latency.
 pub const PREPARED: &str = "grasp/prepared";
-pub const PREPARED_QOS: Qos = Qos { buffer: 2, max_senders: 2, max_receivers: 2, initial_bytes: PREPARED_FRAME_BYTES + 4096 };
+pub const PREPARED_QOS: Qos = Qos { buffer: 1, max_senders: 2, max_receivers: 2, initial_bytes: PREPARED_FRAME_BYTES + 4096 };
 
 /// Per-frame results and the end-of-run summary, orchestrator -> followers of the run.
 pub const RESULTS: &str = "grasp/results";
