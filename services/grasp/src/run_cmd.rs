@@ -220,7 +220,15 @@ pub fn run(a: RunArgs) -> Result<()> {
     }
     let report = report_of(&source, &model, &summary, outcomes, &detector)?;
     print!("{}", report.table());
-    eprintln!("run {}: {} frames, {} scorer(s) seen, {} lost, {} batches resent; {}", summary.name, summary.frames, summary.scorers_seen.len(), summary.scorers_lost.len(), summary.batches_resent, out.display());
+    eprintln!(
+        "run {}: {} frames, {} scorer(s) seen, {} lost, {} batches resent; ms per image is ingest-to-result latency; files in {}",
+        summary.name,
+        summary.frames,
+        summary.scorers_seen.len(),
+        summary.scorers_lost.len(),
+        summary.batches_resent,
+        out.display()
+    );
     if let Some(p) = &a.json {
         let doc = RunReport { report, run_dir: out.display().to_string() };
         if let Some(d) = p.parent().filter(|d| !d.as_os_str().is_empty()) {
