@@ -161,3 +161,25 @@ fn a_job_for_another_model_than_the_cells_fails_with_the_reason() {
     let s = json(&d.path().join("run").join("run.json"));
     assert_eq!(s["frames_failed"].as_array().unwrap().len(), 3, "{s}");
 }
+
+/// With `restart = "never"` a scorer's death stops the whole cell, loudly: non-zero exit, the
+/// dead process named, nothing left running.
+#[test]
+fn a_cell_that_may_not_restart_stops_loudly_when_a_scorer_dies() {
+    let cell = "e2e-never";
+    let d = tempfile::tempdir().unwrap();
+    let cfg = d.path().join("never.toml");
+    std::fs::write(&cfg, format!("cell = \"{cell}\"\n[supervisor]\nrestart = \"never\"\n")).unwrap();
+    let child = Command::new(bin("grasp")).args(["up", "--config", cfg.to_str().unwrap()]).stderr(std::process::Stdio::piped()).spawn().unwrap();
+    wait_for(120, "the cell", || orchestrator_live(cell));
+    let scorer = pids_of("cnn-scorer", cell);
+    assert_eq!(scorer.len(), 1);
+    kill(scorer[0], libc::SIGKILL);
+    let out = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "grasp up must fail: {err}");
+    assert!(err.contains("cnn-scorer s0") && err.contains("the cell was stopped"), "{err}");
+    for b in ["camera-ingest", "preprocess", "swarm-orchestrator", "cnn-scorer"] {
+        assert!(pids_of(b, cell).is_empty(), "{b} still running");
+    }
+}
