@@ -12,6 +12,8 @@ mod progress;
 mod report;
 mod run_cmd;
 mod scorers;
+mod session;
+mod sweep_cmd;
 mod train_cmd;
 
 use anyhow::{Context, Result};
@@ -144,6 +146,9 @@ enum Cmd {
     /// Run one batch job through a cell (starting one if none is up): every frame's candidates
     /// and results land in a Parquet run directory; prints the `grasp eval` summary.
     Run(run_cmd::RunArgs),
+    /// A grid over PSO's w, c1, c2 through one cell: one Parquet run per setting in hive-style
+    /// folders (w=../c1=../c2=..), and a table of their accuracy and speed.
+    Sweep(sweep_cmd::SweepArgs),
     /// The echo peer of `grasp bench transport` (internal).
     #[command(name = "bench-echo", hide = true)]
     BenchEcho {
@@ -205,6 +210,7 @@ fn real_main() -> Result<()> {
         }
         Cmd::Up(args) => run_cmd::up(args),
         Cmd::Run(args) => run_cmd::run(args),
+        Cmd::Sweep(args) => sweep_cmd::sweep(args),
         Cmd::Bench(args) => bench::run(args),
         Cmd::BenchEcho { cell } => bench_pipeline::echo(&cell),
     }

@@ -4,15 +4,15 @@
 use crate::cell::{Cell, cell_config};
 use crate::config::DetectorFlags;
 use crate::defaults;
-use crate::progress::bar;
 use crate::report::{EvalReport, PerImage, Skipped};
 use anyhow::{Context, Result, bail};
 use grasp_core::outcome::{FrameOutcome, RunSummary};
+use crate::session::{Session, new_run_name};
+use grasp_core::config::DetectorConfig;
 use grasp_wire::job::JobSpec;
-use grasp_wire::messages::{JobHeader, ResultHeader, result_kind};
-use grasp_wire::{Iceoryx, Receiver, Sender, Transport, topics};
+use grasp_wire::{Iceoryx, Transport};
 use std::path::{Path, PathBuf};
-use std::time::{Duration, Instant, SystemTime};
+use std::time::Duration;
 
 #[derive(Debug, clap::Args)]
 pub struct UpArgs {
@@ -59,7 +59,7 @@ pub struct RunArgs {
     pub quiet: bool,
 }
 
-fn model_path(a: &UpArgs, cfg_model: &Path) -> Result<PathBuf> {
+pub(crate) fn model_path(a: &UpArgs, cfg_model: &Path) -> Result<PathBuf> {
     let m = match &a.model {
         Some(m) => m.clone(),
         None if !cfg_model.as_os_str().is_empty() => cfg_model.to_path_buf(),
@@ -106,118 +106,47 @@ fn revision() -> String {
     option_env!("GRASP_REVISION").unwrap_or("unknown").to_string()
 }
 
+pub(crate) fn source_dir(given: Option<PathBuf>) -> Result<PathBuf> {
+    let source = defaults::dataset_or_default(given)?;
+    std::fs::canonicalize(&source).with_context(|| format!("dataset {} not found", source.display()))
+}
+
+pub(crate) fn frame_count(source: &Path) -> u64 {
+    grasp_data::frame_source::frames_in(source).map(|f| f.len() as u64).unwrap_or(0)
+}
+
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn job_spec(run: u64, name: String, source: &Path, out: &Path, detector: DetectorConfig, model: &Path, rate_hz: f64, log_candidates: bool) -> Result<JobSpec> {
+    Ok(JobSpec {
+        run,
+        name,
+        source: source.display().to_string(),
+        rate_hz,
+        camera: 0,
+        out_dir: out.display().to_string(),
+        detector,
+        model: model.display().to_string(),
+        model_fingerprint: model_fingerprint(model)?,
+        revision: revision(),
+        log_candidates,
+    })
+}
+
 /// `grasp run`.
 pub fn run(a: RunArgs) -> Result<()> {
     let cfg = cell_config(a.cell.config.as_deref(), a.cell.cell.as_deref(), a.cell.scorers)?;
     let detector = a.flags.resolve(a.detector_config.as_deref())?;
     let model = model_path(&a.cell, &cfg.model)?;
-    let source = defaults::dataset_or_default(a.dataset.clone())?;
-    let source = std::fs::canonicalize(&source).with_context(|| format!("dataset {} not found", source.display()))?;
-    let unix = SystemTime::now().duration_since(SystemTime::UNIX_EPOCH)?;
-    let run_id = (unix.as_nanos() as u64) ^ (u64::from(std::process::id()) << 40);
-    let name = format!("run-{}-{:04x}", unix.as_secs(), run_id & 0xffff);
+    let source = source_dir(a.dataset.clone())?;
+    let (run_id, name) = new_run_name()?;
     let out = a.out.clone().unwrap_or_else(|| PathBuf::from("runs").join(&name));
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create run directory {}", out.display()))?;
     let out = std::fs::canonicalize(&out)?;
-    // A stale summary must never be mistaken for this run's.
-    let _ = std::fs::remove_file(out.join(grasp_store::SUMMARY_FILE));
-
-    let up = Iceoryx::live_nodes(&cfg.cell)?.iter().any(|p| p.name == topics::ORCHESTRATOR_NODE);
-    let mut cell = if up {
-        eprintln!("using the running cell {:?} (its scorers and model)", cfg.cell);
-        None
-    } else {
-        let mut c = Cell::start(cfg.clone(), a.cell.config.clone(), std::fs::canonicalize(&model)?, Some(out.join("cell.log")))?;
-        c.wait_ready(Duration::from_secs(120))?;
-        Some(c)
-    };
-    // Joined after a cell we start has cleaned up (that needs the cell empty).
-    let t = Iceoryx::join(&cfg.cell, &format!("grasp-run/{}", std::process::id()))?;
-    let mut results = t.receiver::<ResultHeader>(topics::RESULTS, topics::RESULTS_QOS)?;
-    let mut jobs = t.sender::<JobHeader>(topics::JOBS, topics::JOBS_QOS)?;
-    let job = JobSpec {
-        run: run_id,
-        name: name.clone(),
-        source: source.display().to_string(),
-        rate_hz: a.rate,
-        camera: 0,
-        out_dir: out.display().to_string(),
-        detector: detector.clone(),
-        model: model.display().to_string(),
-        model_fingerprint: model_fingerprint(&model)?,
-        revision: revision(),
-        log_candidates: !a.no_candidates,
-    };
-    // Ingest, preprocess and the orchestrator must all hold the job before frames flow.
-    let start = Instant::now();
-    while jobs.receivers() < 3 {
-        if let Some(c) = cell.as_mut() {
-            c.supervise()?;
-        }
-        if start.elapsed() > Duration::from_secs(60) {
-            bail!("cell {:?}: ingest, preprocess and orchestrator did not all connect within 60 s", cfg.cell);
-        }
-        if t.wait(Duration::from_millis(5)).is_err() {
-            bail!("interrupted");
-        }
-    }
-    let payload = serde_json::to_vec(&job)?;
-    if jobs.send_bytes(&JobHeader { run: run_id }, &payload)? < 3 {
-        bail!("cell {:?}: the job did not reach every stage", cfg.cell);
-    }
-    let total = grasp_data::frame_source::frames_in(&source).map(|f| f.len() as u64).unwrap_or(0);
-    let pb = bar(total, "run", a.quiet);
-    let mut outcomes: Vec<FrameOutcome> = Vec::new();
-    let summary_path = out.join(grasp_store::SUMMARY_FILE);
-    // Once run.json exists every frame result has been delivered here; drain, then stop.
-    let mut ending = false;
-    let summary: RunSummary = loop {
-        let msg = results.recv(|h, p| (h.kind, h.run, p.to_vec()))?;
-        match msg {
-            Some((kind, run, p)) if run == run_id => match kind {
-                result_kind::FRAME => {
-                    let o: FrameOutcome = serde_json::from_slice(&p)?;
-                    pb.set_message(o.image.clone());
-                    if let Some(e) = &o.error {
-                        pb.suspend(|| eprintln!("warning: {} ({}): {e}", o.image, o.path));
-                    }
-                    outcomes.push(o);
-                    pb.inc(1);
-                }
-                _ => break serde_json::from_slice(&p)?,
-            },
-            Some(_) => {}
-            None => {
-                if let Some(c) = cell.as_mut() {
-                    c.supervise()?;
-                }
-                // The DONE message is best effort; the summary on disk is the word that the run
-                // ended (the orchestrator writes it after sending every frame result).
-                if ending {
-                    break serde_json::from_str(&std::fs::read_to_string(&summary_path)?)?;
-                }
-                if summary_path.is_file() {
-                    ending = true;
-                    continue;
-                }
-                if t.wait(Duration::from_millis(2)).is_err() {
-                    bail!("interrupted; the run's files so far are in {}", out.display());
-                }
-            }
-        }
-    };
-    pb.finish_and_clear();
-    drop((results, jobs, t));
-    if let Some(mut c) = cell.take() {
-        c.stop();
-    }
-    if let Some(e) = &summary.error {
-        bail!("run {} failed: {e}", summary.name);
-    }
-    // Outcomes that were not received (results are best effort) come from results.parquet.
-    if (outcomes.len() as u64) < summary.frames {
-        bail!("received {} of {} frame results; read {} for all of them", outcomes.len(), summary.frames, out.join(grasp_store::RESULTS_FILE).display());
-    }
+    let job = job_spec(run_id, name, &source, &out, detector.clone(), &model, a.rate, !a.no_candidates)?;
+    let mut session = Session::open(&cfg, a.cell.config.clone(), &model, &out.join("cell.log"))?;
+    let outcome = session.run_job(&job, frame_count(&source), a.quiet);
+    session.close();
+    let (summary, outcomes) = outcome?;
     let report = report_of(&source, &model, &summary, outcomes, &detector)?;
     print!("{}", report.table());
     eprintln!(
@@ -248,8 +177,7 @@ struct RunReport {
 }
 
 /// The same report `grasp eval` makes, from the run's frame outcomes (in frame order).
-fn report_of(source: &Path, model: &Path, s: &RunSummary, mut outcomes: Vec<FrameOutcome>, det: &grasp_core::config::DetectorConfig) -> Result<EvalReport> {
-    outcomes.sort_by_key(|o| o.seq);
+pub(crate) fn report_of(source: &Path, model: &Path, s: &RunSummary, outcomes: Vec<FrameOutcome>, det: &DetectorConfig) -> Result<EvalReport> {
     let mut rows = Vec::new();
     let mut skipped = Vec::new();
     for o in outcomes {

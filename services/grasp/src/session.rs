@@ -1,0 +1,131 @@
+//! A client's session with a cell: uses the running cell or starts one for the session, then
+//! submits jobs and follows each to its end. `grasp run` submits one job, `grasp sweep` many.
+
+use crate::cell::Cell;
+use crate::progress::bar;
+use anyhow::{Result, bail};
+use grasp_core::outcome::{FrameOutcome, RunSummary};
+use grasp_wire::cell::CellConfig;
+use grasp_wire::job::JobSpec;
+use grasp_wire::messages::{JobHeader, ResultHeader, result_kind};
+use grasp_wire::{Iceoryx, Receiver, Sender, Transport, topics};
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant, SystemTime};
+
+pub struct Session {
+    cell_name: String,
+    // Field order is drop order: the ports and our node go before the cell stops, so its
+    // clean-up finds the cell empty.
+    results: <Iceoryx as Transport>::Receiver<ResultHeader>,
+    jobs: <Iceoryx as Transport>::Sender<JobHeader>,
+    t: Iceoryx,
+    cell: Option<Cell>,
+}
+
+/// A fresh run id and name.
+pub fn new_run_name() -> Result<(u64, String)> {
+    let unix = SystemTime::now().duration_since(SystemTime::UNIX_EPOCH)?;
+    let run_id = (unix.as_nanos() as u64) ^ (u64::from(std::process::id()) << 40);
+    Ok((run_id, format!("run-{}-{:04x}", unix.as_secs(), run_id & 0xffff)))
+}
+
+impl Session {
+    /// Joins `cfg.cell`, starting it first (logs into `log`) when no orchestrator is up.
+    pub fn open(cfg: &CellConfig, config_path: Option<PathBuf>, model: &Path, log: &Path) -> Result<Session> {
+        let up = Iceoryx::live_nodes(&cfg.cell)?.iter().any(|p| p.name == topics::ORCHESTRATOR_NODE);
+        let cell = if up {
+            eprintln!("using the running cell {:?} (its scorers and model)", cfg.cell);
+            None
+        } else {
+            let mut c = Cell::start(cfg.clone(), config_path, std::fs::canonicalize(model)?, Some(log.to_path_buf()))?;
+            c.wait_ready(Duration::from_secs(120))?;
+            Some(c)
+        };
+        // Joined after a cell we start has cleaned up (that needs the cell empty).
+        let t = Iceoryx::join(&cfg.cell, &format!("grasp-run/{}", std::process::id()))?;
+        let results = t.receiver::<ResultHeader>(topics::RESULTS, topics::RESULTS_QOS)?;
+        let jobs = t.sender::<JobHeader>(topics::JOBS, topics::JOBS_QOS)?;
+        let mut s = Session { cell_name: cfg.cell.clone(), results, jobs, t, cell };
+        // Ingest, preprocess and the orchestrator must all hold a job before its frames flow.
+        let start = Instant::now();
+        while s.jobs.receivers() < 3 {
+            s.supervise()?;
+            if start.elapsed() > Duration::from_secs(60) {
+                bail!("cell {:?}: ingest, preprocess and orchestrator did not all connect within 60 s", s.cell_name);
+            }
+            if s.t.wait(Duration::from_millis(5)).is_err() {
+                bail!("interrupted");
+            }
+        }
+        Ok(s)
+    }
+
+    fn supervise(&mut self) -> Result<()> {
+        match self.cell.as_mut() {
+            Some(c) => c.supervise(),
+            None => Ok(()),
+        }
+    }
+
+    /// Submits `job` and follows it: a progress bar over `frames`, every frame's outcome, the
+    /// run's summary.
+    pub fn run_job(&mut self, job: &JobSpec, frames: u64, quiet: bool) -> Result<(RunSummary, Vec<FrameOutcome>)> {
+        let out = PathBuf::from(&job.out_dir);
+        std::fs::create_dir_all(&out)?;
+        let summary_path = out.join(grasp_store::SUMMARY_FILE);
+        // A stale summary must never be mistaken for this run's.
+        let _ = std::fs::remove_file(&summary_path);
+        if self.jobs.send_bytes(&JobHeader { run: job.run }, &serde_json::to_vec(job)?)? < 3 {
+            bail!("cell {:?}: the job did not reach every stage", self.cell_name);
+        }
+        let pb = bar(frames, "run", quiet);
+        let mut outcomes: Vec<FrameOutcome> = Vec::new();
+        // Once run.json exists every frame result has been delivered here; drain, then stop.
+        let mut ending = false;
+        let summary: RunSummary = loop {
+            let msg = self.results.recv(|h, p| (h.kind, h.run, p.to_vec()))?;
+            match msg {
+                Some((kind, run, p)) if run == job.run => match kind {
+                    result_kind::FRAME => {
+                        let o: FrameOutcome = serde_json::from_slice(&p)?;
+                        pb.set_message(o.image.clone());
+                        if let Some(e) = &o.error {
+                            pb.suspend(|| eprintln!("warning: {} ({}): {e}", o.image, o.path));
+                        }
+                        outcomes.push(o);
+                        pb.inc(1);
+                    }
+                    _ => break serde_json::from_slice(&p)?,
+                },
+                Some(_) => {}
+                None => {
+                    self.supervise()?;
+                    // The DONE message is best effort; the summary on disk is the word that
+                    // the run ended (the orchestrator writes it after sending every result).
+                    if ending {
+                        break serde_json::from_str(&std::fs::read_to_string(&summary_path)?)?;
+                    }
+                    if summary_path.is_file() {
+                        ending = true;
+                        continue;
+                    }
+                    if self.t.wait(Duration::from_millis(2)).is_err() {
+                        bail!("interrupted; the run's files so far are in {}", out.display());
+                    }
+                }
+            }
+        };
+        pb.finish_and_clear();
+        if let Some(e) = &summary.error {
+            bail!("run {} failed: {e}", summary.name);
+        }
+        if (outcomes.len() as u64) < summary.frames {
+            bail!("received {} of {} frame results; read {} for all of them", outcomes.len(), summary.frames, out.join(grasp_store::RESULTS_FILE).display());
+        }
+        outcomes.sort_by_key(|o| o.seq);
+        Ok((summary, outcomes))
+    }
+
+    /// Leaves the cell, stopping it if this session started it (dropping does the same).
+    pub fn close(self) {}
+}
