@@ -32,7 +32,8 @@ pub struct DetectorFlags {
     /// Grasps to return per image (multigrasp); eval reports top-1 and top-k.
     #[arg(long = "top-k", value_name = "K")]
     pub top_k: Option<usize>,
-    /// Crop centre: `image` (estimated from the image) or `labels` (the labels' centre; eval only).
+    /// Crop centre: `image` (estimated from the image) or `labels` (the labels' centre, as
+    /// GR-ConvNet's evaluation crops; needs labelled images).
     #[arg(long)]
     pub center: Option<CenterMode>,
     /// Particles per swarm.
