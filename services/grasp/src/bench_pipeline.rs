@@ -45,6 +45,7 @@ pub fn echo(cell: &str) -> Result<()> {
 /// processes, with encoding and decoding but no forward pass.
 pub fn transport(iterations: usize) -> Result<()> {
     let cell = "bench-rtt".to_string();
+    Iceoryx::clean_dead_nodes(&cell)?;
     let t = Iceoryx::join(&cell, "bench-orchestrator")?;
     let mut peer = Command::new(std::env::current_exe()?).args(["bench-echo", "--cell", &cell]).spawn().context("cannot start the echo peer")?;
     let result = (|| -> Result<Vec<f64>> {

@@ -8,8 +8,11 @@ use grasp_wire::{Iceoryx, Qos, Receiver, Sender, Transport};
 const QOS: Qos = Qos { buffer: 3, max_senders: 1, max_receivers: 1, initial_bytes: 64 };
 
 fn cell(tag: &str) -> String {
-    // Fixed names: iceoryx2 keeps a 16-byte counter per cell name, so per-pid names would pile up.
-    format!("wire-{tag}")
+    // Fixed names: iceoryx2 keeps a 16-byte counter per cell name, so per-pid names would pile
+    // up. What a crashed earlier run of this test left is reclaimed first.
+    let c = format!("wire-{tag}");
+    Iceoryx::clean_dead_nodes(&c).unwrap();
+    c
 }
 
 #[test]
