@@ -90,9 +90,8 @@ fn frame_message(job: &JobSpec, seq: u64, item: &FrameItem) -> (FrameHeader, Vec
             let parts: [&[u8]; 6] = [&s.image.data, bg, &labels, item.id.as_bytes(), path.as_bytes(), b""];
             h.status = frame_status::OK;
             (h.width, h.height) = (s.image.width as u32, s.image.height as u32);
-            h.sections = sections::lens(&parts);
-            let mut buf = vec![0; sections::total(&h.sections)];
-            sections::write(&mut buf, &parts);
+            let buf;
+            (h.sections, buf) = sections::pack(&parts);
             (h, buf)
         }
         Err(e) => {
@@ -100,9 +99,8 @@ fn frame_message(job: &JobSpec, seq: u64, item: &FrameItem) -> (FrameHeader, Vec
             let err = e.to_string();
             let parts: [&[u8]; 6] = [b"", b"", b"", item.id.as_bytes(), path.as_bytes(), err.as_bytes()];
             h.status = frame_status::UNREADABLE;
-            h.sections = sections::lens(&parts);
-            let mut buf = vec![0; sections::total(&h.sections)];
-            sections::write(&mut buf, &parts);
+            let buf;
+            (h.sections, buf) = sections::pack(&parts);
             (h, buf)
         }
     }

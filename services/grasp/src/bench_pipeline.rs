@@ -124,7 +124,8 @@ fn grasp_json(args: &[&str], json: &Path) -> Result<serde_json::Value> {
     if !out.status.success() {
         bail!("grasp {} failed:\n{}", args.join(" "), String::from_utf8_lossy(&out.stderr));
     }
-    Ok(serde_json::from_slice(&std::fs::read(json)?)?)
+    let bytes = std::fs::read(json).with_context(|| format!("cannot read {}", json.display()))?;
+    serde_json::from_slice(&bytes).with_context(|| format!("{} is not a JSON report", json.display()))
 }
 
 /// In-process `grasp eval` and `grasp run` with each scorer count, side by side on the same
@@ -140,7 +141,11 @@ pub fn pipeline(dataset: Option<PathBuf>, scorer_counts: &[usize]) -> Result<()>
     for &n in scorer_counts {
         let run_dir = tmp.join(format!("run{n}"));
         let doc = grasp_json(&["run", "--dataset", &data, "--cell", "bench-pipeline", "--scorers", &n.to_string(), "--out", run_dir.to_str().context("utf-8")?], &tmp.join(format!("run{n}.json")))?;
-        let s: serde_json::Value = serde_json::from_slice(&std::fs::read(run_dir.join(grasp_store::SUMMARY_FILE))?)?;
+        let s = {
+            let p = run_dir.join(grasp_store::SUMMARY_FILE);
+            let bytes = std::fs::read(&p).with_context(|| format!("cannot read {}", p.display()))?;
+            serde_json::from_slice::<serde_json::Value>(&bytes).with_context(|| format!("{} is not a run summary", p.display()))?
+        };
         let extra = format!("{:.1} Parquet bytes/candidate ({} rows)", s["bytes_per_candidate"].as_f64().unwrap_or(f64::NAN), s["candidate_rows"]);
         rows.push(measured(&format!("run, {n} scorer(s)"), &doc, extra));
     }

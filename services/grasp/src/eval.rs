@@ -15,8 +15,8 @@ use grasp_data::{Dataset, LoadedSample};
 use std::path::Path;
 use std::time::Instant;
 
-fn per_image(id: &str, v: ImageVerdict, grasps: Vec<Detected>, ms: Option<f64>, evals: Option<usize>, iters: Option<usize>) -> PerImage {
-    PerImage::new(id.to_string(), v.into(), grasps, ms, evals, iters)
+fn per_image(id: &str, v: ImageVerdict, grasps: Vec<Detected>, ms: Option<f64>, evaluations: Option<usize>, iterations: Option<usize>) -> PerImage {
+    PerImage { image: id.to_string(), verdict: v.into(), ms, evaluations, iterations, grasps }
 }
 
 /// What one image gave: the grasps (original px), the search's counters and its time.

@@ -7,40 +7,15 @@ use serde::Serialize;
 #[derive(Debug, Clone, Serialize)]
 pub struct PerImage {
     pub image: String,
-    pub top1: bool,
-    pub topk: bool,
-    pub top1_iou20: bool,
-    pub topk_iou20: bool,
-    pub best_iou: f64,
-    /// Gated IoU of each judged prediction (the first k), best first.
-    pub ious: Vec<f64>,
-    /// NaN (no prediction) is written as null.
-    pub best_angle_err_deg: Option<f64>,
+    /// top1, topk, top1_iou20, topk_iou20, best_iou, best_angle_err_deg (null without a
+    /// prediction) and ious (gated IoU of each judged prediction, best first), inline.
+    #[serde(flatten)]
+    pub verdict: grasp_core::outcome::Verdict,
     pub ms: Option<f64>,
     pub evaluations: Option<usize>,
     pub iterations: Option<usize>,
     /// Best first, original pixels.
     pub grasps: Vec<Detected>,
-}
-
-impl PerImage {
-    /// One judged image, from the metric's verdict (NaN angles already turned into `None`).
-    pub fn new(image: String, v: grasp_core::outcome::Verdict, grasps: Vec<Detected>, ms: Option<f64>, evaluations: Option<usize>, iterations: Option<usize>) -> Self {
-        PerImage {
-            image,
-            top1: v.top1,
-            topk: v.topk,
-            top1_iou20: v.top1_iou20,
-            topk_iou20: v.topk_iou20,
-            best_iou: v.best_iou,
-            ious: v.ious,
-            best_angle_err_deg: v.best_angle_err_deg,
-            ms,
-            evaluations,
-            iterations,
-            grasps,
-        }
-    }
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -100,10 +75,10 @@ impl EvalReport {
             scorer,
             top_k,
             images: n,
-            accuracy_top1: frac(|p| p.top1),
-            accuracy_topk: frac(|p| p.topk),
-            accuracy_top1_iou20: frac(|p| p.top1_iou20),
-            accuracy_topk_iou20: frac(|p| p.topk_iou20),
+            accuracy_top1: frac(|p| p.verdict.top1),
+            accuracy_topk: frac(|p| p.verdict.topk),
+            accuracy_top1_iou20: frac(|p| p.verdict.top1_iou20),
+            accuracy_topk_iou20: frac(|p| p.verdict.topk_iou20),
             ms_per_image_mean: mean(&ms),
             ms_per_image_p95: p95(&ms),
             evaluations_per_image_mean: mean(&evals),

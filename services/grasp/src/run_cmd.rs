@@ -5,10 +5,11 @@ use crate::cell::{Cell, cell_config};
 use crate::config::DetectorFlags;
 use crate::defaults;
 use crate::report::{EvalReport, PerImage, Skipped};
-use anyhow::{Context, Result, bail};
-use grasp_core::outcome::{FrameOutcome, RunSummary};
 use crate::session::{Session, new_run_name};
+use anyhow::{Context, Result, bail};
 use grasp_core::config::DetectorConfig;
+use grasp_core::outcome::{FrameOutcome, RunSummary};
+use grasp_wire::cell::CellConfig;
 use grasp_wire::job::JobSpec;
 use grasp_wire::{Iceoryx, Transport};
 use std::path::{Path, PathBuf};
@@ -30,27 +31,19 @@ pub struct UpArgs {
     pub model: Option<PathBuf>,
 }
 
+/// Flags of every command that submits jobs to a cell (run, sweep).
 #[derive(Debug, clap::Args)]
-pub struct RunArgs {
+pub struct JobArgs {
     #[command(flatten)]
     pub cell: UpArgs,
     /// Cornell-layout folder or plain folder of PNGs (default: ../shared/datasets/cornell-sample).
     #[arg(long, value_name = "DIR")]
     pub dataset: Option<PathBuf>,
-    /// Run directory for candidates.parquet, results.parquet and run.json (default: runs/<run name>).
-    #[arg(long, value_name = "RUN_DIR")]
-    pub out: Option<PathBuf>,
-    /// Write the report (the keys of `grasp eval --json`, plus run_dir) here.
-    #[arg(long, value_name = "OUT")]
-    pub json: Option<PathBuf>,
     /// Detector TOML (see configs/grasp.toml); built-in defaults without it.
     #[arg(long = "detector-config", value_name = "FILE")]
     pub detector_config: Option<PathBuf>,
     #[command(flatten)]
     pub flags: DetectorFlags,
-    /// Replay at this many frames per second (default: as fast as the pipeline accepts).
-    #[arg(long, value_name = "HZ", default_value_t = 0.0)]
-    pub rate: f64,
     /// Skip candidates.parquet (results only).
     #[arg(long = "no-candidates")]
     pub no_candidates: bool,
@@ -59,7 +52,91 @@ pub struct RunArgs {
     pub quiet: bool,
 }
 
-pub(crate) fn model_path(a: &UpArgs, cfg_model: &Path) -> Result<PathBuf> {
+#[derive(Debug, clap::Args)]
+pub struct RunArgs {
+    #[command(flatten)]
+    pub job: JobArgs,
+    /// Run directory for candidates.parquet, results.parquet and run.json (default: runs/<run name>).
+    #[arg(long, value_name = "RUN_DIR")]
+    pub out: Option<PathBuf>,
+    /// Write the report (the keys of `grasp eval --json`, plus run_dir) here.
+    #[arg(long, value_name = "OUT")]
+    pub json: Option<PathBuf>,
+    /// Replay at this many frames per second (default: as fast as the pipeline accepts).
+    #[arg(long, value_name = "HZ", default_value_t = 0.0)]
+    pub rate: f64,
+}
+
+/// What the jobs of one command share, resolved (and the model fingerprinted) once.
+pub struct JobSetup {
+    pub cfg: CellConfig,
+    config_path: Option<PathBuf>,
+    pub detector: DetectorConfig,
+    pub model: PathBuf,
+    pub source: PathBuf,
+    model_fingerprint: String,
+    log_candidates: bool,
+    pub quiet: bool,
+}
+
+impl JobArgs {
+    pub fn resolve(&self) -> Result<JobSetup> {
+        let cfg = cell_config(self.cell.config.as_deref(), self.cell.cell.as_deref(), self.cell.scorers)?;
+        let detector = self.flags.resolve(self.detector_config.as_deref())?;
+        let model = model_path(&self.cell, &cfg.model)?;
+        let source = defaults::dataset_or_default(self.dataset.clone())?;
+        let source = std::fs::canonicalize(&source).with_context(|| format!("dataset {} not found", source.display()))?;
+        let bytes = std::fs::read(&model).with_context(|| format!("cannot read model {}", model.display()))?;
+        let model_fingerprint = format!("{:016x}", grasp_core::rng::fnv1a64(&bytes));
+        Ok(JobSetup { cfg, config_path: self.cell.config.clone(), detector, model, source, model_fingerprint, log_candidates: !self.no_candidates, quiet: self.quiet })
+    }
+}
+
+impl JobSetup {
+    /// Frames in the source, for the progress bar.
+    pub fn frames(&self) -> u64 {
+        grasp_data::frame_source::frames_in(&self.source).map(|f| f.len() as u64).unwrap_or(0)
+    }
+
+    /// A session with the cell (started for it when none is up, logging into `log`).
+    pub fn open_session(&self, log: &Path) -> Result<Session> {
+        Session::open(&self.cfg, self.config_path.clone(), &self.model, log)
+    }
+
+    /// The job for one run of `detector` into `out`.
+    pub fn job(&self, run: u64, name: String, out: &Path, detector: DetectorConfig, rate_hz: f64) -> JobSpec {
+        JobSpec {
+            run,
+            name,
+            source: self.source.display().to_string(),
+            rate_hz,
+            camera: 0,
+            out_dir: out.display().to_string(),
+            detector,
+            model: self.model.display().to_string(),
+            model_fingerprint: self.model_fingerprint.clone(),
+            revision: option_env!("GRASP_REVISION").unwrap_or("unknown").to_string(),
+            log_candidates: self.log_candidates,
+        }
+    }
+
+    /// The same report `grasp eval` makes, from a run's frame outcomes (in frame order).
+    pub fn report(&self, s: &RunSummary, outcomes: Vec<FrameOutcome>, det: &DetectorConfig) -> Result<EvalReport> {
+        let mut rows = Vec::new();
+        let mut skipped = Vec::new();
+        for o in outcomes {
+            match (o.error, o.verdict) {
+                (Some(e), _) => skipped.push(Skipped { image: o.image, error: e }),
+                (None, Some(verdict)) => rows.push(PerImage { image: o.image, verdict, ms: Some(o.latency_ms), evaluations: Some(o.evaluations), iterations: Some(o.iterations), grasps: o.grasps }),
+                // No labels (a plain image folder): nothing to judge; it still counts as done.
+                (None, None) => {}
+            }
+        }
+        Ok(EvalReport::new(self.source.display().to_string(), format!("model:{}", self.model.display()), det.pso.top_k, rows, skipped, Some(s.wall_s), Some(serde_json::to_value(det)?)))
+    }
+}
+
+fn model_path(a: &UpArgs, cfg_model: &Path) -> Result<PathBuf> {
     let m = match &a.model {
         Some(m) => m.clone(),
         None if !cfg_model.as_os_str().is_empty() => cfg_model.to_path_buf(),
@@ -69,11 +146,6 @@ pub(crate) fn model_path(a: &UpArgs, cfg_model: &Path) -> Result<PathBuf> {
         bail!("model {} not found", m.display());
     }
     Ok(m)
-}
-
-fn model_fingerprint(path: &Path) -> Result<String> {
-    let bytes = std::fs::read(path).with_context(|| format!("cannot read model {}", path.display()))?;
-    Ok(format!("{:016x}", grasp_core::rng::fnv1a64(&bytes)))
 }
 
 /// `grasp up`: runs until SIGINT/SIGTERM, or until a process dies that the policy does not
@@ -102,52 +174,19 @@ pub fn up(a: UpArgs) -> Result<()> {
     }
 }
 
-fn revision() -> String {
-    option_env!("GRASP_REVISION").unwrap_or("unknown").to_string()
-}
-
-pub(crate) fn source_dir(given: Option<PathBuf>) -> Result<PathBuf> {
-    let source = defaults::dataset_or_default(given)?;
-    std::fs::canonicalize(&source).with_context(|| format!("dataset {} not found", source.display()))
-}
-
-pub(crate) fn frame_count(source: &Path) -> u64 {
-    grasp_data::frame_source::frames_in(source).map(|f| f.len() as u64).unwrap_or(0)
-}
-
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn job_spec(run: u64, name: String, source: &Path, out: &Path, detector: DetectorConfig, model: &Path, rate_hz: f64, log_candidates: bool) -> Result<JobSpec> {
-    Ok(JobSpec {
-        run,
-        name,
-        source: source.display().to_string(),
-        rate_hz,
-        camera: 0,
-        out_dir: out.display().to_string(),
-        detector,
-        model: model.display().to_string(),
-        model_fingerprint: model_fingerprint(model)?,
-        revision: revision(),
-        log_candidates,
-    })
-}
-
 /// `grasp run`.
 pub fn run(a: RunArgs) -> Result<()> {
-    let cfg = cell_config(a.cell.config.as_deref(), a.cell.cell.as_deref(), a.cell.scorers)?;
-    let detector = a.flags.resolve(a.detector_config.as_deref())?;
-    let model = model_path(&a.cell, &cfg.model)?;
-    let source = source_dir(a.dataset.clone())?;
-    let (run_id, name) = new_run_name()?;
+    let setup = a.job.resolve()?;
+    let (run_id, name) = new_run_name("run")?;
     let out = a.out.clone().unwrap_or_else(|| PathBuf::from("runs").join(&name));
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create run directory {}", out.display()))?;
     let out = std::fs::canonicalize(&out)?;
-    let job = job_spec(run_id, name, &source, &out, detector.clone(), &model, a.rate, !a.no_candidates)?;
-    let mut session = Session::open(&cfg, a.cell.config.clone(), &model, &out.join("cell.log"))?;
-    let outcome = session.run_job(&job, frame_count(&source), a.quiet);
+    let job = setup.job(run_id, name, &out, setup.detector.clone(), a.rate);
+    let mut session = setup.open_session(&out.join("cell.log"))?;
+    let outcome = session.run_job(&job, setup.frames(), setup.quiet);
     session.close();
     let (summary, outcomes) = outcome?;
-    let report = report_of(&source, &model, &summary, outcomes, &detector)?;
+    let report = setup.report(&summary, outcomes, &setup.detector)?;
     print!("{}", report.table());
     eprintln!(
         "run {}: {} frames, {} scorer(s) seen, {} lost, {} batches resent; ms per image is ingest-to-result latency; files in {}",
@@ -161,7 +200,7 @@ pub fn run(a: RunArgs) -> Result<()> {
     if let Some(p) = &a.json {
         let doc = RunReport { report, run_dir: out.display().to_string() };
         if let Some(d) = p.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(d)?;
+            std::fs::create_dir_all(d).with_context(|| format!("cannot create {}", d.display()))?;
         }
         std::fs::write(p, serde_json::to_string_pretty(&doc)? + "\n").with_context(|| format!("cannot write {}", p.display()))?;
     }
@@ -174,19 +213,4 @@ struct RunReport {
     #[serde(flatten)]
     report: EvalReport,
     run_dir: String,
-}
-
-/// The same report `grasp eval` makes, from the run's frame outcomes (in frame order).
-pub(crate) fn report_of(source: &Path, model: &Path, s: &RunSummary, outcomes: Vec<FrameOutcome>, det: &DetectorConfig) -> Result<EvalReport> {
-    let mut rows = Vec::new();
-    let mut skipped = Vec::new();
-    for o in outcomes {
-        match (o.error, o.verdict) {
-            (Some(e), _) => skipped.push(Skipped { image: o.image, error: e }),
-            (None, Some(v)) => rows.push(PerImage::new(o.image, v, o.grasps, Some(o.latency_ms), Some(o.evaluations), Some(o.iterations))),
-            // No labels (a plain image folder): nothing to judge; it still counts as done.
-            (None, None) => {}
-        }
-    }
-    Ok(EvalReport::new(source.display().to_string(), format!("model:{}", model.display()), det.pso.top_k, rows, skipped, Some(s.wall_s), Some(serde_json::to_value(det)?)))
 }

@@ -3,7 +3,7 @@
 
 use crate::cell::Cell;
 use crate::progress::bar;
-use anyhow::{Result, bail};
+use anyhow::{Context, Result, bail};
 use grasp_core::outcome::{FrameOutcome, RunSummary};
 use grasp_wire::cell::CellConfig;
 use grasp_wire::job::JobSpec;
@@ -22,11 +22,11 @@ pub struct Session {
     cell: Option<Cell>,
 }
 
-/// A fresh run id and name.
-pub fn new_run_name() -> Result<(u64, String)> {
+/// A fresh id and a name `<kind>-<unix seconds>-<4 hex digits of the id>`.
+pub fn new_run_name(kind: &str) -> Result<(u64, String)> {
     let unix = SystemTime::now().duration_since(SystemTime::UNIX_EPOCH)?;
     let run_id = (unix.as_nanos() as u64) ^ (u64::from(std::process::id()) << 40);
-    Ok((run_id, format!("run-{}-{:04x}", unix.as_secs(), run_id & 0xffff)))
+    Ok((run_id, format!("{kind}-{}-{:04x}", unix.as_secs(), run_id & 0xffff)))
 }
 
 impl Session {
@@ -71,7 +71,7 @@ impl Session {
     /// run's summary.
     pub fn run_job(&mut self, job: &JobSpec, frames: u64, quiet: bool) -> Result<(RunSummary, Vec<FrameOutcome>)> {
         let out = PathBuf::from(&job.out_dir);
-        std::fs::create_dir_all(&out)?;
+        std::fs::create_dir_all(&out).with_context(|| format!("cannot create run directory {}", out.display()))?;
         let summary_path = out.join(grasp_store::SUMMARY_FILE);
         // A stale summary must never be mistaken for this run's.
         let _ = std::fs::remove_file(&summary_path);
@@ -103,7 +103,8 @@ impl Session {
                     // The DONE message is best effort; the summary on disk is the word that
                     // the run ended (the orchestrator writes it after sending every result).
                     if ending {
-                        break serde_json::from_str(&std::fs::read_to_string(&summary_path)?)?;
+                        let text = std::fs::read_to_string(&summary_path).with_context(|| format!("cannot read {}", summary_path.display()))?;
+                        break serde_json::from_str(&text).with_context(|| format!("{} is not a run summary", summary_path.display()))?;
                     }
                     if summary_path.is_file() {
                         ending = true;

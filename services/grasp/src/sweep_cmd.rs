@@ -1,20 +1,15 @@
 //! `grasp sweep`: a grid over PSO's w, c1 and c2 through one cell, one Parquet run per
 //! setting in hive-style folders (`w=0.7/c1=1.5/c2=1.5/`), and a table of what each gave.
 
-use crate::cell::cell_config;
-use crate::config::DetectorFlags;
-use crate::run_cmd::{UpArgs, frame_count, job_spec, model_path, report_of, source_dir};
-use crate::session::{Session, new_run_name};
+use crate::run_cmd::JobArgs;
+use crate::session::new_run_name;
 use anyhow::{Context, Result, bail};
 use std::path::PathBuf;
 
 #[derive(Debug, clap::Args)]
 pub struct SweepArgs {
     #[command(flatten)]
-    pub cell: UpArgs,
-    /// Cornell-layout folder (default: ../shared/datasets/cornell-sample).
-    #[arg(long, value_name = "DIR")]
-    pub dataset: Option<PathBuf>,
+    pub job: JobArgs,
     /// Inertia weights to try (default: the config's w).
     #[arg(long = "w-grid", value_delimiter = ',', value_name = "W,...")]
     pub w_grid: Vec<f64>,
@@ -30,16 +25,6 @@ pub struct SweepArgs {
     /// Also write the sweep table (sweep.json) here.
     #[arg(long, value_name = "OUT")]
     pub json: Option<PathBuf>,
-    /// Detector TOML (see configs/grasp.toml); built-in defaults without it.
-    #[arg(long = "detector-config", value_name = "FILE")]
-    pub detector_config: Option<PathBuf>,
-    #[command(flatten)]
-    pub flags: DetectorFlags,
-    /// Skip candidates.parquet (results only).
-    #[arg(long = "no-candidates")]
-    pub no_candidates: bool,
-    #[arg(long)]
-    pub quiet: bool,
 }
 
 /// One setting's outcome.
@@ -57,17 +42,18 @@ pub struct SweepRow {
 }
 
 pub fn sweep(a: SweepArgs) -> Result<()> {
-    let cfg = cell_config(a.cell.config.as_deref(), a.cell.cell.as_deref(), a.cell.scorers)?;
-    let base = a.flags.resolve(a.detector_config.as_deref())?;
-    let model = model_path(&a.cell, &cfg.model)?;
-    let source = source_dir(a.dataset.clone())?;
+    let setup = a.job.resolve()?;
+    let base = &setup.detector;
     let or_base = |g: &[f64], v: f64| if g.is_empty() { vec![v] } else { g.to_vec() };
     let grid: Vec<(f64, f64, f64)> = or_base(&a.w_grid, base.pso.w)
         .iter()
         .flat_map(|&w| or_base(&a.c1_grid, base.pso.c1).into_iter().map(move |c1| (w, c1)))
         .flat_map(|(w, c1)| or_base(&a.c2_grid, base.pso.c2).into_iter().map(move |c2| (w, c1, c2)))
         .collect();
-    let out = a.out.clone().unwrap_or_else(|| PathBuf::from("runs").join(format!("sweep-{}", new_run_name().map(|n| n.1).unwrap_or_default().trim_start_matches("run-"))));
+    let out = match &a.out {
+        Some(o) => o.clone(),
+        None => PathBuf::from("runs").join(new_run_name("sweep")?.1),
+    };
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create sweep directory {}", out.display()))?;
     let out = std::fs::canonicalize(&out)?;
     let mut settings = Vec::new();
@@ -77,20 +63,19 @@ pub fn sweep(a: SweepArgs) -> Result<()> {
         det.pso.validate().map_err(|e| anyhow::anyhow!("w={w} c1={c1} c2={c2}: {e}"))?;
         settings.push(det);
     }
-    let frames = frame_count(&source);
-    let mut session = Session::open(&cfg, a.cell.config.clone(), &model, &out.join("cell.log"))?;
+    let frames = setup.frames();
+    let mut session = setup.open_session(&out.join("cell.log"))?;
     let mut rows = Vec::new();
     for (i, det) in settings.into_iter().enumerate() {
         let (w, c1, c2) = (det.pso.w, det.pso.c1, det.pso.c2);
         let dir = out.join(format!("w={w}")).join(format!("c1={c1}")).join(format!("c2={c2}"));
-        std::fs::create_dir_all(&dir)?;
-        let (run, name) = new_run_name()?;
-        let job = job_spec(run, name, &source, &dir, det.clone(), &model, 0.0, !a.no_candidates)?;
-        if !a.quiet {
+        let (run, name) = new_run_name("run")?;
+        let job = setup.job(run, name, &dir, det.clone(), 0.0);
+        if !setup.quiet {
             eprintln!("sweep {}/{}: w={w} c1={c1} c2={c2}", i + 1, grid.len());
         }
-        let (summary, outcomes) = session.run_job(&job, frames, a.quiet)?;
-        let r = report_of(&source, &model, &summary, outcomes, &det)?;
+        let (summary, outcomes) = session.run_job(&job, frames, setup.quiet)?;
+        let r = setup.report(&summary, outcomes, &det)?;
         rows.push(SweepRow {
             w,
             c1,
@@ -108,7 +93,8 @@ pub fn sweep(a: SweepArgs) -> Result<()> {
         bail!("empty grid");
     }
     let text = serde_json::to_string_pretty(&rows)? + "\n";
-    std::fs::write(out.join("sweep.json"), &text)?;
+    let table = out.join("sweep.json");
+    std::fs::write(&table, &text).with_context(|| format!("cannot write {}", table.display()))?;
     if let Some(p) = &a.json {
         std::fs::write(p, &text).with_context(|| format!("cannot write {}", p.display()))?;
     }

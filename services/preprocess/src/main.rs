@@ -88,9 +88,8 @@ fn prepare_frame(h: &FrameHeader, payload: &[u8], detectors: &HashMap<u64, Detec
     let fail = |mut out: PreparedHeader, err: String| {
         out.status = frame_status::UNREADABLE;
         let parts: [&[u8]; 5] = [b"", &labels, id.as_bytes(), &path, err.as_bytes()];
-        out.sections = sections::lens(&parts);
-        let mut buf = vec![0; sections::total(&out.sections)];
-        sections::write(&mut buf, &parts);
+        let buf;
+        (out.sections, buf) = sections::pack(&parts);
         (out, buf)
     };
     if h.status != frame_status::OK {
@@ -119,9 +118,8 @@ fn prepare_frame(h: &FrameHeader, payload: &[u8], detectors: &HashMap<u64, Detec
     let p = frame.prior;
     out.prior = [p.center.x, p.center.y, p.radius, p.size, p.frame_width, p.frame_height];
     let parts: [&[u8]; 5] = [&frame.image.data, &labels, id.as_bytes(), &path, b""];
-    out.sections = sections::lens(&parts);
-    let mut buf = vec![0; sections::total(&out.sections)];
-    sections::write(&mut buf, &parts);
+    let buf;
+    (out.sections, buf) = sections::pack(&parts);
     out.prep_ns = t0.elapsed().as_nanos() as u64;
     (out, buf)
 }

@@ -164,8 +164,7 @@ impl<T: Transport> Orchestrator<T> {
         for seq in seqs {
             let slot = r.slots.remove(&seq).expect("listed above");
             let o = r.fail_frame(seq, slot.image, slot.path, slot.camera, slot.stamp_ns, msg.clone());
-            let run = r.job.run;
-            self.outbox.push_back((ResultHeader { kind: result_kind::FRAME, run, seq }, serde_json::to_vec(&o).unwrap_or_default()));
+            queue_result(&mut self.outbox, r.job.run, &o);
         }
         self.ready.clear();
     }
@@ -187,36 +186,31 @@ impl<T: Transport> Orchestrator<T> {
             return;
         }
         let text = |i| sections::get(p, &h.sections, i).map(|b| String::from_utf8_lossy(b).to_string()).unwrap_or_default();
-        match h.status {
-            frame_status::END => {
-                r.total = Some(h.seq);
-            }
-            frame_status::OK if r.unscorable.is_some() => {
-                r.mark_first_frame();
-                let run = r.job.run;
-                let msg = r.unscorable.clone().unwrap_or_default();
-                let o = r.fail_frame(h.seq, text(PreparedHeader::SOURCE_ID), text(PreparedHeader::SOURCE_PATH), h.camera, h.stamp_ns, msg);
-                self.publish(run, o);
-            }
-            frame_status::OK => {
-                r.mark_first_frame();
-                let frame = sections::get(p, &h.sections, PreparedHeader::IMAGE).map(<[u8]>::to_vec).unwrap_or_default();
+        if h.status == frame_status::END {
+            r.total = Some(h.seq);
+            return;
+        }
+        r.mark_first_frame();
+        let (id, path) = (text(PreparedHeader::SOURCE_ID), text(PreparedHeader::SOURCE_PATH));
+        let image = sections::get(p, &h.sections, PreparedHeader::IMAGE).ok().filter(|b| b.len() == h.width as usize * h.height as usize * 3);
+        let failure = match (h.status, image, &r.unscorable) {
+            (frame_status::OK, _, Some(msg)) => Some(msg.clone()),
+            (frame_status::OK, None, None) => Some(format!("frame {} ({id}): the prepared image is not {}x{} RGB", h.seq, h.width, h.height)),
+            (frame_status::OK, Some(_), None) => None,
+            _ => Some(text(PreparedHeader::ERROR)),
+        };
+        let run = r.job.run;
+        match (failure, image) {
+            (None, Some(frame)) => {
                 let labels = sections::get(p, &h.sections, PreparedHeader::LABELS).map(bytes_to_rects).unwrap_or_default();
-                r.add_frame(h.seq, text(PreparedHeader::SOURCE_ID), text(PreparedHeader::SOURCE_PATH), h.camera, h.stamp_ns, h.prep_ns, h.width, h.height, frame, h.origin, h.scale, h.prior, labels);
+                r.add_frame(h.seq, id, path, h.camera, h.stamp_ns, h.prep_ns, h.width, h.height, frame.to_vec(), h.origin, h.scale, h.prior, labels);
                 self.ready.push_back(h.seq);
             }
-            _ => {
-                r.mark_first_frame();
-                let run = r.job.run;
-                let o = r.fail_frame(h.seq, text(PreparedHeader::SOURCE_ID), text(PreparedHeader::SOURCE_PATH), h.camera, h.stamp_ns, text(PreparedHeader::ERROR));
-                self.publish(run, o);
+            (failure, _) => {
+                let o = r.fail_frame(h.seq, id, path, h.camera, h.stamp_ns, failure.unwrap_or_default());
+                queue_result(&mut self.outbox, run, &o);
             }
         }
-    }
-
-    fn publish(&mut self, run: u64, o: grasp_core::outcome::FrameOutcome) {
-        let h = ResultHeader { kind: result_kind::FRAME, run, seq: o.seq };
-        self.outbox.push_back((h, serde_json::to_vec(&o).unwrap_or_default()));
     }
 
     /// Sends every ready frame's pending batch to a scorer (its frame first, if that scorer
@@ -317,7 +311,7 @@ impl<T: Transport> Orchestrator<T> {
                     for l in self.scorers.links.values_mut() {
                         l.forget(run, seq);
                     }
-                    self.publish(run, o);
+                    queue_result(&mut self.outbox, run, &o);
                 }
             }
             Ok(false) => self.ready.push_back(seq),
@@ -345,4 +339,10 @@ impl<T: Transport> Orchestrator<T> {
         }
         Ok(sent)
     }
+}
+
+/// Queues one frame's outcome for the results topic.
+fn queue_result(outbox: &mut VecDeque<(ResultHeader, Vec<u8>)>, run: u64, o: &grasp_core::outcome::FrameOutcome) {
+    let h = ResultHeader { kind: result_kind::FRAME, run, seq: o.seq };
+    outbox.push_back((h, serde_json::to_vec(o).unwrap_or_default()));
 }

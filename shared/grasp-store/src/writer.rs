@@ -52,7 +52,10 @@ pub struct CandidateBatch<'a> {
 #[derive(Default)]
 struct CandidateRows {
     frame: Vec<u64>,
-    image: Vec<String>,
+    /// Per row, an index into `images`: a batch's rows share one name instead of one String
+    /// each.
+    image: Vec<u32>,
+    images: Vec<String>,
     camera: Vec<u32>,
     iteration: Vec<u32>,
     phase: Vec<&'static str>,
@@ -131,9 +134,13 @@ impl RunWriter {
             return Ok(());
         }
         let c = &mut self.cand;
+        if c.images.last().is_none_or(|l| l != b.image) {
+            c.images.push(b.image.to_string());
+        }
+        let image = (c.images.len() - 1) as u32;
         for (i, (g, &s)) in b.particles.iter().zip(b.scores).enumerate() {
             c.frame.push(b.frame);
-            c.image.push(b.image.to_string());
+            c.image.push(image);
             c.camera.push(b.camera);
             c.iteration.push(b.iteration);
             c.phase.push(b.phase);
@@ -195,7 +202,7 @@ impl RunWriter {
         let cols: Vec<ArrayRef> = vec![
             Arc::new(UInt64Array::from(vec![self.meta.run; n])),
             Arc::new(UInt64Array::from(c.frame)),
-            Arc::new(StringArray::from(c.image)),
+            Arc::new(StringArray::from_iter_values(c.image.iter().map(|&i| c.images[i as usize].as_str()))),
             Arc::new(UInt32Array::from(c.camera)),
             Arc::new(UInt32Array::from(c.iteration)),
             Arc::new(StringArray::from(c.phase)),

@@ -118,11 +118,14 @@ impl CellConfig {
         if self.scorers == 0 || self.scorers > 64 {
             return Err(format!("scorers = {}: must be 1..=64", self.scorers));
         }
-        if self.scorer.max_merged_batches == 0 || self.scorer.cache_frames == 0 {
-            return Err("[scorer] max_merged_batches and cache_frames must be > 0".into());
-        }
-        if self.orchestrator.candidate_row_group == 0 || self.orchestrator.result_row_group == 0 {
-            return Err("[orchestrator] row group sizes must be > 0".into());
+        let positive = [
+            ("[scorer] max_merged_batches", self.scorer.max_merged_batches),
+            ("[scorer] cache_frames", self.scorer.cache_frames),
+            ("[orchestrator] candidate_row_group", self.orchestrator.candidate_row_group),
+            ("[orchestrator] result_row_group", self.orchestrator.result_row_group),
+        ];
+        if let Some((key, v)) = positive.iter().find(|(_, v)| *v == 0) {
+            return Err(format!("{key} = {v}: must be > 0"));
         }
         Ok(())
     }

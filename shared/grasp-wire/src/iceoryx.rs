@@ -30,10 +30,15 @@ pub fn validate_cell_name(cell: &str) -> Result<(), WireError> {
     Ok(())
 }
 
+/// The file-name prefix of everything iceoryx2 keeps for `cell`.
+fn cell_prefix(cell: &str) -> String {
+    format!("grasp_{cell}_")
+}
+
 fn cell_config(cell: &str) -> Result<Config, WireError> {
     validate_cell_name(cell)?;
     let mut config = Config::default();
-    config.global.prefix = FileName::new(format!("grasp_{cell}_").as_bytes()).map_err(err)?;
+    config.global.prefix = FileName::new(cell_prefix(cell).as_bytes()).map_err(err)?;
     // Dead nodes are reclaimed at known points only: by the launcher before it starts and
     // after it stopped a cell, and by the orchestrator when a scorer dies. Several processes
     // cleaning the same dead node at once (every node does it on creation by default) race
@@ -60,22 +65,7 @@ impl Iceoryx {
     /// Removes what crashed processes of `cell` left behind; returns how many dead nodes were
     /// cleaned. Run before a cell starts.
     pub fn clean_dead_nodes(cell: &str) -> Result<usize, WireError> {
-        let config = cell_config(cell)?;
-        let mut cleaned = 0;
-        let mut dead = Vec::new();
-        Node::<ipc::Service>::list(&config, |state| {
-            if let NodeState::Dead(view) = state {
-                dead.push(view);
-            }
-            CallbackProgression::Continue
-        })
-        .map_err(err)?;
-        for view in dead {
-            if view.try_remove_stale_resources().is_ok() {
-                cleaned += 1;
-            }
-        }
-        Ok(cleaned)
+        Ok(scan(&cell_config(cell)?, true)?.1)
     }
 
     /// With no process of `cell` alive, removes every file iceoryx2 still keeps for it (its
@@ -85,10 +75,10 @@ impl Iceoryx {
     /// node of the cell is alive.
     pub fn purge_idle_cell(cell: &str) -> Result<usize, WireError> {
         let config = cell_config(cell)?;
-        if !list_nodes(&config, false)?.is_empty() {
+        if !scan(&config, false)?.0.is_empty() {
             return Ok(0);
         }
-        let prefix = format!("grasp_{cell}_");
+        let prefix = cell_prefix(cell);
         let root = std::path::PathBuf::from(config.global.root_path().as_string().to_string());
         let mut removed = 0;
         for dir in [root.as_path(), std::path::Path::new("/dev/shm")] {
@@ -99,11 +89,13 @@ impl Iceoryx {
 
     /// Live node names of `cell`, without joining it (and without reclaiming dead ones).
     pub fn live_nodes(cell: &str) -> Result<Vec<Peer>, WireError> {
-        list_nodes(&cell_config(cell)?, false)
+        Ok(scan(&cell_config(cell)?, false)?.0)
     }
 }
 
-fn list_nodes(config: &Config, reclaim_dead: bool) -> Result<Vec<Peer>, WireError> {
+/// The cell's live nodes and, with `reclaim_dead`, how many dead ones had their stale
+/// resources removed.
+fn scan(config: &Config, reclaim_dead: bool) -> Result<(Vec<Peer>, usize), WireError> {
     let mut peers = Vec::new();
     let mut dead = Vec::new();
     Node::<ipc::Service>::list(config, |state| {
@@ -119,14 +111,16 @@ fn list_nodes(config: &Config, reclaim_dead: bool) -> Result<Vec<Peer>, WireErro
         CallbackProgression::Continue
     })
     .map_err(err)?;
+    let mut cleaned = 0;
     for view in dead {
         // A peer that crashed (kill -9) leaves its ports and shared memory: reclaim them now so
         // its services can be reopened and its senders stop counting.
-        if let Err(e) = view.try_remove_stale_resources() {
-            tracing::warn!("could not clean up a dead node: {e:?}");
+        match view.try_remove_stale_resources() {
+            Ok(()) => cleaned += 1,
+            Err(e) => tracing::warn!("could not clean up a dead node: {e:?}"),
         }
     }
-    Ok(peers)
+    Ok((peers, cleaned))
 }
 
 /// Removes files named `prefix*` below `dir` (and node folders left empty by that).
@@ -136,9 +130,11 @@ fn purge(dir: &std::path::Path, prefix: &str) -> usize {
         let path = e.path();
         let name = e.file_name().to_string_lossy().to_string();
         if path.is_dir() {
-            removed += purge(&path, prefix);
-            if removed > 0 && name.bytes().all(|b| b.is_ascii_digit()) {
-                // A node's folder (named by its id): gone once empty.
+            let inner = purge(&path, prefix);
+            removed += inner;
+            if inner > 0 && name.bytes().all(|b| b.is_ascii_digit()) {
+                // A node's folder (named by its id) that held this cell's files: removed once
+                // empty. Folders we took nothing from are another cell's business.
                 let _ = std::fs::remove_dir(&path);
             }
         } else if name.starts_with(prefix) && !name.ends_with(".global_mgmt") && std::fs::remove_file(&path).is_ok() {
@@ -230,7 +226,7 @@ impl Transport for Iceoryx {
     }
 
     fn peers(&self) -> Result<Vec<Peer>, WireError> {
-        list_nodes(&self.config, true)
+        Ok(scan(&self.config, true)?.0)
     }
 
     fn wait(&self, d: Duration) -> Result<(), Stop> {

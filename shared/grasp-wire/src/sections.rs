@@ -1,12 +1,21 @@
 //! Variable-size payloads as consecutive byte sections whose lengths travel in the header.
 
-/// Writes sections back to back into a payload buffer.
-pub fn total(lens: &[u32]) -> usize {
+/// The payload of `parts` laid back to back, with the section lengths for the header
+/// (padded with zeros to `N`).
+pub fn pack<const N: usize>(parts: &[&[u8]]) -> ([u32; N], Vec<u8>) {
+    let l = lens::<N>(parts);
+    let mut buf = vec![0; total(&l)];
+    write(&mut buf, parts);
+    (l, buf)
+}
+
+/// Bytes of a payload laid out by `lens`.
+fn total(lens: &[u32]) -> usize {
     lens.iter().map(|&l| l as usize).sum()
 }
 
 /// Copies `parts` into `out` (which is `total` bytes long) in order.
-pub fn write(out: &mut [u8], parts: &[&[u8]]) {
+fn write(out: &mut [u8], parts: &[&[u8]]) {
     let mut at = 0;
     for p in parts {
         out[at..at + p.len()].copy_from_slice(p);
@@ -15,7 +24,7 @@ pub fn write(out: &mut [u8], parts: &[&[u8]]) {
 }
 
 /// The section lengths of `parts`, padded with zeros to `N`.
-pub fn lens<const N: usize>(parts: &[&[u8]]) -> [u32; N] {
+fn lens<const N: usize>(parts: &[&[u8]]) -> [u32; N] {
     let mut l = [0u32; N];
     for (d, p) in l.iter_mut().zip(parts) {
         *d = u32::try_from(p.len()).expect("section larger than 4 GiB");
@@ -36,10 +45,8 @@ mod tests {
     #[test]
     fn sections_round_trip_and_short_payloads_are_errors() {
         let parts: [&[u8]; 3] = [b"abc", b"", b"de"];
-        let l = super::lens::<4>(&parts);
+        let (l, buf) = super::pack::<4>(&parts);
         assert_eq!(l, [3, 0, 2, 0]);
-        let mut buf = vec![0u8; super::total(&l)];
-        super::write(&mut buf, &parts);
         assert_eq!(super::get(&buf, &l, 0).unwrap(), b"abc");
         assert_eq!(super::get(&buf, &l, 1).unwrap(), b"");
         assert_eq!(super::get(&buf, &l, 2).unwrap(), b"de");
