@@ -7,7 +7,7 @@ use std::process::Command;
 
 #[test]
 fn reproduces_every_reference_verdict() {
-    let Some(root) = shared_datasets() else { return };
+    let root = shared_datasets();
     let preds = root.join("parity/grconvnet_predictions_sample.jsonl");
     let dir = tempfile::tempdir().unwrap();
     let json = dir.path().join("parity.json");

@@ -23,13 +23,12 @@ pub fn ok(out: &Output) -> String {
     String::from_utf8_lossy(&out.stdout).to_string()
 }
 
-/// `../shared/datasets` beside the repository, when present.
-pub fn shared_datasets() -> Option<PathBuf> {
+/// `../shared/datasets` beside the repository. A test that needs the data handed to the
+/// project fails here, naming the folder, when it is missing: it never passes by skipping.
+pub fn shared_datasets() -> PathBuf {
     let p = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/datasets");
-    if p.join("cornell-sample").is_dir() { Some(p) } else {
-        eprintln!("skipping: {} not present", p.display());
-        None
-    }
+    assert!(p.join("cornell-sample").is_dir(), "{} is missing: this test needs the Cornell sample handed to the project beside the repository", p.join("cornell-sample").display());
+    p
 }
 
 pub fn synth(dir: &std::path::Path, images: usize, objects: usize) {

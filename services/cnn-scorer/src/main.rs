@@ -7,9 +7,8 @@ mod cache;
 
 use cache::FrameCache;
 use clap::Parser;
-use grasp_core::patch::{PATCH_LEN, cut_patches_into};
 use grasp_core::{Grasp, RgbImage};
-use grasp_model::GraspNet;
+use grasp_model::{Cutting, GraspNet, PrecisionChoice, ScoreBuffers};
 use grasp_service::{Idle, ServiceArgs, ServiceError};
 use grasp_wire::codec::{get_grasps, put_f32s};
 use grasp_wire::messages::{ScoresHeader, WorkHeader, score_status, work_kind};
@@ -50,7 +49,9 @@ fn run(args: &Args) -> Result<(), ServiceError> {
     }
     let bytes = std::fs::read(&model).map_err(|e| ServiceError::Config(format!("cannot read model {}: {e}", model.display())))?;
     let fingerprint = grasp_core::rng::fnv1a64(&bytes);
-    let net = GraspNet::load(&model).map_err(|e| ServiceError::Config(e.to_string()))?;
+    let mut net = GraspNet::load(&model).map_err(|e| ServiceError::Config(e.to_string()))?;
+    let choice: PrecisionChoice = cfg.scorer.precision.parse().map_err(|e| ServiceError::Config(format!("[scorer] precision: {e}")))?;
+    net.set_precision(choice.resolve(net.device()));
     let threads = match args.threads.unwrap_or(cfg.scorer.threads) {
         0 => (std::thread::available_parallelism().map_or(1, |n| n.get()) / cfg.scorers).max(1),
         n => n,
@@ -61,12 +62,12 @@ fn run(args: &Args) -> Result<(), ServiceError> {
     let t = Iceoryx::join(&cfg.cell, &format!("{}{id}", topics::SCORER_NODE_PREFIX))?;
     let mut work = t.receiver::<WorkHeader>(&topics::work(&id), topics::WORK_QOS)?;
     let mut scores = t.sender::<ScoresHeader>(&topics::scores(&id), topics::SCORES_QOS)?;
-    tracing::info!(cell = cfg.cell, id, model = %model.display(), fingerprint = format!("{fingerprint:016x}"), threads, device = ?net.device(), "cnn-scorer ready");
+    tracing::info!(cell = cfg.cell, id, model = %model.display(), fingerprint = format!("{fingerprint:016x}"), threads, device = ?net.device(), precision = %net.precision(), "cnn-scorer ready");
 
     let mut cache = FrameCache::new(cfg.scorer.cache_frames);
     let mut pending: Vec<Pending> = Vec::new();
     let mut replies: Vec<(ScoresHeader, Vec<f32>)> = Vec::new();
-    let mut patches: Vec<f32> = Vec::new();
+    let mut buffers = ScoreBuffers::default();
     let mut idle = Idle::new(Duration::from_micros(100), Duration::from_micros(cfg.scorer.idle_sleep_us), Duration::from_micros(cfg.scorer.idle_sleep_max_us));
     loop {
         while pending.len() < cfg.scorer.max_merged_batches {
@@ -76,7 +77,7 @@ fn run(args: &Args) -> Result<(), ServiceError> {
             }
         }
         if !pending.is_empty() {
-            score(&net, &mut cache, &mut pending, &mut patches, &mut replies, fingerprint);
+            score(&net, &mut cache, &mut pending, &mut buffers, &mut replies, fingerprint);
         }
         if replies.is_empty() {
             if idle.pause(&t).is_err() {
@@ -121,7 +122,7 @@ fn take(h: &WorkHeader, p: &[u8], cache: &mut FrameCache, pending: &mut Vec<Pend
 }
 
 /// One forward pass over every pending batch.
-fn score(net: &GraspNet, cache: &mut FrameCache, pending: &mut Vec<Pending>, patches: &mut Vec<f32>, replies: &mut Vec<(ScoresHeader, Vec<f32>)>, model: u64) {
+fn score(net: &GraspNet, cache: &mut FrameCache, pending: &mut Vec<Pending>, buffers: &mut ScoreBuffers, replies: &mut Vec<(ScoresHeader, Vec<f32>)>, model: u64) {
     let t0 = Instant::now();
     // A frame evicted from the cache after its batch was queued (more frames in flight than
     // `cache_frames`): answer UNKNOWN_FRAME, the orchestrator sends the frame again.
@@ -134,20 +135,11 @@ fn score(net: &GraspNet, cache: &mut FrameCache, pending: &mut Vec<Pending>, pat
         cached
     });
     let total: usize = pending.iter().map(|b| b.grasps.len()).sum();
-    patches.resize(total * PATCH_LEN, 0.0);
-    let mut sizes = Vec::with_capacity(total * 2);
-    let mut at = 0;
-    for b in pending.iter() {
-        let frame = cache.get((b.header.run, b.header.frame)).expect("pending batches without a cached frame were answered above");
-        let n = b.grasps.len() * PATCH_LEN;
-        cut_patches_into(frame, &b.grasps, &mut patches[at..at + n]);
-        sizes.extend(GraspNet::size_features(&b.grasps));
-        at += n;
-    }
-    if total == 0 {
-        return;
-    }
-    let all = net.score_patches(patches, &sizes);
+    let batches: Vec<(&RgbImage, &[Grasp])> = pending
+        .iter()
+        .map(|b| (cache.get((b.header.run, b.header.frame)).expect("pending batches without a cached frame were answered above"), &b.grasps[..]))
+        .collect();
+    let all = net.score_frames(&batches, Cutting::Parallel, buffers);
     let busy = t0.elapsed().as_nanos() as u64;
     let mut from = 0;
     for b in pending.drain(..) {

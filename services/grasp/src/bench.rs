@@ -19,6 +19,8 @@ pub enum What {
     Transport,
     /// `grasp run` with 1 and 2 scorers against in-process `grasp eval`, side by side.
     Pipeline,
+    /// The default in-process detector (`grasp eval`) over a dataset, beside --baseline.
+    Detector,
     /// patches, pso and scorer (the pipeline benches run on their own).
     All,
 }
@@ -51,6 +53,15 @@ pub struct BenchArgs {
     /// Seconds per measurement.
     #[arg(long, default_value_t = 1.5)]
     seconds: f64,
+    /// Detector bench: another `grasp` binary (e.g. an older build) run alternately with this one.
+    #[arg(long, value_name = "PATH_TO_OTHER_GRASP_BINARY")]
+    baseline: Option<PathBuf>,
+    /// Detector bench: rounds (each runs the baseline, then this binary).
+    #[arg(long, default_value_t = 3)]
+    rounds: usize,
+    /// Detector bench: extra `grasp eval` arguments for this binary only (e.g. --eval-arg=--workers=1).
+    #[arg(long = "eval-arg", value_name = "ARG", allow_hyphen_values = true)]
+    eval_args: Vec<String>,
 }
 
 fn random_frame(rng: &mut Rng) -> RgbImage {
@@ -147,6 +158,7 @@ fn bench_scorer(a: &BenchArgs) -> Result<()> {
     println!("scorer: {label} on {:?}, {} torch threads", net.device(), tch::get_num_threads());
     let mut rng = Rng::new(5);
     let frame = random_frame(&mut rng);
+    println!("cpu: {} (bf16 units: {})", grasp_model::cpu::cpu_model(), grasp_model::cpu::native_bf16().unwrap_or("none"));
     for precision in [Precision::F32, Precision::Bf16] {
         net.set_precision(precision);
         for &b in &a.batches {
@@ -183,6 +195,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
     match a.what {
         What::Transport => crate::bench_pipeline::transport(a.trips)?,
         What::Pipeline => crate::bench_pipeline::pipeline(a.dataset.clone(), &a.scorers)?,
+        What::Detector => crate::bench_detector::run(a.dataset.clone(), a.baseline.clone(), a.rounds, &a.eval_args)?,
         _ => {}
     }
     Ok(())

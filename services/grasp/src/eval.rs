@@ -4,16 +4,21 @@
 use crate::config::DetectorConfig;
 use crate::draw;
 use crate::progress::bar;
-use crate::report::{EvalReport, PerImage, Skipped};
-use crate::scorers::Scorers;
+use crate::report::{EngineReport, EvalReport, PerImage, Skipped};
+use crate::scorers::{Scorers, WorkerScorer};
 use anyhow::{Context, Result};
-use grasp_core::detect::{Detected, detect};
+use grasp_core::detect::{Detected, Detection, detect};
 use grasp_core::metric::{ImageVerdict, Labels, judge};
 use grasp_core::preprocess::prepare;
+use grasp_core::pso::Swarm;
 use grasp_core::rng::frame_seed;
+use grasp_core::search::{InFlight, MergedScorer, StageTimes};
 use grasp_data::{Dataset, LoadedSample};
+use grasp_model::Cutting;
 use std::path::Path;
-use std::time::Instant;
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::{Duration, Instant};
 
 fn per_image(id: &str, v: ImageVerdict, grasps: Vec<Detected>, ms: Option<f64>, evaluations: Option<usize>, iterations: Option<usize>) -> PerImage {
     PerImage { image: id.to_string(), verdict: v.into(), ms, evaluations, iterations, grasps }
@@ -53,39 +58,187 @@ pub fn annotate(s: &LoadedSample, grasps: &[Detected], path: &Path) -> Result<()
     Ok(())
 }
 
-/// Runs the detector over `indices` of the dataset (all when `None`).
+/// How the in-process detector uses the machine: worker threads, each with its own network
+/// and its own set of swarms in flight, all of whose batches share one forward pass.
+#[derive(Debug, Clone, Copy, clap::Args)]
+pub struct EngineOpts {
+    /// Detector worker threads (0: one per core). Each owns a copy of the network and
+    /// `cores / workers` torch threads.
+    #[arg(long, default_value_t = 0, value_name = "N")]
+    pub workers: usize,
+    /// Images each worker searches at once; their batches go through one forward pass.
+    #[arg(long = "in-flight", default_value_t = 8, value_name = "K")]
+    pub in_flight: usize,
+}
+
+impl Default for EngineOpts {
+    fn default() -> Self {
+        EngineOpts { workers: 0, in_flight: 8 }
+    }
+}
+
+impl EngineOpts {
+    /// (workers, torch threads per worker) on this machine, for `images` images.
+    pub fn resolve(&self, images: usize) -> (usize, usize) {
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let workers = if self.workers == 0 { cores } else { self.workers };
+        let workers = workers.clamp(1, images.max(1));
+        (workers, (cores / workers).max(1))
+    }
+}
+
+/// An image in a worker's set: its place in the report, the loaded sample (for the verdict and
+/// the drawing) and the crop transform back to original pixels.
+struct Job {
+    slot: usize,
+    sample: LoadedSample,
+    transform: grasp_core::preprocess::CropTransform,
+    /// Decode and preprocessing time of this image (its latency starts before the swarm).
+    prep: Duration,
+}
+
+/// What a worker hands back for one image.
+enum Outcome {
+    Done(LoadedSample, Vec<Detected>, SwarmCounts),
+    Failed(String),
+}
+
+struct SwarmCounts {
+    iterations: usize,
+    evaluations: usize,
+    ms: f64,
+}
+
+/// Runs the detector over `indices` of the dataset (all when `None`): `workers` threads pull
+/// images, each keeps `in_flight` swarms going and scores all their batches in one pass.
 pub fn evaluate_detector(ds: &Dataset, indices: Option<&[usize]>, cfg: &DetectorConfig, scorers: &Scorers, annotate_dir: Option<&Path>, quiet: bool) -> Result<EvalReport> {
+    evaluate_detector_with(ds, indices, cfg, scorers, EngineOpts::default(), annotate_dir, quiet)
+}
+
+/// [`evaluate_detector`] with explicit engine options.
+pub fn evaluate_detector_with(ds: &Dataset, indices: Option<&[usize]>, cfg: &DetectorConfig, scorers: &Scorers, engine: EngineOpts, annotate_dir: Option<&Path>, quiet: bool) -> Result<EvalReport> {
     if let Some(d) = annotate_dir {
         std::fs::create_dir_all(d).with_context(|| format!("cannot create {}", d.display()))?;
     }
     let all: Vec<usize> = (0..ds.samples.len()).collect();
     let indices = indices.unwrap_or(&all);
+    let (workers, threads) = engine.resolve(indices.len());
+    let cutting = if workers > 1 { Cutting::Serial } else { Cutting::Parallel };
+    let worker_scorers = scorers.for_workers(workers, cutting)?;
+    let needs_labels = scorers.needs_labels();
     let pb = bar(indices.len() as u64, "detect", quiet);
-    let (mut rows, mut skipped) = (Vec::new(), Vec::new());
+    let next = AtomicUsize::new(0);
+    let outcomes: Mutex<Vec<Option<Outcome>>> = Mutex::new((0..indices.len()).map(|_| None).collect());
     let t0 = Instant::now();
-    for &i in indices {
-        let sample = &ds.samples[i];
-        pb.set_message(sample.id.clone());
-        let outcome = sample.load().map_err(anyhow::Error::from).and_then(|s| run_image(&s, cfg, scorers).map(|r| (s, r)));
-        match outcome {
-            Ok((s, r)) => {
-                let v = judge(&r.grasps.iter().map(Detected::grasp).collect::<Vec<_>>(), &Labels::new(&s.positives), cfg.pso.top_k);
-                if let Some(d) = annotate_dir {
-                    annotate(&s, &r.grasps, &d.join(format!("{}.png", s.id)))?;
-                }
-                rows.push(per_image(&s.id, v, r.grasps, Some(r.ms), Some(r.evaluations), Some(r.iterations)));
-            }
-            Err(e) => {
-                // Through the bar so the line survives redraws; eprintln also when the bar is hidden.
-                pb.suspend(|| eprintln!("warning: skipping {}: {e:#}", sample.id));
-                skipped.push(Skipped { image: sample.id.clone(), error: format!("{e:#}") });
-            }
-        }
-        pb.inc(1);
-    }
+    let times: Vec<StageTimes> = std::thread::scope(|scope| {
+        let handles: Vec<_> = worker_scorers
+            .into_iter()
+            .map(|mut scorer| {
+                let (next, outcomes, pb) = (&next, &outcomes, &pb);
+                scope.spawn(move || {
+                    // Per thread: a worker's forward passes use only its share of the cores.
+                    tch::set_num_threads(threads as i32);
+                    let take = || {
+                        let slot = next.fetch_add(1, Ordering::Relaxed);
+                        (slot < indices.len()).then(|| (slot, &ds.samples[indices[slot]]))
+                    };
+                    let report = |slot: usize, o: Outcome| {
+                        if let Outcome::Failed(e) = &o {
+                            pb.suspend(|| eprintln!("warning: skipping {}: {e}", ds.samples[indices[slot]].id));
+                        }
+                        outcomes.lock().expect("no worker panics holding the lock")[slot] = Some(o);
+                        pb.inc(1);
+                    };
+                    search_worker(cfg, needs_labels, engine.in_flight.max(1), &mut scorer, take, report)
+                })
+            })
+            .collect();
+        handles.into_iter().map(|h| h.join().expect("detector worker panicked")).collect()
+    });
     let wall = t0.elapsed().as_secs_f64();
     pb.finish_and_clear();
-    Ok(EvalReport::new(ds.root.display().to_string(), scorers.name(), cfg.pso.top_k, rows, skipped, Some(wall), Some(serde_json::to_value(cfg)?)))
+    let (mut rows, mut skipped) = (Vec::new(), Vec::new());
+    for (slot, o) in outcomes.into_inner().expect("workers are done").into_iter().enumerate() {
+        let id = ds.samples[indices[slot]].id.clone();
+        match o.expect("every image has an outcome") {
+            Outcome::Done(s, grasps, c) => {
+                let v = judge(&grasps.iter().map(Detected::grasp).collect::<Vec<_>>(), &Labels::new(&s.positives), cfg.pso.top_k);
+                if let Some(d) = annotate_dir {
+                    annotate(&s, &grasps, &d.join(format!("{}.png", s.id)))?;
+                }
+                rows.push(per_image(&id, v, grasps, Some(c.ms), Some(c.evaluations), Some(c.iterations)));
+            }
+            Outcome::Failed(error) => skipped.push(Skipped { image: id, error }),
+        }
+    }
+    let mut timing = StageTimes::default();
+    for t in &times {
+        timing.add(t);
+    }
+    let mut report = EvalReport::new(ds.root.display().to_string(), scorers.name(), cfg.pso.top_k, rows, skipped, Some(wall), Some(serde_json::to_value(cfg)?));
+    report.engine = Some(EngineReport::new(scorers.precision(), workers, threads, engine.in_flight, timing));
+    Ok(report)
+}
+
+/// One worker: keeps up to `in_flight` swarms searching, loading the next image whenever one
+/// finishes, and hands each image's outcome to `report`. Returns where its time went.
+fn search_worker<'d>(cfg: &DetectorConfig, needs_labels: bool, in_flight: usize, scorer: &mut WorkerScorer, mut take: impl FnMut() -> Option<(usize, &'d grasp_data::Sample)>, mut report: impl FnMut(usize, Outcome)) -> StageTimes {
+    let mut set: InFlight<Job> = InFlight::new();
+    let mut t = StageTimes::default();
+    loop {
+        while set.len() < in_flight {
+            let Some((slot, sample)) = take() else { break };
+            let t0 = Instant::now();
+            let loaded = sample.load();
+            let t1 = Instant::now();
+            t.decode_s += (t1 - t0).as_secs_f64();
+            let s = match loaded {
+                Ok(s) => s,
+                Err(e) => {
+                    report(slot, Outcome::Failed(e.to_string()));
+                    continue;
+                }
+            };
+            let center = match cfg.center_source(&s.positives) {
+                Ok(c) => c,
+                Err(e) => {
+                    report(slot, Outcome::Failed(format!("{}: {e}", s.id)));
+                    continue;
+                }
+            };
+            let bg = if cfg.use_backgrounds { s.background.as_ref() } else { None };
+            let frame = prepare(&s.image, bg, center);
+            let labels = if needs_labels { s.positives.iter().map(|r| frame.transform.rect_to_frame(r)).collect() } else { Vec::new() };
+            let swarm = Swarm::new(cfg.pso.clone(), frame.prior, frame_seed(cfg.seed, &s.id));
+            let prep = t1.elapsed();
+            t.preprocess_s += prep.as_secs_f64();
+            set.push(Job { slot, sample: s, transform: frame.transform, prep: t1 - t0 + prep }, frame.image, labels, swarm);
+        }
+        if set.is_empty() {
+            break;
+        }
+        match set.step(scorer) {
+            Ok(done) => {
+                let t0 = Instant::now();
+                for f in done {
+                    let det = Detection::from_swarm(&f.result, &f.job.transform);
+                    let c = SwarmCounts { iterations: det.iterations, evaluations: det.evaluations, ms: (f.job.prep + f.latency).as_secs_f64() * 1e3 };
+                    report(f.job.slot, Outcome::Done(f.job.sample, det.grasps, c));
+                }
+                t.pso_s += t0.elapsed().as_secs_f64();
+            }
+            Err((e, jobs)) => {
+                for j in jobs {
+                    report(j.slot, Outcome::Failed(format!("{}: {e}", j.sample.id)));
+                }
+            }
+        }
+    }
+    let s = scorer.stage_times();
+    t.cut_s = s.cut_s;
+    t.forward_s = s.forward_s;
+    t.pso_s += set.pso_time().as_secs_f64();
+    t
 }
 
 #[derive(serde::Deserialize)]

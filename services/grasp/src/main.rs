@@ -2,6 +2,7 @@
 //! synth, bench; up and run for the distributed cell). Thin wiring around the shared crates.
 
 mod bench;
+mod bench_detector;
 mod bench_pipeline;
 mod cell;
 mod config;
@@ -45,9 +46,10 @@ struct ScorerOpts {
     /// GraspingNet checkpoint (default: models/graspnet-default.gnet).
     #[arg(long, value_name = "FILE")]
     model: Option<PathBuf>,
-    /// Inference precision of the CNN: f32 or bf16.
-    #[arg(long, default_value = "f32")]
-    pub(crate) precision: grasp_model::Precision,
+    /// Inference precision of the CNN: auto (bf16 where the CPU has bf16 units, AMX or
+    /// AVX512-BF16; f32 elsewhere, where bf16 is emulated and ~10x slower), f32 or bf16.
+    #[arg(long, default_value = "auto")]
+    pub(crate) precision: grasp_model::PrecisionChoice,
 }
 
 impl ScorerOpts {
@@ -116,12 +118,15 @@ enum Cmd {
         /// are scored by DIR/foldI.gnet, and all folds are pooled into one report.
         #[arg(long = "fold-models", value_name = "DIR", requires = "folds")]
         fold_models: Option<PathBuf>,
-        /// Fold kind: object-wise (unseen objects) or image-wise.
+        /// Fold kind: object (unseen objects), category (unseen categories: the honest proxy for
+        /// new objects) or image.
         #[arg(long, default_value = "object")]
         split: grasp_data::folds::SplitKind,
         /// Seed of the fold assignment.
         #[arg(long = "fold-seed", default_value_t = 0)]
         fold_seed: u64,
+        #[command(flatten)]
+        engine: eval::EngineOpts,
         #[arg(long)]
         quiet: bool,
     },
@@ -179,19 +184,19 @@ fn real_main() -> Result<()> {
             }
             Ok(())
         }
-        Cmd::Eval { dataset, predictions, scorer, overrides, json, annotate, folds, fold, fold_models, split, fold_seed, quiet } => {
+        Cmd::Eval { dataset, predictions, scorer, overrides, json, annotate, folds, fold, fold_models, split, fold_seed, engine, quiet } => {
             let root = defaults::dataset_or_default(dataset)?;
             let ds = grasp_data::Dataset::open(&root)?;
             let cfg = overrides.resolve()?;
             let report = match predictions {
                 Some(p) => eval::evaluate_predictions(&ds, &p, cfg.pso.top_k)?,
                 None => match (folds, fold, fold_models) {
-                    (Some(k), None, Some(dir)) => train_cmd::evaluate_folds(&ds, k, split, fold_seed, &dir, &cfg, scorer.precision, annotate.as_deref(), quiet)?,
+                    (Some(k), None, Some(dir)) => train_cmd::evaluate_folds(&ds, k, split, fold_seed, &dir, &cfg, scorer.precision, engine, annotate.as_deref(), quiet)?,
                     (Some(k), Some(i), None) => {
                         let held_out = train_cmd::fold_indices(&ds, k, i, split, fold_seed)?.1;
-                        eval::evaluate_detector(&ds, Some(&held_out), &cfg, &scorer.build()?, annotate.as_deref(), quiet)?
+                        eval::evaluate_detector_with(&ds, Some(&held_out), &cfg, &scorer.build()?, engine, annotate.as_deref(), quiet)?
                     }
-                    (None, None, None) => eval::evaluate_detector(&ds, None, &cfg, &scorer.build()?, annotate.as_deref(), quiet)?,
+                    (None, None, None) => eval::evaluate_detector_with(&ds, None, &cfg, &scorer.build()?, engine, annotate.as_deref(), quiet)?,
                     _ => anyhow::bail!("--folds K needs --fold I or --fold-models DIR"),
                 },
             };

@@ -44,7 +44,46 @@ pub struct EvalReport {
     pub skipped: Vec<Skipped>,
     /// The detector configuration (absent when judging external predictions).
     pub config: Option<serde_json::Value>,
+    /// How the in-process detector ran: CPU, precision, workers and where the time went
+    /// (absent for external predictions and for pipeline runs).
+    pub engine: Option<EngineReport>,
     pub per_image: Vec<PerImage>,
+}
+
+/// The machine side of an in-process evaluation: every figure names the CPU it ran on.
+#[derive(Debug, Clone, Serialize)]
+pub struct EngineReport {
+    pub cpu: String,
+    /// bf16 units found at start (`amx-bf16`, `avx512-bf16`) or null.
+    pub bf16_units: Option<&'static str>,
+    /// Inference precision that ran (null for the oracle).
+    pub precision: Option<String>,
+    pub workers: usize,
+    pub torch_threads_per_worker: usize,
+    pub in_flight_per_worker: usize,
+    /// Seconds summed over the workers, per stage.
+    pub timing: grasp_core::search::StageTimes,
+    /// Share of the detector's time in the forward pass.
+    pub forward_share: f64,
+}
+
+impl EngineReport {
+    pub fn new(precision: Option<grasp_model::Precision>, workers: usize, threads: usize, in_flight: usize, timing: grasp_core::search::StageTimes) -> Self {
+        EngineReport {
+            cpu: grasp_model::cpu::cpu_model(),
+            bf16_units: grasp_model::cpu::native_bf16(),
+            precision: precision.map(|p| p.to_string()),
+            workers,
+            torch_threads_per_worker: threads,
+            in_flight_per_worker: in_flight,
+            forward_share: share(&timing),
+            timing,
+        }
+    }
+}
+
+fn share(t: &grasp_core::search::StageTimes) -> f64 {
+    if t.total_s() > 0.0 { t.forward_s / t.total_s() } else { 0.0 }
 }
 
 fn mean(v: &[f64]) -> Option<f64> {
@@ -86,6 +125,7 @@ impl EvalReport {
             images_per_second: wall_s.filter(|&s| s > 0.0 && n > 0).map(|s| n as f64 / s),
             skipped,
             config,
+            engine: None,
             per_image,
         }
     }
@@ -97,11 +137,22 @@ impl EvalReport {
         let top_k = parts.first().map_or(1, |p| p.top_k);
         let wall: f64 = parts.iter().filter_map(|p| p.images_per_second.map(|ips| p.images as f64 / ips)).sum();
         let (mut rows, mut skipped) = (Vec::new(), Vec::new());
+        let mut engine: Option<EngineReport> = None;
         for p in parts {
             rows.extend(p.per_image);
             skipped.extend(p.skipped);
+            match (&mut engine, p.engine) {
+                (Some(e), Some(pe)) => {
+                    e.timing.add(&pe.timing);
+                    e.forward_share = share(&e.timing);
+                }
+                (e @ None, pe) => *e = pe,
+                _ => {}
+            }
         }
-        EvalReport::new(dataset, scorer, top_k, rows, skipped, Some(wall), config)
+        let mut r = EvalReport::new(dataset, scorer, top_k, rows, skipped, Some(wall), config);
+        r.engine = engine;
+        r
     }
 
     /// The summary as a table.
@@ -121,7 +172,16 @@ impl EvalReport {
             ("ms per image (p95)".into(), opt(self.ms_per_image_p95, 2)),
             ("evaluations per image".into(), opt(self.evaluations_per_image_mean, 1)),
             ("images per second".into(), opt(self.images_per_second, 2)),
+            ("wall ms per image (1000 / images per second)".into(), opt(self.images_per_second.map(|v| 1000.0 / v), 2)),
         ];
+        let mut rows = rows;
+        if let Some(e) = &self.engine {
+            let t = &e.timing;
+            rows.push(("cpu".into(), format!("{} (bf16 units: {})", e.cpu, e.bf16_units.unwrap_or("none"))));
+            rows.push(("precision, workers x torch threads, in flight".into(), format!("{}, {} x {}, {}", e.precision.as_deref().unwrap_or("-"), e.workers, e.torch_threads_per_worker, e.in_flight_per_worker)));
+            let pc = |v: f64| if t.total_s() > 0.0 { format!("{:.1}%", 100.0 * v / t.total_s()) } else { "-".into() };
+            rows.push(("time: decode / preprocess / cut / forward / pso".into(), format!("{} / {} / {} / {} / {}", pc(t.decode_s), pc(t.preprocess_s), pc(t.cut_s), pc(t.forward_s), pc(t.pso_s))));
+        }
         let wk = rows.iter().map(|r| r.0.len()).max().unwrap_or(0);
         let mut s = String::new();
         for (key, v) in rows {

@@ -1,17 +1,40 @@
 //! Which scorer the swarm asks: the oracle (labels) or the CNN (a checkpoint).
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use grasp_core::Rectangle;
 use grasp_core::oracle::OracleScorer;
 use grasp_core::preprocess::PreparedFrame;
-use grasp_core::pso::BatchScorer;
-use grasp_model::{CnnScorer, GraspNet};
+use grasp_core::pso::{BatchScorer, ScoreError};
+use grasp_core::search::{FrameBatch, MergedScorer, StageTimes};
+use grasp_model::{CnnScorer, Cutting, GraspNet, MergedCnnScorer, Precision};
 use std::path::{Path, PathBuf};
 
 /// Builds one frame's scorer.
 pub enum Scorers {
     Oracle,
     Cnn { net: GraspNet, path: PathBuf },
+}
+
+/// One detector worker's scorer: it owns what it scores with.
+pub enum WorkerScorer {
+    Oracle,
+    Cnn(Box<MergedCnnScorer>),
+}
+
+impl MergedScorer for WorkerScorer {
+    fn score_merged(&mut self, batches: &[FrameBatch<'_>]) -> Result<Vec<f32>, ScoreError> {
+        match self {
+            WorkerScorer::Oracle => Ok(batches.iter().flat_map(|b| OracleScorer::new(b.labels.to_vec()).scores(b.grasps)).collect()),
+            WorkerScorer::Cnn(s) => s.score_merged(batches),
+        }
+    }
+
+    fn stage_times(&self) -> StageTimes {
+        match self {
+            WorkerScorer::Oracle => StageTimes::default(),
+            WorkerScorer::Cnn(s) => s.stage_times(),
+        }
+    }
 }
 
 impl Scorers {
@@ -36,9 +59,18 @@ impl Scorers {
         }
     }
 
-    pub fn set_precision(&mut self, p: grasp_model::Precision) {
+    pub fn set_precision(&mut self, p: grasp_model::PrecisionChoice) {
         if let Scorers::Cnn { net, .. } = self {
+            let p = p.resolve(net.device());
             net.set_precision(p);
+        }
+    }
+
+    /// The CNN's inference precision (`None` for the oracle).
+    pub fn precision(&self) -> Option<Precision> {
+        match self {
+            Scorers::Oracle => None,
+            Scorers::Cnn { net, .. } => Some(net.precision()),
         }
     }
 
@@ -52,5 +84,18 @@ impl Scorers {
             Scorers::Oracle => Box::new(OracleScorer::new(labels_in_frame)),
             Scorers::Cnn { net, .. } => Box::new(CnnScorer::new(net, &frame.image)),
         }
+    }
+
+    /// One scorer per detector worker, each with its own copy of the network.
+    pub fn for_workers(&self, workers: usize, cutting: Cutting) -> Result<Vec<WorkerScorer>> {
+        (0..workers)
+            .map(|_| match self {
+                Scorers::Oracle => Ok(WorkerScorer::Oracle),
+                Scorers::Cnn { net, path } => {
+                    let copy = net.try_clone().with_context(|| format!("cannot copy the network of {}", path.display()))?;
+                    Ok(WorkerScorer::Cnn(Box::new(MergedCnnScorer::new(copy, cutting))))
+                }
+            })
+            .collect()
     }
 }

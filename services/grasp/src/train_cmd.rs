@@ -26,7 +26,8 @@ pub struct TrainArgs {
     folds: Option<usize>,
     #[arg(long, value_name = "I")]
     fold: Option<usize>,
-    /// Fold kind: object-wise (held-out objects unseen) or image-wise.
+    /// Fold kind: object (held-out objects unseen), category (held-out categories unseen: the
+    /// honest proxy for new objects) or image.
     #[arg(long, default_value = "object")]
     split: SplitKind,
     #[arg(long = "fold-seed", default_value_t = 0)]
@@ -182,14 +183,14 @@ pub fn run(a: TrainArgs) -> Result<()> {
 
 /// Pooled cross-validated evaluation: fold i's held-out images scored by `dir/fold{i}.gnet`.
 #[allow(clippy::too_many_arguments)]
-pub fn evaluate_folds(ds: &Dataset, k: usize, split: SplitKind, seed: u64, dir: &std::path::Path, det: &DetectorConfig, precision: grasp_model::Precision, annotate: Option<&std::path::Path>, quiet: bool) -> Result<crate::report::EvalReport> {
+pub fn evaluate_folds(ds: &Dataset, k: usize, split: SplitKind, seed: u64, dir: &std::path::Path, det: &DetectorConfig, precision: grasp_model::PrecisionChoice, engine: crate::eval::EngineOpts, annotate: Option<&std::path::Path>, quiet: bool) -> Result<crate::report::EvalReport> {
     let mut parts = Vec::new();
     for i in 0..k {
         let (_, held_out) = fold_indices(ds, k, i, split, seed)?;
         let path = dir.join(format!("fold{i}.gnet"));
         let mut scorers = crate::scorers::Scorers::model(&path)?;
         scorers.set_precision(precision);
-        parts.push(crate::eval::evaluate_detector(ds, Some(&held_out), det, &scorers, annotate, quiet)?);
+        parts.push(crate::eval::evaluate_detector_with(ds, Some(&held_out), det, &scorers, engine, annotate, quiet)?);
     }
     let mut config = serde_json::to_value(det)?;
     config["crossval"] = serde_json::json!({"folds": k, "split": format!("{split:?}"), "fold_seed": seed, "models": dir.display().to_string()});
@@ -213,7 +214,9 @@ pub fn crossval(a: TrainArgs) -> Result<()> {
         let (net, report) = train_model(&ds, &t, &v, &cfg, &det, Some((k, i, a.split, a.fold_seed)), a.quiet)?;
         let path = a.out.join(format!("fold{i}.gnet"));
         net.save(&path)?;
-        let scorers = crate::scorers::Scorers::from_net(net, &path);
+        let mut scorers = crate::scorers::Scorers::from_net(net, &path);
+        // Detect as the default detector does (bf16 where the CPU has bf16 units).
+        scorers.set_precision(grasp_model::PrecisionChoice::Auto);
         let r = crate::eval::evaluate_detector(&ds, Some(&v), &det, &scorers, None, a.quiet)?;
         eprintln!("fold {i}/{k}: {} images, top-1 {:.3}, top-{} {:.3}, {:.1} ms/image, patch val acc {:.3}", r.images, r.accuracy_top1, r.top_k, r.accuracy_topk, r.ms_per_image_mean.unwrap_or(f64::NAN), report.epochs.last().and_then(|e| e.val_accuracy).unwrap_or(f64::NAN));
         fold_figures.push(serde_json::json!({"fold": i, "images": r.images, "accuracy_top1": r.accuracy_top1, "accuracy_topk": r.accuracy_topk, "train_seconds": report.seconds}));

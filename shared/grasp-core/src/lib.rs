@@ -16,6 +16,7 @@ pub mod patch;
 pub mod preprocess;
 pub mod pso;
 pub mod rng;
+pub mod search;
 
 pub use geometry::{Grasp, Point, Rectangle, wrap_angle};
 pub use image::{GrayImage, RgbImage};

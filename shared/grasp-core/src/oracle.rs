@@ -25,10 +25,14 @@ impl OracleScorer {
             .map(|l| pixel_iou(&r, l) * (1.0 - angle_error(&r, l) / FRAC_PI_2).max(0.0))
             .fold(0.0, f64::max) as f32
     }
+
+    pub fn scores(&self, grasps: &[Grasp]) -> Vec<f32> {
+        grasps.iter().map(|g| self.score_one(g)).collect()
+    }
 }
 
 impl BatchScorer for OracleScorer {
     fn score(&mut self, grasps: &[Grasp]) -> Result<Vec<f32>, ScoreError> {
-        Ok(grasps.iter().map(|g| self.score_one(g)).collect())
+        Ok(self.scores(grasps))
     }
 }

@@ -29,21 +29,51 @@ pub fn cut_patch(frame: &RgbImage, g: &Grasp, out: &mut [f32]) {
     let (px, py) = (-ey, ex);
     let step = long / PATCH as f64;
     let half_short = short / 2.0;
+    let offset = |i: usize| (i as f64 + 0.5) * step - long / 2.0;
+    // Every tap of every sample inside the frame (the usual case): no bounds checks per tap.
+    // The sample grid is affine, so its extremes are at its corners.
+    let (lo, hi) = (offset(0), offset(PATCH - 1));
+    let corners = [(lo, lo), (lo, hi), (hi, lo), (hi, hi)].map(|(a, b)| (g.x + a * ex + b * px, g.y + a * ey + b * py));
+    let inside = corners.iter().all(|&(x, y)| x >= 0.0 && y >= 0.0 && x.floor() + 1.0 < frame.width as f64 && y.floor() + 1.0 < frame.height as f64);
     for v in 0..PATCH {
-        let b = (v as f64 + 0.5) * step - long / 2.0;
+        let b = offset(v);
+        let row = &mut out[v * PATCH * 3..(v + 1) * PATCH * 3];
+        if b.abs() > half_short {
+            row.fill(0.0);
+            continue;
+        }
         for u in 0..PATCH {
-            let idx = (v * PATCH + u) * 3;
-            if b.abs() > half_short {
-                out[idx..idx + 3].fill(0.0);
-                continue;
-            }
-            let a = (u as f64 + 0.5) * step - long / 2.0;
-            let rgb = frame.bilinear(g.x + a * ex + b * px, g.y + a * ey + b * py);
+            let a = offset(u);
+            let (x, y) = (g.x + a * ex + b * px, g.y + a * ey + b * py);
+            let rgb = if inside { bilinear_inside(frame, x, y) } else { frame.bilinear(x, y) };
+            let o = &mut row[u * 3..u * 3 + 3];
             for c in 0..3 {
-                out[idx + c] = rgb[c] / 255.0;
+                o[c] = rgb[c] / 255.0;
             }
         }
     }
+}
+
+/// [`RgbImage::bilinear`] for a point whose four taps are all inside the image: the same
+/// weights and the same order of sums (so the same values), without the per-tap checks.
+#[inline(always)]
+fn bilinear_inside(img: &RgbImage, x: f64, y: f64) -> [f32; 3] {
+    let (x0, y0) = (x.floor(), y.floor());
+    let (fx, fy) = ((x - x0) as f32, (y - y0) as f32);
+    let i = (y0 as usize * img.width + x0 as usize) * 3;
+    let row = img.width * 3;
+    let p = &img.data[i..i + row + 6];
+    let taps = [(0, (1.0 - fx) * (1.0 - fy)), (3, fx * (1.0 - fy)), (row, (1.0 - fx) * fy), (row + 3, fx * fy)];
+    let mut acc = [0f32; 3];
+    for (off, wgt) in taps {
+        if wgt == 0.0 {
+            continue;
+        }
+        for c in 0..3 {
+            acc[c] += wgt * f32::from(p[off + c]);
+        }
+    }
+    acc
 }
 
 /// Cuts the patches of a whole batch in parallel: `grasps.len() * PATCH_LEN` values.
@@ -124,6 +154,45 @@ mod tests {
         assert!((at(&p, 0, v, u) - (50.5 - (v as f32 - 11.5))).abs() < 1e-3);
         assert!((at(&p, 1, v, u) - (60.5 + (u as f32 - 11.5))).abs() < 1e-3);
         assert_eq!(at(&p, 1, 0, 0), 0.0);
+    }
+
+    /// The reference cut: every sample through the bounds-checked bilinear.
+    fn cut_reference(frame: &RgbImage, g: &Grasp) -> Vec<f32> {
+        let ((ex, ey), long, short) = long_axis(g);
+        let (px, py) = (-ey, ex);
+        let step = long / PATCH as f64;
+        let mut out = vec![0f32; PATCH_LEN];
+        for v in 0..PATCH {
+            let b = (v as f64 + 0.5) * step - long / 2.0;
+            for u in 0..PATCH {
+                if b.abs() > short / 2.0 {
+                    continue;
+                }
+                let a = (u as f64 + 0.5) * step - long / 2.0;
+                let rgb = frame.bilinear(g.x + a * ex + b * px, g.y + a * ey + b * py);
+                for c in 0..3 {
+                    out[(v * PATCH + u) * 3 + c] = rgb[c] / 255.0;
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn fast_path_equals_the_bounds_checked_cut_inside_and_at_the_border() {
+        let mut rng = crate::rng::Rng::new(11);
+        let mut img = RgbImage::new(224, 224);
+        for p in img.data.iter_mut() {
+            *p = rng.below(256) as u8;
+        }
+        let mut got = vec![0f32; PATCH_LEN];
+        for i in 0..400 {
+            // A third of them reach over the border (slow path), the rest stay inside.
+            let (x, y) = if i % 3 == 0 { (rng.range(-5.0, 229.0), rng.range(-5.0, 229.0)) } else { (rng.range(50.0, 174.0), rng.range(50.0, 174.0)) };
+            let g = Grasp::new(x, y, rng.range(-1.6, 1.6), rng.range(8.0, 32.0), rng.range(10.0, 72.0));
+            cut_patch(&img, &g, &mut got);
+            assert_eq!(got, cut_reference(&img, &g), "grasp {g:?}");
+        }
     }
 
     #[test]

@@ -81,18 +81,51 @@ fn object_folds_never_split_an_object_and_cover_everything() {
     assert!(k_folds(&ds.samples, 8, 1, SplitKind::Object).is_err(), "7 objects cannot fill 8 folds");
 }
 
-fn cornell_sample() -> Option<PathBuf> {
-    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/datasets/cornell-sample");
-    if p.is_dir() { Some(p) } else {
-        eprintln!("skipping: {} not present", p.display());
-        None
+/// The real sample beside the repository; a missing sample fails the test, naming the folder.
+#[test]
+fn category_folds_keep_every_category_out_of_its_training_part() {
+    let (d, _) = synthetic(20, 7);
+    // Give objects 1-2 and 3-5 shared categories (spelled differently), as Cornell has three
+    // sunglasses and two boxes; 6 and 7 stay alone.
+    let meta = d.path().join("meta/cgd_objects.txt");
+    let text = std::fs::read_to_string(&meta).unwrap();
+    let renamed: String = text
+        .lines()
+        .map(|l| {
+            let f: Vec<&str> = l.split_whitespace().collect();
+            let name = match f[1] {
+                "1" => "Sun_Glasses",
+                "2" => "sun-glasses",
+                "3" | "4" | "5" => "Box",
+                _ => f[2],
+            };
+            format!("{} {} {name} {}\n", f[0], f[1], f[3])
+        })
+        .collect();
+    std::fs::write(&meta, renamed).unwrap();
+    let ds = Dataset::open(d.path()).unwrap();
+    let category = |j: usize| grasp_data::folds::category_of(&ds.samples[j].object.as_ref().unwrap().name);
+    let folds = k_folds(&ds.samples, 4, 3, SplitKind::Category).unwrap();
+    assert_eq!(folds.iter().map(Vec::len).sum::<usize>(), 20);
+    for (i, f) in folds.iter().enumerate() {
+        let cats: HashSet<String> = f.iter().map(|&j| category(j)).collect();
+        let rest: HashSet<String> = complement(&folds, i).iter().map(|&j| category(j)).collect();
+        assert!(cats.is_disjoint(&rest), "fold {i} shares a category with training: {cats:?} / {rest:?}");
     }
+    assert_eq!(category(0), category(1), "Sun_Glasses and sun-glasses are one category");
+    let e = k_folds(&ds.samples, 5, 3, SplitKind::Category).unwrap_err();
+    assert!(e.contains("4 categories cannot fill 5 folds"), "{e}");
+}
+
+fn cornell_sample() -> PathBuf {
+    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/datasets/cornell-sample");
+    assert!(p.is_dir(), "{} is missing: this test needs the Cornell sample handed to the project", p.display());
+    p
 }
 
 #[test]
 fn real_cornell_sample_anomalies() {
-    let Some(root) = cornell_sample() else { return };
-    let ds = Dataset::open(&root).unwrap();
+    let ds = Dataset::open(&cornell_sample()).unwrap();
     assert_eq!(ds.samples.len(), 66);
     let load = |id: &str| ds.get(id).unwrap().load().unwrap();
     assert_eq!(load("pcd0165").positives.len(), 2, "the NaN rectangle is dropped");

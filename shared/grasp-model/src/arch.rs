@@ -84,6 +84,41 @@ pub struct Net {
     pooled: i64,
 }
 
+/// One conv3x3+BN+ReLU layer of the final architectures: name prefix, channels, stride, padding.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ConvLayer {
+    pub index: usize,
+    pub input: i64,
+    pub output: i64,
+    pub stride: i64,
+    pub padding: i64,
+}
+
+impl ConvLayer {
+    /// Variable-name prefix: `conv{index}` (its weights are `conv{index}_conv.weight`, its
+    /// BatchNorm `conv{index}_bn.*`).
+    pub fn name(&self) -> String {
+        format!("conv{}", self.index)
+    }
+}
+
+/// The conv layers of `final-s2` / `final-block` (none for `alexnet`): one plan for the
+/// training network and the fused inference network.
+pub fn conv_plan(spec: &ModelSpec) -> Vec<ConvLayer> {
+    let c = |n: i64| ((n as f64 * spec.width).round() as i64).max(4);
+    let rest: [(i64, i64); 7] = match spec.arch {
+        Architecture::Alexnet => return Vec::new(),
+        Architecture::FinalBlock => [(c(64), 2), (c(64), 1), (c(64), 1), (c(128), 2), (c(128), 1), (c(128), 1), (c(128), 1)],
+        Architecture::FinalS2 => [(c(64), 2), (c(64), 2), (c(64), 2), (c(128), 2), (c(128), 2), (c(128), 2), (c(128), 2)],
+    };
+    let mut plan = vec![ConvLayer { index: 1, input: 3, output: c(32), stride: 1, padding: 0 }];
+    for (k, (o, st)) in rest.into_iter().enumerate() {
+        let input = plan[k].output;
+        plan.push(ConvLayer { index: k + 2, input, output: o, stride: st, padding: 1 });
+    }
+    plan
+}
+
 fn conv_bn(p: &nn::Path, name: &str, i: i64, o: i64, stride: i64, padding: i64) -> nn::SequentialT {
     let c = nn::ConvConfig { stride, padding, bias: false, ..Default::default() };
     nn::seq_t()
@@ -97,20 +132,13 @@ impl Net {
         let c = |n: i64| ((n as f64 * spec.width).round() as i64).max(4);
         let (features, pooled) = match spec.arch {
             Architecture::FinalS2 | Architecture::FinalBlock => {
-                let block = spec.arch == Architecture::FinalBlock;
-                // (out channels, stride) of conv2..conv8.
-                let plan: [(i64, i64); 7] = if block {
-                    [(c(64), 2), (c(64), 1), (c(64), 1), (c(128), 2), (c(128), 1), (c(128), 1), (c(128), 1)]
-                } else {
-                    [(c(64), 2), (c(64), 2), (c(64), 2), (c(128), 2), (c(128), 2), (c(128), 2), (c(128), 2)]
-                };
-                let mut s = nn::seq_t().add(conv_bn(p, "conv1", 3, c(32), 1, 0));
-                let mut inp = c(32);
-                for (k, (o, st)) in plan.iter().enumerate() {
-                    s = s.add(conv_bn(p, &format!("conv{}", k + 2), inp, *o, *st, 1));
-                    inp = *o;
+                let plan = conv_plan(spec);
+                let mut s = nn::seq_t();
+                for l in &plan {
+                    s = s.add(conv_bn(p, &l.name(), l.input, l.output, l.stride, l.padding));
                 }
-                (s.add_fn(|x| x.mean_dim(&[2i64, 3][..], false, x.kind())), inp)
+                let pooled = plan.last().expect("eight layers").output;
+                (s.add_fn(|x| x.mean_dim(&[2i64, 3][..], false, x.kind())), pooled)
             }
             Architecture::Alexnet => {
                 let pad = |pad: i64| nn::ConvConfig { padding: pad, ..Default::default() };

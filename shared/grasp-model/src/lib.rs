@@ -4,13 +4,15 @@
 
 pub mod arch;
 pub mod checkpoint;
+pub mod cpu;
 pub mod data;
+mod fused;
 pub mod net;
 pub mod scorer;
 pub mod train;
 
 pub use arch::{Architecture, ModelSpec};
 pub use checkpoint::CheckpointError;
-pub use net::{GraspNet, ModelMeta, Precision};
-pub use scorer::CnnScorer;
+pub use net::{GraspNet, ModelMeta, Precision, PrecisionChoice};
+pub use scorer::{CnnScorer, Cutting, MergedCnnScorer, ScoreBuffers};
 pub use tch;

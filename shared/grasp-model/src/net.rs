@@ -2,6 +2,7 @@
 
 use crate::arch::{ModelSpec, Net, SIZE_SCALE};
 use crate::checkpoint::{self, CheckpointError};
+use crate::fused::FusedNet;
 use grasp_core::Grasp;
 use grasp_core::patch::{PATCH, PATCH_LEN};
 use std::path::Path;
@@ -22,13 +23,44 @@ pub enum Precision {
     Bf16,
 }
 
-impl std::str::FromStr for Precision {
+impl std::fmt::Display for Precision {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Self::F32 => "f32",
+            Self::Bf16 => "bf16",
+        })
+    }
+}
+
+/// What the user asks for: a precision, or `auto` (bf16 where the CPU has bf16 units, f32
+/// elsewhere: emulated bf16 is ~10x slower than f32 on an AVX2-only CPU).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum PrecisionChoice {
+    #[default]
+    Auto,
+    Fixed(Precision),
+}
+
+impl PrecisionChoice {
+    /// The precision to run on `device`. CUDA stays f32 under `auto`: not every card has
+    /// bf16 units, and there the forward pass is not the bottleneck.
+    pub fn resolve(self, device: Device) -> Precision {
+        match self {
+            Self::Fixed(p) => p,
+            Self::Auto if device == Device::Cpu && crate::cpu::native_bf16().is_some() => Precision::Bf16,
+            Self::Auto => Precision::F32,
+        }
+    }
+}
+
+impl std::str::FromStr for PrecisionChoice {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
         match s {
-            "f32" | "fp32" => Ok(Self::F32),
-            "bf16" => Ok(Self::Bf16),
-            _ => Err(format!("unknown precision {s:?}: expected f32 or bf16")),
+            "auto" => Ok(Self::Auto),
+            "f32" | "fp32" => Ok(Self::Fixed(Precision::F32)),
+            "bf16" => Ok(Self::Fixed(Precision::Bf16)),
+            _ => Err(format!("unknown precision {s:?}: expected auto, f32 or bf16")),
         }
     }
 }
@@ -56,8 +88,11 @@ pub struct GraspNet {
     pub(crate) net: Net,
     pub meta: ModelMeta,
     precision: Precision,
-    /// A bf16 copy of the weights, made on demand.
+    /// A bf16 copy of the training network, for architectures without a fused form.
     half: Option<(nn::VarStore, Net)>,
+    /// The inference network (BatchNorm folded) at the current precision; rebuilt whenever
+    /// the weights or the precision change.
+    pub(crate) fused: Option<FusedNet>,
 }
 
 impl std::fmt::Debug for GraspNet {
@@ -71,11 +106,13 @@ impl GraspNet {
     pub fn new(spec: ModelSpec, device: Device) -> Self {
         let vs = nn::VarStore::new(device);
         let net = Net::new(&vs.root(), &spec);
-        GraspNet { vs, net, meta: ModelMeta::untrained(spec), precision: Precision::F32, half: None }
+        Self::from_parts(vs, net, ModelMeta::untrained(spec))
     }
 
     pub(crate) fn from_parts(vs: nn::VarStore, net: Net, meta: ModelMeta) -> Self {
-        GraspNet { vs, net, meta, precision: Precision::F32, half: None }
+        let mut n = GraspNet { vs, net, meta, precision: Precision::F32, half: None, fused: None };
+        n.set_precision(Precision::F32);
+        n
     }
 
     /// Loads a checkpoint onto CUDA when available, else the CPU.
@@ -107,7 +144,12 @@ impl GraspNet {
     /// Switches inference precision (training always runs in f32).
     pub fn set_precision(&mut self, p: Precision) {
         self.precision = p;
-        if p == Precision::Bf16 && self.half.is_none() {
+        let kind = match p {
+            Precision::F32 => Kind::Float,
+            Precision::Bf16 => Kind::BFloat16,
+        };
+        self.fused = FusedNet::build(&self.vs, &self.meta.spec, kind);
+        if self.fused.is_none() && p == Precision::Bf16 && self.half.is_none() {
             let mut vs = nn::VarStore::new(self.vs.device());
             let net = Net::new(&vs.root(), &self.meta.spec);
             vs.copy(&self.vs).expect("same architecture");
@@ -116,17 +158,31 @@ impl GraspNet {
         }
     }
 
-    /// Drops the bf16 copy (after training changed the weights).
-    pub(crate) fn invalidate_half(&mut self) {
+    /// Rebuilds the inference copies (after training changed the weights).
+    pub(crate) fn weights_changed(&mut self) {
         self.half = None;
-        if self.precision == Precision::Bf16 {
-            self.set_precision(Precision::Bf16);
-        }
+        self.set_precision(self.precision);
     }
 
     /// The size features of grasps (frame pixels), scaled as the network expects.
     pub fn size_features(grasps: &[Grasp]) -> Vec<f32> {
-        grasps.iter().flat_map(|g| [g.w as f32 / SIZE_SCALE[0], g.h as f32 / SIZE_SCALE[1]]).collect()
+        grasps.iter().flat_map(Self::size_feature).collect()
+    }
+
+    /// One grasp's size features.
+    pub fn size_feature(g: &Grasp) -> [f32; 2] {
+        [g.w as f32 / SIZE_SCALE[0], g.h as f32 / SIZE_SCALE[1]]
+    }
+
+    /// An independent copy (weights and precision) for another worker thread: libtorch
+    /// modules are not shared between threads here, each worker owns its network.
+    pub fn try_clone(&self) -> Result<Self, tch::TchError> {
+        let mut vs = nn::VarStore::new(self.vs.device());
+        let net = Net::new(&vs.root(), &self.meta.spec);
+        vs.copy(&self.vs)?;
+        let mut out = GraspNet::from_parts(vs, net, self.meta.clone());
+        out.set_precision(self.precision);
+        Ok(out)
     }
 
     /// Graspable probabilities of `n` patches (`n * PATCH_LEN` values, see grasp_core::patch)
@@ -139,6 +195,14 @@ impl GraspNet {
         }
         let dev = self.vs.device();
         let s = PATCH as i64;
+        if let Some(f) = &self.fused {
+            return tch::no_grad(|| {
+                let x = patches_tensor(patches, n, s).to_device(dev).to_kind(f.kind());
+                let sz = self.meta.spec.size_features.then(|| Tensor::from_slice(sizes).view([n as i64, 2]).to_device(dev));
+                let p = f.forward(&x, sz.as_ref()).to_kind(Kind::Float).softmax(-1, Kind::Float).select(1, 1).to_device(Device::Cpu);
+                Vec::<f32>::try_from(&p).expect("1-D float tensor")
+            });
+        }
         let (net, kind) = match (&self.precision, &self.half) {
             (Precision::Bf16, Some((_, net))) => (net, Kind::BFloat16),
             _ => (&self.net, Kind::Float),

@@ -1,29 +1,105 @@
-//! The CNN scorer: cuts a swarm's patches from the prepared frame (in parallel) and scores them
-//! in one forward pass.
+//! The CNN scorers: cut the patches of one swarm ([`CnnScorer`]) or of many frames' swarms at
+//! once ([`MergedCnnScorer`]) and score them in one forward pass. The cnn-scorer service and
+//! the in-process detector both go through [`GraspNet::score_frames`], so a batch is cut and
+//! scored the same way wherever it runs.
 
 use crate::net::GraspNet;
-use grasp_core::patch::{PATCH_LEN, cut_patches_into};
+use grasp_core::patch::{PATCH_LEN, cut_patch, cut_patches_into};
 use grasp_core::pso::{BatchScorer, ScoreError};
+use grasp_core::search::{FrameBatch, MergedScorer, StageTimes};
 use grasp_core::{Grasp, RgbImage};
+use std::time::Instant;
 
+/// How patches are cut before a merged forward pass.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Cutting {
+    /// On the calling thread: for workers that each own a core.
+    Serial,
+    /// Over rayon's pool: for one process that owns every core.
+    Parallel,
+}
+
+/// Reusable buffers and the time split of [`GraspNet::score_frames`].
+#[derive(Debug, Default)]
+pub struct ScoreBuffers {
+    patches: Vec<f32>,
+    sizes: Vec<f32>,
+    pub cut_s: f64,
+    pub forward_s: f64,
+}
+
+impl GraspNet {
+    /// Scores the particles of several frames in one forward pass: `batches[i].1` cut from
+    /// `batches[i].0`. Returns every batch's scores concatenated in order.
+    pub fn score_frames(&self, batches: &[(&RgbImage, &[Grasp])], cutting: Cutting, buf: &mut ScoreBuffers) -> Vec<f32> {
+        let t0 = Instant::now();
+        let total: usize = batches.iter().map(|(_, g)| g.len()).sum();
+        buf.patches.resize(total * PATCH_LEN, 0.0);
+        buf.sizes.clear();
+        let mut at = 0;
+        for (frame, grasps) in batches {
+            let n = grasps.len() * PATCH_LEN;
+            let out = &mut buf.patches[at..at + n];
+            match cutting {
+                Cutting::Parallel => cut_patches_into(frame, grasps, out),
+                Cutting::Serial => {
+                    for (o, g) in out.chunks_exact_mut(PATCH_LEN).zip(grasps.iter()) {
+                        cut_patch(frame, g, o);
+                    }
+                }
+            }
+            buf.sizes.extend(grasps.iter().flat_map(|g| Self::size_feature(g)));
+            at += n;
+        }
+        let t1 = Instant::now();
+        let scores = self.score_patches(&buf.patches, &buf.sizes);
+        buf.cut_s += (t1 - t0).as_secs_f64();
+        buf.forward_s += t1.elapsed().as_secs_f64();
+        scores
+    }
+}
+
+/// One swarm's scorer over one frame (the single-image path: `grasp detect`, training's
+/// hard-negative mining).
 pub struct CnnScorer<'a> {
     net: &'a GraspNet,
     frame: &'a RgbImage,
-    /// Reused across iterations: a swarm's batches all have the same size.
-    buf: Vec<f32>,
+    buf: ScoreBuffers,
 }
 
 impl<'a> CnnScorer<'a> {
     pub fn new(net: &'a GraspNet, frame: &'a RgbImage) -> Self {
-        Self { net, frame, buf: Vec::new() }
+        Self { net, frame, buf: ScoreBuffers::default() }
     }
 }
 
 impl BatchScorer for CnnScorer<'_> {
     fn score(&mut self, grasps: &[Grasp]) -> Result<Vec<f32>, ScoreError> {
-        self.buf.resize(grasps.len() * PATCH_LEN, 0.0);
-        cut_patches_into(self.frame, grasps, &mut self.buf);
-        let sizes = GraspNet::size_features(grasps);
-        Ok(self.net.score_patches(&self.buf, &sizes))
+        Ok(self.net.score_frames(&[(self.frame, grasps)], Cutting::Parallel, &mut self.buf))
+    }
+}
+
+/// Many frames' batches in one forward pass (the in-process detector's scorer). It owns its
+/// network: each worker thread of the detector has one.
+pub struct MergedCnnScorer {
+    net: GraspNet,
+    cutting: Cutting,
+    buf: ScoreBuffers,
+}
+
+impl MergedCnnScorer {
+    pub fn new(net: GraspNet, cutting: Cutting) -> Self {
+        Self { net, cutting, buf: ScoreBuffers::default() }
+    }
+}
+
+impl MergedScorer for MergedCnnScorer {
+    fn score_merged(&mut self, batches: &[FrameBatch<'_>]) -> Result<Vec<f32>, ScoreError> {
+        let pairs: Vec<(&RgbImage, &[Grasp])> = batches.iter().map(|b| (b.image, b.grasps)).collect();
+        Ok(self.net.score_frames(&pairs, self.cutting, &mut self.buf))
+    }
+
+    fn stage_times(&self) -> StageTimes {
+        StageTimes { cut_s: self.buf.cut_s, forward_s: self.buf.forward_s, ..StageTimes::default() }
     }
 }

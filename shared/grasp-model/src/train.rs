@@ -177,7 +177,7 @@ pub fn train(train: &mut [TrainImage], val: &[TrainImage], cfg: &TrainConfig, ps
                 correct += logits.argmax(-1, false).eq_tensor(&y).sum(Kind::Int64).int64_value(&[]);
                 seen += idx.len();
             }
-            net.invalidate_half();
+            net.weights_changed();
             let val_accuracy = (!val_set.is_empty()).then(|| accuracy(&net, &val_set));
             let st = EpochStats { epoch, lr, loss: loss_sum / seen.max(1) as f64, train_accuracy: correct as f64 / seen.max(1) as f64, val_accuracy, patches: set.len() };
             pb.set_message(format!("loss {:.3} acc {:.3} val {}", st.loss, st.train_accuracy, val_accuracy.map_or("-".into(), |v| format!("{v:.3}"))));

@@ -67,6 +67,9 @@ pub struct ScorerConfig {
     pub cache_frames: usize,
     pub idle_sleep_us: u64,
     pub idle_sleep_max_us: u64,
+    /// Inference precision: "auto" (bf16 where the CPU has bf16 units, else f32), "f32" or
+    /// "bf16". `grasp run` and `grasp eval` resolve "auto" the same way on the same host.
+    pub precision: String,
 }
 
 impl Default for CellConfig {
@@ -97,7 +100,7 @@ impl Default for OrchestratorConfig {
 
 impl Default for ScorerConfig {
     fn default() -> Self {
-        ScorerConfig { threads: 0, max_merged_batches: 8, cache_frames: 64, idle_sleep_us: 100, idle_sleep_max_us: 2000 }
+        ScorerConfig { threads: 0, max_merged_batches: 8, cache_frames: 64, idle_sleep_us: 100, idle_sleep_max_us: 2000, precision: "auto".into() }
     }
 }
 

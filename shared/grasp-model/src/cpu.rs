@@ -1,0 +1,39 @@
+//! What the CPU can do for inference, decided at run time: the machines this runs on change
+//! between an AVX2-only AMD EPYC (bf16 emulated, ~10x slower than f32) and an Intel Xeon with
+//! AMX-BF16 (bf16 2-3x faster than f32). Every figure the tools print names the CPU.
+
+/// The CPU's model name (`/proc/cpuinfo`), or the architecture where that is unreadable.
+pub fn cpu_model() -> String {
+    std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|t| t.lines().find(|l| l.starts_with("model name")).and_then(|l| l.split_once(':')).map(|(_, v)| v.trim().to_string()))
+        .unwrap_or_else(|| std::env::consts::ARCH.to_string())
+}
+
+/// The bf16 units present: `amx-bf16`, `avx512-bf16`, or none.
+pub fn native_bf16() -> Option<&'static str> {
+    #[cfg(target_arch = "x86_64")]
+    {
+        // CPUID leaf 7: sub-leaf 0 EDX bit 22 = AMX-BF16, sub-leaf 1 EAX bit 5 = AVX512-BF16.
+        let max_leaf = std::arch::x86_64::__cpuid(0).eax;
+        if max_leaf < 7 {
+            return None;
+        }
+        let l7 = std::arch::x86_64::__cpuid_count(7, 0);
+        let l7s1 = std::arch::x86_64::__cpuid_count(7, 1);
+        // The kernel must also let processes use the units: it lists the flag only then.
+        let flags = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+        let listed = |f: &str| flags.lines().filter(|l| l.starts_with("flags")).any(|l| l.split_whitespace().any(|w| w == f));
+        if l7.edx & (1 << 22) != 0 && listed("amx_bf16") {
+            return Some("amx-bf16");
+        }
+        if l7s1.eax & (1 << 5) != 0 && listed("avx512_bf16") {
+            return Some("avx512-bf16");
+        }
+        None
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        None
+    }
+}
