@@ -41,6 +41,31 @@ fn eval_with_the_oracle_finds_grasps_and_honours_the_report_contract() {
 }
 
 #[test]
+fn images_searched_together_give_the_grasps_they_give_one_by_one() {
+    // The shipped CNN in f32 (a patch's score does not depend on what shares its forward pass):
+    // one worker searching one image at a time against two workers with five images each.
+    let d = tempfile::tempdir().unwrap();
+    let data = d.path().join("data");
+    synth(&data, 12, 4);
+    let run = |name: &str, engine: &[&str]| {
+        let p = d.path().join(name);
+        let mut args = vec!["eval", "--dataset", data.to_str().unwrap(), "--precision", "f32", "--json", p.to_str().unwrap(), "--quiet"];
+        args.extend_from_slice(engine);
+        ok(&grasp(&args));
+        json(&p)
+    };
+    let one = run("one.json", &["--workers", "1", "--in-flight", "1"]);
+    let many = run("many.json", &["--workers", "2", "--in-flight", "5"]);
+    assert_eq!(one["engine"]["workers"], 1);
+    assert_eq!(many["engine"]["workers"], 2);
+    assert_eq!(many["engine"]["in_flight_per_worker"], 5);
+    assert_eq!(one["images"], 12);
+    common::assert_same_detections(&one, &many);
+    let t = &many["engine"]["timing"];
+    assert!(t["forward_s"].as_f64().unwrap() > 0.0 && t["cut_s"].as_f64().unwrap() > 0.0 && t["decode_s"].as_f64().unwrap() > 0.0, "time split: {t}");
+}
+
+#[test]
 fn same_seed_same_grasps_other_seed_other_grasps() {
     let d = tempfile::tempdir().unwrap();
     let data = d.path().join("data");

@@ -36,7 +36,7 @@ pub struct ImageRun {
 pub fn run_image(s: &LoadedSample, cfg: &DetectorConfig, scorers: &Scorers) -> Result<ImageRun> {
     let t0 = Instant::now();
     let center = cfg.center_source(&s.positives).map_err(|e| anyhow::anyhow!("{}: {e}", s.id))?;
-    let bg = if cfg.use_backgrounds { s.background.as_ref() } else { None };
+    let bg = if cfg.use_backgrounds { s.background.as_deref() } else { None };
     let frame = prepare(&s.image, bg, center);
     let labels_in_frame = if scorers.needs_labels() { s.positives.iter().map(|r| frame.transform.rect_to_frame(r)).collect() } else { Vec::new() };
     let mut scorer = scorers.for_frame(&frame, labels_in_frame);
@@ -128,19 +128,20 @@ pub fn evaluate_detector_with(ds: &Dataset, indices: Option<&[usize]>, cfg: &Det
     let needs_labels = scorers.needs_labels();
     let pb = bar(indices.len() as u64, "detect", quiet);
     let next = AtomicUsize::new(0);
+    let backgrounds = grasp_data::BackgroundCache::default();
     let outcomes: Mutex<Vec<Option<Outcome>>> = Mutex::new((0..indices.len()).map(|_| None).collect());
     let t0 = Instant::now();
     let times: Vec<StageTimes> = std::thread::scope(|scope| {
         let handles: Vec<_> = worker_scorers
             .into_iter()
             .map(|mut scorer| {
-                let (next, outcomes, pb) = (&next, &outcomes, &pb);
+                let (next, outcomes, pb, backgrounds) = (&next, &outcomes, &pb, &backgrounds);
                 scope.spawn(move || {
                     // Per thread: a worker's forward passes use only its share of the cores.
                     tch::set_num_threads(threads as i32);
                     let take = || {
                         let slot = next.fetch_add(1, Ordering::Relaxed);
-                        (slot < indices.len()).then(|| (slot, &ds.samples[indices[slot]]))
+                        (slot < indices.len()).then(|| (slot, ds.samples[indices[slot]].load_with(backgrounds)))
                     };
                     let report = |slot: usize, o: Outcome| {
                         if let Outcome::Failed(e) = &o {
@@ -182,14 +183,15 @@ pub fn evaluate_detector_with(ds: &Dataset, indices: Option<&[usize]>, cfg: &Det
 
 /// One worker: keeps up to `in_flight` swarms searching, loading the next image whenever one
 /// finishes, and hands each image's outcome to `report`. Returns where its time went.
-fn search_worker<'d>(cfg: &DetectorConfig, needs_labels: bool, in_flight: usize, scorer: &mut WorkerScorer, mut take: impl FnMut() -> Option<(usize, &'d grasp_data::Sample)>, mut report: impl FnMut(usize, Outcome)) -> StageTimes {
+/// `take` hands out the next image (its slot and the sample, loaded when it is called: the
+/// decode is timed here).
+fn search_worker(cfg: &DetectorConfig, needs_labels: bool, in_flight: usize, scorer: &mut WorkerScorer, mut take: impl FnMut() -> Option<(usize, Result<LoadedSample, grasp_data::DataError>)>, mut report: impl FnMut(usize, Outcome)) -> StageTimes {
     let mut set: InFlight<Job> = InFlight::new();
     let mut t = StageTimes::default();
     loop {
         while set.len() < in_flight {
-            let Some((slot, sample)) = take() else { break };
             let t0 = Instant::now();
-            let loaded = sample.load();
+            let Some((slot, loaded)) = take() else { break };
             let t1 = Instant::now();
             t.decode_s += (t1 - t0).as_secs_f64();
             let s = match loaded {
@@ -206,7 +208,7 @@ fn search_worker<'d>(cfg: &DetectorConfig, needs_labels: bool, in_flight: usize,
                     continue;
                 }
             };
-            let bg = if cfg.use_backgrounds { s.background.as_ref() } else { None };
+            let bg = if cfg.use_backgrounds { s.background.as_deref() } else { None };
             let frame = prepare(&s.image, bg, center);
             let labels = if needs_labels { s.positives.iter().map(|r| frame.transform.rect_to_frame(r)).collect() } else { Vec::new() };
             let swarm = Swarm::new(cfg.pso.clone(), frame.prior, frame_seed(cfg.seed, &s.id));

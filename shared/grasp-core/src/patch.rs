@@ -48,32 +48,69 @@ pub fn cut_patch(frame: &RgbImage, g: &Grasp, out: &mut [f32]) {
             let rgb = if inside { bilinear_inside(frame, x, y) } else { frame.bilinear(x, y) };
             let o = &mut row[u * 3..u * 3 + 3];
             for c in 0..3 {
-                o[c] = rgb[c] / 255.0;
+                o[c] = rgb[c] * TO_UNIT;
             }
         }
     }
 }
 
+/// Pixel value to [0, 1]: a multiply, not a division (three divisions per sample were a
+/// fifth of the cutting time).
+const TO_UNIT: f32 = 1.0 / 255.0;
+
 /// [`RgbImage::bilinear`] for a point whose four taps are all inside the image: the same
-/// weights and the same order of sums (so the same values), without the per-tap checks.
+/// weights and the same order of sums (so the same values), without the per-tap checks and
+/// branches (a zero-weight tap adds +0.0, which changes no sum of non-negative terms).
 #[inline(always)]
 fn bilinear_inside(img: &RgbImage, x: f64, y: f64) -> [f32; 3] {
-    let (x0, y0) = (x.floor(), y.floor());
-    let (fx, fy) = ((x - x0) as f32, (y - y0) as f32);
-    let i = (y0 as usize * img.width + x0 as usize) * 3;
+    // x, y >= 0 here, so truncation is the floor: one instruction, where `floor` is a libm
+    // call on baseline x86-64 and `as` a saturating conversion with NaN checks.
+    debug_assert!(x >= 0.0 && y >= 0.0 && x < img.width as f64 && y < img.height as f64);
+    // SAFETY: the caller checked that x and y are finite and within [0, width) x [0, height).
+    let (xi, yi): (i32, i32) = unsafe { (x.to_int_unchecked(), y.to_int_unchecked()) };
+    let (fx, fy) = ((x - f64::from(xi)) as f32, (y - f64::from(yi)) as f32);
+    let i = (yi as usize * img.width + xi as usize) * 3;
     let row = img.width * 3;
-    let p = &img.data[i..i + row + 6];
-    let taps = [(0, (1.0 - fx) * (1.0 - fy)), (3, fx * (1.0 - fy)), (row, (1.0 - fx) * fy), (row + 3, fx * fy)];
-    let mut acc = [0f32; 3];
-    for (off, wgt) in taps {
-        if wgt == 0.0 {
-            continue;
-        }
-        for c in 0..3 {
-            acc[c] += wgt * f32::from(p[off + c]);
-        }
+    let w = [(1.0 - fx) * (1.0 - fy), fx * (1.0 - fy), (1.0 - fx) * fy, fx * fy];
+    #[cfg(target_arch = "x86_64")]
+    if i + row + 8 <= img.data.len() {
+        // SAFETY: the two 8-byte loads end at i + row + 8 <= len (checked above).
+        return unsafe { taps_sse2(img.data.as_ptr().add(i), row, w) };
     }
-    acc
+    let (t, b) = (&img.data[i..i + 6], &img.data[i + row..i + row + 6]);
+    let f = |v: u8| f32::from(v);
+    [
+        w[0] * f(t[0]) + w[1] * f(t[3]) + w[2] * f(b[0]) + w[3] * f(b[3]),
+        w[0] * f(t[1]) + w[1] * f(t[4]) + w[2] * f(b[1]) + w[3] * f(b[4]),
+        w[0] * f(t[2]) + w[1] * f(t[5]) + w[2] * f(b[2]) + w[3] * f(b[5]),
+    ]
+}
+
+/// The four taps' weighted sum, R, G and B at once in SSE2 lanes (baseline on x86-64): the
+/// same products and the same order of sums per channel as the scalar code. A patch has
+/// ~300-500 samples, and this is most of the cutting time.
+///
+/// # Safety
+/// `p` and `p + row` must each have 8 readable bytes.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn taps_sse2(p: *const u8, row: usize, w: [f32; 4]) -> [f32; 3] {
+    use std::arch::x86_64::*;
+    // SAFETY (whole body): the caller guarantees both unaligned 8-byte loads are in bounds;
+    // everything else is register arithmetic.
+    unsafe {
+        let zero = _mm_setzero_si128();
+        // 8 bytes -> lanes (b0, b1, b2, b3) as f32: pixel at `p` in lanes 0-2.
+        let px = |bytes: __m128i| _mm_cvtepi32_ps(_mm_unpacklo_epi16(_mm_unpacklo_epi8(bytes, zero), zero));
+        let top = _mm_loadl_epi64(p as *const __m128i);
+        let bottom = _mm_loadl_epi64(p.add(row) as *const __m128i);
+        let (a, b) = (px(top), px(_mm_srli_si128(top, 3)));
+        let (c, d) = (px(bottom), px(_mm_srli_si128(bottom, 3)));
+        let acc = _mm_add_ps(_mm_add_ps(_mm_add_ps(_mm_mul_ps(_mm_set1_ps(w[0]), a), _mm_mul_ps(_mm_set1_ps(w[1]), b)), _mm_mul_ps(_mm_set1_ps(w[2]), c)), _mm_mul_ps(_mm_set1_ps(w[3]), d));
+        let mut out = [0f32; 4];
+        _mm_storeu_ps(out.as_mut_ptr(), acc);
+        [out[0], out[1], out[2]]
+    }
 }
 
 /// Cuts the patches of a whole batch in parallel: `grasps.len() * PATCH_LEN` values.
@@ -171,7 +208,7 @@ mod tests {
                 let a = (u as f64 + 0.5) * step - long / 2.0;
                 let rgb = frame.bilinear(g.x + a * ex + b * px, g.y + a * ey + b * py);
                 for c in 0..3 {
-                    out[(v * PATCH + u) * 3 + c] = rgb[c] / 255.0;
+                    out[(v * PATCH + u) * 3 + c] = rgb[c] * TO_UNIT;
                 }
             }
         }

@@ -7,7 +7,9 @@ use crate::image_io::load_rgb;
 use crate::objects::{ObjectInfo, ObjectMap};
 use crate::rect_file::read_rectangles;
 use grasp_core::{Rectangle, RgbImage};
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
 
 /// One image of the dataset (paths only; [`Sample::load`] reads it).
 #[derive(Debug, Clone, PartialEq)]
@@ -29,18 +31,43 @@ pub struct LoadedSample {
     pub image: RgbImage,
     pub positives: Vec<Rectangle>,
     pub negatives: Vec<Rectangle>,
-    pub background: Option<RgbImage>,
+    /// Shared: a Cornell folder has a few backgrounds for many images.
+    pub background: Option<Arc<RgbImage>>,
+}
+
+/// Decoded backgrounds by path. Cornell's 885 images share 16 backgrounds, so a sweep over the
+/// dataset decodes each once instead of once per image (a PNG decode is ~3 ms).
+#[derive(Debug, Default)]
+pub struct BackgroundCache {
+    decoded: Mutex<HashMap<PathBuf, Arc<RgbImage>>>,
+}
+
+impl BackgroundCache {
+    pub fn get(&self, path: &Path) -> Result<Arc<RgbImage>, DataError> {
+        if let Some(b) = self.decoded.lock().expect("no panic while holding the cache").get(path) {
+            return Ok(Arc::clone(b));
+        }
+        // Decoded outside the lock: two workers may both decode a new background once.
+        let b = Arc::new(load_rgb(path)?);
+        self.decoded.lock().expect("no panic while holding the cache").insert(path.to_path_buf(), Arc::clone(&b));
+        Ok(b)
+    }
 }
 
 impl Sample {
     /// Reads the image, the rectangle files and the background. A missing or empty negatives
     /// file means no negatives; a missing positives file is an error.
     pub fn load(&self) -> Result<LoadedSample, DataError> {
+        self.load_with(&BackgroundCache::default())
+    }
+
+    /// [`Sample::load`] with backgrounds from (and into) `cache`.
+    pub fn load_with(&self, cache: &BackgroundCache) -> Result<LoadedSample, DataError> {
         let image = load_rgb(&self.image)?;
         let positives = read_rectangles(&self.positives)?;
         let negatives = if self.negatives.exists() { read_rectangles(&self.negatives)? } else { Vec::new() };
         let background = match &self.background {
-            Some(p) => Some(load_rgb(p)?).filter(|b| b.width == image.width && b.height == image.height),
+            Some(p) => Some(cache.get(p)?).filter(|b| b.width == image.width && b.height == image.height),
             None => None,
         };
         Ok(LoadedSample { id: self.id.clone(), image, positives, negatives, background })

@@ -6,7 +6,8 @@ use std::path::Path;
 
 pub fn load_rgb(path: &Path) -> Result<RgbImage, DataError> {
     let img = image::open(path).map_err(|e| DataError::file(path, format!("cannot decode image: {e}")))?;
-    let rgb = img.to_rgb8();
+    // into_rgb8: no copy when the file is RGB8 already (Cornell's are).
+    let rgb = img.into_rgb8();
     let (w, h) = rgb.dimensions();
     Ok(RgbImage::from_raw(w as usize, h as usize, rgb.into_raw()).expect("decoder returned w*h*3 bytes"))
 }

@@ -1,5 +1,5 @@
 //! Cornell Grasp Dataset files: rectangle-file parsing, the folder layout, the object map,
-//! image-wise and object-wise folds, and a synthetic generator that writes the same layout so
+//! image-, object- and category-wise folds, and a synthetic generator that writes the same layout so
 //! tests need no external data.
 
 pub mod dataset;
@@ -11,5 +11,5 @@ pub mod objects;
 pub mod rect_file;
 pub mod synthetic;
 
-pub use dataset::{Dataset, LoadedSample, Sample};
+pub use dataset::{BackgroundCache, Dataset, LoadedSample, Sample};
 pub use error::DataError;

@@ -27,7 +27,7 @@ pub struct TrainImage {
 
 impl TrainImage {
     pub fn new(s: &LoadedSample, center: CenterSource, use_background: bool) -> Self {
-        let frame = prepare(&s.image, if use_background { s.background.as_ref() } else { None }, center);
+        let frame = prepare(&s.image, if use_background { s.background.as_deref() } else { None }, center);
         let to_frame = |r: &grasp_core::Rectangle| frame.transform.rect_to_frame(r);
         let pos_rects: Vec<_> = s.positives.iter().map(to_frame).collect();
         TrainImage {
