@@ -66,6 +66,7 @@ fn replay(t: &Iceoryx, out: &mut impl Sender<FrameHeader>, job: &JobSpec) -> Res
     tracing::info!(run = job.run, frames = items.len(), source = job.source, "replaying");
     let period = (job.rate_hz > 0.0).then(|| Duration::from_secs_f64(1.0 / job.rate_hz));
     let start = Instant::now();
+    let backgrounds = grasp_data::BackgroundCache::default();
     for (seq, item) in items.iter().enumerate() {
         if let Some(p) = period {
             let due = start + p * seq as u32;
@@ -73,17 +74,17 @@ fn replay(t: &Iceoryx, out: &mut impl Sender<FrameHeader>, job: &JobSpec) -> Res
                 t.wait(due.saturating_duration_since(Instant::now()).min(Duration::from_millis(5)))?;
             }
         }
-        let (header, payload) = frame_message(job, seq as u64, item);
+        let (header, payload) = frame_message(job, seq as u64, item, &backgrounds);
         deliver(t, out, &header, &payload)?;
     }
     let end = FrameHeader { run: job.run, seq: items.len() as u64, stamp_ns: now_ns(), camera: job.camera, status: frame_status::END, ..Default::default() };
     deliver(t, out, &end, &[])
 }
 
-fn frame_message(job: &JobSpec, seq: u64, item: &FrameItem) -> (FrameHeader, Vec<u8>) {
+fn frame_message(job: &JobSpec, seq: u64, item: &FrameItem, backgrounds: &grasp_data::BackgroundCache) -> (FrameHeader, Vec<u8>) {
     let path = item.path.display().to_string();
     let mut h = FrameHeader { run: job.run, seq, stamp_ns: now_ns(), camera: job.camera, ..Default::default() };
-    match item.load() {
+    match item.load_with(backgrounds) {
         Ok(s) => {
             let bg = if job.detector.use_backgrounds { s.background.as_ref().map_or(&[][..], |b| &b.data[..]) } else { &[] };
             let labels = rects_to_bytes(&s.positives);

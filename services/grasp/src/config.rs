@@ -54,6 +54,10 @@ pub struct DetectorFlags {
     /// PSO social coefficient.
     #[arg(long)]
     pub c2: Option<f64>,
+    /// Stop a search whose best score has not risen (by more than 0.005) for N iterations
+    /// (0 = never).
+    #[arg(long, value_name = "N")]
+    pub patience: Option<usize>,
 }
 
 impl Overrides {
@@ -79,7 +83,7 @@ impl DetectorFlags {
         macro_rules! set {
             ($($field:ident),*) => { $( if let Some(v) = self.$field { p.$field = v; } )* };
         }
-        set!(top_k, swarm_size, max_iter, prob_threshold, w, c1, c2);
+        set!(top_k, swarm_size, max_iter, prob_threshold, w, c1, c2, patience);
         p.validate().map_err(|e| anyhow::anyhow!("invalid PSO settings: {e}"))?;
         Ok(cfg)
     }

@@ -104,6 +104,10 @@ pub struct PsoConfig {
     pub nms_angle_deg: f64,
     /// Initial particles are drawn within this multiple of the prior's radius.
     pub init_spread: f64,
+    /// Early stop on a stalled search: end once the global best has not risen by more than
+    /// `patience_delta` for this many search iterations (0 = never).
+    pub patience: usize,
+    pub patience_delta: f32,
 }
 
 impl Default for PsoConfig {
@@ -123,6 +127,8 @@ impl Default for PsoConfig {
             nms_center_px: 12.0,
             nms_angle_deg: 20.0,
             init_spread: 1.0,
+            patience: 0,
+            patience_delta: 0.005,
         }
     }
 }
@@ -203,7 +209,9 @@ pub struct SwarmResult {
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum State {
     Init { tries: usize },
-    Search { iter: usize },
+    /// `best_at`: the global best's score when it last rose by more than `patience_delta`, and
+    /// the iteration it did.
+    Search { iter: usize, best_at: (f32, usize) },
     Done { converged: bool },
 }
 
@@ -302,22 +310,24 @@ impl Swarm {
                         State::Done { converged: best >= self.cfg.prob_threshold }
                     } else {
                         self.step_particles();
-                        State::Search { iter: 0 }
+                        State::Search { iter: 0, best_at: (best, 0) }
                     }
                 } else {
                     self.redraw_all();
                     State::Init { tries }
                 }
             }
-            State::Search { iter } => {
+            State::Search { iter, best_at } => {
                 let iter = iter + 1;
+                let best_at = if best > best_at.0 + self.cfg.patience_delta { (best, iter) } else { best_at };
+                let stalled = self.cfg.patience > 0 && iter - best_at.1 >= self.cfg.patience;
                 if best >= self.cfg.prob_threshold {
                     State::Done { converged: true }
-                } else if iter >= self.cfg.max_iter {
+                } else if iter >= self.cfg.max_iter || stalled {
                     State::Done { converged: false }
                 } else {
                     self.step_particles();
-                    State::Search { iter }
+                    State::Search { iter, best_at }
                 }
             }
             done @ State::Done { .. } => done,

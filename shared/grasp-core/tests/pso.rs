@@ -123,6 +123,28 @@ fn stops_early_once_prob_threshold_is_reached() {
 }
 
 #[test]
+fn a_stalled_search_stops_after_patience_iterations_without_gain() {
+    // A flat objective never improves after the first search iteration.
+    struct Flat;
+    impl BatchScorer for Flat {
+        fn score(&mut self, g: &[Grasp]) -> Result<Vec<f32>, ScoreError> {
+            Ok(vec![0.8; g.len()])
+        }
+    }
+    let c = PsoConfig { patience: 3, max_init: 1, ..cfg() };
+    let res = run(&c, prior(), 1, &mut Flat, |_| {}).unwrap();
+    // One init batch, then search iterations 1..=3 without gain: the third ends it.
+    assert_eq!(res.iterations, 1 + 3, "{res:?}");
+    assert!(!res.converged);
+    // A rising objective keeps going to max_iter; patience 0 never stops early.
+    let target = Grasp::new(135.0, 95.0, 0.8, 16.0, 40.0);
+    let mut f = Peaks { peaks: vec![(target, 1.0)], calls: 0 };
+    let all = run(&PsoConfig { max_init: 1, ..cfg() }, prior(), 1, &mut f, |_| {}).unwrap();
+    assert_eq!(all.iterations, 1 + cfg().max_iter);
+    assert_eq!(run(&PsoConfig { patience: 0, max_init: 1, ..cfg() }, prior(), 1, &mut Flat, |_| {}).unwrap().iterations, 1 + cfg().max_iter);
+}
+
+#[test]
 fn same_seed_same_result_other_seed_other_path() {
     let mut f = Peaks { peaks: vec![(Grasp::new(100.0, 120.0, 0.2, 16.0, 40.0), 1.0)], calls: 0 };
     let r1 = run(&cfg(), prior(), 42, &mut f, |_| {}).unwrap();

@@ -16,8 +16,13 @@ pub struct FrameItem {
 impl FrameItem {
     /// Decodes the image (and, for Cornell samples, reads its labels and background).
     pub fn load(&self) -> Result<LoadedSample, DataError> {
+        self.load_with(&crate::dataset::BackgroundCache::default())
+    }
+
+    /// [`FrameItem::load`] with backgrounds decoded once per `cache`.
+    pub fn load_with(&self, cache: &crate::dataset::BackgroundCache) -> Result<LoadedSample, DataError> {
         match &self.cornell {
-            Some(s) => s.load(),
+            Some(s) => s.load_with(cache),
             None => Ok(LoadedSample { id: self.id.clone(), image: crate::image_io::load_rgb(&self.path)?, positives: Vec::new(), negatives: Vec::new(), background: None }),
         }
     }
