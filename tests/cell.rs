@@ -64,11 +64,27 @@ fn a_cell_starts_after_a_crash_takes_jobs_and_new_scorers_and_stops_cleanly() {
     synth(&data, 8, 4);
     let run_dir = d.path().join("run");
     let mut run = Command::new(bin("grasp"))
-        .args(["run", "--cell", cell, "--dataset", data.to_str().unwrap(), "--rate", "3", "--out", run_dir.to_str().unwrap(), "--json", d.path().join("run.json").to_str().unwrap(), "--quiet"])
+        .args([
+            "run",
+            "--cell",
+            cell,
+            "--dataset",
+            data.to_str().unwrap(),
+            "--rate",
+            "3",
+            "--out",
+            run_dir.to_str().unwrap(),
+            "--json",
+            d.path().join("run.json").to_str().unwrap(),
+            "--quiet",
+        ])
         .spawn()
         .unwrap();
     wait_for(60, "the run to start", || run_dir.join("results.parquet").exists());
-    let mut extra = Command::new(bin("cnn-scorer")).args(["--cell", cell, "--id", "extra", "--model", concat!(env!("CARGO_MANIFEST_DIR"), "/../models/graspnet-default.gnet"), "--threads", "1"]).spawn().unwrap();
+    let mut extra = Command::new(bin("cnn-scorer"))
+        .args(["--cell", cell, "--id", "extra", "--model", concat!(env!("CARGO_MANIFEST_DIR"), "/../models/graspnet-default.gnet"), "--threads", "1"])
+        .spawn()
+        .unwrap();
     assert!(run.wait().unwrap().success());
     let s = json(&run_dir.join("run.json"));
     assert_eq!(s["frames_ok"], 8, "{s}");
@@ -125,7 +141,8 @@ print(json.dumps(out))
     for b in ["camera-ingest", "preprocess", "swarm-orchestrator", "cnn-scorer"] {
         let s = &services[b];
         assert_eq!(s["ipc"], "host", "{b} shares the host's IPC namespace for shared memory");
-        let cmd: Vec<String> = s["command"].as_array().unwrap_or_else(|| panic!("{b} missing")).iter().map(|v| v.as_str().unwrap().to_string()).collect();
+        let cmd: Vec<String> =
+            s["command"].as_array().unwrap_or_else(|| panic!("{b} missing")).iter().map(|v| v.as_str().unwrap().to_string()).collect();
         assert_eq!(cmd[0], b);
         // Flags the binary accepts: parse them with its own --help-checked parser (--help exits 0
         // only when every other flag is known).

@@ -22,7 +22,22 @@ fn eval_with_the_oracle_finds_grasps_and_honours_the_report_contract() {
     synth(&data, 6, 3);
     let report = d.path().join("r.json");
     let annotated = d.path().join("ann");
-    let out = ok(&grasp(&["eval", "--dataset", data.to_str().unwrap(), "--scorer", "oracle", "--top-k", "3", "--seed", "2", "--json", report.to_str().unwrap(), "--annotate", annotated.to_str().unwrap(), "--quiet"]));
+    let out = ok(&grasp(&[
+        "eval",
+        "--dataset",
+        data.to_str().unwrap(),
+        "--scorer",
+        "oracle",
+        "--top-k",
+        "3",
+        "--seed",
+        "2",
+        "--json",
+        report.to_str().unwrap(),
+        "--annotate",
+        annotated.to_str().unwrap(),
+        "--quiet",
+    ]));
     assert!(out.contains("top-1 accuracy (IoU > 0.25)"), "table printed: {out}");
     let r = json(&report);
     for k in CONTRACT_KEYS {
@@ -109,7 +124,18 @@ fn detect_writes_grasps_in_original_pixels_and_a_png() {
     let out_dir = d.path().join("det");
     let j = d.path().join("det.json");
     let img = data.join("pcd0100r.png");
-    ok(&grasp(&["detect", img.to_str().unwrap(), "--scorer", "oracle", "--top-k", "2", "--out", out_dir.to_str().unwrap(), "--json", j.to_str().unwrap()]));
+    ok(&grasp(&[
+        "detect",
+        img.to_str().unwrap(),
+        "--scorer",
+        "oracle",
+        "--top-k",
+        "2",
+        "--out",
+        out_dir.to_str().unwrap(),
+        "--json",
+        j.to_str().unwrap(),
+    ]));
     let doc = json(&j);
     let first = &doc[0];
     assert_eq!(first["width"], 640);
@@ -152,10 +178,42 @@ fn train_then_eval_with_the_checkpoint() {
     let data = d.path().join("data");
     synth(&data, 6, 3);
     let model = d.path().join("m.gnet");
-    let out = ok(&grasp(&["train", "--dataset", data.to_str().unwrap(), "--out", model.to_str().unwrap(), "--epochs", "2", "--width", "0.25", "--folds", "3", "--fold", "0", "--quiet"]));
+    let out = ok(&grasp(&[
+        "train",
+        "--dataset",
+        data.to_str().unwrap(),
+        "--out",
+        model.to_str().unwrap(),
+        "--epochs",
+        "2",
+        "--width",
+        "0.25",
+        "--folds",
+        "3",
+        "--fold",
+        "0",
+        "--quiet",
+    ]));
     assert!(out.contains("wrote") && model.is_file(), "{out}");
     let report = d.path().join("r.json");
-    ok(&grasp(&["eval", "--dataset", data.to_str().unwrap(), "--model", model.to_str().unwrap(), "--folds", "3", "--fold", "0", "--swarm-size", "16", "--max-iter", "3", "--json", report.to_str().unwrap(), "--quiet"]));
+    ok(&grasp(&[
+        "eval",
+        "--dataset",
+        data.to_str().unwrap(),
+        "--model",
+        model.to_str().unwrap(),
+        "--folds",
+        "3",
+        "--fold",
+        "0",
+        "--swarm-size",
+        "16",
+        "--max-iter",
+        "3",
+        "--json",
+        report.to_str().unwrap(),
+        "--quiet",
+    ]));
     let r = json(&report);
     assert_eq!(r["scorer"].as_str().unwrap(), format!("model:{}", model.display()));
     assert!(r["images"].as_u64().unwrap() >= 1 && r["images"].as_u64().unwrap() < 6, "held-out fold only");
@@ -169,7 +227,18 @@ fn the_shipped_model_is_the_default_scorer() {
     let j = d.path().join("det.json");
     let img = data.join("pcd0100r.png");
     // No --model and no --scorer: the CNN with models/graspnet-default.gnet.
-    ok(&grasp(&["detect", img.to_str().unwrap(), "--swarm-size", "16", "--max-iter", "3", "--out", d.path().join("o").to_str().unwrap(), "--json", j.to_str().unwrap()]));
+    ok(&grasp(&[
+        "detect",
+        img.to_str().unwrap(),
+        "--swarm-size",
+        "16",
+        "--max-iter",
+        "3",
+        "--out",
+        d.path().join("o").to_str().unwrap(),
+        "--json",
+        j.to_str().unwrap(),
+    ]));
     let doc = json(&j);
     let grasps = doc[0]["grasps"].as_array().unwrap();
     assert!(!grasps.is_empty());
@@ -185,7 +254,22 @@ fn label_centred_eval_runs_and_differs_from_image_centred() {
     synth(&data, 2, 1);
     let run = |center: &str| {
         let p = d.path().join(format!("{center}.json"));
-        ok(&grasp(&["eval", "--dataset", data.to_str().unwrap(), "--scorer", "oracle", "--center", center, "--swarm-size", "16", "--max-iter", "4", "--json", p.to_str().unwrap(), "--quiet"]));
+        ok(&grasp(&[
+            "eval",
+            "--dataset",
+            data.to_str().unwrap(),
+            "--scorer",
+            "oracle",
+            "--center",
+            center,
+            "--swarm-size",
+            "16",
+            "--max-iter",
+            "4",
+            "--json",
+            p.to_str().unwrap(),
+            "--quiet",
+        ]));
         json(&p)
     };
     let (a, b) = (run("image"), run("labels"));

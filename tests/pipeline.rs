@@ -14,7 +14,20 @@ fn eval_json(dataset: &Path, out: &Path) -> serde_json::Value {
 }
 
 fn run_json(cell: &str, dataset: &Path, scorers: usize, run_dir: &Path, out: &Path) -> serde_json::Value {
-    let o = grasp(&["run", "--cell", cell, "--dataset", dataset.to_str().unwrap(), "--scorers", &scorers.to_string(), "--out", run_dir.to_str().unwrap(), "--json", out.to_str().unwrap(), "--quiet"]);
+    let o = grasp(&[
+        "run",
+        "--cell",
+        cell,
+        "--dataset",
+        dataset.to_str().unwrap(),
+        "--scorers",
+        &scorers.to_string(),
+        "--out",
+        run_dir.to_str().unwrap(),
+        "--json",
+        out.to_str().unwrap(),
+        "--quiet",
+    ]);
     ok(&o);
     json(out)
 }
@@ -44,7 +57,8 @@ fn run_with_one_and_three_scorers_equals_in_process_eval() {
 /// pyarrow and DuckDB (from PyPI, set up by scripts/setup.sh) read the run's files.
 #[test]
 fn parquet_runs_read_back_with_pyarrow_and_duckdb() {
-    let python = std::env::var("GRASP_PYTHON").expect("GRASP_PYTHON is not set: run the suite through scripts/test.sh (it installs pyarrow and duckdb)");
+    let python =
+        std::env::var("GRASP_PYTHON").expect("GRASP_PYTHON is not set: run the suite through scripts/test.sh (it installs pyarrow and duckdb)");
     let d = tempfile::tempdir().unwrap();
     let data = d.path().join("data");
     synth(&data, 4, 2);
@@ -79,7 +93,16 @@ print(json.dumps({
     }
     assert_eq!(doc["compression"], "ZSTD");
     let meta = &doc["meta"];
-    for k in ["grasp.pso.w", "grasp.pso.c1", "grasp.pso.c2", "grasp.pso.swarm_size", "grasp.seed", "grasp.model_fingerprint", "grasp.revision", "grasp.detector"] {
+    for k in [
+        "grasp.pso.w",
+        "grasp.pso.c1",
+        "grasp.pso.c2",
+        "grasp.pso.swarm_size",
+        "grasp.seed",
+        "grasp.model_fingerprint",
+        "grasp.revision",
+        "grasp.detector",
+    ] {
         assert!(meta[k].is_string(), "metadata lacks {k}: {meta}");
     }
     assert_eq!(meta["grasp.pso.swarm_size"], run["config"]["pso"]["swarm_size"].to_string());
@@ -132,7 +155,8 @@ fn unreadable_images_are_reported_and_the_rest_of_the_run_is_unchanged() {
     let log = std::fs::read_to_string(run_dir.join("cell.log")).unwrap();
     assert!(log.contains("pcd0101r.png") && log.contains("pcd0104r.png"), "the log names both files:\n{log}");
     // The other four frames are exactly what they were before the damage.
-    let kept: Vec<&serde_json::Value> = eval_before["per_image"].as_array().unwrap().iter().filter(|p| !skipped.contains(&p["image"].as_str().unwrap())).collect();
+    let kept: Vec<&serde_json::Value> =
+        eval_before["per_image"].as_array().unwrap().iter().filter(|p| !skipped.contains(&p["image"].as_str().unwrap())).collect();
     let got = run["per_image"].as_array().unwrap();
     assert_eq!(kept.len(), got.len());
     for (a, b) in kept.iter().zip(got) {
@@ -150,7 +174,20 @@ fn a_scorer_killed_mid_run_loses_nothing() {
     let run_dir = d.path().join("run");
     let out = d.path().join("run.json");
     let mut child = Command::new(bin("grasp"))
-        .args(["run", "--cell", cell, "--dataset", data.to_str().unwrap(), "--scorers", "3", "--out", run_dir.to_str().unwrap(), "--json", out.to_str().unwrap(), "--quiet"])
+        .args([
+            "run",
+            "--cell",
+            cell,
+            "--dataset",
+            data.to_str().unwrap(),
+            "--scorers",
+            "3",
+            "--out",
+            run_dir.to_str().unwrap(),
+            "--json",
+            out.to_str().unwrap(),
+            "--quiet",
+        ])
         .spawn()
         .unwrap();
     // Mid-run: the run has started (its files exist; the cell was up before the job went
@@ -185,7 +222,20 @@ fn frames_dropped_from_a_scorer_cache_are_resent_and_results_do_not_change() {
     std::fs::write(&cfg, "cell = \"e2e-cache\"\n[orchestrator]\nframes_in_flight = 4\n[scorer]\ncache_frames = 1\n").unwrap();
     let run_dir = d.path().join("run");
     let out = d.path().join("run.json");
-    ok(&grasp(&["run", "--config", cfg.to_str().unwrap(), "--dataset", data.to_str().unwrap(), "--scorers", "1", "--out", run_dir.to_str().unwrap(), "--json", out.to_str().unwrap(), "--quiet"]));
+    ok(&grasp(&[
+        "run",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--dataset",
+        data.to_str().unwrap(),
+        "--scorers",
+        "1",
+        "--out",
+        run_dir.to_str().unwrap(),
+        "--json",
+        out.to_str().unwrap(),
+        "--quiet",
+    ]));
     assert_same_detections(&eval, &json(&out));
     let s = summary(&run_dir);
     assert!(s["batches_resent"].as_u64().unwrap() > 0, "the tiny cache forced resends: {s}");
@@ -201,7 +251,20 @@ fn a_sweep_runs_each_setting_like_eval_and_duckdb_reads_the_grid() {
     synth(&data, 3, 2);
     let out = d.path().join("sweep");
     let fast = ["--swarm-size", "16", "--max-iter", "4"];
-    let mut args = vec!["sweep", "--cell", "e2e-sweep", "--dataset", data.to_str().unwrap(), "--w-grid", "0.5,0.9", "--c2-grid", "1.2", "--out", out.to_str().unwrap(), "--quiet"];
+    let mut args = vec![
+        "sweep",
+        "--cell",
+        "e2e-sweep",
+        "--dataset",
+        data.to_str().unwrap(),
+        "--w-grid",
+        "0.5,0.9",
+        "--c2-grid",
+        "1.2",
+        "--out",
+        out.to_str().unwrap(),
+        "--quiet",
+    ];
     args.extend(fast);
     ok(&grasp(&args));
     let rows = json(&out.join("sweep.json"));

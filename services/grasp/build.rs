@@ -7,7 +7,12 @@ fn main() {
         let lib = std::fs::canonicalize(&lib).map(|p| p.display().to_string()).unwrap_or(lib);
         println!("cargo:rustc-link-arg=-Wl,-rpath,{lib}");
     }
-    let rev = std::process::Command::new("git").args(["rev-parse", "--short=12", "HEAD"]).output().ok().filter(|o| o.status.success()).map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string());
+    let rev = std::process::Command::new("git")
+        .args(["rev-parse", "--short=12", "HEAD"])
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string());
     if let Some(rev) = rev {
         println!("cargo:rustc-env=GRASP_REVISION={rev}");
     }

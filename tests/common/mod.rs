@@ -19,7 +19,13 @@ pub fn grasp(args: &[&str]) -> Output {
 }
 
 pub fn ok(out: &Output) -> String {
-    assert!(out.status.success(), "exit {:?}\nstdout:\n{}\nstderr:\n{}", out.status, String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "exit {:?}\nstdout:\n{}\nstderr:\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
     String::from_utf8_lossy(&out.stdout).to_string()
 }
 
@@ -27,7 +33,11 @@ pub fn ok(out: &Output) -> String {
 /// project fails here, naming the folder, when it is missing: it never passes by skipping.
 pub fn shared_datasets() -> PathBuf {
     let p = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/datasets");
-    assert!(p.join("cornell-sample").is_dir(), "{} is missing: this test needs the Cornell sample handed to the project beside the repository", p.join("cornell-sample").display());
+    assert!(
+        p.join("cornell-sample").is_dir(),
+        "{} is missing: this test needs the Cornell sample handed to the project beside the repository",
+        p.join("cornell-sample").display()
+    );
     p
 }
 

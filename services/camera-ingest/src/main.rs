@@ -77,7 +77,14 @@ fn replay(t: &Iceoryx, out: &mut impl Sender<FrameHeader>, job: &JobSpec) -> Res
         let (header, payload) = frame_message(job, seq as u64, item, &backgrounds);
         deliver(t, out, &header, &payload)?;
     }
-    let end = FrameHeader { run: job.run, seq: items.len() as u64, stamp_ns: now_ns(), camera: job.camera, status: frame_status::END, ..Default::default() };
+    let end = FrameHeader {
+        run: job.run,
+        seq: items.len() as u64,
+        stamp_ns: now_ns(),
+        camera: job.camera,
+        status: frame_status::END,
+        ..Default::default()
+    };
     deliver(t, out, &end, &[])
 }
 

@@ -68,7 +68,8 @@ fn run(args: &Args) -> Result<(), ServiceError> {
     let mut pending: Vec<Pending> = Vec::new();
     let mut replies: Vec<(ScoresHeader, Vec<f32>)> = Vec::new();
     let mut buffers = ScoreBuffers::default();
-    let mut idle = Idle::new(Duration::from_micros(100), Duration::from_micros(cfg.scorer.idle_sleep_us), Duration::from_micros(cfg.scorer.idle_sleep_max_us));
+    let mut idle =
+        Idle::new(Duration::from_micros(100), Duration::from_micros(cfg.scorer.idle_sleep_us), Duration::from_micros(cfg.scorer.idle_sleep_max_us));
     loop {
         while pending.len() < cfg.scorer.max_merged_batches {
             let got = work.recv(|h, p| take(h, p, &mut cache, &mut pending, &mut replies, fingerprint))?;
@@ -122,14 +123,29 @@ fn take(h: &WorkHeader, p: &[u8], cache: &mut FrameCache, pending: &mut Vec<Pend
 }
 
 /// One forward pass over every pending batch.
-fn score(net: &GraspNet, cache: &mut FrameCache, pending: &mut Vec<Pending>, buffers: &mut ScoreBuffers, replies: &mut Vec<(ScoresHeader, Vec<f32>)>, model: u64) {
+fn score(
+    net: &GraspNet,
+    cache: &mut FrameCache,
+    pending: &mut Vec<Pending>,
+    buffers: &mut ScoreBuffers,
+    replies: &mut Vec<(ScoresHeader, Vec<f32>)>,
+    model: u64,
+) {
     let t0 = Instant::now();
     // A frame evicted from the cache after its batch was queued (more frames in flight than
     // `cache_frames`): answer UNKNOWN_FRAME, the orchestrator sends the frame again.
     pending.retain(|b| {
         let cached = cache.contains((b.header.run, b.header.frame));
         if !cached {
-            let h = ScoresHeader { status: score_status::UNKNOWN_FRAME, n: 0, run: b.header.run, frame: b.header.frame, batch: b.header.batch, model, busy_ns: 0 };
+            let h = ScoresHeader {
+                status: score_status::UNKNOWN_FRAME,
+                n: 0,
+                run: b.header.run,
+                frame: b.header.frame,
+                batch: b.header.batch,
+                model,
+                busy_ns: 0,
+            };
             replies.push((h, Vec::new()));
         }
         cached
@@ -144,7 +160,15 @@ fn score(net: &GraspNet, cache: &mut FrameCache, pending: &mut Vec<Pending>, buf
     let mut from = 0;
     for b in pending.drain(..) {
         let n = b.grasps.len();
-        let h = ScoresHeader { status: score_status::OK, n: n as u32, run: b.header.run, frame: b.header.frame, batch: b.header.batch, model, busy_ns: busy * n as u64 / total.max(1) as u64 };
+        let h = ScoresHeader {
+            status: score_status::OK,
+            n: n as u32,
+            run: b.header.run,
+            frame: b.header.frame,
+            batch: b.header.batch,
+            model,
+            busy_ns: busy * n as u64 / total.max(1) as u64,
+        };
         replies.push((h, all[from..from + n].to_vec()));
         from += n;
     }

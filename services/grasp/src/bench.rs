@@ -73,7 +73,9 @@ fn random_frame(rng: &mut Rng) -> RgbImage {
 }
 
 fn random_grasps(rng: &mut Rng, n: usize) -> Vec<Grasp> {
-    (0..n).map(|_| Grasp::new(rng.range(60.0, 164.0), rng.range(60.0, 164.0), rng.range(-1.5, 1.5), rng.range(8.0, 32.0), rng.range(10.0, 72.0))).collect()
+    (0..n)
+        .map(|_| Grasp::new(rng.range(60.0, 164.0), rng.range(60.0, 164.0), rng.range(-1.5, 1.5), rng.range(8.0, 32.0), rng.range(10.0, 72.0)))
+        .collect()
 }
 
 /// Repeats `f` for about `secs` seconds; returns (calls, elapsed).
@@ -146,14 +148,19 @@ fn bench_pso(secs: f64) {
         });
         let score_us = t_s.as_secs_f64() / n_s as f64 * 1e6;
         let per_iter_us = t_all.as_secs_f64() / batches.max(1) as f64 * 1e6 - score_us;
-        println!("pso overhead: {per_iter_us:.2} us per iteration excluding scoring (swarm {swarm}, {iters} iterations, top-k 5; scoring alone {score_us:.2} us)");
+        println!(
+            "pso overhead: {per_iter_us:.2} us per iteration excluding scoring (swarm {swarm}, {iters} iterations, top-k 5; scoring alone {score_us:.2} us)"
+        );
     }
 }
 
 fn bench_scorer(a: &BenchArgs) -> Result<()> {
     let (mut net, label) = match a.model.clone().or_else(crate::defaults::default_model) {
         Some(p) => (GraspNet::load(&p)?, format!("{}", p.display())),
-        None => (GraspNet::new(ModelSpec { arch: a.arch, width: a.width, ..ModelSpec::default() }, tch::Device::cuda_if_available()), format!("untrained {} width {}", a.arch, a.width)),
+        None => (
+            GraspNet::new(ModelSpec { arch: a.arch, width: a.width, ..ModelSpec::default() }, tch::Device::cuda_if_available()),
+            format!("untrained {} width {}", a.arch, a.width),
+        ),
     };
     println!("scorer: {label} on {:?}, {} torch threads", net.device(), tch::get_num_threads());
     let mut rng = Rng::new(5);

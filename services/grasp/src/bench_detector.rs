@@ -31,7 +31,13 @@ fn eval_once(bin: &Path, dataset: &Path, extra: &[String], out: &Path) -> Result
     anyhow::ensure!(status.success(), "{} eval failed ({status})", bin.display());
     let v: serde_json::Value = serde_json::from_slice(&std::fs::read(out).with_context(|| format!("cannot read {}", out.display()))?)?;
     let f = |k: &str| v[k].as_f64().with_context(|| format!("{}: report has no {k}", out.display()));
-    Ok(Figures { images_per_second: f("images_per_second")?, evaluations: f("evaluations_per_image_mean")?, top1: f("accuracy_top1")?, topk: f("accuracy_topk")?, engine: v.get("engine").cloned().filter(|e| !e.is_null()) })
+    Ok(Figures {
+        images_per_second: f("images_per_second")?,
+        evaluations: f("evaluations_per_image_mean")?,
+        top1: f("accuracy_top1")?,
+        topk: f("accuracy_topk")?,
+        engine: v.get("engine").cloned().filter(|e| !e.is_null()),
+    })
 }
 
 fn row(label: &str, round: usize, f: &Figures) {
@@ -78,7 +84,10 @@ pub fn run(dataset: Option<PathBuf>, baseline: Option<PathBuf>, rounds: usize, e
         anyhow::ensure!(b.is_file(), "baseline binary {} does not exist", b.display());
         println!("baseline: {} (its own defaults; alternating with this binary)", b.display());
     }
-    println!("{:<10} {:>5} {:>12} {:>9} {:>10} {:>8} {:>8} {:>9} {:>9}", "binary", "round", "wall ms/img", "images/s", "evals/img", "top-1", "top-5", "precision", "fwd share");
+    println!(
+        "{:<10} {:>5} {:>12} {:>9} {:>10} {:>8} {:>8} {:>9} {:>9}",
+        "binary", "round", "wall ms/img", "images/s", "evals/img", "top-1", "top-5", "precision", "fwd share"
+    );
     let (mut ours, mut theirs) = (Vec::new(), Vec::new());
     for r in 0..rounds.max(1) {
         if let Some(b) = &baseline {

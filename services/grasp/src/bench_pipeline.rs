@@ -136,11 +136,20 @@ pub fn pipeline(dataset: Option<PathBuf>, scorer_counts: &[usize]) -> Result<()>
     let tmp = std::env::temp_dir().join(format!("grasp-bench-pipeline-{}", std::process::id()));
     std::fs::create_dir_all(&tmp)?;
     let mut rows = Vec::new();
-    let eval = |n: usize| -> Result<Measured> { Ok(measured(&format!("eval (in-process) #{n}"), &grasp_json(&["eval", "--dataset", &data], &tmp.join(format!("eval{n}.json")))?, String::new())) };
+    let eval = |n: usize| -> Result<Measured> {
+        Ok(measured(
+            &format!("eval (in-process) #{n}"),
+            &grasp_json(&["eval", "--dataset", &data], &tmp.join(format!("eval{n}.json")))?,
+            String::new(),
+        ))
+    };
     rows.push(eval(1)?);
     for &n in scorer_counts {
         let run_dir = tmp.join(format!("run{n}"));
-        let doc = grasp_json(&["run", "--dataset", &data, "--cell", "bench-pipeline", "--scorers", &n.to_string(), "--out", run_dir.to_str().context("utf-8")?], &tmp.join(format!("run{n}.json")))?;
+        let doc = grasp_json(
+            &["run", "--dataset", &data, "--cell", "bench-pipeline", "--scorers", &n.to_string(), "--out", run_dir.to_str().context("utf-8")?],
+            &tmp.join(format!("run{n}.json")),
+        )?;
         let s = {
             let p = run_dir.join(grasp_store::SUMMARY_FILE);
             let bytes = std::fs::read(&p).with_context(|| format!("cannot read {}", p.display()))?;
@@ -154,7 +163,15 @@ pub fn pipeline(dataset: Option<PathBuf>, scorer_counts: &[usize]) -> Result<()>
     println!("pipeline vs in-process on {data} (same detector, model, seed):");
     println!("  {:<24} {:>9} {:>12} {:>9} {:>10}", "", "images/s", "ms/image", "top-1", "vs eval");
     for r in &rows {
-        println!("  {:<24} {:>9.2} {:>12.1} {:>8.1}% {:>9.1}%  {}", r.label, r.images_per_s, r.ms_mean, 100.0 * r.top1, 100.0 * r.images_per_s / base, r.extra);
+        println!(
+            "  {:<24} {:>9.2} {:>12.1} {:>8.1}% {:>9.1}%  {}",
+            r.label,
+            r.images_per_s,
+            r.ms_mean,
+            100.0 * r.top1,
+            100.0 * r.images_per_s / base,
+            r.extra
+        );
     }
     println!("  (eval ms/image is one image's compute; run ms/image is ingest-to-result latency with frames queued)");
     let _ = std::fs::remove_dir_all(&tmp);

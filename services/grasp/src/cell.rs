@@ -91,7 +91,8 @@ impl Cell {
         // the children in order instead of racing their exits against its restart policy.
         std::os::unix::process::CommandExt::process_group(&mut cmd, 0);
         if let Some(log) = &self.log {
-            let f = std::fs::OpenOptions::new().create(true).append(true).open(log).with_context(|| format!("cannot open cell log {}", log.display()))?;
+            let f =
+                std::fs::OpenOptions::new().create(true).append(true).open(log).with_context(|| format!("cannot open cell log {}", log.display()))?;
             cmd.stdout(f.try_clone()?).stderr(f);
         }
         let child = cmd.spawn().with_context(|| format!("cannot start {role}"))?;
@@ -137,10 +138,14 @@ impl Cell {
                 Some(id) => format!("{} {id} (pid {})", p.role, p.child.id()),
                 None => format!("{} (pid {})", p.role, p.child.id()),
             };
-            let restart = p.role == "cnn-scorer" && self.cfg.supervisor.restart == RestartPolicy::Scorers && self.restarts < self.cfg.supervisor.max_restarts;
+            let restart =
+                p.role == "cnn-scorer" && self.cfg.supervisor.restart == RestartPolicy::Scorers && self.restarts < self.cfg.supervisor.max_restarts;
             if restart {
                 self.restarts += 1;
-                eprintln!("cell {}: {who} exited ({status}); starting a new scorer ({} of {} restarts)", self.cfg.cell, self.restarts, self.cfg.supervisor.max_restarts);
+                eprintln!(
+                    "cell {}: {who} exited ({status}); starting a new scorer ({} of {} restarts)",
+                    self.cfg.cell, self.restarts, self.cfg.supervisor.max_restarts
+                );
                 self.spawn_scorer()?;
             } else {
                 self.stop();

@@ -111,12 +111,27 @@ struct SwarmCounts {
 
 /// Runs the detector over `indices` of the dataset (all when `None`): `workers` threads pull
 /// images, each keeps `in_flight` swarms going and scores all their batches in one pass.
-pub fn evaluate_detector(ds: &Dataset, indices: Option<&[usize]>, cfg: &DetectorConfig, scorers: &Scorers, annotate_dir: Option<&Path>, quiet: bool) -> Result<EvalReport> {
+pub fn evaluate_detector(
+    ds: &Dataset,
+    indices: Option<&[usize]>,
+    cfg: &DetectorConfig,
+    scorers: &Scorers,
+    annotate_dir: Option<&Path>,
+    quiet: bool,
+) -> Result<EvalReport> {
     evaluate_detector_with(ds, indices, cfg, scorers, EngineOpts::default(), annotate_dir, quiet)
 }
 
 /// [`evaluate_detector`] with explicit engine options.
-pub fn evaluate_detector_with(ds: &Dataset, indices: Option<&[usize]>, cfg: &DetectorConfig, scorers: &Scorers, engine: EngineOpts, annotate_dir: Option<&Path>, quiet: bool) -> Result<EvalReport> {
+pub fn evaluate_detector_with(
+    ds: &Dataset,
+    indices: Option<&[usize]>,
+    cfg: &DetectorConfig,
+    scorers: &Scorers,
+    engine: EngineOpts,
+    annotate_dir: Option<&Path>,
+    quiet: bool,
+) -> Result<EvalReport> {
     if let Some(d) = annotate_dir {
         std::fs::create_dir_all(d).with_context(|| format!("cannot create {}", d.display()))?;
     }
@@ -176,7 +191,8 @@ pub fn evaluate_detector_with(ds: &Dataset, indices: Option<&[usize]>, cfg: &Det
     for t in &times {
         timing.add(t);
     }
-    let mut report = EvalReport::new(ds.root.display().to_string(), scorers.name(), cfg.pso.top_k, rows, skipped, Some(wall), Some(serde_json::to_value(cfg)?));
+    let mut report =
+        EvalReport::new(ds.root.display().to_string(), scorers.name(), cfg.pso.top_k, rows, skipped, Some(wall), Some(serde_json::to_value(cfg)?));
     report.engine = Some(EngineReport::new(scorers.precision(), workers, threads, engine.in_flight, timing));
     Ok(report)
 }
@@ -185,7 +201,14 @@ pub fn evaluate_detector_with(ds: &Dataset, indices: Option<&[usize]>, cfg: &Det
 /// finishes, and hands each image's outcome to `report`. Returns where its time went.
 /// `take` hands out the next image (its slot and the sample, loaded when it is called: the
 /// decode is timed here).
-fn search_worker(cfg: &DetectorConfig, needs_labels: bool, in_flight: usize, scorer: &mut WorkerScorer, mut take: impl FnMut() -> Option<(usize, Result<LoadedSample, grasp_data::DataError>)>, mut report: impl FnMut(usize, Outcome)) -> StageTimes {
+fn search_worker(
+    cfg: &DetectorConfig,
+    needs_labels: bool,
+    in_flight: usize,
+    scorer: &mut WorkerScorer,
+    mut take: impl FnMut() -> Option<(usize, Result<LoadedSample, grasp_data::DataError>)>,
+    mut report: impl FnMut(usize, Outcome),
+) -> StageTimes {
     let mut set: InFlight<Job> = InFlight::new();
     let mut t = StageTimes::default();
     loop {
@@ -224,7 +247,8 @@ fn search_worker(cfg: &DetectorConfig, needs_labels: bool, in_flight: usize, sco
                 let t0 = Instant::now();
                 for f in done {
                     let det = Detection::from_swarm(&f.result, &f.job.transform);
-                    let c = SwarmCounts { iterations: det.iterations, evaluations: det.evaluations, ms: (f.job.prep + f.latency).as_secs_f64() * 1e3 };
+                    let c =
+                        SwarmCounts { iterations: det.iterations, evaluations: det.evaluations, ms: (f.job.prep + f.latency).as_secs_f64() * 1e3 };
                     report(f.job.slot, Outcome::Done(f.job.sample, det.grasps, c));
                 }
                 t.pso_s += t0.elapsed().as_secs_f64();
@@ -269,7 +293,8 @@ pub fn evaluate_predictions(ds: &Dataset, path: &Path, top_k: usize) -> Result<E
             continue;
         }
         let at = format!("{}:{}", path.display(), n + 1);
-        let p: PredictionLine = serde_json::from_str(line).with_context(|| format!("{at}: not a prediction line {{\"image\", \"grasps\": [{{x, y, theta, w, h}}]}}"))?;
+        let p: PredictionLine =
+            serde_json::from_str(line).with_context(|| format!("{at}: not a prediction line {{\"image\", \"grasps\": [{{x, y, theta, w, h}}]}}"))?;
         let sample = ds.get(&p.image).with_context(|| format!("{at}: image {:?} is not in dataset {}", p.image, ds.root.display()))?;
         let positives = match grasp_data::rect_file::read_rectangles(&sample.positives) {
             Ok(r) => r,
@@ -278,7 +303,8 @@ pub fn evaluate_predictions(ds: &Dataset, path: &Path, top_k: usize) -> Result<E
                 continue;
             }
         };
-        let grasps: Vec<Detected> = p.grasps.iter().map(|g| Detected { x: g.x, y: g.y, theta: g.theta, w: g.w, h: g.h, score: g.score.unwrap_or(f32::NAN) }).collect();
+        let grasps: Vec<Detected> =
+            p.grasps.iter().map(|g| Detected { x: g.x, y: g.y, theta: g.theta, w: g.w, h: g.h, score: g.score.unwrap_or(f32::NAN) }).collect();
         let v = judge(&grasps.iter().map(Detected::grasp).collect::<Vec<_>>(), &Labels::new(&positives), top_k);
         rows.push(per_image(&p.image, v, grasps, None, None, None));
     }

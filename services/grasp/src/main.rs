@@ -60,7 +60,12 @@ impl ScorerOpts {
             (_, m) => {
                 let path = match m {
                     Some(p) => p.clone(),
-                    None => defaults::default_model().with_context(|| format!("no --model given and the shipped {} is missing (train one with `grasp train`, or use --scorer oracle)", defaults::DEFAULT_MODEL))?,
+                    None => defaults::default_model().with_context(|| {
+                        format!(
+                            "no --model given and the shipped {} is missing (train one with `grasp train`, or use --scorer oracle)",
+                            defaults::DEFAULT_MODEL
+                        )
+                    })?,
                 };
                 let mut s = scorers::Scorers::model(&path)?;
                 s.set_precision(self.precision);
@@ -191,7 +196,9 @@ fn real_main() -> Result<()> {
             let report = match predictions {
                 Some(p) => eval::evaluate_predictions(&ds, &p, cfg.pso.top_k)?,
                 None => match (folds, fold, fold_models) {
-                    (Some(k), None, Some(dir)) => train_cmd::evaluate_folds(&ds, k, split, fold_seed, &dir, &cfg, scorer.precision, engine, annotate.as_deref(), quiet)?,
+                    (Some(k), None, Some(dir)) => {
+                        train_cmd::evaluate_folds(&ds, k, split, fold_seed, &dir, &cfg, scorer.precision, engine, annotate.as_deref(), quiet)?
+                    }
                     (Some(k), Some(i), None) => {
                         let held_out = train_cmd::fold_indices(&ds, k, i, split, fold_seed)?.1;
                         eval::evaluate_detector_with(&ds, Some(&held_out), &cfg, &scorer.build()?, engine, annotate.as_deref(), quiet)?

@@ -7,6 +7,9 @@ pub fn bar(len: u64, what: &str, quiet: bool) -> ProgressBar {
         return ProgressBar::hidden();
     }
     let pb = ProgressBar::new(len);
-    pb.set_style(ProgressStyle::with_template(&format!("{what} [{{elapsed_precise}}] {{bar:32}} {{pos}}/{{len}} {{per_sec}} eta {{eta}} {{msg}}")).expect("valid template"));
+    pb.set_style(
+        ProgressStyle::with_template(&format!("{what} [{{elapsed_precise}}] {{bar:32}} {{pos}}/{{len}} {{per_sec}} eta {{eta}} {{msg}}"))
+            .expect("valid template"),
+    );
     pb
 }

@@ -68,7 +68,13 @@ pub struct EngineReport {
 }
 
 impl EngineReport {
-    pub fn new(precision: Option<grasp_model::Precision>, workers: usize, threads: usize, in_flight: usize, timing: grasp_core::search::StageTimes) -> Self {
+    pub fn new(
+        precision: Option<grasp_model::Precision>,
+        workers: usize,
+        threads: usize,
+        in_flight: usize,
+        timing: grasp_core::search::StageTimes,
+    ) -> Self {
         EngineReport {
             cpu: grasp_model::cpu::cpu_model(),
             bf16_units: grasp_model::cpu::native_bf16(),
@@ -103,7 +109,15 @@ pub fn p95(v: &[f64]) -> Option<f64> {
 
 impl EvalReport {
     /// Aggregates per-image results. `wall_s` is the wall clock of the whole loop.
-    pub fn new(dataset: String, scorer: String, top_k: usize, per_image: Vec<PerImage>, skipped: Vec<Skipped>, wall_s: Option<f64>, config: Option<serde_json::Value>) -> Self {
+    pub fn new(
+        dataset: String,
+        scorer: String,
+        top_k: usize,
+        per_image: Vec<PerImage>,
+        skipped: Vec<Skipped>,
+        wall_s: Option<f64>,
+        config: Option<serde_json::Value>,
+    ) -> Self {
         let n = per_image.len();
         let frac = |f: fn(&PerImage) -> bool| if n == 0 { 0.0 } else { per_image.iter().filter(|p| f(p)).count() as f64 / n as f64 };
         let ms: Vec<f64> = per_image.iter().filter_map(|p| p.ms).collect();
@@ -178,9 +192,15 @@ impl EvalReport {
         if let Some(e) = &self.engine {
             let t = &e.timing;
             rows.push(("cpu".into(), format!("{} (bf16 units: {})", e.cpu, e.bf16_units.unwrap_or("none"))));
-            rows.push(("precision, workers x torch threads, in flight".into(), format!("{}, {} x {}, {}", e.precision.as_deref().unwrap_or("-"), e.workers, e.torch_threads_per_worker, e.in_flight_per_worker)));
+            rows.push((
+                "precision, workers x torch threads, in flight".into(),
+                format!("{}, {} x {}, {}", e.precision.as_deref().unwrap_or("-"), e.workers, e.torch_threads_per_worker, e.in_flight_per_worker),
+            ));
             let pc = |v: f64| if t.total_s() > 0.0 { format!("{:.1}%", 100.0 * v / t.total_s()) } else { "-".into() };
-            rows.push(("time: decode / preprocess / cut / forward / pso".into(), format!("{} / {} / {} / {} / {}", pc(t.decode_s), pc(t.preprocess_s), pc(t.cut_s), pc(t.forward_s), pc(t.pso_s))));
+            rows.push((
+                "time: decode / preprocess / cut / forward / pso".into(),
+                format!("{} / {} / {} / {} / {}", pc(t.decode_s), pc(t.preprocess_s), pc(t.cut_s), pc(t.forward_s), pc(t.pso_s)),
+            ));
         }
         let wk = rows.iter().map(|r| r.0.len()).max().unwrap_or(0);
         let mut s = String::new();

@@ -88,7 +88,16 @@ impl JobArgs {
         let source = std::fs::canonicalize(&source).with_context(|| format!("dataset {} not found", source.display()))?;
         let bytes = std::fs::read(&model).with_context(|| format!("cannot read model {}", model.display()))?;
         let model_fingerprint = format!("{:016x}", grasp_core::rng::fnv1a64(&bytes));
-        Ok(JobSetup { cfg, config_path: self.cell.config.clone(), detector, model, source, model_fingerprint, log_candidates: !self.no_candidates, quiet: self.quiet })
+        Ok(JobSetup {
+            cfg,
+            config_path: self.cell.config.clone(),
+            detector,
+            model,
+            source,
+            model_fingerprint,
+            log_candidates: !self.no_candidates,
+            quiet: self.quiet,
+        })
     }
 }
 
@@ -127,12 +136,27 @@ impl JobSetup {
         for o in outcomes {
             match (o.error, o.verdict) {
                 (Some(e), _) => skipped.push(Skipped { image: o.image, error: e }),
-                (None, Some(verdict)) => rows.push(PerImage { image: o.image, verdict, ms: Some(o.latency_ms), evaluations: Some(o.evaluations), iterations: Some(o.iterations), grasps: o.grasps }),
+                (None, Some(verdict)) => rows.push(PerImage {
+                    image: o.image,
+                    verdict,
+                    ms: Some(o.latency_ms),
+                    evaluations: Some(o.evaluations),
+                    iterations: Some(o.iterations),
+                    grasps: o.grasps,
+                }),
                 // No labels (a plain image folder): nothing to judge; it still counts as done.
                 (None, None) => {}
             }
         }
-        Ok(EvalReport::new(self.source.display().to_string(), format!("model:{}", self.model.display()), det.pso.top_k, rows, skipped, Some(s.wall_s), Some(serde_json::to_value(det)?)))
+        Ok(EvalReport::new(
+            self.source.display().to_string(),
+            format!("model:{}", self.model.display()),
+            det.pso.top_k,
+            rows,
+            skipped,
+            Some(s.wall_s),
+            Some(serde_json::to_value(det)?),
+        ))
     }
 }
 

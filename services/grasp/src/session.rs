@@ -121,7 +121,12 @@ impl Session {
             bail!("run {} failed: {e}", summary.name);
         }
         if (outcomes.len() as u64) < summary.frames {
-            bail!("received {} of {} frame results; read {} for all of them", outcomes.len(), summary.frames, out.join(grasp_store::RESULTS_FILE).display());
+            bail!(
+                "received {} of {} frame results; read {} for all of them",
+                outcomes.len(),
+                summary.frames,
+                out.join(grasp_store::RESULTS_FILE).display()
+            );
         }
         outcomes.sort_by_key(|o| o.seq);
         Ok((summary, outcomes))

@@ -102,8 +102,22 @@ pub fn sweep(a: SweepArgs) -> Result<()> {
     order.sort_by(|x, y| y.accuracy_top1.total_cmp(&x.accuracy_top1));
     println!("{:>6} {:>6} {:>6} {:>7} {:>7} {:>8} {:>9}", "w", "c1", "c2", "top-1", "top-k", "evals", "images/s");
     for r in order {
-        println!("{:>6} {:>6} {:>6} {:>6.1}% {:>6.1}% {:>8.0} {:>9.2}", r.w, r.c1, r.c2, 100.0 * r.accuracy_top1, 100.0 * r.accuracy_topk, r.evaluations_per_image_mean.unwrap_or(f64::NAN), r.images_per_second.unwrap_or(f64::NAN));
+        println!(
+            "{:>6} {:>6} {:>6} {:>6.1}% {:>6.1}% {:>8.0} {:>9.2}",
+            r.w,
+            r.c1,
+            r.c2,
+            100.0 * r.accuracy_top1,
+            100.0 * r.accuracy_topk,
+            r.evaluations_per_image_mean.unwrap_or(f64::NAN),
+            r.images_per_second.unwrap_or(f64::NAN)
+        );
     }
-    eprintln!("sweep: {} runs in {} (query them all: read_parquet('{}/*/*/*/results.parquet', hive_partitioning = true))", rows.len(), out.display(), out.display());
+    eprintln!(
+        "sweep: {} runs in {} (query them all: read_parquet('{}/*/*/*/results.parquet', hive_partitioning = true))",
+        rows.len(),
+        out.display(),
+        out.display()
+    );
     Ok(())
 }

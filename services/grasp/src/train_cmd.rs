@@ -2,13 +2,13 @@
 //! writes one checkpoint with its metadata.
 
 use crate::config::{CenterMode, DetectorConfig, Overrides};
-use grasp_core::config::labels_center;
 use anyhow::{Context, Result};
+use grasp_core::config::labels_center;
 use grasp_core::preprocess::CenterSource;
 use grasp_data::Dataset;
 use grasp_data::folds::{SplitKind, complement, k_folds};
-use grasp_model::data::TrainImage;
 use grasp_model::GraspNet;
+use grasp_model::data::TrainImage;
 use grasp_model::train::{TrainConfig, TrainReport, train};
 use std::path::PathBuf;
 
@@ -106,7 +106,15 @@ impl TrainArgs {
 }
 
 /// Trains on `train_idx`, validating on `val_idx`, and fills the checkpoint metadata.
-pub fn train_model(ds: &Dataset, train_idx: &[usize], val_idx: &[usize], cfg: &TrainConfig, det: &DetectorConfig, split: Option<(usize, usize, SplitKind, u64)>, quiet: bool) -> Result<(GraspNet, TrainReport)> {
+pub fn train_model(
+    ds: &Dataset,
+    train_idx: &[usize],
+    val_idx: &[usize],
+    cfg: &TrainConfig,
+    det: &DetectorConfig,
+    split: Option<(usize, usize, SplitKind, u64)>,
+    quiet: bool,
+) -> Result<(GraspNet, TrainReport)> {
     let build = |idx: &[usize]| -> Vec<TrainImage> {
         idx.iter()
             .filter_map(|&i| match ds.samples[i].load() {
@@ -128,7 +136,14 @@ pub fn train_model(ds: &Dataset, train_idx: &[usize], val_idx: &[usize], cfg: &T
     let val_images = build(val_idx);
     anyhow::ensure!(!train_images.is_empty(), "no training images could be loaded from {}", ds.root.display());
     if !quiet {
-        eprintln!("training {} (width {}) on {} images (validation: {}), {} epochs", cfg.spec.arch, cfg.spec.width, train_images.len(), val_images.len(), cfg.epochs);
+        eprintln!(
+            "training {} (width {}) on {} images (validation: {}), {} epochs",
+            cfg.spec.arch,
+            cfg.spec.width,
+            train_images.len(),
+            val_images.len(),
+            cfg.epochs
+        );
     }
     let (mut net, report) = train(&mut train_images, &val_images, cfg, &det.pso, quiet);
     let last = report.epochs.last();
@@ -183,7 +198,18 @@ pub fn run(a: TrainArgs) -> Result<()> {
 
 /// Pooled cross-validated evaluation: fold i's held-out images scored by `dir/fold{i}.gnet`.
 #[allow(clippy::too_many_arguments)]
-pub fn evaluate_folds(ds: &Dataset, k: usize, split: SplitKind, seed: u64, dir: &std::path::Path, det: &DetectorConfig, precision: grasp_model::PrecisionChoice, engine: crate::eval::EngineOpts, annotate: Option<&std::path::Path>, quiet: bool) -> Result<crate::report::EvalReport> {
+pub fn evaluate_folds(
+    ds: &Dataset,
+    k: usize,
+    split: SplitKind,
+    seed: u64,
+    dir: &std::path::Path,
+    det: &DetectorConfig,
+    precision: grasp_model::PrecisionChoice,
+    engine: crate::eval::EngineOpts,
+    annotate: Option<&std::path::Path>,
+    quiet: bool,
+) -> Result<crate::report::EvalReport> {
     let mut parts = Vec::new();
     for i in 0..k {
         let (_, held_out) = fold_indices(ds, k, i, split, seed)?;
@@ -218,7 +244,15 @@ pub fn crossval(a: TrainArgs) -> Result<()> {
         // Detect as the default detector does (bf16 where the CPU has bf16 units).
         scorers.set_precision(grasp_model::PrecisionChoice::Auto);
         let r = crate::eval::evaluate_detector(&ds, Some(&v), &det, &scorers, None, a.quiet)?;
-        eprintln!("fold {i}/{k}: {} images, top-1 {:.3}, top-{} {:.3}, {:.1} ms/image, patch val acc {:.3}", r.images, r.accuracy_top1, r.top_k, r.accuracy_topk, r.ms_per_image_mean.unwrap_or(f64::NAN), report.epochs.last().and_then(|e| e.val_accuracy).unwrap_or(f64::NAN));
+        eprintln!(
+            "fold {i}/{k}: {} images, top-1 {:.3}, top-{} {:.3}, {:.1} ms/image, patch val acc {:.3}",
+            r.images,
+            r.accuracy_top1,
+            r.top_k,
+            r.accuracy_topk,
+            r.ms_per_image_mean.unwrap_or(f64::NAN),
+            report.epochs.last().and_then(|e| e.val_accuracy).unwrap_or(f64::NAN)
+        );
         fold_figures.push(serde_json::json!({"fold": i, "images": r.images, "accuracy_top1": r.accuracy_top1, "accuracy_topk": r.accuracy_topk, "train_seconds": report.seconds}));
         parts.push(r);
     }

@@ -55,8 +55,23 @@ fn run(args: &Args) -> Result<(), ServiceError> {
     let mut jobs = t.receiver::<JobHeader>(topics::JOBS, topics::JOBS_QOS)?;
     let mut prepared = t.receiver::<PreparedHeader>(topics::PREPARED, topics::PREPARED_QOS)?;
     let results = t.sender::<ResultHeader>(topics::RESULTS, topics::RESULTS_QOS)?;
-    let mut o: Orchestrator<Iceoryx> = Orchestrator { scorers: Scorers::new(), inflight: HashMap::new(), batch_timeout: Duration::from_millis(cfg.orchestrator.batch_timeout_ms), ready: VecDeque::new(), next_batch: 1, jobs: VecDeque::new(), run: None, results, outbox: VecDeque::new(), scores: Vec::new() };
-    let mut idle = Idle::new(Duration::from_micros(100), Duration::from_micros(cfg.orchestrator.idle_sleep_us), Duration::from_micros(cfg.orchestrator.idle_sleep_max_us));
+    let mut o: Orchestrator<Iceoryx> = Orchestrator {
+        scorers: Scorers::new(),
+        inflight: HashMap::new(),
+        batch_timeout: Duration::from_millis(cfg.orchestrator.batch_timeout_ms),
+        ready: VecDeque::new(),
+        next_batch: 1,
+        jobs: VecDeque::new(),
+        run: None,
+        results,
+        outbox: VecDeque::new(),
+        scores: Vec::new(),
+    };
+    let mut idle = Idle::new(
+        Duration::from_micros(100),
+        Duration::from_micros(cfg.orchestrator.idle_sleep_us),
+        Duration::from_micros(cfg.orchestrator.idle_sleep_max_us),
+    );
     let mut last_refresh = Instant::now() - Duration::from_secs(1);
     tracing::info!(cell = cfg.cell, "swarm-orchestrator ready");
     loop {
@@ -154,7 +169,10 @@ impl<T: Transport> Orchestrator<T> {
         if !all_excluded {
             return;
         }
-        let msg = format!("no scorer in the cell runs the job's model {} ({}); start the cell with that model or pass the cell's model to grasp run", r.job.model_fingerprint, r.job.model);
+        let msg = format!(
+            "no scorer in the cell runs the job's model {} ({}); start the cell with that model or pass the cell's model to grasp run",
+            r.job.model_fingerprint, r.job.model
+        );
         if r.error.is_none() {
             tracing::error!(run = r.job.run, "{msg}");
             r.error = Some(msg.clone());

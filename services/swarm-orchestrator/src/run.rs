@@ -85,7 +85,21 @@ impl Run {
             }
         };
         tracing::info!(run = job.run, name = job.name, out = job.out_dir, "run started");
-        Run { job, writer, slots: BTreeMap::new(), total: None, finished: 0, failed: Vec::new(), first_frame: None, error, scorers_seen: scorers, scorers_lost: Vec::new(), resent: 0, batches_by_scorer: Default::default(), unscorable: None }
+        Run {
+            job,
+            writer,
+            slots: BTreeMap::new(),
+            total: None,
+            finished: 0,
+            failed: Vec::new(),
+            first_frame: None,
+            error,
+            scorers_seen: scorers,
+            scorers_lost: Vec::new(),
+            resent: 0,
+            batches_by_scorer: Default::default(),
+            unscorable: None,
+        }
     }
 
     pub fn is_complete(&self) -> bool {
@@ -98,11 +112,28 @@ impl Run {
 
     /// A swarm for a prepared frame, seeded from (run seed, image id) alone.
     #[allow(clippy::too_many_arguments)]
-    pub fn add_frame(&mut self, seq: u64, image: String, path: String, camera: u32, stamp_ns: u64, prep_ns: u64, width: u32, height: u32, frame: Vec<u8>, origin: [f64; 2], scale: f64, prior: [f64; 6], labels: Vec<Rectangle>) {
-        let prior = SwarmPrior { center: Point::new(prior[0], prior[1]), radius: prior[2], size: prior[3], frame_width: prior[4], frame_height: prior[5] };
+    pub fn add_frame(
+        &mut self,
+        seq: u64,
+        image: String,
+        path: String,
+        camera: u32,
+        stamp_ns: u64,
+        prep_ns: u64,
+        width: u32,
+        height: u32,
+        frame: Vec<u8>,
+        origin: [f64; 2],
+        scale: f64,
+        prior: [f64; 6],
+        labels: Vec<Rectangle>,
+    ) {
+        let prior =
+            SwarmPrior { center: Point::new(prior[0], prior[1]), radius: prior[2], size: prior[3], frame_width: prior[4], frame_height: prior[5] };
         let swarm = Swarm::new(self.job.detector.pso.clone(), prior, frame_seed(self.job.detector.seed, &image));
         let transform = CropTransform { origin: Point::new(origin[0], origin[1]), scale };
-        self.slots.insert(seq, Slot { image, path, camera, stamp_ns, compute_ns: prep_ns, width, height, frame, transform, labels, swarm, batch: None });
+        self.slots
+            .insert(seq, Slot { image, path, camera, stamp_ns, compute_ns: prep_ns, width, height, frame, transform, labels, swarm, batch: None });
     }
 
     /// Feeds one batch's scores to its swarm and logs the candidates. Returns whether the swarm
@@ -115,7 +146,16 @@ impl Run {
         slot.compute_ns += busy_ns;
         if let Some(w) = self.writer.as_mut() {
             let phase = if rec.phase == Phase::Init { "init" } else { "search" };
-            let b = CandidateBatch { frame: seq, image: &slot.image, camera: slot.camera, iteration: rec.iteration as u32, phase, particles: &particles, scores, new_best: rec.new_best };
+            let b = CandidateBatch {
+                frame: seq,
+                image: &slot.image,
+                camera: slot.camera,
+                iteration: rec.iteration as u32,
+                phase,
+                particles: &particles,
+                scores,
+                new_best: rec.new_best,
+            };
             if let Err(e) = w.add_candidates(&b) {
                 self.error.get_or_insert(e.to_string());
             }
@@ -128,7 +168,9 @@ impl Run {
         let slot = self.slots.remove(&seq)?;
         let res = slot.swarm.result();
         let det = Detection::from_swarm(&res, &slot.transform);
-        let verdict = (!slot.labels.is_empty()).then(|| judge(&det.grasps.iter().map(Detected::grasp).collect::<Vec<_>>(), &Labels::new(&slot.labels), self.job.detector.pso.top_k).into());
+        let verdict = (!slot.labels.is_empty()).then(|| {
+            judge(&det.grasps.iter().map(Detected::grasp).collect::<Vec<_>>(), &Labels::new(&slot.labels), self.job.detector.pso.top_k).into()
+        });
         let o = FrameOutcome {
             seq,
             image: slot.image,
@@ -151,7 +193,20 @@ impl Run {
     pub fn fail_frame(&mut self, seq: u64, image: String, path: String, camera: u32, stamp_ns: u64, error: String) -> FrameOutcome {
         tracing::warn!(run = self.job.run, seq, file = path, "frame failed: {error}");
         self.failed.push(FailedFrame { seq, image: image.clone(), path: path.clone(), error: error.clone() });
-        let o = FrameOutcome { seq, image, path, camera, grasps: Vec::new(), iterations: 0, evaluations: 0, converged: false, latency_ms: now_ns().saturating_sub(stamp_ns) as f64 / 1e6, compute_ms: 0.0, verdict: None, error: Some(error) };
+        let o = FrameOutcome {
+            seq,
+            image,
+            path,
+            camera,
+            grasps: Vec::new(),
+            iterations: 0,
+            evaluations: 0,
+            converged: false,
+            latency_ms: now_ns().saturating_sub(stamp_ns) as f64 / 1e6,
+            compute_ms: 0.0,
+            verdict: None,
+            error: Some(error),
+        };
         self.record(&o);
         o
     }

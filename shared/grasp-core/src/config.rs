@@ -49,7 +49,9 @@ impl DetectorConfig {
     pub fn center_source(&self, positives: &[Rectangle]) -> Result<CenterSource, String> {
         match self.center {
             CenterMode::Image => Ok(CenterSource::Image),
-            CenterMode::Labels => labels_center(positives).map(CenterSource::Given).ok_or_else(|| "centre = labels needs positive labels".to_string()),
+            CenterMode::Labels => {
+                labels_center(positives).map(CenterSource::Given).ok_or_else(|| "centre = labels needs positive labels".to_string())
+            }
         }
     }
 }

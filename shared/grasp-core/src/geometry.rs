@@ -71,13 +71,7 @@ impl Grasp {
 
     /// Maps the grasp through `p' = p * scale + offset` (uniform scale: theta is unchanged).
     pub fn scaled(&self, scale: f64, offset: Point) -> Grasp {
-        Grasp {
-            x: self.x * scale + offset.x,
-            y: self.y * scale + offset.y,
-            theta: self.theta,
-            h: self.h * scale,
-            w: self.w * scale,
-        }
+        Grasp { x: self.x * scale + offset.x, y: self.y * scale + offset.y, theta: self.theta, h: self.h * scale, w: self.w * scale }
     }
 
     /// Whether every corner lies inside `[0, width) x [0, height)`.
@@ -155,9 +149,7 @@ mod tests {
     #[test]
     fn theta_positive_is_counter_clockwise_as_displayed() {
         // Opening axis pointing up-right on screen (row decreases as column increases).
-        let r = Rectangle {
-            corners: [Point::new(0.0, 10.0), Point::new(10.0, 0.0), Point::new(15.0, 5.0), Point::new(5.0, 15.0)],
-        };
+        let r = Rectangle { corners: [Point::new(0.0, 10.0), Point::new(10.0, 0.0), Point::new(15.0, 5.0), Point::new(5.0, 15.0)] };
         assert!((r.angle() - std::f64::consts::FRAC_PI_4).abs() < 1e-12);
         let g = Grasp::new(0.0, 0.0, std::f64::consts::FRAC_PI_4, 2.0, 10.0);
         let c = g.corners();
@@ -166,10 +158,7 @@ mod tests {
 
     #[test]
     fn rounding_is_half_to_even() {
-        let r = Rectangle {
-            corners: [Point::new(0.5, 1.5), Point::new(2.5, -0.5), Point::new(2.4, 2.6), Point::new(-1.5, 3.5)],
-        }
-        .rounded();
+        let r = Rectangle { corners: [Point::new(0.5, 1.5), Point::new(2.5, -0.5), Point::new(2.4, 2.6), Point::new(-1.5, 3.5)] }.rounded();
         let got: Vec<(f64, f64)> = r.corners.iter().map(|p| (p.x, p.y)).collect();
         assert_eq!(got, vec![(0.0, 2.0), (2.0, -0.0), (2.0, 3.0), (-2.0, 4.0)]);
     }

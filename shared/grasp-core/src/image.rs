@@ -74,11 +74,8 @@ impl RgbImage {
 
     /// ITU-R 601 luma.
     pub fn to_gray(&self) -> GrayImage {
-        let data = self
-            .data
-            .chunks_exact(3)
-            .map(|p| ((299 * u32::from(p[0]) + 587 * u32::from(p[1]) + 114 * u32::from(p[2]) + 500) / 1000) as u8)
-            .collect();
+        let data =
+            self.data.chunks_exact(3).map(|p| ((299 * u32::from(p[0]) + 587 * u32::from(p[1]) + 114 * u32::from(p[2]) + 500) / 1000) as u8).collect();
         GrayImage { width: self.width, height: self.height, data }
     }
 }

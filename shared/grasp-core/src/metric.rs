@@ -58,14 +58,7 @@ impl Raster {
         let min = |v: &[f64; 4]| v.iter().copied().fold(f64::INFINITY, f64::min);
         let max = |v: &[f64; 4]| v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
         // Same bounds as scikit-image: int(max(0, min)) .. ceil(max), inclusive.
-        Raster {
-            c0: min(&xs).max(0.0) as i64,
-            c1: max(&xs).ceil() as i64,
-            r0: min(&ys).max(0.0) as i64,
-            r1: max(&ys).ceil() as i64,
-            xs,
-            ys,
-        }
+        Raster { c0: min(&xs).max(0.0) as i64, c1: max(&xs).ceil() as i64, r0: min(&ys).max(0.0) as i64, r1: max(&ys).ceil() as i64, xs, ys }
     }
 
     fn covers(&self, c: i64, r: i64) -> bool {

@@ -20,10 +20,7 @@ impl OracleScorer {
     /// match, and high only where the metric's angle gate and IoU both pass.
     pub fn score_one(&self, g: &Grasp) -> f32 {
         let r = g.rectangle();
-        self.labels
-            .iter()
-            .map(|l| pixel_iou(&r, l) * (1.0 - angle_error(&r, l) / FRAC_PI_2).max(0.0))
-            .fold(0.0, f64::max) as f32
+        self.labels.iter().map(|l| pixel_iou(&r, l) * (1.0 - angle_error(&r, l) / FRAC_PI_2).max(0.0)).fold(0.0, f64::max) as f32
     }
 
     pub fn scores(&self, grasps: &[Grasp]) -> Vec<f32> {

@@ -106,7 +106,10 @@ unsafe fn taps_sse2(p: *const u8, row: usize, w: [f32; 4]) -> [f32; 3] {
         let bottom = _mm_loadl_epi64(p.add(row) as *const __m128i);
         let (a, b) = (px(top), px(_mm_srli_si128(top, 3)));
         let (c, d) = (px(bottom), px(_mm_srli_si128(bottom, 3)));
-        let acc = _mm_add_ps(_mm_add_ps(_mm_add_ps(_mm_mul_ps(_mm_set1_ps(w[0]), a), _mm_mul_ps(_mm_set1_ps(w[1]), b)), _mm_mul_ps(_mm_set1_ps(w[2]), c)), _mm_mul_ps(_mm_set1_ps(w[3]), d));
+        let acc = _mm_add_ps(
+            _mm_add_ps(_mm_add_ps(_mm_mul_ps(_mm_set1_ps(w[0]), a), _mm_mul_ps(_mm_set1_ps(w[1]), b)), _mm_mul_ps(_mm_set1_ps(w[2]), c)),
+            _mm_mul_ps(_mm_set1_ps(w[3]), d),
+        );
         let mut out = [0f32; 4];
         _mm_storeu_ps(out.as_mut_ptr(), acc);
         [out[0], out[1], out[2]]

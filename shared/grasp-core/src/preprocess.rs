@@ -297,7 +297,10 @@ pub fn prepare(img: &RgbImage, background: Option<&RgbImage>, center: CenterSour
     let image = crop_and_scale(img, &transform, FRAME_SIZE);
     let f = FRAME_SIZE as f64;
     // The object's centre in the frame (clamped: the crop may have been shifted at a border).
-    let oc = Point::new(((c.x - transform.origin.x) / transform.scale).clamp(0.0, f - 1.0), ((c.y - transform.origin.y) / transform.scale).clamp(0.0, f - 1.0));
+    let oc = Point::new(
+        ((c.x - transform.origin.x) / transform.scale).clamp(0.0, f - 1.0),
+        ((c.y - transform.origin.y) / transform.scale).clamp(0.0, f - 1.0),
+    );
     let major = (object.major / transform.scale).clamp(16.0, f * 0.8);
     let minor = (object.minor / transform.scale).clamp(8.0, f * 0.5);
     let prior = SwarmPrior { center: oc, radius: (major / 2.0).clamp(10.0, 60.0), size: minor, frame_width: f, frame_height: f };

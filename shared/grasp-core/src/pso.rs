@@ -18,7 +18,6 @@ pub trait BatchScorer {
 #[derive(Debug, Clone, PartialEq)]
 pub struct ScoreError(pub String);
 
-
 impl std::fmt::Display for ScoreError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(f, "scoring failed: {}", self.0)
@@ -208,11 +207,18 @@ pub struct SwarmResult {
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum State {
-    Init { tries: usize },
+    Init {
+        tries: usize,
+    },
     /// `best_at`: the global best's score when it last rose by more than `patience_delta`, and
     /// the iteration it did.
-    Search { iter: usize, best_at: (f32, usize) },
-    Done { converged: bool },
+    Search {
+        iter: usize,
+        best_at: (f32, usize),
+    },
+    Done {
+        converged: bool,
+    },
 }
 
 /// One frame's swarm.

@@ -119,7 +119,9 @@ impl Dataset {
                 let object = objects.by_image.get(&number).cloned();
                 let background = object.as_ref().and_then(|o| {
                     let f = o.background_file();
-                    [root.join("backgrounds").join(&f), root.join(&f), dir.join(&f), dir.join("backgrounds").join(&f)].into_iter().find(|p| p.is_file())
+                    [root.join("backgrounds").join(&f), root.join(&f), dir.join(&f), dir.join("backgrounds").join(&f)]
+                        .into_iter()
+                        .find(|p| p.is_file())
                 });
                 samples.push(Sample {
                     image: entry.path(),

@@ -23,7 +23,13 @@ impl FrameItem {
     pub fn load_with(&self, cache: &crate::dataset::BackgroundCache) -> Result<LoadedSample, DataError> {
         match &self.cornell {
             Some(s) => s.load_with(cache),
-            None => Ok(LoadedSample { id: self.id.clone(), image: crate::image_io::load_rgb(&self.path)?, positives: Vec::new(), negatives: Vec::new(), background: None }),
+            None => Ok(LoadedSample {
+                id: self.id.clone(),
+                image: crate::image_io::load_rgb(&self.path)?,
+                positives: Vec::new(),
+                negatives: Vec::new(),
+                background: None,
+            }),
         }
     }
 }

@@ -135,7 +135,13 @@ fn rectangles(obj: &Object, (cx, cy): (f64, f64), angle: f64, rng: &mut Rng) -> 
     let pos = (0..n_pos)
         .map(|_| {
             let t = rng.range(-reach, reach) * hl;
-            let g = Grasp::new(cx + t * ax, cy + t * ay, grasp_core::wrap_angle(angle + FRAC_PI_2 + rng.range(-0.1, 0.1)), rng.range(18.0, 28.0), obj.width + rng.range(15.0, 30.0));
+            let g = Grasp::new(
+                cx + t * ax,
+                cy + t * ay,
+                grasp_core::wrap_angle(angle + FRAC_PI_2 + rng.range(-0.1, 0.1)),
+                rng.range(18.0, 28.0),
+                obj.width + rng.range(15.0, 30.0),
+            );
             g.rectangle()
         })
         .collect();

@@ -14,8 +14,8 @@
 //! prototype's failures were mostly rectangles of the right angle but the wrong size.
 //! DESIGN.md records which one ships and why.
 
-use tch::nn;
 use tch::Tensor;
+use tch::nn;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -172,11 +172,7 @@ impl Net {
             (true, None) => panic!("this model needs the rectangle sizes"),
             (false, _) => x,
         };
-        x.dropout(self.spec.dropout, train)
-            .apply(&self.head_up)
-            .relu()
-            .dropout(self.spec.dropout, train)
-            .apply(&self.head_down)
+        x.dropout(self.spec.dropout, train).apply(&self.head_up).relu().dropout(self.spec.dropout, train).apply(&self.head_down)
     }
 }
 

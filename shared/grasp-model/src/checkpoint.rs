@@ -68,7 +68,8 @@ pub fn load(path: &Path, device: Device) -> Result<GraspNet, CheckpointError> {
     }
     let mut at = MAGIC.len();
     let mut take = |n: usize, what: &str| -> Result<&[u8], CheckpointError> {
-        let end = at.checked_add(n).filter(|&e| e <= bytes.len()).ok_or_else(|| corrupt(format!("truncated in {what}: file has {} bytes", bytes.len())))?;
+        let end =
+            at.checked_add(n).filter(|&e| e <= bytes.len()).ok_or_else(|| corrupt(format!("truncated in {what}: file has {} bytes", bytes.len())))?;
         let s = &bytes[at..end];
         at = end;
         Ok(s)

@@ -67,7 +67,16 @@ pub struct SamplingConfig {
 
 impl Default for SamplingConfig {
     fn default() -> Self {
-        Self { positive_copies: 6, random_negatives: 6, perturbed_negatives: 10, local_negatives: 10, translate_px: 3.0, scale_frac: 0.12, rotate_deg: 12.0, limits: SizeLimits::default() }
+        Self {
+            positive_copies: 6,
+            random_negatives: 6,
+            perturbed_negatives: 10,
+            local_negatives: 10,
+            translate_px: 3.0,
+            scale_frac: 0.12,
+            rotate_deg: 12.0,
+            limits: SizeLimits::default(),
+        }
     }
 }
 
@@ -185,7 +194,9 @@ enum Generated {
 /// Draws each kind of generated negative until its count is reached (or ten times the count
 /// has been tried), keeping only rectangles that clearly fail the metric.
 fn push_generated_negatives(set: &mut PatchSet, img: &TrainImage, c: &SamplingConfig, rng: &mut Rng) {
-    for (count, kind) in [(c.random_negatives, Generated::Random), (c.local_negatives, Generated::Local), (c.perturbed_negatives, Generated::Perturbed)] {
+    for (count, kind) in
+        [(c.random_negatives, Generated::Random), (c.local_negatives, Generated::Local), (c.perturbed_negatives, Generated::Perturbed)]
+    {
         if matches!(kind, Generated::Perturbed) && img.positives.is_empty() {
             continue;
         }

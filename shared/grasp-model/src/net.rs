@@ -124,7 +124,11 @@ impl GraspNet {
     pub fn load_expecting(path: &Path, spec: &ModelSpec) -> Result<Self, CheckpointError> {
         let net = Self::load(path)?;
         if &net.meta.spec != spec {
-            return Err(CheckpointError::Architecture { path: path.to_path_buf(), found: format!("{:?}", net.meta.spec), expected: format!("{spec:?}") });
+            return Err(CheckpointError::Architecture {
+                path: path.to_path_buf(),
+                found: format!("{:?}", net.meta.spec),
+                expected: format!("{spec:?}"),
+            });
         }
         Ok(net)
     }

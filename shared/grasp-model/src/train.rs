@@ -91,7 +91,11 @@ fn batch_tensors(set: &PatchSet, idx: &[usize], dev: Device) -> (Tensor, Tensor,
         l.push(set.labels[i]);
     }
     let n = idx.len() as i64;
-    (crate::net::patches_tensor(&p, idx.len(), s).to_device(dev), Tensor::from_slice(&sz).view([n, 2]).to_device(dev), Tensor::from_slice(&l).to_device(dev))
+    (
+        crate::net::patches_tensor(&p, idx.len(), s).to_device(dev),
+        Tensor::from_slice(&sz).view([n, 2]).to_device(dev),
+        Tensor::from_slice(&l).to_device(dev),
+    )
 }
 
 /// Scores of every patch of a set (eval mode), in chunks of 512.
@@ -179,15 +183,33 @@ pub fn train(train: &mut [TrainImage], val: &[TrainImage], cfg: &TrainConfig, ps
             }
             net.weights_changed();
             let val_accuracy = (!val_set.is_empty()).then(|| accuracy(&net, &val_set));
-            let st = EpochStats { epoch, lr, loss: loss_sum / seen.max(1) as f64, train_accuracy: correct as f64 / seen.max(1) as f64, val_accuracy, patches: set.len() };
-            pb.set_message(format!("loss {:.3} acc {:.3} val {}", st.loss, st.train_accuracy, val_accuracy.map_or("-".into(), |v| format!("{v:.3}"))));
+            let st = EpochStats {
+                epoch,
+                lr,
+                loss: loss_sum / seen.max(1) as f64,
+                train_accuracy: correct as f64 / seen.max(1) as f64,
+                val_accuracy,
+                patches: set.len(),
+            };
+            pb.set_message(format!(
+                "loss {:.3} acc {:.3} val {}",
+                st.loss,
+                st.train_accuracy,
+                val_accuracy.map_or("-".into(), |v| format!("{v:.3}"))
+            ));
             pb.inc(1);
             stats.push(st);
             epoch += 1;
         }
     }
     pb.finish_and_clear();
-    let report = TrainReport { epochs: stats, train_images: train.len(), val_images: val.len(), mined_negatives: mined_total, seconds: t0.elapsed().as_secs_f64() };
+    let report = TrainReport {
+        epochs: stats,
+        train_images: train.len(),
+        val_images: val.len(),
+        mined_negatives: mined_total,
+        seconds: t0.elapsed().as_secs_f64(),
+    };
     (net, report)
 }
 
@@ -216,7 +238,10 @@ fn mine_hard_negatives(net: &GraspNet, images: &mut [TrainImage], cfg: &TrainCon
                 break;
             }
             // Far from every label: not merely an unlabelled variant of a labelled grasp.
-            let far = img.positives.iter().all(|p| (p.x - g.x).hypot(p.y - g.y) > 0.5 * p.w.max(p.h) || grasp_core::wrap_angle(p.theta - g.theta).abs() > 50f64.to_radians());
+            let far = img
+                .positives
+                .iter()
+                .all(|p| (p.x - g.x).hypot(p.y - g.y) > 0.5 * p.w.max(p.h) || grasp_core::wrap_angle(p.theta - g.theta).abs() > 50f64.to_radians());
             if far && img.clearly_negative(&g) {
                 img.mined.push(g);
                 kept += 1;

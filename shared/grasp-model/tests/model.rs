@@ -15,7 +15,15 @@ fn images(dir: &std::path::Path, n: usize, objects: usize, seed: u64) -> Vec<Tra
 }
 
 fn tiny() -> TrainConfig {
-    TrainConfig { spec: ModelSpec { width: 0.25, hidden: 32, ..ModelSpec::default() }, epochs: 6, lr_step_epochs: 4, batch_size: 64, seed: 3, hard_negative_rounds: 0, ..TrainConfig::default() }
+    TrainConfig {
+        spec: ModelSpec { width: 0.25, hidden: 32, ..ModelSpec::default() },
+        epochs: 6,
+        lr_step_epochs: 4,
+        batch_size: 64,
+        seed: 3,
+        hard_negative_rounds: 0,
+        ..TrainConfig::default()
+    }
 }
 
 /// libtorch's default generator (weight init, dropout) is process-wide: tests that train in
@@ -151,7 +159,17 @@ fn a_patch_scores_the_same_alone_or_merged_with_other_frames_batches() {
     let imgs = images(d.path(), 2, 2, 5);
     let mut rng = Rng::new(9);
     let mut batch = |img: &TrainImage, n: usize| {
-        let grasps: Vec<grasp_core::Grasp> = (0..n).map(|_| grasp_core::Grasp::new(rng.range(40.0, 180.0), rng.range(40.0, 180.0), rng.range(-1.5, 1.5), rng.range(8.0, 30.0), rng.range(20.0, 80.0))).collect();
+        let grasps: Vec<grasp_core::Grasp> = (0..n)
+            .map(|_| {
+                grasp_core::Grasp::new(
+                    rng.range(40.0, 180.0),
+                    rng.range(40.0, 180.0),
+                    rng.range(-1.5, 1.5),
+                    rng.range(8.0, 30.0),
+                    rng.range(20.0, 80.0),
+                )
+            })
+            .collect();
         (grasp_core::patch::cut_patches(&img.frame.image, &grasps), GraspNet::size_features(&grasps))
     };
     let (a, sa) = batch(&imgs[0], 48);

@@ -4,11 +4,11 @@
 //! queries across runs (w, c1, c2, swarm size), as columns. Plain Parquet: DuckDB, polars and
 //! pyarrow read it without code of ours.
 
+pub mod reader;
 pub mod schema;
 pub mod writer;
-pub mod reader;
 
-pub use reader::{ResultRow, read_results, read_kv_metadata, count_rows};
+pub use reader::{ResultRow, count_rows, read_kv_metadata, read_results};
 pub use writer::{CandidateBatch, RunMeta, RunWriter, StoreError, write_summary};
 
 pub const CANDIDATES_FILE: &str = "candidates.parquet";

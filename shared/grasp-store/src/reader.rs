@@ -75,7 +75,11 @@ pub fn read_results(path: &Path) -> Result<Vec<ResultRow>, StoreError> {
 pub fn read_kv_metadata(path: &Path) -> Result<Vec<(String, String)>, StoreError> {
     let f = std::fs::File::open(path).map_err(|e| err(path, e))?;
     let r = SerializedFileReader::new(f).map_err(|e| err(path, e))?;
-    Ok(r.metadata().file_metadata().key_value_metadata().map(|kv| kv.iter().map(|k| (k.key.clone(), k.value.clone().unwrap_or_default())).collect()).unwrap_or_default())
+    Ok(r.metadata()
+        .file_metadata()
+        .key_value_metadata()
+        .map(|kv| kv.iter().map(|k| (k.key.clone(), k.value.clone().unwrap_or_default())).collect())
+        .unwrap_or_default())
 }
 
 /// Rows and row groups of a Parquet file, from its footer.

@@ -8,8 +8,8 @@ use grasp_core::Grasp;
 use grasp_core::outcome::FrameOutcome;
 use parquet::arrow::ArrowWriter;
 use parquet::basic::{Compression, ZstdLevel};
-use parquet::file::properties::WriterProperties;
 use parquet::file::metadata::KeyValue;
+use parquet::file::properties::WriterProperties;
 use std::fs::File;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -116,9 +116,20 @@ impl RunWriter {
     /// candidates table (results only).
     pub fn create(dir: &Path, meta: RunMeta, cand_group: usize, res_group: usize, log_candidates: bool) -> Result<Self, StoreError> {
         std::fs::create_dir_all(dir).map_err(|e| io_err(dir, e))?;
-        let candidates = if log_candidates { Some(open(&dir.join(crate::CANDIDATES_FILE), schema::candidates(), properties(&meta, cand_group))?) } else { None };
+        let candidates =
+            if log_candidates { Some(open(&dir.join(crate::CANDIDATES_FILE), schema::candidates(), properties(&meta, cand_group))?) } else { None };
         let results = open(&dir.join(crate::RESULTS_FILE), schema::results(), properties(&meta, res_group))?;
-        Ok(RunWriter { dir: dir.to_path_buf(), meta, candidates, results, cand: CandidateRows::default(), res: ResultRows::default(), cand_group, res_group, candidate_rows: 0 })
+        Ok(RunWriter {
+            dir: dir.to_path_buf(),
+            meta,
+            candidates,
+            results,
+            cand: CandidateRows::default(),
+            res: ResultRows::default(),
+            cand_group,
+            res_group,
+            candidate_rows: 0,
+        })
     }
 
     pub fn dir(&self) -> &Path {
@@ -160,7 +171,8 @@ impl RunWriter {
 
     pub fn add_result(&mut self, o: &FrameOutcome) -> Result<(), StoreError> {
         let r = &mut self.res;
-        let rows: Vec<Option<(usize, &grasp_core::detect::Detected)>> = if o.grasps.is_empty() { vec![None] } else { o.grasps.iter().enumerate().map(Some).collect() };
+        let rows: Vec<Option<(usize, &grasp_core::detect::Detected)>> =
+            if o.grasps.is_empty() { vec![None] } else { o.grasps.iter().enumerate().map(Some).collect() };
         for row in rows {
             r.frame.push(o.seq);
             r.image.push(o.image.clone());

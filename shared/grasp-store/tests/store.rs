@@ -19,7 +19,15 @@ fn outcome(seq: u64, grasps: Vec<Detected>, error: Option<String>) -> FrameOutco
         converged: false,
         latency_ms: 1.0,
         compute_ms: 0.5,
-        verdict: error.is_none().then(|| Verdict { top1: true, topk: true, top1_iou20: true, topk_iou20: true, best_iou: 0.5, best_angle_err_deg: None, ious: vec![0.5] }),
+        verdict: error.is_none().then(|| Verdict {
+            top1: true,
+            topk: true,
+            top1_iou20: true,
+            topk_iou20: true,
+            best_iou: 0.5,
+            best_angle_err_deg: None,
+            ious: vec![0.5],
+        }),
         error,
     }
 }
@@ -30,7 +38,17 @@ fn a_run_round_trips_through_parquet_with_row_groups_and_metadata() {
     let mut w = RunWriter::create(dir.path(), meta(), 4, 2, true).unwrap();
     let parts = [Grasp::new(1.0, 2.0, 0.1, 10.0, 20.0), Grasp::new(3.0, 4.0, -0.2, 11.0, 21.0), Grasp::new(5.0, 6.0, 0.3, 12.0, 22.0)];
     for it in 0..4 {
-        w.add_candidates(&CandidateBatch { frame: 0, image: "img0", camera: 0, iteration: it, phase: "search", particles: &parts, scores: &[0.1, 0.9, 0.2], new_best: (it == 0).then_some(1) }).unwrap();
+        w.add_candidates(&CandidateBatch {
+            frame: 0,
+            image: "img0",
+            camera: 0,
+            iteration: it,
+            phase: "search",
+            particles: &parts,
+            scores: &[0.1, 0.9, 0.2],
+            new_best: (it == 0).then_some(1),
+        })
+        .unwrap();
     }
     let d = Detected { x: 100.5, y: 200.25, theta: 0.5, w: 40.0, h: 15.0, score: 0.9 };
     w.add_result(&outcome(0, vec![d, d], None)).unwrap();

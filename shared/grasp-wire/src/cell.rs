@@ -94,7 +94,14 @@ impl Default for SupervisorConfig {
 
 impl Default for OrchestratorConfig {
     fn default() -> Self {
-        OrchestratorConfig { frames_in_flight: 0, candidate_row_group: 65_536, result_row_group: 1024, batch_timeout_ms: 30_000, idle_sleep_us: 100, idle_sleep_max_us: 2000 }
+        OrchestratorConfig {
+            frames_in_flight: 0,
+            candidate_row_group: 65_536,
+            result_row_group: 1024,
+            batch_timeout_ms: 30_000,
+            idle_sleep_us: 100,
+            idle_sleep_max_us: 2000,
+        }
     }
 }
 

@@ -5,9 +5,9 @@
 //! receiver is reported to the caller (see [`Qos::buffer`]).
 
 use crate::transport::{Peer, Qos, Receiver, Sender, Stop, Transport, WireError, WireHeader};
+use iceoryx2::node::NodeView;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
-use iceoryx2::node::NodeView;
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
 use std::time::Duration;
@@ -178,7 +178,10 @@ pub struct IoxReceiver<H: WireHeader> {
 impl<H: WireHeader> Sender<H> for IoxSender<H> {
     fn send(&mut self, header: &H, len: usize, fill: impl FnOnce(&mut [u8])) -> Result<usize, WireError> {
         let topic = &self.topic;
-        let mut sample = self.publisher.loan_slice(len).map_err(|e| WireError::Topic { topic: topic.clone(), message: format!("cannot loan {len} bytes: {e:?}") })?;
+        let mut sample = self
+            .publisher
+            .loan_slice(len)
+            .map_err(|e| WireError::Topic { topic: topic.clone(), message: format!("cannot loan {len} bytes: {e:?}") })?;
         *sample.user_header_mut() = *header;
         fill(sample.payload_mut());
         sample.send().map_err(|e| WireError::Topic { topic: topic.clone(), message: format!("send failed: {e:?}") })

@@ -26,4 +26,3 @@ pub struct JobSpec {
     /// Write every scored particle to candidates.parquet.
     pub log_candidates: bool,
 }
-
