@@ -253,7 +253,11 @@ pub fn crossval(a: TrainArgs) -> Result<()> {
             r.ms_per_image_mean.unwrap_or(f64::NAN),
             report.epochs.last().and_then(|e| e.val_accuracy).unwrap_or(f64::NAN)
         );
-        fold_figures.push(serde_json::json!({"fold": i, "images": r.images, "accuracy_top1": r.accuracy_top1, "accuracy_topk": r.accuracy_topk, "train_seconds": report.seconds}));
+        // Which objects (and categories) the fold held out, so a reader can check the split.
+        let mut held: Vec<String> = v.iter().filter_map(|&j| ds.samples[j].object.as_ref().map(|o| o.name.clone())).collect();
+        held.sort();
+        held.dedup();
+        fold_figures.push(serde_json::json!({"fold": i, "images": r.images, "held_out": held, "accuracy_top1": r.accuracy_top1, "accuracy_topk": r.accuracy_topk, "train_seconds": report.seconds}));
         parts.push(r);
     }
     let mut config = serde_json::to_value(&det)?;

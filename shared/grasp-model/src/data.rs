@@ -5,7 +5,7 @@
 
 use crate::net::GraspNet;
 use grasp_core::metric::Labels;
-use grasp_core::patch::{PATCH_LEN, cut_patch};
+use grasp_core::patch::{PATCH, PATCH_LEN, cut_patch};
 use grasp_core::preprocess::{CenterSource, PreparedFrame, prepare};
 use grasp_core::pso::SizeLimits;
 use grasp_core::rng::Rng;
@@ -63,6 +63,13 @@ pub struct SamplingConfig {
     pub rotate_deg: f64,
     /// Limits the random and perturbed rectangles are kept in: where the swarm searches.
     pub limits: SizeLimits,
+    /// Mirror training patches across their long and/or short axis at random: a mirrored
+    /// rectangle is as graspable as the original, and new objects come in either handedness.
+    pub flip: bool,
+    /// Scale each colour channel of a training patch by a random factor in [1 - j, 1 + j]
+    /// (0 = off): new objects come in colours the training objects did not have. Purely
+    /// multiplicative, so the zero rows outside the jaw stay zero.
+    pub colour_jitter: f64,
 }
 
 impl Default for SamplingConfig {
@@ -76,6 +83,8 @@ impl Default for SamplingConfig {
             scale_frac: 0.12,
             rotate_deg: 12.0,
             limits: SizeLimits::default(),
+            flip: false,
+            colour_jitter: 0.0,
         }
     }
 }
@@ -181,7 +190,40 @@ pub fn epoch_set(images: &[TrainImage], c: &SamplingConfig, rng: &mut Rng) -> Pa
         }
         push_generated_negatives(&mut set, img, c, rng);
     }
+    augment(&mut set, c, rng);
     set
+}
+
+/// Flips and colour jitter of an epoch's patches (see [`SamplingConfig`]); validation patches
+/// are never augmented.
+fn augment(set: &mut PatchSet, c: &SamplingConfig, rng: &mut Rng) {
+    if !c.flip && c.colour_jitter <= 0.0 {
+        return;
+    }
+    let mut tmp = vec![0f32; PATCH_LEN];
+    for p in set.patches.chunks_exact_mut(PATCH_LEN) {
+        if c.flip {
+            let (across, along) = (rng.f64() < 0.5, rng.f64() < 0.5);
+            if across || along {
+                tmp.copy_from_slice(p);
+                for v in 0..PATCH {
+                    for u in 0..PATCH {
+                        let (sv, su) = (if across { PATCH - 1 - v } else { v }, if along { PATCH - 1 - u } else { u });
+                        p[(v * PATCH + u) * 3..(v * PATCH + u) * 3 + 3].copy_from_slice(&tmp[(sv * PATCH + su) * 3..(sv * PATCH + su) * 3 + 3]);
+                    }
+                }
+            }
+        }
+        if c.colour_jitter > 0.0 {
+            let j = c.colour_jitter;
+            let gains = [rng.range(1.0 - j, 1.0 + j) as f32, rng.range(1.0 - j, 1.0 + j) as f32, rng.range(1.0 - j, 1.0 + j) as f32];
+            for px in p.chunks_exact_mut(3) {
+                for (v, g) in px.iter_mut().zip(gains) {
+                    *v = (*v * g).min(1.0);
+                }
+            }
+        }
+    }
 }
 
 #[derive(Clone, Copy)]
@@ -231,4 +273,47 @@ pub fn validation_set(images: &[TrainImage], c: &SamplingConfig, seed: u64) -> P
         push_generated_negatives(&mut set, img, c, &mut rng);
     }
     set
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn flips_permute_pixels_and_colour_jitter_keeps_the_zero_rows() {
+        let mut rng = Rng::new(4);
+        let mut set = PatchSet::default();
+        for _ in 0..20 {
+            // Rows 0-5 and 18-23 zero (outside the jaw), the rest random.
+            let mut p = vec![0f32; PATCH_LEN];
+            for v in 6..18 {
+                for x in &mut p[v * PATCH * 3..(v + 1) * PATCH * 3] {
+                    *x = rng.f64() as f32;
+                }
+            }
+            set.patches.extend(p);
+            set.labels.push(1);
+        }
+        let before = set.patches.clone();
+        let c = SamplingConfig { flip: true, colour_jitter: 0.3, ..SamplingConfig::default() };
+        augment(&mut set, &c, &mut rng);
+        assert_ne!(before, set.patches, "something was augmented");
+        for (a, b) in before.chunks_exact(PATCH_LEN).zip(set.patches.chunks_exact(PATCH_LEN)) {
+            let zero_rows = |p: &[f32]| (0..PATCH).filter(|v| p[v * PATCH * 3..(v + 1) * PATCH * 3].iter().all(|&x| x == 0.0)).count();
+            // The band is symmetric, so a flip keeps the same rows zero.
+            assert_eq!(zero_rows(a), zero_rows(b));
+            assert!(b.iter().all(|&x| (0.0..=1.0).contains(&x)));
+        }
+        // Flips alone are permutations: the same multiset of values.
+        let mut set2 = PatchSet { patches: before.clone(), ..PatchSet::default() };
+        augment(&mut set2, &SamplingConfig { flip: true, ..SamplingConfig::default() }, &mut rng);
+        for (a, b) in before.chunks_exact(PATCH_LEN).zip(set2.patches.chunks_exact(PATCH_LEN)) {
+            let sorted = |p: &[f32]| {
+                let mut v = p.to_vec();
+                v.sort_by(f32::total_cmp);
+                v
+            };
+            assert_eq!(sorted(a), sorted(b));
+        }
+    }
 }
