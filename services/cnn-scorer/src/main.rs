@@ -68,6 +68,8 @@ fn run(args: &Args) -> Result<(), ServiceError> {
     let mut pending: Vec<Pending> = Vec::new();
     let mut replies: Vec<(ScoresHeader, Vec<f32>)> = Vec::new();
     let mut buffers = ScoreBuffers::default();
+    // One thread: cut on it (a one-thread rayon pool only adds a hand-off per batch).
+    let cutting = if threads > 1 { Cutting::Parallel } else { Cutting::Serial };
     let mut idle =
         Idle::new(Duration::from_micros(100), Duration::from_micros(cfg.scorer.idle_sleep_us), Duration::from_micros(cfg.scorer.idle_sleep_max_us));
     loop {
@@ -78,7 +80,7 @@ fn run(args: &Args) -> Result<(), ServiceError> {
             }
         }
         if !pending.is_empty() {
-            score(&net, &mut cache, &mut pending, &mut buffers, &mut replies, fingerprint);
+            score(&net, &mut cache, &mut pending, &mut buffers, cutting, &mut replies, fingerprint);
         }
         if replies.is_empty() {
             if idle.pause(&t).is_err() {
@@ -128,6 +130,7 @@ fn score(
     cache: &mut FrameCache,
     pending: &mut Vec<Pending>,
     buffers: &mut ScoreBuffers,
+    cutting: Cutting,
     replies: &mut Vec<(ScoresHeader, Vec<f32>)>,
     model: u64,
 ) {
@@ -155,7 +158,7 @@ fn score(
         .iter()
         .map(|b| (cache.get((b.header.run, b.header.frame)).expect("pending batches without a cached frame were answered above"), &b.grasps[..]))
         .collect();
-    let all = net.score_frames(&batches, Cutting::Parallel, buffers);
+    let all = net.score_frames(&batches, cutting, buffers);
     let busy = t0.elapsed().as_nanos() as u64;
     let mut from = 0;
     for b in pending.drain(..) {

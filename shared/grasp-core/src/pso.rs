@@ -123,10 +123,13 @@ impl Default for PsoConfig {
             vmax_frac: 0.2,
             limits: SizeLimits::default(),
             top_k: 5,
-            nms_center_px: 12.0,
-            nms_angle_deg: 20.0,
+            // 20 px / 30 deg (was 12 / 20): more distinct top-k, +1-2 points of CV top-5.
+            nms_center_px: 20.0,
+            nms_angle_deg: 30.0,
             init_spread: 1.0,
-            patience: 0,
+            // A search that has not gained 0.005 in two iterations stops: 2.6x fewer
+            // evaluations at the same cross-validated accuracy (models/MODEL_CARD.md).
+            patience: 2,
             patience_delta: 0.005,
         }
     }

@@ -33,8 +33,9 @@ fn prior() -> SwarmPrior {
     SwarmPrior { center: Point::new(112.0, 112.0), radius: 50.0, size: 40.0, frame_width: 224.0, frame_height: 224.0 }
 }
 
+/// The engine without early stops (the tests of patience set it themselves).
 fn cfg() -> PsoConfig {
-    PsoConfig { swarm_size: 48, max_iter: 30, prob_threshold: 1.01, ..PsoConfig::default() }
+    PsoConfig { swarm_size: 48, max_iter: 30, prob_threshold: 1.01, patience: 0, ..PsoConfig::default() }
 }
 
 #[test]
