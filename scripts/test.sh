@@ -1,9 +1,12 @@
 #!/usr/bin/env bash
-# The whole test suite on a fresh machine: set-up (idempotent), one release build of tests and
-# binaries, every test. `.ci/run` calls this.
+# The whole test suite on a fresh machine: set-up (idempotent), formatting and lints, one
+# release build of tests and binaries, every test. `.ci/run` calls this.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 source scripts/env.sh
+cargo fmt --all --check
+# Clippy checks the same release profile, so it shares the build's dependency artifacts.
+cargo clippy --release --workspace --all-targets -- -D warnings
 cargo build --release --workspace --all-targets
 cargo test --release --workspace --no-fail-fast

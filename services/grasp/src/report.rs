@@ -214,6 +214,15 @@ impl EvalReport {
     }
 }
 
+/// Writes the report as pretty JSON.
+pub fn write_json(r: &EvalReport, path: &std::path::Path) -> anyhow::Result<()> {
+    use anyhow::Context;
+    if let Some(d) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(d).with_context(|| format!("cannot create {}", d.display()))?;
+    }
+    std::fs::write(path, serde_json::to_string_pretty(r)? + "\n").with_context(|| format!("cannot write {}", path.display()))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -225,13 +234,4 @@ mod tests {
         assert_eq!(p95(&[3.0]), Some(3.0));
         assert_eq!(p95(&[]), None);
     }
-}
-
-/// Writes the report as pretty JSON.
-pub fn write_json(r: &EvalReport, path: &std::path::Path) -> anyhow::Result<()> {
-    use anyhow::Context;
-    if let Some(d) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(d).with_context(|| format!("cannot create {}", d.display()))?;
-    }
-    std::fs::write(path, serde_json::to_string_pretty(r)? + "\n").with_context(|| format!("cannot write {}", path.display()))
 }

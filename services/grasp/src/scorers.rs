@@ -12,7 +12,7 @@ use std::path::{Path, PathBuf};
 /// Builds one frame's scorer.
 pub enum Scorers {
     Oracle,
-    Cnn { net: GraspNet, path: PathBuf },
+    Cnn { net: Box<GraspNet>, path: PathBuf },
 }
 
 /// One detector worker's scorer: it owns what it scores with.
@@ -44,12 +44,12 @@ impl Scorers {
 
     pub fn model(path: &Path) -> Result<Self> {
         let net = GraspNet::load(path)?;
-        Ok(Scorers::Cnn { net, path: path.to_path_buf() })
+        Ok(Scorers::Cnn { net: Box::new(net), path: path.to_path_buf() })
     }
 
     /// A scorer around a network already in memory (cross-validation).
     pub fn from_net(net: GraspNet, path: &Path) -> Self {
-        Scorers::Cnn { net, path: path.to_path_buf() }
+        Scorers::Cnn { net: Box::new(net), path: path.to_path_buf() }
     }
 
     pub fn name(&self) -> String {

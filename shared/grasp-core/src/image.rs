@@ -65,8 +65,8 @@ impl RgbImage {
                 continue;
             }
             let i = (py as usize * self.width + px as usize) * 3;
-            for c in 0..3 {
-                acc[c] += wgt * f32::from(self.data[i + c]);
+            for (a, &v) in acc.iter_mut().zip(&self.data[i..i + 3]) {
+                *a += wgt * f32::from(v);
             }
         }
         acc

@@ -261,7 +261,7 @@ fn push_generated_negatives(set: &mut PatchSet, img: &TrainImage, c: &SamplingCo
 /// A fixed validation set: the labelled positives unjittered, the cneg rectangles, and
 /// generated negatives from a fixed seed.
 pub fn validation_set(images: &[TrainImage], c: &SamplingConfig, seed: u64) -> PatchSet {
-    let mut rng = Rng::new(seed ^ 0x5eed_0f_5a11);
+    let mut rng = Rng::new(seed ^ 0x005e_ed0f_5a11);
     let mut set = PatchSet::default();
     for img in images {
         for g in &img.positives {

@@ -48,7 +48,7 @@ impl GraspNet {
                     }
                 }
             }
-            buf.sizes.extend(grasps.iter().flat_map(|g| Self::size_feature(g)));
+            buf.sizes.extend(grasps.iter().flat_map(Self::size_feature));
             at += n;
         }
         let t1 = Instant::now();
