@@ -81,6 +81,22 @@ fn images_searched_together_give_the_grasps_they_give_one_by_one() {
 }
 
 #[test]
+fn bench_detector_prints_both_binaries_side_by_side_with_the_time_split() {
+    let d = tempfile::tempdir().unwrap();
+    let data = d.path().join("data");
+    synth(&data, 4, 2);
+    let me = common::bin("grasp");
+    let out = ok(&grasp(&["bench", "detector", "--dataset", data.to_str().unwrap(), "--rounds", "2", "--baseline", me.to_str().unwrap()]));
+    assert!(out.contains("cpu: "), "{out}");
+    assert_eq!(out.lines().filter(|l| l.starts_with("baseline  ")).count(), 2, "{out}");
+    assert_eq!(out.lines().filter(|l| l.starts_with("this  ")).count(), 2, "{out}");
+    assert!(out.contains("this / baseline = "), "{out}");
+    for stage in ["decode", "preprocess", "patch cutting", "PSO step", "forward pass"] {
+        assert!(out.contains(stage), "time split lacks {stage}: {out}");
+    }
+}
+
+#[test]
 fn same_seed_same_grasps_other_seed_other_grasps() {
     let d = tempfile::tempdir().unwrap();
     let data = d.path().join("data");
