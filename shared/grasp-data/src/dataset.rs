@@ -22,6 +22,9 @@ pub struct Sample {
     pub negatives: PathBuf,
     pub object: Option<ObjectInfo>,
     pub background: Option<PathBuf>,
+    /// `pcdNNNNd.tiff` beside the image, when there is one (read on demand: RGB models never
+    /// pay for it).
+    pub depth: Option<PathBuf>,
 }
 
 /// A sample read into memory.
@@ -59,6 +62,14 @@ impl Sample {
     /// file means no negatives; a missing positives file is an error.
     pub fn load(&self) -> Result<LoadedSample, DataError> {
         self.load_with(&BackgroundCache::default())
+    }
+
+    /// The depth map registered to the image; an error names the image when it has none.
+    pub fn load_depth(&self) -> Result<crate::depth::DepthImage, DataError> {
+        match &self.depth {
+            Some(p) => crate::depth::read_depth(p),
+            None => Err(DataError::file(&self.image, format!("{} has no depth map ({}d.tiff beside it)", self.id, self.id))),
+        }
     }
 
     /// [`Sample::load`] with backgrounds from (and into) `cache`.
@@ -127,6 +138,7 @@ impl Dataset {
                     image: entry.path(),
                     positives: dir.join(format!("{id}cpos.txt")),
                     negatives: dir.join(format!("{id}cneg.txt")),
+                    depth: Some(dir.join(format!("{id}d.tiff"))).filter(|p| p.is_file()),
                     id,
                     number,
                     object,

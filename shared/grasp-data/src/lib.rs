@@ -3,6 +3,7 @@
 //! tests need no external data.
 
 pub mod dataset;
+pub mod depth;
 pub mod error;
 pub mod folds;
 pub mod frame_source;

@@ -136,4 +136,11 @@ fn real_cornell_sample_anomalies() {
     assert!(s.background.is_some());
     let objects: HashSet<u32> = ds.samples.iter().map(|s| s.object.as_ref().unwrap().object_id).collect();
     assert_eq!(objects.len(), 17);
+    // Depth for every image: metres, registered to the 640x480 RGB image, holes inpainted.
+    assert!(ds.samples.iter().all(|s| s.depth.is_some()), "every sample image has its d.tiff");
+    let d = ds.get("pcd0100").unwrap().load_depth().unwrap();
+    assert_eq!((d.width, d.height), (640, 480));
+    assert!(d.data.iter().all(|&v| (0.02..2.5).contains(&v)), "depth in metres without holes");
+    let (lo, hi) = d.data.iter().fold((f32::MAX, 0f32), |(l, h), &v| (l.min(v), h.max(v)));
+    assert!(hi - lo > 0.05, "the object stands out of the table: {lo}..{hi}");
 }
