@@ -127,9 +127,10 @@ impl Default for PsoConfig {
             nms_center_px: 20.0,
             nms_angle_deg: 30.0,
             init_spread: 1.0,
-            // A search that has not gained 0.005 in two iterations stops: 2.6x fewer
-            // evaluations at the same cross-validated accuracy (models/MODEL_CARD.md).
-            patience: 2,
+            // Off: stopping a search that has not gained 0.005 in two iterations saves 2.6x
+            // evaluations but costs ~2 points of CV top-1 over 6 seeds (models/MODEL_CARD.md);
+            // `--patience 2` is the fast setting.
+            patience: 0,
             patience_delta: 0.005,
         }
     }
