@@ -83,7 +83,9 @@ impl Default for SamplingConfig {
             scale_frac: 0.12,
             rotate_deg: 12.0,
             limits: SizeLimits::default(),
-            flip: false,
+            // Flips: object-wise CV 70.2% -> 76.0% top-1 over 6 PSO seeds, category-wise
+            // 66.2% -> 66.4% (top-5 88.1% -> 89.9%); colour jitter did not add to it.
+            flip: true,
             colour_jitter: 0.0,
         }
     }
