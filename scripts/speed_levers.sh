@@ -14,10 +14,11 @@ sed -e 's/^nms_center_px = .*/nms_center_px = 12.0/' -e 's/^nms_angle_deg = .*/n
 lever() {
   echo "== $1"
   shift
-  "$GRASP_BIN" bench detector --baseline "$BASE" --rounds "$ROUNDS" "${@/#/--eval-arg=}" | grep -E "^(cpu|this binary|baseline: median|time split)"
+  "$GRASP_BIN" bench detector --baseline "$BASE" --rounds "$ROUNDS" "${@/#/--eval-arg=}" | grep -E "^(cpu|binary|baseline  |this  |this binary|baseline: median|time split)"
 }
 lever "folded BatchNorm + fast patch cutting (f32, one image at a time, old search)" --config "$OLD" --precision f32 --workers 1 --in-flight 1
 lever "+ two workers x 8 images in flight, merged forward passes" --config "$OLD" --precision f32
 lever "+ bf16 where the CPU has bf16 units (--precision auto)" --config "$OLD"
-lever "+ patience 2, NMS 20 px / 30 deg (the defaults)"
+lever "+ NMS 20 px / 30 deg: the defaults"
+lever "+ --patience 2: the fast setting (not the default: ~2 points of CV top-1)" --patience 2
 rm -f "$OLD"
