@@ -106,6 +106,11 @@ print(json.dumps({
         assert!(meta[k].is_string(), "metadata lacks {k}: {meta}");
     }
     assert_eq!(meta["grasp.pso.swarm_size"], run["config"]["pso"]["swarm_size"].to_string());
+    // The revision is the checkout's HEAD now, not the one of the first build (build.rs reruns
+    // when HEAD moves). Uncommitted changes are not part of it.
+    let head = Command::new("git").args(["rev-parse", "--short=12", "HEAD"]).current_dir(env!("CARGO_MANIFEST_DIR")).output().expect("git");
+    assert!(head.status.success(), "this test needs the git checkout it was built from");
+    assert_eq!(meta["grasp.revision"], String::from_utf8_lossy(&head.stdout).trim(), "revision in the Parquet footer");
     // Each frame's best candidate is its top-1 result, and the report's top-1 is that grasp.
     assert_eq!(doc["best"], doc["top"]);
     let xs: Vec<f64> = run["per_image"].as_array().unwrap().iter().map(|p| p["grasps"][0]["x"].as_f64().unwrap()).collect();

@@ -10,7 +10,7 @@ use clap::Parser;
 use grasp_core::{Grasp, RgbImage};
 use grasp_model::{Cutting, GraspNet, PrecisionChoice, ScoreBuffers};
 use grasp_service::{Idle, ServiceArgs, ServiceError};
-use grasp_wire::codec::{get_grasps, put_f32s};
+use grasp_wire::codec::{get_grasps_exact, put_f32s};
 use grasp_wire::messages::{ScoresHeader, WorkHeader, score_status, work_kind};
 use grasp_wire::{Iceoryx, Receiver, Sender, Transport, topics};
 use std::path::PathBuf;
@@ -109,9 +109,10 @@ fn take(h: &WorkHeader, p: &[u8], cache: &mut FrameCache, pending: &mut Vec<Pend
         },
         work_kind::FORGET => cache.remove(key),
         work_kind::BATCH => {
-            let mut grasps = Vec::with_capacity(h.n as usize);
-            get_grasps(p, &mut grasps);
-            if grasps.len() != h.n as usize {
+            // The count is checked against the payload before anything is allocated.
+            let mut grasps = Vec::new();
+            if !get_grasps_exact(h.n, p, &mut grasps) {
+                tracing::warn!(batch = h.batch, n = h.n, bytes = p.len(), "batch payload does not hold its particle count; rejected");
                 replies.push((reply(score_status::REJECTED), Vec::new()));
             } else if cache.contains(key) {
                 cache.touch(key);

@@ -21,6 +21,18 @@ pub fn get_grasps(bytes: &[u8], out: &mut Vec<Grasp>) {
     }));
 }
 
+/// Decodes exactly `n` grasps, or nothing: a header's count is checked against the payload's
+/// length before anything is allocated, so a malformed count from a peer (say 2^32 - 1 with a
+/// few bytes behind it) is refused instead of reserving ~170 GB.
+pub fn get_grasps_exact(n: u32, bytes: &[u8], out: &mut Vec<Grasp>) -> bool {
+    if (n as usize).checked_mul(GRASP_BYTES) != Some(bytes.len()) {
+        out.clear();
+        return false;
+    }
+    get_grasps(bytes, out);
+    true
+}
+
 pub fn f64s_to_bytes(v: &[f64]) -> Vec<u8> {
     v.iter().flat_map(|x| x.to_le_bytes()).collect()
 }
@@ -73,5 +85,20 @@ mod tests {
         assert!(sb[2].is_nan());
         let r = grasp_core::Rectangle { corners: [0, 1, 2, 3].map(|i| grasp_core::Point::new(i as f64 + 0.5, 300.7 - i as f64)) };
         assert_eq!(bytes_to_rects(&rects_to_bytes(&[r])), vec![r]);
+    }
+
+    #[test]
+    fn a_grasp_count_that_does_not_match_the_payload_is_refused_before_allocating() {
+        let g = [Grasp::new(1.0, 2.0, 0.5, 8.0, 20.0), Grasp::new(3.0, 4.0, -0.5, 9.0, 30.0)];
+        let mut bytes = vec![0u8; 2 * GRASP_BYTES];
+        put_grasps(&mut bytes, &g);
+        let mut out = Vec::new();
+        assert!(get_grasps_exact(2, &bytes, &mut out));
+        assert_eq!(out, g);
+        let mut fresh = Vec::new();
+        assert!(!get_grasps_exact(u32::MAX, &bytes, &mut fresh), "a huge count is refused");
+        assert!(fresh.is_empty() && fresh.capacity() == 0, "nothing was reserved: capacity {}", fresh.capacity());
+        assert!(!get_grasps_exact(3, &bytes, &mut out));
+        assert!(!get_grasps_exact(2, &bytes[..bytes.len() - 1], &mut out), "a cut payload is refused");
     }
 }

@@ -22,10 +22,12 @@ fn err(e: impl std::fmt::Debug) -> WireError {
     WireError::Transport(format!("{e:?}"))
 }
 
-/// Cell names become file-name prefixes: keep them short and plain.
+/// Cell names become file-name prefixes (`grasp_<cell>_`): short and plain, and without `_`,
+/// which ends the prefix: with it allowed, cleaning cell `a` (prefix `grasp_a_`) would delete
+/// the shared memory of a live cell `a_b`.
 pub fn validate_cell_name(cell: &str) -> Result<(), WireError> {
-    if cell.is_empty() || cell.len() > 40 || !cell.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_') {
-        return Err(WireError::Transport(format!("cell name {cell:?} must be 1-40 characters of A-Z a-z 0-9 - _")));
+    if cell.is_empty() || cell.len() > 40 || !cell.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'-') {
+        return Err(WireError::Transport(format!("cell name {cell:?} must be 1-40 characters of A-Z a-z 0-9 and -")));
     }
     Ok(())
 }

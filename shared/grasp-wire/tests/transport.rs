@@ -66,4 +66,20 @@ fn peers_are_listed_by_name_and_leave_when_dropped() {
 fn bad_cell_names_are_refused() {
     assert!(Iceoryx::join("has space", "n").is_err());
     assert!(Iceoryx::join("", "n").is_err());
+    // `_` ends a cell's file prefix: a_b would share cell a's.
+    let e = Iceoryx::join("wire_under", "n").err().expect("an underscore is refused").to_string();
+    assert!(e.contains("wire_under") && e.contains("A-Z a-z 0-9 and -"), "{e}");
+}
+
+#[test]
+fn purging_an_idle_cell_leaves_a_live_cell_whose_name_extends_it_alone() {
+    let (idle, live) = (cell("purge"), cell("purge-live"));
+    let node = Iceoryx::join(&live, "keeper").unwrap();
+    let mut rx = node.receiver::<WorkHeader>("t/kept", QOS).unwrap();
+    let mut tx = node.sender::<WorkHeader>("t/kept", QOS).unwrap();
+    Iceoryx::purge_idle_cell(&idle).unwrap();
+    // The live cell's node and service survived: it still sees itself and still delivers.
+    assert_eq!(node.peers().unwrap().iter().map(|p| p.name.clone()).collect::<Vec<_>>(), ["keeper"]);
+    assert_eq!(tx.send_bytes(&WorkHeader { batch: 5, ..Default::default() }, b"still here").unwrap(), 1);
+    assert_eq!(rx.recv(|h, p| (h.batch, p.to_vec())).unwrap(), Some((5, b"still here".to_vec())));
 }
