@@ -50,6 +50,10 @@ struct ScorerOpts {
     /// AVX512-BF16; f32 elsewhere, where bf16 is emulated and ~10x slower), f32 or bf16.
     #[arg(long, default_value = "auto")]
     pub(crate) precision: grasp_model::PrecisionChoice,
+    /// Test-time flips: also score every patch mirrored across its long axis and average
+    /// (2x the forward-pass cost).
+    #[arg(long)]
+    pub(crate) tta: bool,
 }
 
 impl ScorerOpts {
@@ -69,6 +73,7 @@ impl ScorerOpts {
                 };
                 let mut s = scorers::Scorers::model(&path)?;
                 s.set_precision(self.precision);
+                s.set_flip_tta(self.tta);
                 Ok(s)
             }
         }
@@ -196,9 +201,18 @@ fn real_main() -> Result<()> {
             let report = match predictions {
                 Some(p) => eval::evaluate_predictions(&ds, &p, cfg.pso.top_k)?,
                 None => match (folds, fold, fold_models) {
-                    (Some(k), None, Some(dir)) => {
-                        train_cmd::evaluate_folds(&ds, k, split, fold_seed, &dir, &cfg, scorer.precision, engine, annotate.as_deref(), quiet)?
-                    }
+                    (Some(k), None, Some(dir)) => train_cmd::evaluate_folds(
+                        &ds,
+                        k,
+                        split,
+                        fold_seed,
+                        &dir,
+                        &cfg,
+                        (scorer.precision, scorer.tta),
+                        engine,
+                        annotate.as_deref(),
+                        quiet,
+                    )?,
                     (Some(k), Some(i), None) => {
                         let held_out = train_cmd::fold_indices(&ds, k, i, split, fold_seed)?.1;
                         eval::evaluate_detector_with(&ds, Some(&held_out), &cfg, &scorer.build()?, engine, annotate.as_deref(), quiet)?

@@ -66,6 +66,13 @@ impl Scorers {
         }
     }
 
+    /// Test-time flips of the CNN (no effect on the oracle).
+    pub fn set_flip_tta(&mut self, on: bool) {
+        if let Scorers::Cnn { net, .. } = self {
+            net.set_flip_tta(on);
+        }
+    }
+
     /// The CNN's inference precision (`None` for the oracle).
     pub fn precision(&self) -> Option<Precision> {
         match self {

@@ -205,7 +205,7 @@ pub fn evaluate_folds(
     seed: u64,
     dir: &std::path::Path,
     det: &DetectorConfig,
-    precision: grasp_model::PrecisionChoice,
+    (precision, tta): (grasp_model::PrecisionChoice, bool),
     engine: crate::eval::EngineOpts,
     annotate: Option<&std::path::Path>,
     quiet: bool,
@@ -216,6 +216,7 @@ pub fn evaluate_folds(
         let path = dir.join(format!("fold{i}.gnet"));
         let mut scorers = crate::scorers::Scorers::model(&path)?;
         scorers.set_precision(precision);
+        scorers.set_flip_tta(tta);
         parts.push(crate::eval::evaluate_detector_with(ds, Some(&held_out), det, &scorers, engine, annotate, quiet)?);
     }
     let mut config = serde_json::to_value(det)?;

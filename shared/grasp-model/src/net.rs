@@ -93,6 +93,10 @@ pub struct GraspNet {
     /// The inference network (BatchNorm folded) at the current precision; rebuilt whenever
     /// the weights or the precision change.
     pub(crate) fused: Option<FusedNet>,
+    /// Test-time flips: [`GraspNet::score_frames`] also scores each patch mirrored across its
+    /// long axis and averages the two (training mirrors patches the same way). 2x the
+    /// forward-pass cost.
+    pub(crate) flip_tta: bool,
 }
 
 impl std::fmt::Debug for GraspNet {
@@ -110,7 +114,7 @@ impl GraspNet {
     }
 
     pub(crate) fn from_parts(vs: nn::VarStore, net: Net, meta: ModelMeta) -> Self {
-        let mut n = GraspNet { vs, net, meta, precision: Precision::F32, half: None, fused: None };
+        let mut n = GraspNet { vs, net, meta, precision: Precision::F32, half: None, fused: None, flip_tta: false };
         n.set_precision(Precision::F32);
         n
     }
@@ -186,7 +190,17 @@ impl GraspNet {
         vs.copy(&self.vs)?;
         let mut out = GraspNet::from_parts(vs, net, self.meta.clone());
         out.set_precision(self.precision);
+        out.flip_tta = self.flip_tta;
         Ok(out)
+    }
+
+    /// Turns test-time flips on or off (see `flip_tta`).
+    pub fn set_flip_tta(&mut self, on: bool) {
+        self.flip_tta = on;
+    }
+
+    pub fn flip_tta(&self) -> bool {
+        self.flip_tta
     }
 
     /// Graspable probabilities of `n` patches (`n * PATCH_LEN` values, see grasp_core::patch)

@@ -4,7 +4,7 @@
 //! scored the same way wherever it runs.
 
 use crate::net::GraspNet;
-use grasp_core::patch::{PATCH_LEN, cut_patch, cut_patches_into};
+use grasp_core::patch::{PATCH, PATCH_LEN, cut_patch, cut_patches_into};
 use grasp_core::pso::{BatchScorer, ScoreError};
 use grasp_core::search::{FrameBatch, MergedScorer, StageTimes};
 use grasp_core::{Grasp, RgbImage};
@@ -51,8 +51,25 @@ impl GraspNet {
             buf.sizes.extend(grasps.iter().flat_map(Self::size_feature));
             at += n;
         }
+        if self.flip_tta {
+            // Each patch's mirror across its long axis (rows reversed) after the originals.
+            let n = total * PATCH_LEN;
+            buf.patches.resize(2 * n, 0.0);
+            let (orig, mirrored) = buf.patches.split_at_mut(n);
+            for (o, m) in orig.chunks_exact(PATCH_LEN).zip(mirrored.chunks_exact_mut(PATCH_LEN)) {
+                for (src, dst) in o.chunks_exact(PATCH * 3).zip(m.chunks_exact_mut(PATCH * 3).rev()) {
+                    dst.copy_from_slice(src);
+                }
+            }
+            buf.sizes.extend_from_within(..);
+        }
         let t1 = Instant::now();
-        let scores = self.score_patches(&buf.patches, &buf.sizes);
+        let mut scores = self.score_patches(&buf.patches, &buf.sizes);
+        if self.flip_tta {
+            let (a, b) = scores.split_at(total);
+            scores = a.iter().zip(b).map(|(x, y)| 0.5 * (x + y)).collect();
+            buf.patches.truncate(total * PATCH_LEN);
+        }
         buf.cut_s += (t1 - t0).as_secs_f64();
         buf.forward_s += t1.elapsed().as_secs_f64();
         scores

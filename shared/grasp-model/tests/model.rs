@@ -180,3 +180,30 @@ fn a_patch_scores_the_same_alone_or_merged_with_other_frames_batches() {
     assert_eq!(merged[..48], alone_a[..], "frame A's scores changed when merged");
     assert_eq!(merged[48..], alone_b[..], "frame B's scores changed when merged");
 }
+
+#[test]
+fn test_time_flips_average_each_patch_with_its_mirror_across_the_long_axis() {
+    use grasp_core::patch::{PATCH, PATCH_LEN, cut_patches};
+    let mut rng = Rng::new(12);
+    let mut frame = grasp_core::RgbImage::new(224, 224);
+    for v in frame.data.iter_mut() {
+        *v = rng.below(256) as u8;
+    }
+    let grasps: Vec<grasp_core::Grasp> =
+        (0..9).map(|i| grasp_core::Grasp::new(80.0 + 5.0 * i as f64, 100.0, 0.3 * i as f64, 12.0 + i as f64, 40.0)).collect();
+    // The shipped model (in the repository): an untrained net scores everything alike.
+    let mut net = GraspNet::load(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/graspnet-default.gnet")).unwrap();
+    let mut buf = grasp_model::ScoreBuffers::default();
+    let plain = net.score_frames(&[(&frame, &grasps[..])], grasp_model::Cutting::Serial, &mut buf);
+    net.set_flip_tta(true);
+    let tta = net.score_frames(&[(&frame, &grasps[..])], grasp_model::Cutting::Serial, &mut buf);
+    // The mirrors by hand: rows in reverse order.
+    let patches = cut_patches(&frame, &grasps);
+    let mirrored: Vec<f32> = patches.chunks_exact(PATCH_LEN).flat_map(|p| p.chunks_exact(PATCH * 3).rev().flatten().copied()).collect();
+    let m = net.score_patches(&mirrored, &GraspNet::size_features(&grasps));
+    assert_eq!(tta.len(), grasps.len());
+    for i in 0..grasps.len() {
+        assert!((tta[i] - 0.5 * (plain[i] + m[i])).abs() < 1e-6, "patch {i}: {} vs ({} + {}) / 2", tta[i], plain[i], m[i]);
+    }
+    assert!(plain.iter().zip(&m).any(|(a, b)| (a - b).abs() > 1e-4), "mirrors score differently from the originals");
+}
