@@ -288,3 +288,63 @@ fn a_sweep_runs_each_setting_like_eval_and_duckdb_reads_the_grid() {
     let o = ok(&Command::new(&python).arg("-c").arg(q).arg(&out).output().unwrap());
     assert_eq!(o.trim(), "[(0.5, 1.2, 3, 0.5), (0.9, 1.2, 3, 0.9)]");
 }
+
+#[test]
+fn a_scorer_that_refuses_every_batch_fails_the_frames_instead_of_hanging_the_run() {
+    use grasp_wire::messages::{ScoresHeader, WorkHeader, score_status, work_kind};
+    use grasp_wire::{Iceoryx, Receiver, Sender, Transport, topics};
+    let cell = "e2e-refuse";
+    let d = tempfile::tempdir().unwrap();
+    let data = d.path().join("data");
+    synth(&data, 2, 1);
+    Iceoryx::clean_dead_nodes(cell).unwrap();
+    Iceoryx::purge_idle_cell(cell).unwrap();
+    // The cell without a launcher, and without a real scorer: this test is its only scorer,
+    // and it refuses every batch.
+    let mut services: Vec<std::process::Child> = ["camera-ingest", "preprocess", "swarm-orchestrator"]
+        .iter()
+        .map(|b| Command::new(bin(b)).args(["--cell", cell]).stderr(std::process::Stdio::null()).spawn().unwrap())
+        .collect();
+    let node = Iceoryx::join(cell, &format!("{}refuser", topics::SCORER_NODE_PREFIX)).unwrap();
+    let mut work = node.receiver::<WorkHeader>(&topics::work("refuser"), topics::WORK_QOS).unwrap();
+    let mut scores = node.sender::<ScoresHeader>(&topics::scores("refuser"), topics::SCORES_QOS).unwrap();
+    wait_for(60, "the orchestrator", || Iceoryx::live_nodes(cell).unwrap().iter().any(|p| p.name == topics::ORCHESTRATOR_NODE));
+    let report = d.path().join("run.json");
+    let mut run = Command::new(bin("grasp"))
+        .args(["run", "--cell", cell, "--dataset", data.to_str().unwrap(), "--quiet", "--json", report.to_str().unwrap(), "--out"])
+        .arg(d.path().join("run"))
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let start = std::time::Instant::now();
+    let mut refused = 0;
+    let status = loop {
+        if let Some(s) = run.try_wait().unwrap() {
+            break s;
+        }
+        if start.elapsed().as_secs() > 120 {
+            let _ = run.kill();
+            panic!("grasp run still waiting after 120 s ({refused} batches refused): refused batches go round forever");
+        }
+        while let Some(h) = work.recv(|h, _| *h).unwrap() {
+            if h.kind == work_kind::BATCH {
+                let no = ScoresHeader { status: score_status::REJECTED, n: 0, run: h.run, frame: h.frame, batch: h.batch, model: 0, busy_ns: 0 };
+                scores.send(&no, 0, |_| {}).unwrap();
+                refused += 1;
+            }
+        }
+        node.wait(std::time::Duration::from_millis(1)).unwrap();
+    };
+    for s in &mut services {
+        kill(s.id() as i32, libc::SIGTERM);
+        s.wait().unwrap();
+    }
+    assert!(status.success(), "grasp run ends normally, reporting the failed frames: {status}");
+    // Three refusals per frame, then the frame fails with the reason; the run ends.
+    assert_eq!(refused, 2 * 3, "each frame's batch is tried three times");
+    let r = json(&report);
+    assert_eq!(r["images"], 0, "{r}");
+    let skipped = r["skipped"].as_array().unwrap();
+    assert_eq!(skipped.len(), 2, "{r}");
+    assert!(skipped.iter().all(|s| s["error"].as_str().unwrap().contains("rejected its batch")), "{skipped:?}");
+}

@@ -22,6 +22,9 @@ use scorers::Scorers;
 use std::collections::{HashMap, VecDeque};
 use std::time::{Duration, Instant};
 
+/// Refused or malformed answers a frame's batches may get before the frame fails.
+const MAX_REJECTIONS: u32 = 3;
+
 #[derive(Parser)]
 #[command(name = "swarm-orchestrator", about = "Runs the particle swarms of a grasp cell (started by `grasp up`)")]
 struct Args {
@@ -187,6 +190,25 @@ impl<T: Transport> Orchestrator<T> {
         self.ready.clear();
     }
 
+    /// A batch refused by a scorer, or answered with the wrong number of scores: sent again up
+    /// to [`MAX_REJECTIONS`] times per frame, then the frame fails with the reason. Requeueing
+    /// forever was a livelock: a scorer that always refuses kept the run from ever ending.
+    fn reject(&mut self, run: u64, seq: u64, reason: String) {
+        let Some(r) = self.run.as_mut().filter(|r| r.job.run == run) else { return };
+        let Some(slot) = r.slots.get_mut(&seq) else { return };
+        slot.rejected += 1;
+        if slot.rejected < MAX_REJECTIONS {
+            self.requeue(run, seq);
+            return;
+        }
+        let slot = r.slots.remove(&seq).expect("looked up above");
+        let o = r.fail_frame(seq, slot.image, slot.path, slot.camera, slot.stamp_ns, format!("{reason}; given up after {MAX_REJECTIONS} tries"));
+        for l in self.scorers.links.values_mut() {
+            l.forget(run, seq);
+        }
+        queue_result(&mut self.outbox, run, &o);
+    }
+
     fn requeue(&mut self, run: u64, seq: u64) {
         if let Some(r) = self.run.as_mut().filter(|r| r.job.run == run)
             && let Some(slot) = r.slots.get_mut(&seq)
@@ -309,7 +331,7 @@ impl<T: Transport> Orchestrator<T> {
             }
             s => {
                 tracing::error!(scorer = id, batch = h.batch, status = s, "scorer rejected a batch");
-                self.requeue(run, seq);
+                self.reject(run, seq, format!("scorer {id} rejected its batch (status {s})"));
                 return Ok(());
             }
         }
@@ -335,7 +357,7 @@ impl<T: Transport> Orchestrator<T> {
             Ok(false) => self.ready.push_back(seq),
             Err(e) => {
                 tracing::error!(seq, "bad scores: {e}; batch resent");
-                self.requeue(run, seq);
+                self.reject(run, seq, format!("scorer {id} answered with bad scores: {e}"));
             }
         }
         Ok(())

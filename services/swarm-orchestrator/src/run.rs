@@ -30,6 +30,8 @@ pub struct Slot {
     pub swarm: Swarm,
     /// The batch out for scoring, if one is.
     pub batch: Option<u64>,
+    /// Batches of this frame a scorer refused or answered with the wrong number of scores.
+    pub rejected: u32,
 }
 
 pub struct Run {
@@ -132,8 +134,10 @@ impl Run {
             SwarmPrior { center: Point::new(prior[0], prior[1]), radius: prior[2], size: prior[3], frame_width: prior[4], frame_height: prior[5] };
         let swarm = Swarm::new(self.job.detector.pso.clone(), prior, frame_seed(self.job.detector.seed, &image));
         let transform = CropTransform { origin: Point::new(origin[0], origin[1]), scale };
-        self.slots
-            .insert(seq, Slot { image, path, camera, stamp_ns, compute_ns: prep_ns, width, height, frame, transform, labels, swarm, batch: None });
+        self.slots.insert(
+            seq,
+            Slot { image, path, camera, stamp_ns, compute_ns: prep_ns, width, height, frame, transform, labels, swarm, batch: None, rejected: 0 },
+        );
     }
 
     /// Feeds one batch's scores to its swarm and logs the candidates. Returns whether the swarm
