@@ -200,3 +200,23 @@ fn a_cell_that_may_not_restart_stops_loudly_when_a_scorer_dies() {
         assert!(pids_of(b, cell).is_empty(), "{b} still running");
     }
 }
+
+#[test]
+fn a_scorer_with_a_bad_configuration_is_not_restarted_and_the_cell_says_why() {
+    // A file that is not a checkpoint: the scorer exits with code 2 (bad configuration).
+    let d = tempfile::tempdir().unwrap();
+    let model = d.path().join("not-a-model.gnet");
+    std::fs::write(&model, b"garbage").unwrap();
+    let cell = "e2e-badcfg";
+    let out = Command::new(bin("grasp"))
+        .args(["up", "--cell", cell, "--scorers", "1", "--model"])
+        .arg(&model)
+        .stderr(std::process::Stdio::piped())
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "the cell stops: {err}");
+    assert!(err.contains("cnn-scorer") && err.contains("code 2") && err.contains("not restarted"), "{err}");
+    assert!(!err.contains("starting a new scorer"), "a bad configuration is not retried: {err}");
+    assert!(pids_of("swarm-orchestrator", cell).is_empty() && pids_of("cnn-scorer", cell).is_empty(), "nothing of the cell is left running");
+}

@@ -28,8 +28,17 @@ pub struct Cell {
     procs: Vec<Proc>,
     next_scorer: usize,
     restarts: usize,
+    /// Scorer restarts waiting for their time, and the delay the next one waits: it doubles
+    /// from 100 ms to 5 s, so a scorer that dies at once is not respawned in a hot loop.
+    pending_restarts: Vec<Instant>,
+    restart_delay: Duration,
     stopped: bool,
 }
+
+/// The service exit code for a bad configuration (grasp_service): restarting cannot help.
+const EXIT_BAD_CONFIG: i32 = 2;
+const FIRST_RESTART_DELAY: Duration = Duration::from_millis(100);
+const MAX_RESTART_DELAY: Duration = Duration::from_secs(5);
 
 /// Where the service binaries are: next to this `grasp` binary (one workspace build).
 fn bin_dir() -> Result<PathBuf> {
@@ -59,7 +68,20 @@ impl Cell {
         }
         let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
         let threads = if cfg.scorer.threads > 0 { cfg.scorer.threads } else { (cores / cfg.scorers).max(1) };
-        let mut cell = Cell { cfg, config_path, model, bin_dir, log, threads, procs: Vec::new(), next_scorer: 0, restarts: 0, stopped: false };
+        let mut cell = Cell {
+            cfg,
+            config_path,
+            model,
+            bin_dir,
+            log,
+            threads,
+            procs: Vec::new(),
+            next_scorer: 0,
+            restarts: 0,
+            pending_restarts: Vec::new(),
+            restart_delay: FIRST_RESTART_DELAY,
+            stopped: false,
+        };
         for role in ["camera-ingest", "preprocess", "swarm-orchestrator"] {
             cell.spawn(role, None)?;
         }
@@ -138,19 +160,35 @@ impl Cell {
                 Some(id) => format!("{} {id} (pid {})", p.role, p.child.id()),
                 None => format!("{} (pid {})", p.role, p.child.id()),
             };
-            let restart =
-                p.role == "cnn-scorer" && self.cfg.supervisor.restart == RestartPolicy::Scorers && self.restarts < self.cfg.supervisor.max_restarts;
+            let bad_config = status.code() == Some(EXIT_BAD_CONFIG);
+            let restart = !bad_config
+                && p.role == "cnn-scorer"
+                && self.cfg.supervisor.restart == RestartPolicy::Scorers
+                && self.restarts < self.cfg.supervisor.max_restarts;
             if restart {
                 self.restarts += 1;
                 eprintln!(
-                    "cell {}: {who} exited ({status}); starting a new scorer ({} of {} restarts)",
-                    self.cfg.cell, self.restarts, self.cfg.supervisor.max_restarts
+                    "cell {}: {who} exited ({status}); starting a new scorer in {:?} ({} of {} restarts)",
+                    self.cfg.cell, self.restart_delay, self.restarts, self.cfg.supervisor.max_restarts
                 );
-                self.spawn_scorer()?;
+                self.pending_restarts.push(Instant::now() + self.restart_delay);
+                self.restart_delay = (self.restart_delay * 2).min(MAX_RESTART_DELAY);
             } else {
                 self.stop();
+                if bad_config {
+                    bail!(
+                        "cell {}: {who} exited with code {EXIT_BAD_CONFIG}: a bad configuration (its log says which), so it was not restarted; the cell was stopped",
+                        self.cfg.cell
+                    );
+                }
                 bail!("cell {}: {who} exited ({status}); the cell was stopped", self.cfg.cell);
             }
+        }
+        let now = Instant::now();
+        let due = self.pending_restarts.iter().filter(|t| **t <= now).count();
+        self.pending_restarts.retain(|t| *t > now);
+        for _ in 0..due {
+            self.spawn_scorer()?;
         }
         Ok(())
     }
