@@ -348,3 +348,69 @@ fn a_scorer_that_refuses_every_batch_fails_the_frames_instead_of_hanging_the_run
     assert_eq!(skipped.len(), 2, "{r}");
     assert!(skipped.iter().all(|s| s["error"].as_str().unwrap().contains("rejected its batch")), "{skipped:?}");
 }
+
+/// Processes stopped (SIGTERM, then reaped) when the test ends, also when it fails.
+struct Services(Vec<std::process::Child>);
+
+impl Drop for Services {
+    fn drop(&mut self) {
+        for s in &mut self.0 {
+            kill(s.id() as i32, libc::SIGTERM);
+            let _ = s.wait();
+        }
+    }
+}
+
+/// Ingest, preprocess and orchestrator of `cell`, without a launcher and without a scorer.
+fn headless_cell(cell: &str) -> Services {
+    use grasp_wire::{Iceoryx, topics};
+    Iceoryx::clean_dead_nodes(cell).unwrap();
+    Iceoryx::purge_idle_cell(cell).unwrap();
+    let services: Vec<std::process::Child> = ["camera-ingest", "preprocess", "swarm-orchestrator"]
+        .iter()
+        .map(|b| Command::new(bin(b)).args(["--cell", cell]).stderr(std::process::Stdio::null()).spawn().unwrap())
+        .collect();
+    wait_for(60, "the orchestrator", || Iceoryx::live_nodes(cell).unwrap().iter().any(|p| p.name == topics::ORCHESTRATOR_NODE));
+    Services(services)
+}
+
+#[test]
+fn a_run_against_a_cell_without_scorers_or_whose_orchestrator_died_ends_with_the_reason() {
+    let d = tempfile::tempdir().unwrap();
+    let data = d.path().join("data");
+    synth(&data, 2, 1);
+    let run = |cell: &str, timeout: &str| {
+        Command::new(bin("grasp"))
+            .args(["run", "--cell", cell, "--dataset", data.to_str().unwrap(), "--quiet", "--no-scorer-timeout", timeout, "--out"])
+            .arg(d.path().join(format!("run-{timeout}")))
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap()
+    };
+    let finish = |child: std::process::Child, what: &str| {
+        let pid = child.id() as i32;
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || tx.send(child.wait_with_output().unwrap()).unwrap());
+        rx.recv_timeout(std::time::Duration::from_secs(90)).unwrap_or_else(|_| {
+            kill(pid, libc::SIGKILL);
+            panic!("grasp run still waiting after 90 s: {what}")
+        })
+    };
+    // No scorer at all: the run gives up after its timeout, naming the cell.
+    let services = headless_cell("e2e-noscorer");
+    let out = finish(run("e2e-noscorer", "2"), "a cell without scorers");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("has had no scorer for 2 s") && err.contains("e2e-noscorer"), "{err}");
+    // The orchestrator dies while the run waits: the run ends saying so. (Its run directory
+    // appears once the session joined the running cell and submitted the job.)
+    // A fresh cell: the first one still holds the abandoned run's frames.
+    drop(services);
+    let services = headless_cell("e2e-orchdies");
+    let child = run("e2e-orchdies", "600");
+    wait_for(30, "the run's job to reach the cell", || d.path().join("run-600").is_dir());
+    kill(services.0[2].id() as i32, libc::SIGKILL);
+    let out = finish(child, "a cell whose orchestrator died");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("swarm-orchestrator is gone"), "{err}");
+}

@@ -47,6 +47,10 @@ pub struct JobArgs {
     /// Skip candidates.parquet (results only).
     #[arg(long = "no-candidates")]
     pub no_candidates: bool,
+    /// Give up when the cell has had no scorer for this many seconds (its frames would wait
+    /// forever otherwise).
+    #[arg(long = "no-scorer-timeout", value_name = "SECS", default_value_t = 30.0)]
+    pub no_scorer_timeout: f64,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -76,6 +80,7 @@ pub struct JobSetup {
     pub source: PathBuf,
     model_fingerprint: String,
     log_candidates: bool,
+    no_scorer_timeout: std::time::Duration,
     pub quiet: bool,
 }
 
@@ -96,6 +101,7 @@ impl JobArgs {
             source,
             model_fingerprint,
             log_candidates: !self.no_candidates,
+            no_scorer_timeout: std::time::Duration::from_secs_f64(self.no_scorer_timeout.max(0.1)),
             quiet: self.quiet,
         })
     }
@@ -109,7 +115,9 @@ impl JobSetup {
 
     /// A session with the cell (started for it when none is up, logging into `log`).
     pub fn open_session(&self, log: &Path) -> Result<Session> {
-        Session::open(&self.cfg, self.config_path.clone(), &self.model, log)
+        let mut s = Session::open(&self.cfg, self.config_path.clone(), &self.model, log)?;
+        s.no_scorer_timeout = self.no_scorer_timeout;
+        Ok(s)
     }
 
     /// The job for one run of `detector` into `out`.

@@ -20,6 +20,8 @@ pub struct Session {
     jobs: <Iceoryx as Transport>::Sender<JobHeader>,
     t: Iceoryx,
     cell: Option<Cell>,
+    /// A run gives up when the cell has had no scorer this long.
+    pub no_scorer_timeout: Duration,
 }
 
 /// A fresh id and a name `<kind>-<unix seconds>-<4 hex digits of the id>`.
@@ -45,7 +47,7 @@ impl Session {
         let t = Iceoryx::join(&cfg.cell, &format!("grasp-run/{}", std::process::id()))?;
         let results = t.receiver::<ResultHeader>(topics::RESULTS, topics::RESULTS_QOS)?;
         let jobs = t.sender::<JobHeader>(topics::JOBS, topics::JOBS_QOS)?;
-        let mut s = Session { cell_name: cfg.cell.clone(), results, jobs, t, cell };
+        let mut s = Session { cell_name: cfg.cell.clone(), results, jobs, t, cell, no_scorer_timeout: Duration::from_secs(30) };
         // Ingest, preprocess and the orchestrator must all hold a job before its frames flow.
         let start = Instant::now();
         while s.jobs.receivers() < 3 {
@@ -82,6 +84,7 @@ impl Session {
         let mut outcomes: Vec<FrameOutcome> = Vec::new();
         // Once run.json exists every frame result has been delivered here; drain, then stop.
         let mut ending = false;
+        let (mut checked, mut scorer_seen) = (Instant::now(), Instant::now());
         let summary: RunSummary = loop {
             let msg = self.results.recv(|h, p| (h.kind, h.run, p.to_vec()))?;
             match msg {
@@ -109,6 +112,25 @@ impl Session {
                     if summary_path.is_file() {
                         ending = true;
                         continue;
+                    }
+                    // A cell that died, or has no scorer, would leave this loop waiting forever.
+                    if checked.elapsed() > Duration::from_millis(250) {
+                        checked = Instant::now();
+                        let nodes = Iceoryx::live_nodes(&self.cell_name)?;
+                        if !nodes.iter().any(|p| p.name == topics::ORCHESTRATOR_NODE) {
+                            bail!("cell {:?}: the swarm-orchestrator is gone; the run's files so far are in {}", self.cell_name, out.display());
+                        }
+                        if nodes.iter().any(|p| p.name.starts_with(topics::SCORER_NODE_PREFIX)) {
+                            scorer_seen = Instant::now();
+                        } else if scorer_seen.elapsed() > self.no_scorer_timeout {
+                            bail!(
+                                "cell {:?} has had no scorer for {:.0} s: start one (cnn-scorer --cell {}) or stop the cell so that `grasp run --scorers N` starts one; the run's files so far are in {}",
+                                self.cell_name,
+                                self.no_scorer_timeout.as_secs_f64(),
+                                self.cell_name,
+                                out.display()
+                            );
+                        }
                     }
                     if self.t.wait(Duration::from_millis(2)).is_err() {
                         bail!("interrupted; the run's files so far are in {}", out.display());
