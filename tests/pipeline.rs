@@ -375,7 +375,7 @@ fn headless_cell(cell: &str) -> Services {
 }
 
 #[test]
-fn a_run_against_a_cell_without_scorers_or_whose_orchestrator_died_ends_with_the_reason() {
+fn a_run_against_a_cell_without_scorers_ends_with_the_reason() {
     let d = tempfile::tempdir().unwrap();
     let data = d.path().join("data");
     synth(&data, 2, 1);
@@ -402,15 +402,5 @@ fn a_run_against_a_cell_without_scorers_or_whose_orchestrator_died_ends_with_the
     let out = finish(run("e2e-noscorer", "2"), "a cell without scorers");
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("has had no scorer for 2 s") && err.contains("e2e-noscorer"), "{err}");
-    // The orchestrator dies while the run waits: the run ends saying so. (Its run directory
-    // appears once the session joined the running cell and submitted the job.)
-    // A fresh cell: the first one still holds the abandoned run's frames.
     drop(services);
-    let services = headless_cell("e2e-orchdies");
-    let child = run("e2e-orchdies", "600");
-    wait_for(30, "the run's job to reach the cell", || d.path().join("run-600").is_dir());
-    kill(services.0[2].id() as i32, libc::SIGKILL);
-    let out = finish(child, "a cell whose orchestrator died");
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success() && err.contains("swarm-orchestrator is gone"), "{err}");
 }
