@@ -297,18 +297,12 @@ fn a_scorer_that_refuses_every_batch_fails_the_frames_instead_of_hanging_the_run
     let d = tempfile::tempdir().unwrap();
     let data = d.path().join("data");
     synth(&data, 2, 1);
-    Iceoryx::clean_dead_nodes(cell).unwrap();
-    Iceoryx::purge_idle_cell(cell).unwrap();
     // The cell without a launcher, and without a real scorer: this test is its only scorer,
     // and it refuses every batch.
-    let mut services: Vec<std::process::Child> = ["camera-ingest", "preprocess", "swarm-orchestrator"]
-        .iter()
-        .map(|b| Command::new(bin(b)).args(["--cell", cell]).stderr(std::process::Stdio::null()).spawn().unwrap())
-        .collect();
+    let services = headless_cell(cell);
     let node = Iceoryx::join(cell, &format!("{}refuser", topics::SCORER_NODE_PREFIX)).unwrap();
     let mut work = node.receiver::<WorkHeader>(&topics::work("refuser"), topics::WORK_QOS).unwrap();
     let mut scores = node.sender::<ScoresHeader>(&topics::scores("refuser"), topics::SCORES_QOS).unwrap();
-    wait_for(60, "the orchestrator", || Iceoryx::live_nodes(cell).unwrap().iter().any(|p| p.name == topics::ORCHESTRATOR_NODE));
     let report = d.path().join("run.json");
     let mut run = Command::new(bin("grasp"))
         .args(["run", "--cell", cell, "--dataset", data.to_str().unwrap(), "--quiet", "--json", report.to_str().unwrap(), "--out"])
@@ -335,10 +329,7 @@ fn a_scorer_that_refuses_every_batch_fails_the_frames_instead_of_hanging_the_run
         }
         node.wait(std::time::Duration::from_millis(1)).unwrap();
     };
-    for s in &mut services {
-        kill(s.id() as i32, libc::SIGTERM);
-        s.wait().unwrap();
-    }
+    drop(services);
     assert!(status.success(), "grasp run ends normally, reporting the failed frames: {status}");
     // Three refusals per frame, then the frame fails with the reason; the run ends.
     assert_eq!(refused, 2 * 3, "each frame's batch is tried three times");

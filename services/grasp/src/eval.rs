@@ -144,13 +144,16 @@ pub fn evaluate_detector_with(
     let pb = bar(indices.len() as u64, "detect", quiet);
     let next = AtomicUsize::new(0);
     let backgrounds = grasp_data::BackgroundCache::default();
-    let outcomes: Mutex<Vec<Option<Outcome>>> = Mutex::new((0..indices.len()).map(|_| None).collect());
+    // Each image is judged (and drawn) as it finishes, so only its row is kept, not the
+    // decoded image: a sweep over the full Cornell set would otherwise hold every image.
+    let rows_by_slot: Mutex<Vec<Option<Result<PerImage, Skipped>>>> = Mutex::new((0..indices.len()).map(|_| None).collect());
+    let annotate_error: Mutex<Option<anyhow::Error>> = Mutex::new(None);
     let t0 = Instant::now();
     let times: Vec<StageTimes> = std::thread::scope(|scope| {
         let handles: Vec<_> = worker_scorers
             .into_iter()
             .map(|mut scorer| {
-                let (next, outcomes, pb, backgrounds) = (&next, &outcomes, &pb, &backgrounds);
+                let (next, rows_by_slot, annotate_error, pb, backgrounds) = (&next, &rows_by_slot, &annotate_error, &pb, &backgrounds);
                 scope.spawn(move || {
                     // Per thread: a worker's forward passes use only its share of the cores.
                     tch::set_num_threads(threads as i32);
@@ -159,10 +162,23 @@ pub fn evaluate_detector_with(
                         (slot < indices.len()).then(|| (slot, ds.samples[indices[slot]].load_with(backgrounds)))
                     };
                     let report = |slot: usize, o: Outcome| {
-                        if let Outcome::Failed(e) = &o {
-                            pb.suspend(|| eprintln!("warning: skipping {}: {e}", ds.samples[indices[slot]].id));
-                        }
-                        outcomes.lock().expect("no worker panics holding the lock")[slot] = Some(o);
+                        let id = ds.samples[indices[slot]].id.clone();
+                        let row = match o {
+                            Outcome::Done(s, grasps, c) => {
+                                let v = judge(&grasps.iter().map(Detected::grasp).collect::<Vec<_>>(), &Labels::new(&s.positives), cfg.pso.top_k);
+                                if let Some(d) = annotate_dir
+                                    && let Err(e) = annotate(&s, &grasps, &d.join(format!("{}.png", s.id)))
+                                {
+                                    annotate_error.lock().expect("no worker panics holding the lock").get_or_insert(e);
+                                }
+                                Ok(per_image(&id, v, grasps, Some(c.ms), Some(c.evaluations), Some(c.iterations)))
+                            }
+                            Outcome::Failed(error) => {
+                                pb.suspend(|| eprintln!("warning: skipping {id}: {error}"));
+                                Err(Skipped { image: id, error })
+                            }
+                        };
+                        rows_by_slot.lock().expect("no worker panics holding the lock")[slot] = Some(row);
                         pb.inc(1);
                     };
                     search_worker(cfg, needs_labels, engine.in_flight.max(1), &mut scorer, take, report)
@@ -173,18 +189,14 @@ pub fn evaluate_detector_with(
     });
     let wall = t0.elapsed().as_secs_f64();
     pb.finish_and_clear();
+    if let Some(e) = annotate_error.into_inner().expect("workers are done") {
+        return Err(e);
+    }
     let (mut rows, mut skipped) = (Vec::new(), Vec::new());
-    for (slot, o) in outcomes.into_inner().expect("workers are done").into_iter().enumerate() {
-        let id = ds.samples[indices[slot]].id.clone();
-        match o.expect("every image has an outcome") {
-            Outcome::Done(s, grasps, c) => {
-                let v = judge(&grasps.iter().map(Detected::grasp).collect::<Vec<_>>(), &Labels::new(&s.positives), cfg.pso.top_k);
-                if let Some(d) = annotate_dir {
-                    annotate(&s, &grasps, &d.join(format!("{}.png", s.id)))?;
-                }
-                rows.push(per_image(&id, v, grasps, Some(c.ms), Some(c.evaluations), Some(c.iterations)));
-            }
-            Outcome::Failed(error) => skipped.push(Skipped { image: id, error }),
+    for row in rows_by_slot.into_inner().expect("workers are done") {
+        match row.expect("every image has an outcome") {
+            Ok(r) => rows.push(r),
+            Err(s) => skipped.push(s),
         }
     }
     let mut timing = StageTimes::default();
@@ -244,14 +256,15 @@ fn search_worker(
         }
         match set.step(scorer) {
             Ok(done) => {
-                let t0 = Instant::now();
                 for f in done {
+                    let t0 = Instant::now();
                     let det = Detection::from_swarm(&f.result, &f.job.transform);
+                    t.pso_s += t0.elapsed().as_secs_f64();
                     let c =
                         SwarmCounts { iterations: det.iterations, evaluations: det.evaluations, ms: (f.job.prep + f.latency).as_secs_f64() * 1e3 };
+                    // Judging and drawing are not the detector's time.
                     report(f.job.slot, Outcome::Done(f.job.sample, det.grasps, c));
                 }
-                t.pso_s += t0.elapsed().as_secs_f64();
             }
             Err((e, jobs)) => {
                 for j in jobs {

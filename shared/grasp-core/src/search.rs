@@ -160,20 +160,20 @@ impl<J> InFlight<J> {
     }
 }
 
-/// Any per-frame oracle-like scorer applied batch by batch (cheap scorers need no merging).
-pub struct PerBatch<F: FnMut(&FrameBatch<'_>) -> Vec<f32>>(pub F);
-
-impl<F: FnMut(&FrameBatch<'_>) -> Vec<f32>> MergedScorer for PerBatch<F> {
-    fn score_merged(&mut self, batches: &[FrameBatch<'_>]) -> Result<Vec<f32>, ScoreError> {
-        Ok(batches.iter().flat_map(|b| (self.0)(b)).collect())
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::geometry::Point;
     use crate::pso::{self, BatchScorer, PsoConfig, SwarmPrior};
+
+    /// A merged scorer from a per-batch function.
+    struct PerBatch<F: FnMut(&FrameBatch<'_>) -> Vec<f32>>(F);
+
+    impl<F: FnMut(&FrameBatch<'_>) -> Vec<f32>> MergedScorer for PerBatch<F> {
+        fn score_merged(&mut self, batches: &[FrameBatch<'_>]) -> Result<Vec<f32>, ScoreError> {
+            Ok(batches.iter().flat_map(|b| (self.0)(b)).collect())
+        }
+    }
 
     fn peak(x: f64, y: f64) -> impl Fn(&Grasp) -> f32 {
         move |g: &Grasp| (-((g.x - x).powi(2) + (g.y - y).powi(2)) / 900.0).exp() as f32
