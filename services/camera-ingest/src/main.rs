@@ -91,11 +91,12 @@ fn replay(t: &Iceoryx, out: &mut impl Sender<FrameHeader>, job: &JobSpec) -> Res
 fn frame_message(job: &JobSpec, seq: u64, item: &FrameItem, backgrounds: &grasp_data::BackgroundCache) -> (FrameHeader, Vec<u8>) {
     let path = item.path.display().to_string();
     let mut h = FrameHeader { run: job.run, seq, stamp_ns: now_ns(), camera: job.camera, ..Default::default() };
-    match item.load_with(backgrounds) {
+    match item.load_rgbd(backgrounds, job.input.needs_depth()) {
         Ok(s) => {
             let bg = if job.detector.use_backgrounds { s.background.as_ref().map_or(&[][..], |b| &b.data[..]) } else { &[] };
             let labels = rects_to_bytes(&s.positives);
-            let parts: [&[u8]; 6] = [&s.image.data, bg, &labels, item.id.as_bytes(), path.as_bytes(), b""];
+            let depth: Vec<u8> = s.depth.as_ref().map_or_else(Vec::new, |d| d.data.iter().flat_map(|v| v.to_le_bytes()).collect());
+            let parts: [&[u8]; 7] = [&s.image.data, bg, &labels, item.id.as_bytes(), path.as_bytes(), b"", &depth];
             h.status = frame_status::OK;
             (h.width, h.height) = (s.image.width as u32, s.image.height as u32);
             let buf;
@@ -105,7 +106,7 @@ fn frame_message(job: &JobSpec, seq: u64, item: &FrameItem, backgrounds: &grasp_
         Err(e) => {
             tracing::warn!(run = job.run, file = path, "unreadable frame: {e}");
             let err = e.to_string();
-            let parts: [&[u8]; 6] = [b"", b"", b"", item.id.as_bytes(), path.as_bytes(), err.as_bytes()];
+            let parts: [&[u8]; 7] = [b"", b"", b"", item.id.as_bytes(), path.as_bytes(), err.as_bytes(), b""];
             h.status = frame_status::UNREADABLE;
             let buf;
             (h.sections, buf) = sections::pack(&parts);

@@ -9,7 +9,7 @@ use crate::scorers::{Scorers, WorkerScorer};
 use anyhow::{Context, Result};
 use grasp_core::detect::{Detected, Detection, detect};
 use grasp_core::metric::{ImageVerdict, Labels, judge};
-use grasp_core::preprocess::prepare;
+use grasp_core::preprocess::prepare_input;
 use grasp_core::pso::Swarm;
 use grasp_core::rng::frame_seed;
 use grasp_core::search::{InFlight, MergedScorer, StageTimes};
@@ -37,7 +37,7 @@ pub fn run_image(s: &LoadedSample, cfg: &DetectorConfig, scorers: &Scorers) -> R
     let t0 = Instant::now();
     let center = cfg.center_source(&s.positives).map_err(|e| anyhow::anyhow!("{}: {e}", s.id))?;
     let bg = if cfg.use_backgrounds { s.background.as_deref() } else { None };
-    let frame = prepare(&s.image, bg, center);
+    let frame = prepare_input(&s.image, s.depth.as_ref(), scorers.input(), bg, center).map_err(|e| anyhow::anyhow!("{}: {e}", s.id))?;
     let labels_in_frame = if scorers.needs_labels() { s.positives.iter().map(|r| frame.transform.rect_to_frame(r)).collect() } else { Vec::new() };
     let mut scorer = scorers.for_frame(&frame, labels_in_frame);
     let det = detect(&frame, &cfg.pso, frame_seed(cfg.seed, &s.id), scorer.as_mut(), |_| {})?;
@@ -141,6 +141,7 @@ pub fn evaluate_detector_with(
     let cutting = if workers > 1 { Cutting::Serial } else { Cutting::Parallel };
     let worker_scorers = scorers.for_workers(workers, cutting)?;
     let needs_labels = scorers.needs_labels();
+    let input = scorers.input();
     let pb = bar(indices.len() as u64, "detect", quiet);
     let next = AtomicUsize::new(0);
     let backgrounds = grasp_data::BackgroundCache::default();
@@ -159,7 +160,7 @@ pub fn evaluate_detector_with(
                     tch::set_num_threads(threads as i32);
                     let take = || {
                         let slot = next.fetch_add(1, Ordering::Relaxed);
-                        (slot < indices.len()).then(|| (slot, ds.samples[indices[slot]].load_with(backgrounds)))
+                        (slot < indices.len()).then(|| (slot, ds.samples[indices[slot]].load_rgbd(backgrounds, input.needs_depth())))
                     };
                     let report = |slot: usize, o: Outcome| {
                         let id = ds.samples[indices[slot]].id.clone();
@@ -181,7 +182,7 @@ pub fn evaluate_detector_with(
                         rows_by_slot.lock().expect("no worker panics holding the lock")[slot] = Some(row);
                         pb.inc(1);
                     };
-                    search_worker(cfg, needs_labels, engine.in_flight.max(1), &mut scorer, take, report)
+                    search_worker(cfg, needs_labels, input, engine.in_flight.max(1), &mut scorer, take, report)
                 })
             })
             .collect();
@@ -216,6 +217,7 @@ pub fn evaluate_detector_with(
 fn search_worker(
     cfg: &DetectorConfig,
     needs_labels: bool,
+    input: grasp_core::InputChannels,
     in_flight: usize,
     scorer: &mut WorkerScorer,
     mut take: impl FnMut() -> Option<(usize, Result<LoadedSample, grasp_data::DataError>)>,
@@ -244,7 +246,13 @@ fn search_worker(
                 }
             };
             let bg = if cfg.use_backgrounds { s.background.as_deref() } else { None };
-            let frame = prepare(&s.image, bg, center);
+            let frame = match prepare_input(&s.image, s.depth.as_ref(), input, bg, center) {
+                Ok(f) => f,
+                Err(e) => {
+                    report(slot, Outcome::Failed(format!("{}: {e}", s.id)));
+                    continue;
+                }
+            };
             let labels = if needs_labels { s.positives.iter().map(|r| frame.transform.rect_to_frame(r)).collect() } else { Vec::new() };
             let swarm = Swarm::new(cfg.pso.clone(), frame.prior, frame_seed(cfg.seed, &s.id));
             let prep = t1.elapsed();
@@ -353,7 +361,13 @@ pub fn detect_images(paths: &[std::path::PathBuf], cfg: &DetectorConfig, scorers
         if scorers.needs_labels() && positives.is_empty() {
             anyhow::bail!("{}: the oracle scorer needs labels ({} not found or empty)", path.display(), labels_file.display());
         }
-        let sample = LoadedSample { id: id.clone(), image, positives, negatives: Vec::new(), background: None };
+        let depth = if scorers.input().needs_depth() {
+            let p = path.with_file_name(format!("{id}d.tiff"));
+            Some(grasp_data::depth::read_depth(&p).with_context(|| format!("{}: the model reads depth, expected {}", path.display(), p.display()))?)
+        } else {
+            None
+        };
+        let sample = LoadedSample { id: id.clone(), image, positives, negatives: Vec::new(), background: None, depth };
         let r = run_image(&sample, cfg, scorers).with_context(|| format!("{}", path.display()))?;
         let annotated = out.join(format!("{stem}_grasps.png"));
         annotate(&sample, &r.grasps, &annotated)?;

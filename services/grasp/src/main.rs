@@ -144,6 +144,13 @@ enum Cmd {
     Train(train_cmd::TrainArgs),
     /// k-fold cross-validation: train on k-1 folds, detect on the held-out one, pool all folds (--folds K, --out DIR).
     Crossval(train_cmd::TrainArgs),
+    /// Print a checkpoint's metadata as JSON (architecture, input channels, training config,
+    /// validation figures) without loading its weights.
+    Model {
+        /// Checkpoint (default: the shipped model).
+        #[arg(long, value_name = "FILE")]
+        model: Option<PathBuf>,
+    },
     /// Write a synthetic Cornell-layout dataset (for tests and demos without the real data).
     Synth {
         #[arg(long, value_name = "DIR")]
@@ -229,6 +236,16 @@ fn real_main() -> Result<()> {
         }
         Cmd::Train(args) => train_cmd::run(args),
         Cmd::Crossval(args) => train_cmd::crossval(args),
+        Cmd::Model { model } => {
+            let path = match model {
+                Some(p) => p,
+                None => {
+                    defaults::default_model().ok_or_else(|| anyhow::anyhow!("no --model given and {} does not exist", defaults::DEFAULT_MODEL))?
+                }
+            };
+            println!("{}", serde_json::to_string_pretty(&grasp_model::checkpoint::read_meta(&path)?)?);
+            Ok(())
+        }
         Cmd::Synth { out, images, objects, seed } => {
             grasp_data::synthetic::generate(&out, &grasp_data::synthetic::SyntheticSpec { images, objects, seed, first_number: 100 })?;
             println!("wrote {images} synthetic images of {objects} objects to {}", out.display());

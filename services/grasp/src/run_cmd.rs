@@ -79,6 +79,7 @@ pub struct JobSetup {
     pub model: PathBuf,
     pub source: PathBuf,
     model_fingerprint: String,
+    input: grasp_core::InputChannels,
     log_candidates: bool,
     no_scorer_timeout: std::time::Duration,
     pub quiet: bool,
@@ -93,6 +94,7 @@ impl JobArgs {
         let source = std::fs::canonicalize(&source).with_context(|| format!("dataset {} not found", source.display()))?;
         let bytes = std::fs::read(&model).with_context(|| format!("cannot read model {}", model.display()))?;
         let model_fingerprint = format!("{:016x}", grasp_core::rng::fnv1a64(&bytes));
+        let input = grasp_model::checkpoint::read_meta(&model)?.spec.input;
         Ok(JobSetup {
             cfg,
             config_path: self.cell.config.clone(),
@@ -100,6 +102,7 @@ impl JobArgs {
             model,
             source,
             model_fingerprint,
+            input,
             log_candidates: !self.no_candidates,
             no_scorer_timeout: std::time::Duration::from_secs_f64(self.no_scorer_timeout.max(0.1)),
             quiet: self.quiet,
@@ -132,6 +135,7 @@ impl JobSetup {
             detector,
             model: self.model.display().to_string(),
             model_fingerprint: self.model_fingerprint.clone(),
+            input: self.input,
             revision: option_env!("GRASP_REVISION").unwrap_or("unknown").to_string(),
             log_candidates: self.log_candidates,
         }

@@ -81,6 +81,14 @@ impl Scorers {
         }
     }
 
+    /// What each pixel of the frames must hold: depth in place of blue for RG-D models.
+    pub fn input(&self) -> grasp_core::InputChannels {
+        match self {
+            Scorers::Oracle => grasp_core::InputChannels::Rgb,
+            Scorers::Cnn { net, .. } => net.meta.spec.input,
+        }
+    }
+
     pub fn needs_labels(&self) -> bool {
         matches!(self, Scorers::Oracle)
     }

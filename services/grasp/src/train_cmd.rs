@@ -43,6 +43,10 @@ pub struct TrainArgs {
     /// Channel multiplier (1.0 = the paper's filters, 0.5 = half of each).
     #[arg(long)]
     width: Option<f64>,
+    /// Input channels: rgb, or rgd (red, green and height above the table from each image's
+    /// pcdNNNNd.tiff in place of blue).
+    #[arg(long)]
+    input: Option<grasp_core::InputChannels>,
     /// Turn the rectangle-size input off (the paper's plain patch classifier).
     #[arg(long = "no-size-features")]
     no_size_features: bool,
@@ -92,6 +96,9 @@ impl TrainArgs {
         if let Some(w) = self.width {
             cfg.spec.width = w;
         }
+        if let Some(i) = self.input {
+            cfg.spec.input = i;
+        }
         if self.no_size_features {
             cfg.spec.size_features = false;
         }
@@ -115,15 +122,22 @@ pub fn train_model(
     split: Option<(usize, usize, SplitKind, u64)>,
     quiet: bool,
 ) -> Result<(GraspNet, TrainReport)> {
-    let build = |idx: &[usize]| -> Vec<TrainImage> {
+    let input = cfg.spec.input;
+    if input.needs_depth()
+        && let Some(s) = train_idx.iter().chain(val_idx).map(|&i| &ds.samples[i]).find(|s| s.depth.is_none())
+    {
+        anyhow::bail!("{}: the model reads depth (input rgd) but {} has no {}d.tiff beside it", s.image.display(), s.id, s.id);
+    }
+    let backgrounds = grasp_data::BackgroundCache::default();
+    let build = |idx: &[usize]| -> Result<Vec<TrainImage>> {
         idx.iter()
-            .filter_map(|&i| match ds.samples[i].load() {
+            .filter_map(|&i| match ds.samples[i].load_rgbd(&backgrounds, input.needs_depth()) {
                 Ok(s) => {
                     let center = match det.center {
                         CenterMode::Labels => labels_center(&s.positives).map_or(CenterSource::Image, CenterSource::Given),
                         CenterMode::Image => CenterSource::Image,
                     };
-                    Some(TrainImage::new(&s, center, det.use_backgrounds))
+                    Some(TrainImage::new(&s, center, det.use_backgrounds, input).map_err(anyhow::Error::msg))
                 }
                 Err(e) => {
                     eprintln!("warning: skipping {}: {e}", ds.samples[i].id);
@@ -132,8 +146,8 @@ pub fn train_model(
             })
             .collect()
     };
-    let mut train_images = build(train_idx);
-    let val_images = build(val_idx);
+    let mut train_images = build(train_idx)?;
+    let val_images = build(val_idx)?;
     anyhow::ensure!(!train_images.is_empty(), "no training images could be loaded from {}", ds.root.display());
     if !quiet {
         eprintln!(

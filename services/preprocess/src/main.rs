@@ -3,9 +3,9 @@
 //! `prepare`, the same call `grasp eval` makes in-process.
 
 use clap::Parser;
-use grasp_core::RgbImage;
 use grasp_core::config::DetectorConfig;
-use grasp_core::preprocess::prepare;
+use grasp_core::preprocess::prepare_input;
+use grasp_core::{DepthMap, InputChannels, RgbImage};
 use grasp_service::{Idle, ServiceArgs, ServiceError};
 use grasp_wire::codec::bytes_to_rects;
 use grasp_wire::job::JobSpec;
@@ -31,7 +31,7 @@ fn run(args: &Args) -> Result<(), ServiceError> {
     let mut jobs = t.receiver::<JobHeader>(topics::JOBS, topics::JOBS_QOS)?;
     let mut frames = t.receiver::<FrameHeader>(topics::FRAMES, topics::FRAMES_QOS)?;
     let mut out = t.sender::<PreparedHeader>(topics::PREPARED, topics::PREPARED_QOS)?;
-    let mut detectors: HashMap<u64, DetectorConfig> = HashMap::new();
+    let mut detectors: HashMap<u64, (DetectorConfig, InputChannels)> = HashMap::new();
     // A prepared frame the orchestrator had no room for yet: held (and no new frame taken)
     // until it goes, which passes the back-pressure on to ingest.
     let mut held: Option<(PreparedHeader, Vec<u8>)> = None;
@@ -43,7 +43,7 @@ fn run(args: &Args) -> Result<(), ServiceError> {
         while let Some(job) = jobs.recv(|_, p| serde_json::from_slice::<JobSpec>(p))? {
             match job {
                 Ok(j) => {
-                    detectors.insert(j.run, j.detector);
+                    detectors.insert(j.run, (j.detector, j.input));
                 }
                 Err(e) => tracing::error!("ignoring a malformed job: {e}"),
             }
@@ -75,7 +75,7 @@ fn run(args: &Args) -> Result<(), ServiceError> {
 }
 
 /// The prepared message for one frame message (a failed frame keeps its source and error).
-fn prepare_frame(h: &FrameHeader, payload: &[u8], detectors: &HashMap<u64, DetectorConfig>) -> (PreparedHeader, Vec<u8>) {
+fn prepare_frame(h: &FrameHeader, payload: &[u8], detectors: &HashMap<u64, (DetectorConfig, InputChannels)>) -> (PreparedHeader, Vec<u8>) {
     let t0 = Instant::now();
     let mut out = PreparedHeader { run: h.run, seq: h.seq, stamp_ns: h.stamp_ns, camera: h.camera, status: h.status, ..Default::default() };
     if h.status == frame_status::END {
@@ -96,7 +96,7 @@ fn prepare_frame(h: &FrameHeader, payload: &[u8], detectors: &HashMap<u64, Detec
         let err = sec(FrameHeader::ERROR).map(|b| String::from_utf8_lossy(b).to_string()).unwrap_or_else(|e| e);
         return fail(out, err);
     }
-    let Some(det) = detectors.get(&h.run) else {
+    let Some((det, input)) = detectors.get(&h.run) else {
         return fail(out, format!("no job {} known to preprocess", h.run));
     };
     let (w, hgt) = (h.width as usize, h.height as usize);
@@ -110,7 +110,17 @@ fn prepare_frame(h: &FrameHeader, payload: &[u8], detectors: &HashMap<u64, Detec
         Ok(c) => c,
         Err(e) => return fail(out, format!("{id}: {e}")),
     };
-    let frame = prepare(&image, background.as_ref(), center);
+    let depth = match sec(FrameHeader::DEPTH) {
+        Ok([]) | Err(_) => None,
+        Ok(b) => match depth_from_bytes(w, hgt, b) {
+            Some(d) => Some(d),
+            None => return fail(out, format!("frame {} ({id}): depth section of {} bytes is not {w}x{hgt} f32", h.seq, b.len())),
+        },
+    };
+    let frame = match prepare_input(&image, depth.as_ref(), *input, background.as_ref(), center) {
+        Ok(f) => f,
+        Err(e) => return fail(out, format!("{id}: {e}")),
+    };
     out.width = frame.image.width as u32;
     out.height = frame.image.height as u32;
     out.origin = [frame.transform.origin.x, frame.transform.origin.y];
@@ -122,4 +132,14 @@ fn prepare_frame(h: &FrameHeader, payload: &[u8], detectors: &HashMap<u64, Detec
     (out.sections, buf) = sections::pack(&parts);
     out.prep_ns = t0.elapsed().as_nanos() as u64;
     (out, buf)
+}
+
+/// A depth section (f32 LE, row-major): its length is checked against the frame size before
+/// anything is allocated.
+fn depth_from_bytes(w: usize, h: usize, b: &[u8]) -> Option<DepthMap> {
+    (w.checked_mul(h)?.checked_mul(4)? == b.len()).then(|| DepthMap {
+        width: w,
+        height: h,
+        data: b.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes"))).collect(),
+    })
 }

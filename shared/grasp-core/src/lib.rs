@@ -6,6 +6,7 @@
 //! runs in-process, in the distributed services and in tests.
 
 pub mod config;
+pub mod depth;
 pub mod detect;
 pub mod geometry;
 pub mod image;
@@ -18,5 +19,6 @@ pub mod pso;
 pub mod rng;
 pub mod search;
 
+pub use depth::{DepthMap, InputChannels};
 pub use geometry::{Grasp, Point, Rectangle, wrap_angle};
 pub use image::{GrayImage, RgbImage};

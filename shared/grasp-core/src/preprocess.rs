@@ -307,6 +307,26 @@ pub fn prepare(img: &RgbImage, background: Option<&RgbImage>, center: CenterSour
     PreparedFrame { image, transform, object, prior }
 }
 
+/// [`prepare`] for a model's input: RG-D frames get the depth map's heights in place of blue
+/// (see [`crate::depth`]). Errors say what is missing; the caller names the image.
+pub fn prepare_input(
+    img: &RgbImage,
+    depth: Option<&crate::depth::DepthMap>,
+    input: crate::depth::InputChannels,
+    background: Option<&RgbImage>,
+    center: CenterSource,
+) -> Result<PreparedFrame, String> {
+    let mut frame = prepare(img, background, center);
+    if input.needs_depth() {
+        let d = depth.ok_or("the model reads depth (input rgd) but this image has no depth map")?;
+        if (d.width, d.height) != (img.width, img.height) {
+            return Err(format!("depth map is {}x{} but the image is {}x{}", d.width, d.height, img.width, img.height));
+        }
+        crate::depth::replace_blue(&mut frame.image, &d.encode_heights(&frame.transform, FRAME_SIZE));
+    }
+    Ok(frame)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -366,6 +386,25 @@ mod tests {
         let est = estimate_object(&img, None);
         assert!(!est.found);
         assert_eq!(est.center, Point::new(320.0, 240.0));
+    }
+
+    #[test]
+    fn rgd_frames_carry_heights_in_blue_and_need_a_matching_depth_map() {
+        use crate::depth::{DepthMap, InputChannels, TABLE_LEVEL};
+        let img = scene(320, 240, (100, 60, 80, 40), [40, 90, 200]);
+        let e = prepare_input(&img, None, InputChannels::Rgd, None, CenterSource::Image).unwrap_err();
+        assert!(e.contains("no depth map"), "{e}");
+        let small = DepthMap { width: 10, height: 10, data: vec![0.7; 100] };
+        let e = prepare_input(&img, Some(&small), InputChannels::Rgd, None, CenterSource::Image).unwrap_err();
+        assert!(e.contains("10x10") && e.contains("320x240"), "{e}");
+        let flat = DepthMap { width: 320, height: 240, data: vec![0.7; 320 * 240] };
+        let rgb = prepare_input(&img, Some(&flat), InputChannels::Rgb, None, CenterSource::Image).unwrap();
+        assert_eq!(rgb.image, prepare(&img, None, CenterSource::Image).image, "RGB models ignore depth");
+        let rgd = prepare_input(&img, Some(&flat), InputChannels::Rgd, None, CenterSource::Image).unwrap();
+        assert_eq!(rgd.transform, rgb.transform);
+        for (a, b) in rgd.image.data.chunks_exact(3).zip(rgb.image.data.chunks_exact(3)) {
+            assert_eq!((a[0], a[1], a[2]), (b[0], b[1], TABLE_LEVEL as u8), "red and green kept, blue is the (flat) table");
+        }
     }
 
     #[test]

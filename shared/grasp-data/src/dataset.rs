@@ -36,6 +36,8 @@ pub struct LoadedSample {
     pub negatives: Vec<Rectangle>,
     /// Shared: a Cornell folder has a few backgrounds for many images.
     pub background: Option<Arc<RgbImage>>,
+    /// Read only when asked for ([`Sample::load_rgbd`]): RGB models never pay for it.
+    pub depth: Option<grasp_core::DepthMap>,
 }
 
 /// Decoded backgrounds by path. Cornell's 885 images share 16 backgrounds, so a sweep over the
@@ -65,7 +67,7 @@ impl Sample {
     }
 
     /// The depth map registered to the image; an error names the image when it has none.
-    pub fn load_depth(&self) -> Result<crate::depth::DepthImage, DataError> {
+    pub fn load_depth(&self) -> Result<grasp_core::DepthMap, DataError> {
         match &self.depth {
             Some(p) => crate::depth::read_depth(p),
             None => Err(DataError::file(&self.image, format!("{} has no depth map ({}d.tiff beside it)", self.id, self.id))),
@@ -74,6 +76,12 @@ impl Sample {
 
     /// [`Sample::load`] with backgrounds from (and into) `cache`.
     pub fn load_with(&self, cache: &BackgroundCache) -> Result<LoadedSample, DataError> {
+        self.load_rgbd(cache, false)
+    }
+
+    /// [`Sample::load_with`], and the depth map when `depth` (an error names the image when it
+    /// has none).
+    pub fn load_rgbd(&self, cache: &BackgroundCache, depth: bool) -> Result<LoadedSample, DataError> {
         let image = load_rgb(&self.image)?;
         let positives = read_rectangles(&self.positives)?;
         let negatives = if self.negatives.exists() { read_rectangles(&self.negatives)? } else { Vec::new() };
@@ -81,7 +89,8 @@ impl Sample {
             Some(p) => Some(cache.get(p)?).filter(|b| b.width == image.width && b.height == image.height),
             None => None,
         };
-        Ok(LoadedSample { id: self.id.clone(), image, positives, negatives, background })
+        let depth = if depth { Some(self.load_depth()?) } else { None };
+        Ok(LoadedSample { id: self.id.clone(), image, positives, negatives, background, depth })
     }
 }
 

@@ -7,16 +7,10 @@
 use crate::error::DataError;
 use std::path::Path;
 
-/// A depth map in metres, row-major; 0.0 marks a hole.
-#[derive(Debug, Clone, PartialEq)]
-pub struct DepthImage {
-    pub width: usize,
-    pub height: usize,
-    pub data: Vec<f32>,
-}
+pub use grasp_core::DepthMap;
 
 /// Reads a depth TIFF; errors name the file and what is wrong with it.
-pub fn read_depth(path: &Path) -> Result<DepthImage, DataError> {
+pub fn read_depth(path: &Path) -> Result<DepthMap, DataError> {
     let bytes = std::fs::read(path).map_err(|e| DataError::io(path, e))?;
     parse_depth(&bytes).map_err(|msg| DataError::file(path, format!("not a float32 depth TIFF: {msg}")))
 }
@@ -55,7 +49,7 @@ impl Reader<'_> {
 }
 
 /// Parses the bytes of a depth TIFF (one strip or several, no compression, one float sample).
-pub fn parse_depth(bytes: &[u8]) -> Result<DepthImage, String> {
+pub fn parse_depth(bytes: &[u8]) -> Result<DepthMap, String> {
     let little = match bytes.get(..4) {
         Some(b"II*\0") => true,
         Some(b"MM\0*") => false,
@@ -121,36 +115,47 @@ pub fn parse_depth(bytes: &[u8]) -> Result<DepthImage, String> {
             if v.is_finite() && v > 0.0 { v } else { 0.0 }
         })
         .collect();
-    Ok(DepthImage { width: w, height: h, data })
+    Ok(DepthMap { width: w, height: h, data })
+}
+
+/// A depth map as the Cornell renderings lay it out: little-endian TIFF, one strip, one 32-bit
+/// float sample per pixel (what [`parse_depth`] reads; synthetic datasets and tests write it).
+pub fn encode_depth(d: &DepthMap) -> Vec<u8> {
+    let (w, h) = (d.width as u32, d.height as u32);
+    let tags: [(u16, u16, u32); 8] =
+        [(256, 4, w), (257, 4, h), (258, 3, 32), (259, 3, 1), (273, 4, 8 + 2 + 8 * 12 + 4), (277, 3, 1), (279, 4, w * h * 4), (339, 3, 3)];
+    let mut b = b"II*\0".to_vec();
+    b.extend(8u32.to_le_bytes());
+    b.extend((tags.len() as u16).to_le_bytes());
+    for (t, ty, v) in tags {
+        b.extend(t.to_le_bytes());
+        b.extend(ty.to_le_bytes());
+        b.extend(1u32.to_le_bytes());
+        if ty == 3 {
+            b.extend((v as u16).to_le_bytes());
+            b.extend([0, 0]);
+        } else {
+            b.extend(v.to_le_bytes());
+        }
+    }
+    b.extend(0u32.to_le_bytes());
+    for p in &d.data {
+        b.extend(p.to_le_bytes());
+    }
+    b
+}
+
+/// Writes [`encode_depth`] of `d` to `path`.
+pub fn write_depth(path: &Path, d: &DepthMap) -> Result<(), DataError> {
+    std::fs::write(path, encode_depth(d)).map_err(|e| DataError::io(path, e))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    /// A little-endian float TIFF as the Cornell depth renderings are laid out.
     fn tiff(w: u32, h: u32, px: &[f32]) -> Vec<u8> {
-        let tags: [(u16, u16, u32); 8] =
-            [(256, 4, w), (257, 4, h), (258, 3, 32), (259, 3, 1), (273, 4, 8 + 2 + 8 * 12 + 4), (277, 3, 1), (279, 4, w * h * 4), (339, 3, 3)];
-        let mut b = b"II*\0".to_vec();
-        b.extend(8u32.to_le_bytes());
-        b.extend((tags.len() as u16).to_le_bytes());
-        for (t, ty, v) in tags {
-            b.extend(t.to_le_bytes());
-            b.extend(ty.to_le_bytes());
-            b.extend(1u32.to_le_bytes());
-            if ty == 3 {
-                b.extend((v as u16).to_le_bytes());
-                b.extend([0, 0]);
-            } else {
-                b.extend(v.to_le_bytes());
-            }
-        }
-        b.extend(0u32.to_le_bytes());
-        for p in px {
-            b.extend(p.to_le_bytes());
-        }
-        b
+        encode_depth(&DepthMap { width: w as usize, height: h as usize, data: px.to_vec() })
     }
 
     #[test]

@@ -21,14 +21,24 @@ impl FrameItem {
 
     /// [`FrameItem::load`] with backgrounds decoded once per `cache`.
     pub fn load_with(&self, cache: &crate::dataset::BackgroundCache) -> Result<LoadedSample, DataError> {
+        self.load_rgbd(cache, false)
+    }
+
+    /// [`FrameItem::load_with`], and the depth map when `depth`: Cornell samples read their
+    /// `d.tiff`; a plain PNG has none, which is an error naming it.
+    pub fn load_rgbd(&self, cache: &crate::dataset::BackgroundCache, depth: bool) -> Result<LoadedSample, DataError> {
         match &self.cornell {
-            Some(s) => s.load_with(cache),
+            Some(s) => s.load_rgbd(cache, depth),
+            None if depth => {
+                Err(DataError::file(&self.path, "the model reads depth but a plain PNG has no depth map (use a Cornell layout with pcdNNNNd.tiff)"))
+            }
             None => Ok(LoadedSample {
                 id: self.id.clone(),
                 image: crate::image_io::load_rgb(&self.path)?,
                 positives: Vec::new(),
                 negatives: Vec::new(),
                 background: None,
+                depth: None,
             }),
         }
     }

@@ -1,7 +1,7 @@
 //! Synthetic Cornell-layout data: plain light background, dark and coloured bar/ellipse objects,
 //! positive rectangles across each object's short axis and negatives along its long axis or
 //! off the object. Written in the real layout (CRLF, trailing spaces, `backgrounds/`,
-//! `meta/cgd_objects.txt`) so every loader path is exercised without external data.
+//! `meta/cgd_objects.txt`, depth `pcdNNNNd.tiff`) so every loader path is exercised without external data.
 
 use crate::error::DataError;
 use crate::image_io::save_png;
@@ -73,10 +73,11 @@ pub fn generate(dir: &Path, spec: &SyntheticSpec) -> Result<(), DataError> {
         let obj = objects[obj_index];
         let centre = (320.0 + rng.range(-50.0, 50.0), 240.0 + rng.range(-40.0, 40.0));
         let angle = rng.range(-FRAC_PI_2, FRAC_PI_2);
-        let img = render(&obj, centre, angle, &mut rng);
+        let (img, depth) = render(&obj, centre, angle, &mut rng);
         let (pos, neg) = rectangles(&obj, centre, angle, &mut rng);
         let id = format!("pcd{number:04}");
         save_png(&img, &dir.join(format!("{id}r.png")))?;
+        crate::depth::write_depth(&dir.join(format!("{id}d.tiff")), &depth)?;
         write(&dir.join(format!("{id}cpos.txt")), &format_rectangles(&pos))?;
         write(&dir.join(format!("{id}cneg.txt")), &format_rectangles(&neg))?;
         for _ in 0..pos.len() + neg.len() {
@@ -95,8 +96,14 @@ fn axes(angle: f64) -> ((f64, f64), (f64, f64)) {
     ((angle.cos(), -angle.sin()), (angle.sin(), angle.cos()))
 }
 
-fn render(obj: &Object, (cx, cy): (f64, f64), angle: f64, rng: &mut Rng) -> RgbImage {
+/// Table depth and object height of the synthetic depth maps (metres).
+const TABLE_DEPTH: f32 = 0.7;
+const OBJECT_HEIGHT: f32 = 0.04;
+
+/// The image and its registered depth map (the object is a slab standing out of the table).
+fn render(obj: &Object, (cx, cy): (f64, f64), angle: f64, rng: &mut Rng) -> (RgbImage, grasp_core::DepthMap) {
     let mut img = RgbImage::filled(WIDTH, HEIGHT, BACKGROUND);
+    let mut depth = grasp_core::DepthMap { width: WIDTH, height: HEIGHT, data: vec![TABLE_DEPTH; WIDTH * HEIGHT] };
     // Mild deterministic texture on the table so thresholds are exercised.
     for v in img.data.iter_mut() {
         *v = (i32::from(*v) + (rng.below(7) as i32 - 3)).clamp(0, 255) as u8;
@@ -117,10 +124,11 @@ fn render(obj: &Object, (cx, cy): (f64, f64), angle: f64, rng: &mut Rng) -> RgbI
                 let shade = if v.abs() < hw * 0.25 { 0.8 } else { 1.0 };
                 let c = obj.colour.map(|c| (f64::from(c) * shade) as u8);
                 img.put(x as usize, y as usize, c);
+                depth.data[y as usize * WIDTH + x as usize] = TABLE_DEPTH - OBJECT_HEIGHT;
             }
         }
     }
-    img
+    (img, depth)
 }
 
 fn rectangles(obj: &Object, (cx, cy): (f64, f64), angle: f64, rng: &mut Rng) -> (Vec<Rectangle>, Vec<Rectangle>) {

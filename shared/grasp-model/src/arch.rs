@@ -61,6 +61,10 @@ pub struct ModelSpec {
     /// Channel multiplier (1.0 = the paper's 32/64/128 filters; 0.5 = 16/32/64, ~4x cheaper).
     #[serde(default = "one")]
     pub width: f64,
+    /// What the patch's three channels hold: colour, or red, green and height above the table
+    /// (`rgd`, which needs depth maps). Checkpoints from before RG-D read as `rgb`.
+    #[serde(default)]
+    pub input: grasp_core::InputChannels,
 }
 
 fn one() -> f64 {
@@ -69,7 +73,15 @@ fn one() -> f64 {
 
 impl Default for ModelSpec {
     fn default() -> Self {
-        Self { arch: Architecture::FinalS2, hidden: 256, dropout: 0.5, size_features: true, input_size: 24, width: 1.0 }
+        Self {
+            arch: Architecture::FinalS2,
+            hidden: 256,
+            dropout: 0.5,
+            size_features: true,
+            input_size: 24,
+            width: 1.0,
+            input: grasp_core::InputChannels::Rgb,
+        }
     }
 }
 

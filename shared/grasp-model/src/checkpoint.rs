@@ -59,6 +59,24 @@ pub fn save(net: &GraspNet, path: &Path) -> Result<(), CheckpointError> {
     std::fs::rename(&tmp, path).map_err(|e| io(e.to_string()))
 }
 
+/// The metadata of a checkpoint without its weights (what a cell's head needs to know about the
+/// model its scorers run: e.g. whether frames must carry depth). No checksum: the scorers
+/// verify the whole file when they load it.
+pub fn read_meta(path: &Path) -> Result<ModelMeta, CheckpointError> {
+    let bytes = std::fs::read(path).map_err(|e| CheckpointError::Io { path: path.to_path_buf(), msg: e.to_string() })?;
+    let format = |m: String| CheckpointError::Format { path: path.to_path_buf(), msg: m };
+    if bytes.len() < MAGIC.len() + 8 || &bytes[..MAGIC.len()] != MAGIC {
+        return Err(format("missing GRASPNET header".into()));
+    }
+    let len = u64::from_le_bytes(bytes[MAGIC.len()..MAGIC.len() + 8].try_into().expect("8 bytes"));
+    let start = MAGIC.len() + 8;
+    let meta = usize::try_from(len)
+        .ok()
+        .and_then(|n| bytes.get(start..start.checked_add(n)?))
+        .ok_or_else(|| format(format!("metadata of {len} bytes overruns the file")))?;
+    serde_json::from_slice(meta).map_err(|e| format(format!("metadata: {e}")))
+}
+
 pub fn load(path: &Path, device: Device) -> Result<GraspNet, CheckpointError> {
     let bytes = std::fs::read(path).map_err(|e| CheckpointError::Io { path: path.to_path_buf(), msg: e.to_string() })?;
     let format = |m: &str| CheckpointError::Format { path: path.to_path_buf(), msg: m.to_string() };

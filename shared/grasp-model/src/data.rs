@@ -4,9 +4,10 @@
 //! metric (angle off by > 30 deg, or IoU < 0.25), and mined hard negatives.
 
 use crate::net::GraspNet;
+use grasp_core::InputChannels;
 use grasp_core::metric::Labels;
 use grasp_core::patch::{PATCH, PATCH_LEN, cut_patch};
-use grasp_core::preprocess::{CenterSource, PreparedFrame, prepare};
+use grasp_core::preprocess::{CenterSource, PreparedFrame, prepare_input};
 use grasp_core::pso::SizeLimits;
 use grasp_core::rng::Rng;
 use grasp_core::{Grasp, wrap_angle};
@@ -26,18 +27,21 @@ pub struct TrainImage {
 }
 
 impl TrainImage {
-    pub fn new(s: &LoadedSample, center: CenterSource, use_background: bool) -> Self {
-        let frame = prepare(&s.image, if use_background { s.background.as_deref() } else { None }, center);
+    /// The image as the model sees it (`input`: RG-D models need `s.depth`); the error names the
+    /// image.
+    pub fn new(s: &LoadedSample, center: CenterSource, use_background: bool, input: InputChannels) -> Result<Self, String> {
+        let bg = if use_background { s.background.as_deref() } else { None };
+        let frame = prepare_input(&s.image, s.depth.as_ref(), input, bg, center).map_err(|e| format!("{}: {e}", s.id))?;
         let to_frame = |r: &grasp_core::Rectangle| frame.transform.rect_to_frame(r);
         let pos_rects: Vec<_> = s.positives.iter().map(to_frame).collect();
-        TrainImage {
+        Ok(TrainImage {
             id: s.id.clone(),
             positives: pos_rects.iter().map(|r| r.to_grasp()).collect(),
             negatives: s.negatives.iter().map(|r| to_frame(r).to_grasp()).collect(),
             labels: Labels::new(&pos_rects),
             mined: Vec::new(),
             frame,
-        }
+        })
     }
 
     /// Clearly not a grasp: fails the metric against every label with a margin.

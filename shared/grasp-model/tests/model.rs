@@ -11,7 +11,7 @@ use grasp_model::{Architecture, CheckpointError, GraspNet, ModelSpec};
 fn images(dir: &std::path::Path, n: usize, objects: usize, seed: u64) -> Vec<TrainImage> {
     generate(dir, &SyntheticSpec { images: n, objects, seed, first_number: 100 }).unwrap();
     let ds = Dataset::open(dir).unwrap();
-    ds.samples.iter().map(|s| TrainImage::new(&s.load().unwrap(), CenterSource::Image, true)).collect()
+    ds.samples.iter().map(|s| TrainImage::new(&s.load().unwrap(), CenterSource::Image, true, grasp_core::InputChannels::Rgb).unwrap()).collect()
 }
 
 fn tiny() -> TrainConfig {

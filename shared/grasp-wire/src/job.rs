@@ -22,6 +22,10 @@ pub struct JobSpec {
     /// another model fail the run.
     pub model: String,
     pub model_fingerprint: String,
+    /// What the model reads: RG-D models need camera-ingest to send depth and preprocess to
+    /// put it in place of blue.
+    #[serde(default)]
+    pub input: grasp_core::InputChannels,
     pub revision: String,
     /// Write every scored particle to candidates.parquet.
     pub log_candidates: bool,

@@ -25,10 +25,10 @@ pub mod frame_status {
 
 /// camera-ingest -> preprocess. Sections: [`FrameHeader::IMAGE`] (RGB8 rows), `BACKGROUND` (RGB8, same
 /// size, may be empty), `LABELS` (positive rectangles, 8 f64 each), `SOURCE_ID`, `SOURCE_PATH`,
-/// `ERROR` (UTF-8).
+/// `ERROR` (UTF-8), `DEPTH` (f32 LE metres, same size; empty unless the job's model reads depth).
 #[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
 #[repr(C)]
-#[type_name("grasp.FrameHeader.v1")]
+#[type_name("grasp.FrameHeader.v2")]
 pub struct FrameHeader {
     pub run: u64,
     /// 0-based position of the frame in its run.
@@ -39,7 +39,7 @@ pub struct FrameHeader {
     pub status: u32,
     pub width: u32,
     pub height: u32,
-    pub sections: [u32; 6],
+    pub sections: [u32; 7],
 }
 
 impl FrameHeader {
@@ -49,6 +49,7 @@ impl FrameHeader {
     pub const SOURCE_ID: usize = 3;
     pub const SOURCE_PATH: usize = 4;
     pub const ERROR: usize = 5;
+    pub const DEPTH: usize = 6;
 }
 
 /// preprocess -> swarm-orchestrator. Sections: `IMAGE` (the prepared 224x224 RGB8 frame),
