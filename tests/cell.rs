@@ -80,7 +80,7 @@ fn a_cell_starts_after_a_crash_takes_jobs_and_new_scorers_and_stops_cleanly() {
         ])
         .spawn()
         .unwrap();
-    wait_for(60, "the run to start", || run_dir.join("results.parquet").exists());
+    wait_for(60, "the run to start", || run_dir.join("job.json").exists());
     let mut extra = Command::new(bin("cnn-scorer"))
         .args(["--cell", cell, "--id", "extra", "--model", concat!(env!("CARGO_MANIFEST_DIR"), "/../models/graspnet-default.gnet"), "--threads", "1"])
         .spawn()

@@ -66,20 +66,21 @@ fn parquet_runs_read_back_with_pyarrow_and_duckdb() {
     let run = run_json("e2e-parquet", &data, 1, &run_dir, &d.path().join("run.json"));
     let s = summary(&run_dir);
     let script = r#"
-import json, sys
+import glob, json, sys
 import pyarrow.parquet as pq, duckdb
 run = sys.argv[1]
-cand = pq.read_table(f"{run}/candidates.parquet")
-res = pq.read_table(f"{run}/results.parquet")
-meta = {k.decode(): v.decode() for k, v in pq.read_metadata(f"{run}/results.parquet").metadata.items() if not k.startswith(b"ARROW")}
-pf = pq.ParquetFile(f"{run}/candidates.parquet")
-best = duckdb.sql(f"select frame, max(score) from read_parquet('{run}/candidates.parquet') group by frame order by frame").fetchall()
-top = duckdb.sql(f"select frame, score, x from read_parquet('{run}/results.parquet') where rank = 0 order by frame").fetchall()
+cand_parts, res_parts = sorted(glob.glob(f"{run}/candidates*.parquet")), sorted(glob.glob(f"{run}/results*.parquet"))
+cand = pq.read_table(cand_parts)
+res = pq.read_table(res_parts)
+meta = {k.decode(): v.decode() for k, v in pq.read_metadata(res_parts[0]).metadata.items() if not k.startswith(b"ARROW")}
+pf = pq.ParquetFile(cand_parts[0])
+best = duckdb.sql(f"select frame, max(score) from read_parquet('{run}/candidates*.parquet') group by frame order by frame").fetchall()
+top = duckdb.sql(f"select frame, score, x from read_parquet('{run}/results*.parquet') where rank = 0 order by frame").fetchall()
 print(json.dumps({
     "cand_rows": cand.num_rows, "cand_cols": cand.schema.names, "res_cols": res.schema.names,
     "compression": pf.metadata.row_group(0).column(0).compression, "meta": meta,
     "best": [b[1] for b in best], "top": [t[1] for t in top], "top_x": [t[2] for t in top],
-    "best_flags": duckdb.sql(f"select count(*) from read_parquet('{run}/candidates.parquet') where best_so_far").fetchall()[0][0],
+    "best_flags": duckdb.sql(f"select count(*) from read_parquet('{run}/candidates*.parquet') where best_so_far").fetchall()[0][0],
 }))
 "#;
     let out = Command::new(&python).arg("-c").arg(script).arg(&run_dir).output().expect("run python");
@@ -197,7 +198,7 @@ fn a_scorer_killed_mid_run_loses_nothing() {
         .unwrap();
     // Mid-run: the run has started (its files exist; the cell was up before the job went
     // out), and a scorer has since spent CPU on batches (not on loading the model).
-    wait_for(120, "the run to start", || run_dir.join("results.parquet").exists());
+    wait_for(120, "the run to start", || run_dir.join("job.json").exists());
     let start: Vec<(i32, u64)> = pids_of("cnn-scorer", cell).into_iter().map(|p| (p, cpu_ticks(p))).collect();
     assert_eq!(start.len(), 3);
     let mut victim = None;
@@ -284,7 +285,7 @@ fn a_sweep_runs_each_setting_like_eval_and_duckdb_reads_the_grid() {
         assert_eq!((&r["accuracy_top1"], &r["accuracy_topk"], &r["images"]), (&ev["accuracy_top1"], &ev["accuracy_topk"], &ev["images"]), "w={w}");
         assert!(r["run_dir"].as_str().unwrap().ends_with(&format!("w={w}/c1=1.5/c2=1.2")), "{r}");
     }
-    let q = "import duckdb, sys; print(duckdb.sql(f\"select w::double, c2::double, count(distinct frame), min(pso_w) from read_parquet('{sys.argv[1]}/*/*/*/results.parquet', hive_partitioning = true) group by all order by 1\").fetchall())";
+    let q = "import duckdb, sys; print(duckdb.sql(f\"select w::double, c2::double, count(distinct frame), min(pso_w) from read_parquet('{sys.argv[1]}/*/*/*/results*.parquet', hive_partitioning = true) group by all order by 1\").fetchall())";
     let o = ok(&Command::new(&python).arg("-c").arg(q).arg(&out).output().unwrap());
     assert_eq!(o.trim(), "[(0.5, 1.2, 3, 0.5), (0.9, 1.2, 3, 0.9)]");
 }

@@ -67,7 +67,12 @@ fn replay(t: &Iceoryx, out: &mut impl Sender<FrameHeader>, job: &JobSpec) -> Res
     let period = (job.rate_hz > 0.0).then(|| Duration::from_secs_f64(1.0 / job.rate_hz));
     let start = Instant::now();
     let backgrounds = grasp_data::BackgroundCache::default();
+    // A resumed run: frames already on disk are not sent again.
+    let skip: std::collections::HashSet<u64> = job.skip_frames.iter().copied().collect();
     for (seq, item) in items.iter().enumerate() {
+        if skip.contains(&(seq as u64)) {
+            continue;
+        }
         if let Some(p) = period {
             let due = start + p * seq as u32;
             while Instant::now() < due {

@@ -44,7 +44,7 @@ pub struct JobArgs {
     pub detector_config: Option<PathBuf>,
     #[command(flatten)]
     pub flags: DetectorFlags,
-    /// Skip candidates.parquet (results only).
+    /// Skip the candidates table (results only).
     #[arg(long = "no-candidates")]
     pub no_candidates: bool,
     /// Give up when the cell has had no scorer for this many seconds (its frames would wait
@@ -60,9 +60,15 @@ pub struct JobArgs {
 pub struct RunArgs {
     #[command(flatten)]
     pub job: JobArgs,
-    /// Run directory for candidates.parquet, results.parquet and run.json (default: runs/<run name>).
-    #[arg(long, value_name = "RUN_DIR")]
+    /// Run directory for the candidates*.parquet and results*.parquet parts, job.json and
+    /// run.json (default: runs/<run name>).
+    #[arg(long, value_name = "RUN_DIR", conflicts_with = "resume")]
     pub out: Option<PathBuf>,
+    /// Continue the run in RUN_DIR whose orchestrator or cell died: same dataset, model,
+    /// detector config and seed (from RUN_DIR/job.json); frames already in its results are not
+    /// searched again.
+    #[arg(long, value_name = "RUN_DIR")]
+    pub resume: Option<PathBuf>,
     /// Write the report (the keys of `grasp eval --json`, plus run_dir) here.
     #[arg(long, value_name = "OUT")]
     pub json: Option<PathBuf>,
@@ -87,10 +93,21 @@ pub struct JobSetup {
 
 impl JobArgs {
     pub fn resolve(&self) -> Result<JobSetup> {
+        self.resolve_with(None)
+    }
+
+    /// As [`JobArgs::resolve`], but dataset, model, detector and candidate logging from `earlier`
+    /// (the job of a run being resumed) instead of the flags.
+    pub fn resolve_with(&self, earlier: Option<&JobSpec>) -> Result<JobSetup> {
         let cfg = cell_config(self.cell.config.as_deref(), self.cell.cell.as_deref(), self.cell.scorers)?;
-        let detector = self.flags.resolve(self.detector_config.as_deref())?;
-        let model = model_path(&self.cell, &cfg.model)?;
-        let source = defaults::dataset_or_default(self.dataset.clone())?;
+        let (detector, model, source) = match earlier {
+            Some(j) => (j.detector.clone(), PathBuf::from(&j.model), PathBuf::from(&j.source)),
+            None => (
+                self.flags.resolve(self.detector_config.as_deref())?,
+                model_path(&self.cell, &cfg.model)?,
+                defaults::dataset_or_default(self.dataset.clone())?,
+            ),
+        };
         let source = std::fs::canonicalize(&source).with_context(|| format!("dataset {} not found", source.display()))?;
         let bytes = std::fs::read(&model).with_context(|| format!("cannot read model {}", model.display()))?;
         let model_fingerprint = format!("{:016x}", grasp_core::rng::fnv1a64(&bytes));
@@ -103,7 +120,7 @@ impl JobArgs {
             source,
             model_fingerprint,
             input,
-            log_candidates: !self.no_candidates,
+            log_candidates: earlier.map_or(!self.no_candidates, |j| j.log_candidates),
             no_scorer_timeout: std::time::Duration::from_secs_f64(self.no_scorer_timeout.max(0.1)),
             quiet: self.quiet,
         })
@@ -138,6 +155,8 @@ impl JobSetup {
             input: self.input,
             revision: option_env!("GRASP_REVISION").unwrap_or("unknown").to_string(),
             log_candidates: self.log_candidates,
+            resume: false,
+            skip_frames: Vec::new(),
         }
     }
 
@@ -210,18 +229,60 @@ pub fn up(a: UpArgs) -> Result<()> {
     }
 }
 
+/// The job of the run in `dir`, to resume it: the same run id, name, dataset, model and
+/// detector, with the frames already in its results skipped.
+fn resumed_job(dir: &Path, earlier: JobSpec, setup_fingerprint: &str) -> Result<JobSpec> {
+    let mut job = earlier;
+    if job.model_fingerprint != setup_fingerprint {
+        bail!(
+            "cannot resume {}: its model {} has changed since the run started (fingerprint {} then)",
+            dir.display(),
+            job.model,
+            job.model_fingerprint
+        );
+    }
+    job.resume = true;
+    job.skip_frames = grasp_store::frames_in_results(dir)?.into_iter().collect();
+    job.out_dir = dir.display().to_string();
+    Ok(job)
+}
+
 /// `grasp run`.
 pub fn run(a: RunArgs) -> Result<()> {
-    let setup = a.job.resolve()?;
-    let (run_id, name) = new_run_name("run")?;
-    let out = a.out.clone().unwrap_or_else(|| PathBuf::from("runs").join(&name));
-    std::fs::create_dir_all(&out).with_context(|| format!("cannot create run directory {}", out.display()))?;
-    let out = std::fs::canonicalize(&out)?;
-    let job = setup.job(run_id, name, &out, setup.detector.clone(), a.rate);
+    let (setup, job, out) = match &a.resume {
+        Some(dir) => {
+            let dir = std::fs::canonicalize(dir).with_context(|| format!("run directory {} not found", dir.display()))?;
+            let text = std::fs::read_to_string(dir.join(grasp_store::JOB_FILE))
+                .with_context(|| format!("cannot resume {}: it has no {} (not a run directory?)", dir.display(), grasp_store::JOB_FILE))?;
+            let earlier: JobSpec =
+                serde_json::from_str(&text).with_context(|| format!("{}/{} is not a job", dir.display(), grasp_store::JOB_FILE))?;
+            let setup = a.job.resolve_with(Some(&earlier))?;
+            let job = resumed_job(&dir, earlier, &setup.model_fingerprint)?;
+            if !setup.quiet {
+                eprintln!("resuming {}: {} frame(s) already done", dir.display(), job.skip_frames.len());
+            }
+            (setup, job, dir)
+        }
+        None => {
+            let setup = a.job.resolve()?;
+            let (run_id, name) = new_run_name("run")?;
+            let out = a.out.clone().unwrap_or_else(|| PathBuf::from("runs").join(&name));
+            std::fs::create_dir_all(&out).with_context(|| format!("cannot create run directory {}", out.display()))?;
+            let out = std::fs::canonicalize(&out)?;
+            let job = setup.job(run_id, name, &out, setup.detector.clone(), a.rate);
+            (setup, job, out)
+        }
+    };
     let mut session = setup.open_session(&out.join("cell.log"))?;
-    let outcome = session.run_job(&job, setup.frames(), setup.quiet);
+    let outcome = session.run_job(&job, setup.frames().saturating_sub(job.skip_frames.len() as u64), setup.quiet);
     session.close();
-    let (summary, outcomes) = outcome?;
+    let (summary, mut outcomes) = outcome?;
+    if job.resume {
+        // The earlier attempts' frames, from disk.
+        let done: std::collections::HashSet<u64> = job.skip_frames.iter().copied().collect();
+        outcomes.extend(grasp_store::read_outcomes(&out)?.into_iter().filter(|o| done.contains(&o.seq)));
+        outcomes.sort_by_key(|o| o.seq);
+    }
     let report = setup.report(&summary, outcomes, &setup.detector)?;
     print!("{}", report.table());
     eprintln!(

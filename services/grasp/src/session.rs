@@ -142,12 +142,12 @@ impl Session {
         if let Some(e) = &summary.error {
             bail!("run {} failed: {e}", summary.name);
         }
-        if (outcomes.len() as u64) < summary.frames {
+        if (outcomes.len() as u64) < summary.frames - summary.frames_resumed {
             bail!(
                 "received {} of {} frame results; read {} for all of them",
                 outcomes.len(),
-                summary.frames,
-                out.join(grasp_store::RESULTS_FILE).display()
+                summary.frames - summary.frames_resumed,
+                out.join(grasp_store::RESULTS_GLOB).display()
             );
         }
         outcomes.sort_by_key(|o| o.seq);

@@ -114,7 +114,7 @@ pub fn sweep(a: SweepArgs) -> Result<()> {
         );
     }
     eprintln!(
-        "sweep: {} runs in {} (query them all: read_parquet('{}/*/*/*/results.parquet', hive_partitioning = true))",
+        "sweep: {} runs in {} (query them all: read_parquet('{}/*/*/*/results*.parquet', hive_partitioning = true))",
         rows.len(),
         out.display(),
         out.display()

@@ -90,7 +90,12 @@ fn run(args: &Args) -> Result<(), ServiceError> {
             && let Some(j) = o.jobs.pop_front()
         {
             let present = o.scorers.links.keys().cloned().collect();
-            o.run = Some(Run::start(j, cfg.orchestrator.candidate_row_group, cfg.orchestrator.result_row_group, present));
+            let flush = grasp_store::Flush {
+                candidate_group: cfg.orchestrator.candidate_row_group,
+                result_group: cfg.orchestrator.result_row_group,
+                every: Duration::from_millis(cfg.orchestrator.flush_ms),
+            };
+            o.run = Some(Run::start(j, flush, present));
             worked = true;
         }
         if last_refresh.elapsed() > Duration::from_millis(20) {
@@ -227,7 +232,8 @@ impl<T: Transport> Orchestrator<T> {
         }
         let text = |i| sections::get(p, &h.sections, i).map(|b| String::from_utf8_lossy(b).to_string()).unwrap_or_default();
         if h.status == frame_status::END {
-            r.total = Some(h.seq);
+            // Camera-ingest skipped the frames already on disk (the job's skip list).
+            r.total = Some(h.seq.saturating_sub(r.resumed));
             return;
         }
         r.mark_first_frame();

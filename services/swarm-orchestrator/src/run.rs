@@ -8,7 +8,7 @@ use grasp_core::preprocess::CropTransform;
 use grasp_core::pso::{Phase, Swarm, SwarmPrior};
 use grasp_core::rng::frame_seed;
 use grasp_core::{Grasp, Point, Rectangle};
-use grasp_store::{CandidateBatch, RunMeta, RunWriter};
+use grasp_store::{CandidateBatch, Flush, RunMeta, RunWriter};
 use grasp_wire::job::JobSpec;
 use std::collections::BTreeMap;
 use std::time::{Instant, SystemTime};
@@ -38,8 +38,11 @@ pub struct Run {
     pub job: JobSpec,
     writer: Option<RunWriter>,
     pub slots: BTreeMap<u64, Slot>,
-    /// Frames in the run, known once its END marker arrived.
+    /// Frames this attempt searches (the run's frames less those already on disk when it was
+    /// resumed), known once its END marker arrived.
     pub total: Option<u64>,
+    /// Frames whose results were on disk when this attempt started (a resumed run).
+    pub resumed: u64,
     pub finished: u64,
     pub failed: Vec<FailedFrame>,
     pub first_frame: Option<Instant>,
@@ -59,7 +62,7 @@ fn now_ns() -> u64 {
 impl Run {
     /// Starts a run: its directory and Parquet files. A run whose directory cannot be written
     /// still runs (and reports the error) so `grasp run` gets an answer.
-    pub fn start(job: JobSpec, cand_group: usize, res_group: usize, scorers: Vec<String>) -> Self {
+    pub fn start(job: JobSpec, flush: Flush, scorers: Vec<String>) -> Self {
         let p = &job.detector.pso;
         let kv = vec![
             ("grasp.run_id".to_string(), job.run.to_string()),
@@ -79,21 +82,35 @@ impl Run {
             ("grasp.revision".to_string(), job.revision.clone()),
         ];
         let meta = RunMeta { run: job.run, w: p.w, c1: p.c1, c2: p.c2, swarm_size: p.swarm_size as u32, kv };
-        let (writer, error) = match RunWriter::create(std::path::Path::new(&job.out_dir), meta, cand_group, res_group, job.log_candidates) {
-            Ok(w) => (Some(w), None),
+        let dir = std::path::Path::new(&job.out_dir);
+        let opened = if job.resume {
+            RunWriter::resume(dir, meta, flush, job.log_candidates)
+        } else {
+            RunWriter::create(dir, meta, flush, job.log_candidates).and_then(|w| write_job(dir, &job).map(|()| w))
+        };
+        let mut failed = Vec::new();
+        let (writer, error) = match opened {
+            Ok(w) => {
+                if job.resume {
+                    failed = earlier_failures(dir);
+                }
+                (Some(w), None)
+            }
             Err(e) => {
                 tracing::error!(run = job.run, "{e}");
                 (None, Some(e.to_string()))
             }
         };
-        tracing::info!(run = job.run, name = job.name, out = job.out_dir, "run started");
+        let resumed = writer.as_ref().map_or(0, |w| w.done().len() as u64);
+        tracing::info!(run = job.run, name = job.name, out = job.out_dir, resumed, "run started");
         Run {
             job,
             writer,
             slots: BTreeMap::new(),
             total: None,
+            resumed,
             finished: 0,
-            failed: Vec::new(),
+            failed,
             first_frame: None,
             error,
             scorers_seen: scorers,
@@ -160,9 +177,7 @@ impl Run {
                 scores,
                 new_best: rec.new_best,
             };
-            if let Err(e) = w.add_candidates(&b) {
-                self.error.get_or_insert(e.to_string());
-            }
+            w.add_candidates(&b);
         }
         Ok(slot.swarm.is_done())
     }
@@ -236,13 +251,14 @@ impl Run {
                 }
             }
         }
-        let frames = self.total.unwrap_or(self.finished);
+        let frames = self.total.unwrap_or(self.finished) + self.resumed;
         let s = RunSummary {
             run: self.job.run,
             name: self.job.name.clone(),
             out_dir: self.job.out_dir.clone(),
             source: self.job.source.clone(),
             frames,
+            frames_resumed: self.resumed,
             frames_ok: frames - self.failed.len() as u64,
             frames_failed: self.failed,
             wall_s: self.first_frame.map_or(0.0, |t| t.elapsed().as_secs_f64()),
@@ -264,5 +280,21 @@ impl Run {
         }
         tracing::info!(run = s.run, frames = s.frames, failed = s.frames_failed.len(), wall_s = s.wall_s, "run finished");
         s
+    }
+}
+
+/// The job, as `RUN_DIR/job.json`: what `grasp run --resume RUN_DIR` continues.
+fn write_job(dir: &std::path::Path, job: &JobSpec) -> Result<(), grasp_store::StoreError> {
+    grasp_store::writer::write_json(dir, grasp_store::JOB_FILE, job)
+}
+
+/// Failed frames of the attempts before a resume (their rows carry the error).
+fn earlier_failures(dir: &std::path::Path) -> Vec<FailedFrame> {
+    match grasp_store::read_results(dir) {
+        Ok(rows) => rows.into_iter().filter_map(|r| Some(FailedFrame { seq: r.frame, image: r.image, path: r.path, error: r.error? })).collect(),
+        Err(e) => {
+            tracing::error!("reading the results of the earlier attempts: {e}");
+            Vec::new()
+        }
     }
 }

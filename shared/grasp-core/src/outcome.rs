@@ -63,6 +63,9 @@ pub struct RunSummary {
     pub out_dir: String,
     pub source: String,
     pub frames: u64,
+    /// Frames whose results were already on disk when this attempt started (`--resume`).
+    #[serde(default)]
+    pub frames_resumed: u64,
     pub frames_ok: u64,
     pub frames_failed: Vec<FailedFrame>,
     /// First frame in to last result out.

@@ -1,16 +1,25 @@
-//! A run on disk: one directory holding `candidates.parquet` (every scored particle),
-//! `results.parquet` (each frame's top-k grasps and verdict) and `run.json` (the summary).
+//! A run on disk: one directory holding the parts of two tables, `candidates-NNNNN.parquet`
+//! (every scored particle) and `results-NNNNN.parquet` (each frame's top-k grasps and verdict),
+//! and `run.json` (the summary, once the run ended). Parts are written crash-safe
+//! ([`parts`]); read the tables with the globs `candidates*.parquet` and `results*.parquet`.
 //! The run's configuration rides along as Parquet key-value metadata and, where it helps
 //! queries across runs (w, c1, c2, swarm size), as columns. Plain Parquet: DuckDB, polars and
 //! pyarrow read it without code of ours.
 
+pub mod parts;
 pub mod reader;
 pub mod schema;
 pub mod writer;
 
-pub use reader::{ResultRow, count_rows, read_kv_metadata, read_results};
-pub use writer::{CandidateBatch, RunMeta, RunWriter, StoreError, write_summary};
+pub use reader::{ResultRow, count_rows, count_table, frames_in_results, read_kv_metadata, read_outcomes, read_results};
+pub use writer::{CandidateBatch, Flush, RunMeta, RunWriter, StoreError, write_summary};
 
-pub const CANDIDATES_FILE: &str = "candidates.parquet";
-pub const RESULTS_FILE: &str = "results.parquet";
+/// Table names: the prefixes of their part files.
+pub const CANDIDATES: &str = "candidates";
+pub const RESULTS: &str = "results";
+/// The globs that read each table of a run directory (DuckDB, polars, pyarrow).
+pub const CANDIDATES_GLOB: &str = "candidates*.parquet";
+pub const RESULTS_GLOB: &str = "results*.parquet";
+/// The job a run was started with (what `grasp run --resume` continues).
+pub const JOB_FILE: &str = "job.json";
 pub const SUMMARY_FILE: &str = "run.json";

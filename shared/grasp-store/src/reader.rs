@@ -11,12 +11,13 @@ fn err(path: &Path, e: impl std::fmt::Display) -> StoreError {
     StoreError::Io { path: path.to_path_buf(), message: e.to_string() }
 }
 
-/// One row of results.parquet (geometry in original pixels).
+/// One row of the results table (geometry in original pixels).
 #[derive(Debug, Clone, PartialEq)]
 pub struct ResultRow {
     pub run_id: u64,
     pub frame: u64,
     pub image: String,
+    pub path: String,
     pub rank: Option<u32>,
     pub grasp: Option<[f64; 5]>,
     pub score: Option<f32>,
@@ -25,6 +26,15 @@ pub struct ResultRow {
     pub top1: Option<bool>,
     pub topk: Option<bool>,
     pub error: Option<String>,
+    pub camera: u32,
+    pub converged: bool,
+    pub latency_ms: f64,
+    pub compute_ms: f64,
+    pub top1_iou20: Option<bool>,
+    pub topk_iou20: Option<bool>,
+    pub best_iou: Option<f64>,
+    pub iou: Option<f64>,
+    pub best_angle_err_deg: Option<f64>,
 }
 
 fn batches(path: &Path) -> Result<Vec<RecordBatch>, StoreError> {
@@ -37,12 +47,33 @@ fn col<'a, T: 'static>(b: &'a RecordBatch, name: &str, path: &Path) -> Result<&'
     b.column_by_name(name).and_then(|c| c.as_any().downcast_ref::<T>()).ok_or_else(|| err(path, format!("column {name} missing or of another type")))
 }
 
-pub fn read_results(path: &Path) -> Result<Vec<ResultRow>, StoreError> {
+/// Every row of the results parts of the run in `dir`, in part order.
+pub fn read_results(dir: &Path) -> Result<Vec<ResultRow>, StoreError> {
+    let mut rows = Vec::new();
+    for (_, path) in crate::parts::list_parts(dir, crate::RESULTS)? {
+        rows.extend(read_results_part(&path)?);
+    }
+    Ok(rows)
+}
+
+/// The frames (seq) with results on disk in `dir`.
+pub fn frames_in_results(dir: &Path) -> Result<std::collections::BTreeSet<u64>, StoreError> {
+    let mut frames = std::collections::BTreeSet::new();
+    for (_, path) in crate::parts::list_parts(dir, crate::RESULTS)? {
+        for b in batches(&path)? {
+            frames.extend(col::<UInt64Array>(&b, "frame", &path)?.values().iter().copied());
+        }
+    }
+    Ok(frames)
+}
+
+fn read_results_part(path: &Path) -> Result<Vec<ResultRow>, StoreError> {
     let mut rows = Vec::new();
     for b in batches(path)? {
         let run = col::<UInt64Array>(&b, "run_id", path)?;
         let frame = col::<UInt64Array>(&b, "frame", path)?;
         let image = col::<StringArray>(&b, "image", path)?;
+        let source = col::<StringArray>(&b, "path", path)?;
         let rank = col::<UInt32Array>(&b, "rank", path)?;
         let g: Vec<&Float64Array> = ["x", "y", "theta", "h", "w"].iter().map(|n| col::<Float64Array>(&b, n, path)).collect::<Result<_, _>>()?;
         let score = col::<Float32Array>(&b, "score", path)?;
@@ -51,12 +82,23 @@ pub fn read_results(path: &Path) -> Result<Vec<ResultRow>, StoreError> {
         let top1 = col::<BooleanArray>(&b, "top1", path)?;
         let topk = col::<BooleanArray>(&b, "topk", path)?;
         let error = col::<StringArray>(&b, "error", path)?;
+        let camera = col::<UInt32Array>(&b, "camera", path)?;
+        let converged = col::<BooleanArray>(&b, "converged", path)?;
+        let latency = col::<Float64Array>(&b, "latency_ms", path)?;
+        let compute = col::<Float64Array>(&b, "compute_ms", path)?;
+        let top1_20 = col::<BooleanArray>(&b, "top1_iou20", path)?;
+        let topk_20 = col::<BooleanArray>(&b, "topk_iou20", path)?;
+        let best_iou = col::<Float64Array>(&b, "best_iou", path)?;
+        let iou = col::<Float64Array>(&b, "iou", path)?;
+        let angle = col::<Float64Array>(&b, "best_angle_err_deg", path)?;
         let opt_b = |a: &BooleanArray, i: usize| (!a.is_null(i)).then(|| a.value(i));
+        let opt_f = |a: &Float64Array, i: usize| (!a.is_null(i)).then(|| a.value(i));
         for i in 0..b.num_rows() {
             rows.push(ResultRow {
                 run_id: run.value(i),
                 frame: frame.value(i),
                 image: image.value(i).to_string(),
+                path: source.value(i).to_string(),
                 rank: (!rank.is_null(i)).then(|| rank.value(i)),
                 grasp: (!g[0].is_null(i)).then(|| [0, 1, 2, 3, 4].map(|k| g[k].value(i))),
                 score: (!score.is_null(i)).then(|| score.value(i)),
@@ -65,10 +107,68 @@ pub fn read_results(path: &Path) -> Result<Vec<ResultRow>, StoreError> {
                 top1: opt_b(top1, i),
                 topk: opt_b(topk, i),
                 error: (!error.is_null(i)).then(|| error.value(i).to_string()),
+                camera: camera.value(i),
+                converged: converged.value(i),
+                latency_ms: latency.value(i),
+                compute_ms: compute.value(i),
+                top1_iou20: opt_b(top1_20, i),
+                topk_iou20: opt_b(topk_20, i),
+                best_iou: opt_f(best_iou, i),
+                iou: opt_f(iou, i),
+                best_angle_err_deg: opt_f(angle, i),
             });
         }
     }
     Ok(rows)
+}
+
+/// The frames of the run in `dir` as the orchestrator reported them (grasps best first, the
+/// verdict where the frame had labels), in frame order: a resumed run's report covers the
+/// frames of its earlier attempts with these.
+pub fn read_outcomes(dir: &Path) -> Result<Vec<grasp_core::outcome::FrameOutcome>, StoreError> {
+    use grasp_core::detect::Detected;
+    use grasp_core::outcome::{FrameOutcome, Verdict};
+    let mut by_frame: std::collections::BTreeMap<u64, Vec<ResultRow>> = Default::default();
+    for r in read_results(dir)? {
+        by_frame.entry(r.frame).or_default().push(r);
+    }
+    let mut out = Vec::with_capacity(by_frame.len());
+    for (seq, mut rows) in by_frame {
+        rows.sort_by_key(|r| r.rank);
+        let first = &rows[0];
+        let verdict = match (first.top1, first.topk, first.top1_iou20, first.topk_iou20, first.best_iou) {
+            (Some(top1), Some(topk), Some(top1_iou20), Some(topk_iou20), Some(best_iou)) => Some(Verdict {
+                top1,
+                topk,
+                top1_iou20,
+                topk_iou20,
+                best_iou,
+                best_angle_err_deg: first.best_angle_err_deg,
+                ious: rows.iter().filter_map(|r| r.iou).collect(),
+            }),
+            _ => None,
+        };
+        let grasps = rows
+            .iter()
+            .filter_map(|r| Some((r.grasp?, r.score?)))
+            .map(|([x, y, theta, h, w], score)| Detected { x, y, theta, h, w, score })
+            .collect();
+        out.push(FrameOutcome {
+            seq,
+            image: first.image.clone(),
+            path: first.path.clone(),
+            camera: first.camera,
+            grasps,
+            iterations: first.iterations as usize,
+            evaluations: first.evaluations as usize,
+            converged: first.converged,
+            latency_ms: first.latency_ms,
+            compute_ms: first.compute_ms,
+            verdict,
+            error: first.error.clone(),
+        });
+    }
+    Ok(out)
 }
 
 /// The footer's key-value metadata.
@@ -80,6 +180,18 @@ pub fn read_kv_metadata(path: &Path) -> Result<Vec<(String, String)>, StoreError
         .key_value_metadata()
         .map(|kv| kv.iter().map(|k| (k.key.clone(), k.value.clone().unwrap_or_default())).collect())
         .unwrap_or_default())
+}
+
+/// Rows, row groups and part files of one table of the run in `dir`, from the footers.
+pub fn count_table(dir: &Path, table: &str) -> Result<(u64, usize, usize), StoreError> {
+    let parts = crate::parts::list_parts(dir, table)?;
+    let (mut rows, mut groups) = (0, 0);
+    for (_, p) in &parts {
+        let (r, g) = count_rows(p)?;
+        rows += r;
+        groups += g;
+    }
+    Ok((rows, groups, parts.len()))
 }
 
 /// Rows and row groups of a Parquet file, from its footer.

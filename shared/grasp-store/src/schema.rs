@@ -50,6 +50,10 @@ pub fn results() -> Arc<Schema> {
         Field::new("top1_iou20", DataType::Boolean, true),
         Field::new("topk_iou20", DataType::Boolean, true),
         Field::new("best_iou", DataType::Float64, true),
+        // This grasp's IoU with the labels (the verdict's per-rank value) and the frame's best
+        // angle error: with them a frame's verdict reads back whole (a resumed run's report).
+        Field::new("iou", DataType::Float64, true),
+        Field::new("best_angle_err_deg", DataType::Float64, true),
         Field::new("error", DataType::Utf8, true),
         Field::new("pso_w", DataType::Float64, false),
         Field::new("pso_c1", DataType::Float64, false),

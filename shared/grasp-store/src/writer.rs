@@ -1,18 +1,23 @@
-//! Writes a run while it happens: rows are buffered per table and written as one row group
-//! (then flushed to the file) whenever a group is full, so a long run keeps little in memory
-//! and a crash loses at most the rows of the current groups.
+//! Writes a run while it happens, crash-safe. A frame's candidates are held until the frame's
+//! result arrives; then both join the buffers of their tables, and the buffers are written as
+//! a pair of parts (`candidates-K`, then `results-K`, see [`crate::parts`]) whenever a group is
+//! full or `flush_every` has passed. So every frame in a results part has all its candidates in
+//! the candidates part of the same number, a crash loses only frames that were in flight or
+//! finished since the last flush, and [`RunWriter::resume`] knows exactly which frames are done:
+//! those in the results parts (a candidates part whose results part never landed is removed).
 
+use crate::parts::{list_parts, stale_temporaries, sync_dir, write_part};
 use crate::schema;
-use arrow_array::{ArrayRef, BooleanArray, Float32Array, Float64Array, RecordBatch, StringArray, UInt32Array, UInt64Array};
+use arrow_array::{ArrayRef, BooleanArray, Float32Array, Float64Array, StringArray, UInt32Array, UInt64Array};
 use grasp_core::Grasp;
 use grasp_core::outcome::FrameOutcome;
-use parquet::arrow::ArrowWriter;
 use parquet::basic::{Compression, ZstdLevel};
 use parquet::file::metadata::KeyValue;
 use parquet::file::properties::WriterProperties;
-use std::fs::File;
+use std::collections::{BTreeSet, HashMap};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
+use std::time::{Duration, Instant};
 
 #[derive(Debug, thiserror::Error)]
 pub enum StoreError {
@@ -20,7 +25,7 @@ pub enum StoreError {
     Io { path: PathBuf, message: String },
 }
 
-fn io_err(path: &Path, e: impl std::fmt::Display) -> StoreError {
+pub(crate) fn io_err(path: &Path, e: impl std::fmt::Display) -> StoreError {
     StoreError::Io { path: path.to_path_buf(), message: e.to_string() }
 }
 
@@ -81,19 +86,37 @@ struct ResultRows {
     compute_ms: Vec<f64>,
     verdict: [Vec<Option<bool>>; 4],
     best_iou: Vec<Option<f64>>,
+    iou: Vec<Option<f64>>,
+    best_angle: Vec<Option<f64>>,
     error: Vec<Option<String>>,
+}
+
+/// When buffered rows are written as parts.
+#[derive(Debug, Clone, Copy)]
+pub struct Flush {
+    /// Candidate rows per row group; a full group is written at once.
+    pub candidate_group: usize,
+    /// Result rows per row group; a full group is written at once.
+    pub result_group: usize,
+    /// Finished frames wait at most this long before they are written.
+    pub every: Duration,
 }
 
 pub struct RunWriter {
     dir: PathBuf,
     meta: RunMeta,
-    candidates: Option<ArrowWriter<File>>,
-    results: ArrowWriter<File>,
+    log_candidates: bool,
+    flush: Flush,
+    /// Candidates of frames still being searched, by frame.
+    searching: HashMap<u64, CandidateRows>,
     cand: CandidateRows,
     res: ResultRows,
-    cand_group: usize,
-    res_group: usize,
+    next_part: u32,
+    last_flush: Instant,
     candidate_rows: u64,
+    candidate_bytes: u64,
+    /// Frames whose results are on disk (from earlier attempts and this one).
+    done: BTreeSet<u64>,
 }
 
 fn properties(meta: &RunMeta, group: usize) -> WriterProperties {
@@ -106,30 +129,55 @@ fn properties(meta: &RunMeta, group: usize) -> WriterProperties {
         .build()
 }
 
-fn open(path: &Path, schema: Arc<arrow_schema::Schema>, props: WriterProperties) -> Result<ArrowWriter<File>, StoreError> {
-    let f = File::create(path).map_err(|e| io_err(path, e))?;
-    ArrowWriter::try_new(f, schema, Some(props)).map_err(|e| io_err(path, e))
-}
-
 impl RunWriter {
-    /// Creates `dir` (and parents) and both files. `log_candidates = false` skips the
-    /// candidates table (results only).
-    pub fn create(dir: &Path, meta: RunMeta, cand_group: usize, res_group: usize, log_candidates: bool) -> Result<Self, StoreError> {
+    /// Creates `dir` (and parents) for a new run; parts of an earlier run there are removed.
+    /// `log_candidates = false` skips the candidates table (results only).
+    pub fn create(dir: &Path, meta: RunMeta, flush: Flush, log_candidates: bool) -> Result<Self, StoreError> {
         std::fs::create_dir_all(dir).map_err(|e| io_err(dir, e))?;
-        let candidates =
-            if log_candidates { Some(open(&dir.join(crate::CANDIDATES_FILE), schema::candidates(), properties(&meta, cand_group))?) } else { None };
-        let results = open(&dir.join(crate::RESULTS_FILE), schema::results(), properties(&meta, res_group))?;
-        Ok(RunWriter {
+        let mut old: Vec<PathBuf> = stale_temporaries(dir)?;
+        for table in [crate::CANDIDATES, crate::RESULTS] {
+            old.extend(list_parts(dir, table)?.into_iter().map(|(_, p)| p));
+        }
+        old.push(dir.join(crate::SUMMARY_FILE));
+        remove_all(dir, &old)?;
+        Ok(Self::new(dir, meta, flush, log_candidates, 0, BTreeSet::new()))
+    }
+
+    /// Opens the run in `dir` to continue it: new parts are numbered after the existing ones,
+    /// and a candidates part without its results part (the process died between the two) is
+    /// removed, so that the frames of [`RunWriter::done`] are exactly those on disk.
+    pub fn resume(dir: &Path, meta: RunMeta, flush: Flush, log_candidates: bool) -> Result<Self, StoreError> {
+        let results = list_parts(dir, crate::RESULTS)?;
+        let have: BTreeSet<u32> = results.iter().map(|(n, _)| *n).collect();
+        let mut orphans = stale_temporaries(dir)?;
+        orphans.extend(list_parts(dir, crate::CANDIDATES)?.into_iter().filter(|(n, _)| !have.contains(n)).map(|(_, p)| p));
+        orphans.push(dir.join(crate::SUMMARY_FILE));
+        remove_all(dir, &orphans)?;
+        let done = crate::reader::frames_in_results(dir)?;
+        let next = results.last().map_or(0, |(n, _)| n + 1);
+        Ok(Self::new(dir, meta, flush, log_candidates, next, done))
+    }
+
+    fn new(dir: &Path, meta: RunMeta, flush: Flush, log_candidates: bool, next_part: u32, done: BTreeSet<u64>) -> Self {
+        RunWriter {
             dir: dir.to_path_buf(),
             meta,
-            candidates,
-            results,
+            log_candidates,
+            flush,
+            searching: HashMap::new(),
             cand: CandidateRows::default(),
             res: ResultRows::default(),
-            cand_group,
-            res_group,
+            next_part,
+            last_flush: Instant::now(),
             candidate_rows: 0,
-        })
+            candidate_bytes: 0,
+            done,
+        }
+    }
+
+    /// Frames whose results are on disk.
+    pub fn done(&self) -> &BTreeSet<u64> {
+        &self.done
     }
 
     pub fn dir(&self) -> &Path {
@@ -140,11 +188,12 @@ impl RunWriter {
         self.candidate_rows
     }
 
-    pub fn add_candidates(&mut self, b: &CandidateBatch<'_>) -> Result<(), StoreError> {
-        if self.candidates.is_none() {
-            return Ok(());
+    /// Holds one scored batch until its frame's result arrives.
+    pub fn add_candidates(&mut self, b: &CandidateBatch<'_>) {
+        if !self.log_candidates {
+            return;
         }
-        let c = &mut self.cand;
+        let c = self.searching.entry(b.frame).or_default();
         if c.images.last().is_none_or(|l| l != b.image) {
             c.images.push(b.image.to_string());
         }
@@ -162,14 +211,15 @@ impl RunWriter {
             c.score.push(s);
             c.best.push(b.new_best == Some(i));
         }
-        self.candidate_rows += b.particles.len() as u64;
-        if self.cand.frame.len() >= self.cand_group {
-            self.write_candidates()?;
-        }
-        Ok(())
     }
 
+    /// Records a frame's result; its held candidates join the candidates buffer. Writes both
+    /// tables' parts when a group is full or the flush interval has passed.
     pub fn add_result(&mut self, o: &FrameOutcome) -> Result<(), StoreError> {
+        if let Some(c) = self.searching.remove(&o.seq) {
+            self.candidate_rows += c.frame.len() as u64;
+            self.cand.append(c);
+        }
         let r = &mut self.res;
         let rows: Vec<Option<(usize, &grasp_core::detect::Detected)>> =
             if o.grasps.is_empty() { vec![None] } else { o.grasps.iter().enumerate().map(Some).collect() };
@@ -195,16 +245,33 @@ impl RunWriter {
                 col.push(flags.map(|f| f[k]));
             }
             r.best_iou.push(v.map(|v| v.best_iou));
+            r.iou.push(v.zip(row).and_then(|(v, (i, _))| v.ious.get(i).copied()));
+            r.best_angle.push(v.and_then(|v| v.best_angle_err_deg));
             r.error.push(o.error.clone());
         }
-        if self.res.frame.len() >= self.res_group {
-            self.write_results()?;
+        self.done.insert(o.seq);
+        let f = &self.flush;
+        if self.res.frame.len() >= f.result_group || self.cand.frame.len() >= f.candidate_group || self.last_flush.elapsed() >= f.every {
+            self.write_parts()?;
         }
         Ok(())
     }
 
-    fn write_candidates(&mut self) -> Result<(), StoreError> {
-        let Some(w) = self.candidates.as_mut() else { return Ok(()) };
+    /// Writes the buffered rows as the next pair of parts: candidates first, so a results part
+    /// on disk always has its candidates part.
+    fn write_parts(&mut self) -> Result<(), StoreError> {
+        self.last_flush = Instant::now();
+        if self.res.frame.is_empty() {
+            return Ok(());
+        }
+        let n = self.next_part;
+        self.write_candidates(n)?;
+        self.write_results(n)?;
+        self.next_part += 1;
+        Ok(())
+    }
+
+    fn write_candidates(&mut self, part: u32) -> Result<(), StoreError> {
         let c = std::mem::take(&mut self.cand);
         if c.frame.is_empty() {
             return Ok(());
@@ -227,10 +294,12 @@ impl RunWriter {
             Arc::new(Float32Array::from(c.score)),
             Arc::new(BooleanArray::from(c.best)),
         ];
-        write_group(w, schema::candidates(), cols, &self.dir.join(crate::CANDIDATES_FILE))
+        let props = properties(&self.meta, self.flush.candidate_group);
+        self.candidate_bytes += write_part(&self.dir, crate::CANDIDATES, part, schema::candidates(), cols, props)?;
+        Ok(())
     }
 
-    fn write_results(&mut self) -> Result<(), StoreError> {
+    fn write_results(&mut self, part: u32) -> Result<(), StoreError> {
         let r = std::mem::take(&mut self.res);
         if r.frame.is_empty() {
             return Ok(());
@@ -262,46 +331,70 @@ impl RunWriter {
             Arc::new(BooleanArray::from(t1_20)),
             Arc::new(BooleanArray::from(tk_20)),
             Arc::new(Float64Array::from(r.best_iou)),
+            Arc::new(Float64Array::from(r.iou)),
+            Arc::new(Float64Array::from(r.best_angle)),
             Arc::new(StringArray::from(r.error)),
             Arc::new(Float64Array::from(vec![m.w; n])),
             Arc::new(Float64Array::from(vec![m.c1; n])),
             Arc::new(Float64Array::from(vec![m.c2; n])),
             Arc::new(UInt32Array::from(vec![m.swarm_size; n])),
         ];
-        write_group(&mut self.results, schema::results(), cols, &self.dir.join(crate::RESULTS_FILE))
+        write_part(&self.dir, crate::RESULTS, part, schema::results(), cols, properties(m, self.flush.result_group))?;
+        Ok(())
     }
 
-    /// Writes what is buffered and closes both files. Returns the bytes of candidates.parquet
-    /// (0 without candidates). The summary is written separately ([`write_summary`]) since it
-    /// reports these bytes.
+    /// Writes what is buffered. Returns the bytes of this attempt's candidates parts. The
+    /// summary is written separately ([`write_summary`]) since it reports these bytes.
+    /// Candidates of frames that never got a result are dropped with them.
     pub fn finish(mut self) -> Result<u64, StoreError> {
-        self.write_candidates()?;
-        self.write_results()?;
-        let mut cand_bytes = 0;
-        if let Some(w) = self.candidates.take() {
-            let path = self.dir.join(crate::CANDIDATES_FILE);
-            w.close().map_err(|e| io_err(&path, e))?;
-            cand_bytes = std::fs::metadata(&path).map_err(|e| io_err(&path, e))?.len();
-        }
-        let path = self.dir.join(crate::RESULTS_FILE);
-        self.results.close().map_err(|e| io_err(&path, e))?;
-        Ok(cand_bytes)
+        self.write_parts()?;
+        Ok(self.candidate_bytes)
     }
 }
 
-/// Writes the columns as one row group and flushes it: the rows reach the file now instead of
-/// waiting for close().
-fn write_group(w: &mut ArrowWriter<File>, schema: Arc<arrow_schema::Schema>, cols: Vec<ArrayRef>, path: &Path) -> Result<(), StoreError> {
-    let batch = RecordBatch::try_new(schema, cols).map_err(|e| io_err(path, e))?;
-    w.write(&batch).map_err(|e| io_err(path, e))?;
-    w.flush().map_err(|e| io_err(path, e))
+impl CandidateRows {
+    /// Moves `other`'s rows after these.
+    fn append(&mut self, other: CandidateRows) {
+        let base = self.images.len() as u32;
+        self.frame.extend(other.frame);
+        self.image.extend(other.image.into_iter().map(|i| i + base));
+        self.images.extend(other.images);
+        self.camera.extend(other.camera);
+        self.iteration.extend(other.iteration);
+        self.phase.extend(other.phase);
+        self.particle.extend(other.particle);
+        for (a, b) in self.g.iter_mut().zip(other.g) {
+            a.extend(b);
+        }
+        self.score.extend(other.score);
+        self.best.extend(other.best);
+    }
+}
+
+fn remove_all(dir: &Path, paths: &[PathBuf]) -> Result<(), StoreError> {
+    for p in paths {
+        match std::fs::remove_file(p) {
+            Ok(()) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => return Err(io_err(p, e)),
+        }
+    }
+    sync_dir(dir)
 }
 
 /// Writes `dir/run.json` through a temporary file, so readers never see half a summary.
 pub fn write_summary(dir: &Path, summary: &impl serde::Serialize) -> Result<(), StoreError> {
-    let path = dir.join(crate::SUMMARY_FILE);
-    let tmp = dir.join(".run.json.tmp");
+    write_json(dir, crate::SUMMARY_FILE, summary)
+}
+
+/// Writes `dir/name` as pretty JSON through a fsynced temporary file and a rename.
+pub fn write_json(dir: &Path, name: &str, value: &impl serde::Serialize) -> Result<(), StoreError> {
+    let path = dir.join(name);
+    let tmp = dir.join(format!(".{name}.tmp"));
+    let summary = value;
     let text = serde_json::to_string_pretty(summary).map_err(|e| io_err(&path, e))?;
-    std::fs::write(&tmp, text + "\n").map_err(|e| io_err(&tmp, e))?;
-    std::fs::rename(&tmp, &path).map_err(|e| io_err(&path, e))
+    let mut f = std::fs::File::create(&tmp).map_err(|e| io_err(&tmp, e))?;
+    std::io::Write::write_all(&mut f, (text + "\n").as_bytes()).and_then(|()| f.sync_all()).map_err(|e| io_err(&tmp, e))?;
+    std::fs::rename(&tmp, &path).map_err(|e| io_err(&path, e))?;
+    sync_dir(dir)
 }

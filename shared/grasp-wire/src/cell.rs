@@ -48,6 +48,9 @@ pub struct OrchestratorConfig {
     pub candidate_row_group: usize,
     /// Result rows per row group.
     pub result_row_group: usize,
+    /// Finished frames reach disk (as Parquet parts, fsynced) at most this long after they
+    /// finish, ms: what a crash can cost beyond the frames in flight.
+    pub flush_ms: u64,
     /// A batch unanswered this long (ms) is sent to another scorer (a hung scorer).
     pub batch_timeout_ms: u64,
     /// Sleep when idle, us: starts at `idle_sleep_us` and doubles up to `idle_sleep_max_us`
@@ -98,6 +101,7 @@ impl Default for OrchestratorConfig {
             frames_in_flight: 0,
             candidate_row_group: 65_536,
             result_row_group: 1024,
+            flush_ms: 2000,
             batch_timeout_ms: 30_000,
             idle_sleep_us: 100,
             idle_sleep_max_us: 2000,

@@ -27,6 +27,12 @@ pub struct JobSpec {
     #[serde(default)]
     pub input: grasp_core::InputChannels,
     pub revision: String,
-    /// Write every scored particle to candidates.parquet.
+    /// Write every scored particle to the candidates table.
     pub log_candidates: bool,
+    /// Continue the run in `out_dir` (`grasp run --resume`): its parts stay, new ones follow.
+    #[serde(default)]
+    pub resume: bool,
+    /// Frames (seq) whose results are already on disk: camera-ingest does not send them.
+    #[serde(default)]
+    pub skip_frames: Vec<u64>,
 }
