@@ -44,11 +44,14 @@ fn a_cell_starts_after_a_crash_takes_jobs_and_new_scorers_and_stops_cleanly() {
     wait_for(120, "the first cell", || orchestrator_live(cell));
     let services: Vec<i32> = ["camera-ingest", "preprocess", "swarm-orchestrator", "cnn-scorer"].iter().flat_map(|b| pids_of(b, cell)).collect();
     assert_eq!(services.len(), 4, "four services in the cell");
-    kill(first.id() as i32, libc::SIGKILL);
-    first.wait().unwrap();
+    // The launcher is frozen first: it neither restarts nor cleans up, and its death (which
+    // sends its children SIGTERM) comes after theirs.
+    kill(first.id() as i32, libc::SIGSTOP);
     for &p in &services {
         kill(p, libc::SIGKILL);
     }
+    kill(first.id() as i32, libc::SIGKILL);
+    first.wait().unwrap();
     wait_for(30, "the crashed processes to go", || services.iter().all(|&p| is_zombie(p)));
     // (Checked before anything lists the cell's nodes: listing reclaims dead nodes.)
     assert!(!cell_files(cell).is_empty(), "a crash leaves files behind");
@@ -103,6 +106,21 @@ fn a_cell_starts_after_a_crash_takes_jobs_and_new_scorers_and_stops_cleanly() {
     }
     assert!(Iceoryx::live_nodes(cell).unwrap().is_empty());
     assert_eq!(cell_files(cell), Vec::<String>::new(), "stale shared memory after a clean stop");
+}
+
+#[test]
+fn a_launcher_killed_with_sigkill_takes_its_cell_with_it() {
+    let cell = "e2e-orphan";
+    let mut launcher = up(cell);
+    wait_for(120, "the cell", || orchestrator_live(cell));
+    let services: Vec<i32> = ["camera-ingest", "preprocess", "swarm-orchestrator", "cnn-scorer"].iter().flat_map(|b| pids_of(b, cell)).collect();
+    assert_eq!(services.len(), 4, "four services in the cell");
+    kill(launcher.id() as i32, libc::SIGKILL);
+    launcher.wait().unwrap();
+    // Without PR_SET_PDEATHSIG they lived on as an orphan cell that the next `grasp run`
+    // silently joined.
+    wait_for(30, "the orphaned services to exit", || services.iter().all(|&p| is_zombie(p) || !std::path::Path::new(&format!("/proc/{p}")).exists()));
+    wait_for(30, "the cell's nodes to go", || !orchestrator_live(cell));
 }
 
 #[test]

@@ -112,6 +112,24 @@ impl Cell {
         // Own process group: a terminal's Ctrl-C reaches only the launcher, which then stops
         // the children in order instead of racing their exits against its restart policy.
         std::os::unix::process::CommandExt::process_group(&mut cmd, 0);
+        // A launcher that dies (SIGKILL, OOM) takes its cell with it: each child gets SIGTERM
+        // when the launcher goes, instead of living on as an orphan cell that the next
+        // `grasp run` would silently join. (The signal follows the spawning thread; the
+        // launcher spawns from its one supervising thread.)
+        // SAFETY: prctl and getppid are async-signal-safe; nothing else runs between fork and exec.
+        let launcher = std::process::id() as libc::pid_t;
+        unsafe {
+            std::os::unix::process::CommandExt::pre_exec(&mut cmd, move || {
+                if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                // The launcher may have died before prctl: then nobody would signal us.
+                if libc::getppid() != launcher {
+                    return Err(std::io::Error::other("the launcher exited while starting this process"));
+                }
+                Ok(())
+            });
+        }
         if let Some(log) = &self.log {
             let f =
                 std::fs::OpenOptions::new().create(true).append(true).open(log).with_context(|| format!("cannot open cell log {}", log.display()))?;

@@ -120,7 +120,7 @@ fn run(args: &Args) -> Result<(), ServiceError> {
         // run is over, so nothing of it may still be waiting here.
         if o.outbox.is_empty() && o.run.as_ref().is_some_and(Run::is_complete) {
             let summary = o.run.take().expect("checked").close();
-            let h = ResultHeader { kind: result_kind::DONE, run: summary.run, seq: summary.frames };
+            let h = ResultHeader { kind: result_kind::DONE, run: summary.run, seq: summary.frames, ..Default::default() };
             o.outbox.push_back((h, serde_json::to_vec(&summary).unwrap_or_default()));
             worked = true;
         }
@@ -238,7 +238,8 @@ impl<T: Transport> Orchestrator<T> {
         }
         r.mark_first_frame();
         let (id, path) = (text(PreparedHeader::SOURCE_ID), text(PreparedHeader::SOURCE_PATH));
-        let image = sections::get(p, &h.sections, PreparedHeader::IMAGE).ok().filter(|b| b.len() == h.width as usize * h.height as usize * 3);
+        let image =
+            sections::get(p, &h.sections, PreparedHeader::IMAGE).ok().filter(|b| grasp_wire::codec::rgb_len(h.width, h.height) == Some(b.len()));
         let failure = match (h.status, image, &r.unscorable) {
             (frame_status::OK, _, Some(msg)) => Some(msg.clone()),
             (frame_status::OK, None, None) => Some(format!("frame {} ({id}): the prepared image is not {}x{} RGB", h.seq, h.width, h.height)),
@@ -389,6 +390,6 @@ impl<T: Transport> Orchestrator<T> {
 
 /// Queues one frame's outcome for the results topic.
 fn queue_result(outbox: &mut VecDeque<(ResultHeader, Vec<u8>)>, run: u64, o: &grasp_core::outcome::FrameOutcome) {
-    let h = ResultHeader { kind: result_kind::FRAME, run, seq: o.seq };
+    let h = ResultHeader { kind: result_kind::FRAME, run, seq: o.seq, ..Default::default() };
     outbox.push_back((h, serde_json::to_vec(o).unwrap_or_default()));
 }

@@ -21,9 +21,11 @@ impl RgbImage {
         Self { width, height, data: vec![0; width * height * 3] }
     }
 
-    /// Wraps a buffer; `None` when its length is not `width * height * 3`.
+    /// Wraps a buffer; `None` when its length is not `width * height * 3` (sizes from a peer
+    /// whose product overflows are refused, not wrapped).
     pub fn from_raw(width: usize, height: usize, data: Vec<u8>) -> Option<Self> {
-        (data.len() == width * height * 3).then_some(Self { width, height, data })
+        let len = width.checked_mul(height)?.checked_mul(3)?;
+        (data.len() == len).then_some(Self { width, height, data })
     }
 
     pub fn filled(width: usize, height: usize, rgb: [u8; 3]) -> Self {

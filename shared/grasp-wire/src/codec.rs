@@ -33,6 +33,12 @@ pub fn get_grasps_exact(n: u32, bytes: &[u8], out: &mut Vec<Grasp>) -> bool {
     true
 }
 
+/// Bytes of a `width` x `height` RGB8 image as a header states them; `None` when the product
+/// overflows (a malformed header: on 64 bits, `u32::MAX^2 * 3` does).
+pub fn rgb_len(width: u32, height: u32) -> Option<usize> {
+    (width as usize).checked_mul(height as usize)?.checked_mul(3)
+}
+
 pub fn f64s_to_bytes(v: &[f64]) -> Vec<u8> {
     v.iter().flat_map(|x| x.to_le_bytes()).collect()
 }

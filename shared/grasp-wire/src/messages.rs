@@ -1,6 +1,8 @@
 //! The `#[repr(C)]` headers of every message. Payload sections are listed beside each header.
 //! A header's `type_name` carries a version: two builds that disagree on a layout do not connect
-//! (iceoryx2 refuses the service) instead of misreading each other.
+//! (iceoryx2 refuses the service) instead of misreading each other. Layouts have no implicit
+//! padding (explicit `reserved` fields, zero on send) and their sizes are asserted at compile
+//! time, so a header means the same bytes to every build and over any transport.
 
 use iceoryx2::prelude::ZeroCopySend;
 
@@ -40,6 +42,7 @@ pub struct FrameHeader {
     pub width: u32,
     pub height: u32,
     pub sections: [u32; 7],
+    pub reserved: u32,
 }
 
 impl FrameHeader {
@@ -56,7 +59,7 @@ impl FrameHeader {
 /// `LABELS` (original pixels, 8 f64 each), `SOURCE_ID`, `SOURCE_PATH`, `ERROR`.
 #[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
 #[repr(C)]
-#[type_name("grasp.PreparedHeader.v1")]
+#[type_name("grasp.PreparedHeader.v2")]
 pub struct PreparedHeader {
     pub run: u64,
     pub seq: u64,
@@ -73,6 +76,7 @@ pub struct PreparedHeader {
     /// Preprocessing time, ns.
     pub prep_ns: u64,
     pub sections: [u32; 5],
+    pub reserved: u32,
 }
 
 impl PreparedHeader {
@@ -143,9 +147,18 @@ pub mod result_kind {
 /// swarm-orchestrator -> whoever follows the run (`grasp run`).
 #[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
 #[repr(C)]
-#[type_name("grasp.ResultHeader.v1")]
+#[type_name("grasp.ResultHeader.v2")]
 pub struct ResultHeader {
     pub kind: u32,
+    pub reserved: u32,
     pub run: u64,
     pub seq: u64,
 }
+
+// Sizes with no implicit padding: the sum of the fields, a multiple of their alignment.
+const _: () = assert!(size_of::<JobHeader>() == 8);
+const _: () = assert!(size_of::<FrameHeader>() == 3 * 8 + 4 * 4 + 7 * 4 + 4);
+const _: () = assert!(size_of::<PreparedHeader>() == 3 * 8 + 4 * 4 + 2 * 8 + 8 + 6 * 8 + 8 + 5 * 4 + 4);
+const _: () = assert!(size_of::<WorkHeader>() == 4 + 4 + 3 * 8 + 4 + 4);
+const _: () = assert!(size_of::<ScoresHeader>() == 4 + 4 + 5 * 8);
+const _: () = assert!(size_of::<ResultHeader>() == 4 + 4 + 2 * 8);
