@@ -124,6 +124,36 @@ fn a_launcher_killed_with_sigkill_takes_its_cell_with_it() {
 }
 
 #[test]
+fn ctrl_c_while_grasp_run_starts_its_cell_leaves_nothing_behind() {
+    let cell = "e2e-ctrlc";
+    let d = tempfile::tempdir().unwrap();
+    let data = d.path().join("data");
+    synth(&data, 2, 1);
+    let mut run = Command::new(bin("grasp"))
+        .args([
+            "run",
+            "--cell",
+            cell,
+            "--scorers",
+            "1",
+            "--dataset",
+            data.to_str().unwrap(),
+            "--out",
+            d.path().join("run").to_str().unwrap(),
+            "--quiet",
+        ])
+        .spawn()
+        .unwrap();
+    // Interrupted while the cell it started is still coming up (a scorer loads its model).
+    wait_for(60, "the cell's first processes", || !pids_of("swarm-orchestrator", cell).is_empty());
+    let services: Vec<i32> = ["camera-ingest", "preprocess", "swarm-orchestrator", "cnn-scorer"].iter().flat_map(|b| pids_of(b, cell)).collect();
+    kill(run.id() as i32, libc::SIGINT);
+    assert!(!run.wait().unwrap().success(), "an interrupted run fails");
+    wait_for(30, "the cell's processes to exit", || services.iter().all(|&p| is_zombie(p) || !std::path::Path::new(&format!("/proc/{p}")).exists()));
+    wait_for(30, "the cell's shared memory to go", || cell_files(cell).is_empty());
+}
+
+#[test]
 fn services_reject_bad_configuration_with_the_file_named() {
     let d = tempfile::tempdir().unwrap();
     let cfg = d.path().join("bad-cell.toml");

@@ -159,6 +159,10 @@ impl Cell {
             if start.elapsed() > timeout {
                 bail!("cell {}: processes did not come up within {:?} (see their log)", self.cfg.cell, timeout);
             }
+            // Ctrl-C while the cell comes up: the caller drops the cell, which stops it in order.
+            if grasp_wire::iceoryx::interrupted() {
+                bail!("interrupted while cell {} was starting; it is being stopped", self.cfg.cell);
+            }
             std::thread::sleep(Duration::from_millis(20));
         }
     }

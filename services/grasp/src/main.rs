@@ -189,7 +189,12 @@ fn main() {
 }
 
 fn real_main() -> Result<()> {
-    match Cli::parse().cmd {
+    let cli = Cli::parse();
+    if matches!(cli.cmd, Cmd::Up(_) | Cmd::Run(_) | Cmd::Sweep(_)) {
+        // These start cells: Ctrl-C must reach their clean-up, not kill them mid-start.
+        grasp_wire::iceoryx::handle_termination_signals();
+    }
+    match cli.cmd {
         Cmd::Detect { images, out, json, scorer, overrides, quiet } => {
             let cfg = overrides.resolve()?;
             let scorers = scorer.build()?;

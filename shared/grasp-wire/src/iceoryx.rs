@@ -12,6 +12,26 @@ use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
 use std::time::Duration;
 
+/// SIGINT or SIGTERM seen by this process (by [`interrupted`] or by a node's wait, which both
+/// consume iceoryx2's record of the signal): latched, so every later check sees it too.
+static INTERRUPTED: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Installs iceoryx2's SIGINT/SIGTERM handler now, before this process has a node: a client
+/// that starts a cell (which takes seconds) stops in order on Ctrl-C instead of dying with
+/// the cell half started.
+pub fn handle_termination_signals() {
+    let _ = iceoryx2_bb_posix::signal::SignalHandler::last_signal();
+}
+
+/// Whether SIGINT or SIGTERM arrived (after [`handle_termination_signals`]).
+pub fn interrupted() -> bool {
+    use std::sync::atomic::Ordering::Relaxed;
+    if iceoryx2_bb_posix::signal::SignalHandler::termination_requested() {
+        INTERRUPTED.store(true, Relaxed);
+    }
+    INTERRUPTED.load(Relaxed)
+}
+
 /// One process's node in a cell.
 pub struct Iceoryx {
     node: Node<ipc::Service>,
@@ -235,6 +255,12 @@ impl Transport for Iceoryx {
     }
 
     fn wait(&self, d: Duration) -> Result<(), Stop> {
-        self.node.wait(d).map_err(|_| Stop)
+        if INTERRUPTED.load(std::sync::atomic::Ordering::Relaxed) {
+            return Err(Stop);
+        }
+        self.node.wait(d).map_err(|_| {
+            INTERRUPTED.store(true, std::sync::atomic::Ordering::Relaxed);
+            Stop
+        })
     }
 }
