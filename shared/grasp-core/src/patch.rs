@@ -38,7 +38,7 @@ pub fn cut_patch(frame: &RgbImage, g: &Grasp, out: &mut [f32]) {
     for v in 0..PATCH {
         let b = offset(v);
         let row = &mut out[v * PATCH * 3..(v + 1) * PATCH * 3];
-        if b.abs() > half_short && !hack_context() {
+        if b.abs() > half_short {
             row.fill(0.0);
             continue;
         }
@@ -246,9 +246,4 @@ mod tests {
             assert_eq!(&all[i * PATCH_LEN..(i + 1) * PATCH_LEN], &one[..]);
         }
     }
-}
-
-fn hack_context() -> bool {
-    static C: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-    *C.get_or_init(|| std::env::var("GRASP_HACK_CONTEXT").is_ok())
 }
