@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The whole test suite on a fresh machine: set-up (idempotent), formatting and lints, one
-# release build of tests and binaries, every test. `.ci/run` calls this.
+# release build of tests and binaries, every test, a short fuzzing run. `.ci/run` calls this.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
@@ -10,3 +10,5 @@ cargo fmt --all --check
 cargo clippy --release --workspace --all-targets -- -D warnings
 cargo build --release --workspace --all-targets
 cargo test --release --workspace --no-fail-fast
+# The fuzz targets, briefly (10k inputs each; `scripts/fuzz.sh 1000000` is the long run).
+bash scripts/fuzz.sh 10000

@@ -129,12 +129,24 @@ fn a_plain_folder_of_pngs_runs_without_labels() {
     for (i, n) in ["pcd0100r.png", "pcd0101r.png", "pcd0102r.png"].iter().enumerate() {
         std::fs::copy(data.join(n), plain.join(format!("shot-{i}.png"))).unwrap();
     }
+    // Plain PNGs have no depth: they need the RGB model.
+    let rgb = concat!(env!("CARGO_MANIFEST_DIR"), "/../models/graspnet-rgb.gnet");
     let run_dir = d.path().join("run");
-    let run = run_json("e2e-plain", &plain, 1, &run_dir, &d.path().join("run.json"));
+    let out = d.path().join("run.json");
+    let (p, r, o) = (plain.to_str().unwrap(), run_dir.to_str().unwrap(), out.to_str().unwrap());
+    ok(&grasp(&["run", "--cell", "e2e-plain", "--model", rgb, "--dataset", p, "--scorers", "1", "--out", r, "--json", o, "--quiet"]));
+    let run = json(&out);
     assert_eq!(run["images"], 0, "nothing to judge without labels");
     let s = summary(&run_dir);
     assert_eq!((s["frames"].as_u64(), s["frames_ok"].as_u64()), (Some(3), Some(3)), "{s}");
     assert!(s["candidate_rows"].as_u64().unwrap() > 0);
+    // The default model reads depth: every frame fails, naming its file and what is missing.
+    let run_dir = d.path().join("run-rgd");
+    let failed = grasp(&["run", "--cell", "e2e-plain", "--dataset", p, "--scorers", "1", "--out", run_dir.to_str().unwrap(), "--quiet"]);
+    let s = summary(&run_dir);
+    assert_eq!(s["frames_ok"].as_u64(), Some(0), "{s}");
+    let why = s["frames_failed"].to_string();
+    assert!(why.contains("shot-0.png") && why.contains("depth"), "{why}\n{}", String::from_utf8_lossy(&failed.stderr));
 }
 
 #[test]

@@ -5,7 +5,7 @@
 use clap::Parser;
 use grasp_core::config::DetectorConfig;
 use grasp_core::preprocess::prepare_input;
-use grasp_core::{DepthMap, InputChannels, RgbImage};
+use grasp_core::{InputChannels, RgbImage};
 use grasp_service::{Idle, ServiceArgs, ServiceError};
 use grasp_wire::codec::bytes_to_rects;
 use grasp_wire::job::JobSpec;
@@ -112,7 +112,7 @@ fn prepare_frame(h: &FrameHeader, payload: &[u8], detectors: &HashMap<u64, (Dete
     };
     let depth = match sec(FrameHeader::DEPTH) {
         Ok([]) | Err(_) => None,
-        Ok(b) => match depth_from_bytes(w, hgt, b) {
+        Ok(b) => match grasp_wire::codec::depth_from_bytes(w, hgt, b) {
             Some(d) => Some(d),
             None => return fail(out, format!("frame {} ({id}): depth section of {} bytes is not {w}x{hgt} f32", h.seq, b.len())),
         },
@@ -132,14 +132,4 @@ fn prepare_frame(h: &FrameHeader, payload: &[u8], detectors: &HashMap<u64, (Dete
     (out.sections, buf) = sections::pack(&parts);
     out.prep_ns = t0.elapsed().as_nanos() as u64;
     (out, buf)
-}
-
-/// A depth section (f32 LE, row-major): its length is checked against the frame size before
-/// anything is allocated.
-fn depth_from_bytes(w: usize, h: usize, b: &[u8]) -> Option<DepthMap> {
-    (w.checked_mul(h)?.checked_mul(4)? == b.len()).then(|| DepthMap {
-        width: w,
-        height: h,
-        data: b.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes"))).collect(),
-    })
 }

@@ -3,6 +3,7 @@
 //! aspect ratio is kept (the rectangle sits in an L x L square, L = its long side), and the
 //! square is scaled to 24 x 24.
 
+use crate::depth::InputChannels;
 use crate::geometry::Grasp;
 use crate::image::RgbImage;
 use rayon::prelude::*;
@@ -50,6 +51,44 @@ pub fn cut_patch(frame: &RgbImage, g: &Grasp, out: &mut [f32]) {
             for c in 0..3 {
                 o[c] = rgb[c] * TO_UNIT;
             }
+        }
+    }
+}
+
+/// [`cut_patch`] as a model with `input` reads it: RG-D per-patch models see the depth channel
+/// relative to the patch (see [`InputChannels::Rgd`]).
+pub fn cut_patch_as(input: InputChannels, frame: &RgbImage, g: &Grasp, out: &mut [f32]) {
+    cut_patch(frame, g, out);
+    if input == InputChannels::Rgd {
+        relative_depth(g, out);
+    }
+}
+
+/// Gain of per-patch depth: one frame level (1 mm) is 4/255 of the unit range, so a few
+/// centimetres of relief span it.
+const RELATIVE_DEPTH_GAIN: f32 = 4.0;
+
+/// The depth channel of the rows inside the jaw, as offsets from their mean around 0.5; the
+/// zero-filled rows outside stay zero.
+fn relative_depth(g: &Grasp, out: &mut [f32]) {
+    let (_, long, short) = long_axis(g);
+    let step = long / PATCH as f64;
+    let inside = |v: &usize| ((*v as f64 + 0.5) * step - long / 2.0).abs() <= short / 2.0;
+    let (mut sum, mut n) = (0f32, 0usize);
+    for v in (0..PATCH).filter(inside) {
+        for u in 0..PATCH {
+            sum += out[(v * PATCH + u) * 3 + 2];
+            n += 1;
+        }
+    }
+    if n == 0 {
+        return;
+    }
+    let mean = sum / n as f32;
+    for v in (0..PATCH).filter(inside) {
+        for u in 0..PATCH {
+            let d = &mut out[(v * PATCH + u) * 3 + 2];
+            *d = (*d - mean) * RELATIVE_DEPTH_GAIN + 0.5;
         }
     }
 }
@@ -114,6 +153,12 @@ unsafe fn taps_sse2(p: *const u8, row: usize, w: [f32; 4]) -> [f32; 3] {
         _mm_storeu_ps(out.as_mut_ptr(), acc);
         [out[0], out[1], out[2]]
     }
+}
+
+/// [`cut_patches_into`] as a model with `input` reads the patches.
+pub fn cut_patches_into_as(input: InputChannels, frame: &RgbImage, grasps: &[Grasp], out: &mut [f32]) {
+    assert_eq!(out.len(), grasps.len() * PATCH_LEN);
+    out.par_chunks_mut(PATCH_LEN).zip(grasps.par_iter()).for_each(|(o, g)| cut_patch_as(input, frame, g, o));
 }
 
 /// Cuts the patches of a whole batch in parallel: `grasps.len() * PATCH_LEN` values.
@@ -233,6 +278,41 @@ mod tests {
             cut_patch(&img, &g, &mut got);
             assert_eq!(got, cut_reference(&img, &g), "grasp {g:?}");
         }
+    }
+
+    #[test]
+    fn per_patch_depth_is_relative_to_the_jaw_area_and_leaves_colour_alone() {
+        // Blue = 100 + column / 2: a slope. The patch (w 24 along the columns, h 12) keeps it
+        // as offsets from the jaw area's mean, x4, around 0.5.
+        let mut img = RgbImage::new(224, 224);
+        for y in 0..224 {
+            for x in 0..224 {
+                img.put(x, y, [x as u8, y as u8, (100 + x / 2) as u8]);
+            }
+        }
+        let g = Grasp::new(50.5, 60.5, 0.0, 12.0, 24.0);
+        let (mut rgb, mut rgd) = (vec![0f32; PATCH_LEN], vec![0f32; PATCH_LEN]);
+        cut_patch_as(InputChannels::Rgb, &img, &g, &mut rgb);
+        cut_patch_as(InputChannels::Rgd, &img, &g, &mut rgd);
+        let mut frame_depth = vec![0f32; PATCH_LEN];
+        cut_patch_as(InputChannels::RgdFrame, &img, &g, &mut frame_depth);
+        assert_eq!(frame_depth, rgb, "rgd-frame reads the frame's levels as they are");
+        let (mut sum, mut n) = (0f32, 0);
+        for v in 0..PATCH {
+            for u in 0..PATCH {
+                let i = (v * PATCH + u) * 3;
+                assert_eq!((rgd[i], rgd[i + 1]), (rgb[i], rgb[i + 1]), "red and green untouched");
+                if (6..18).contains(&v) {
+                    sum += rgd[i + 2];
+                    n += 1;
+                    let expect = (rgb[i + 2] - rgb[(v * PATCH + 12) * 3 + 2]) * RELATIVE_DEPTH_GAIN;
+                    assert!(((rgd[i + 2] - rgd[(v * PATCH + 12) * 3 + 2]) - expect).abs() < 1e-5, "a slope stays a slope, x4");
+                } else {
+                    assert_eq!(rgd[i + 2], 0.0, "outside the jaw stays zero");
+                }
+            }
+        }
+        assert!((sum / n as f32 - 0.5).abs() < 1e-5, "centred on 0.5");
     }
 
     #[test]

@@ -98,6 +98,11 @@ pub fn parse_depth(bytes: &[u8]) -> Result<DepthMap, String> {
         let at = v as usize + i as usize * if ty == 3 { 2 } else { 4 };
         Ok(if ty == 3 { r.u16(at)? as usize } else { r.u32(at)? as usize })
     };
+    // The pixels must fit in the file: checked before reserving them, so a header claiming
+    // 32768 x 32768 in a few bytes is an error, not a 4 GiB allocation.
+    if w * h * 4 > bytes.len() {
+        return Err(format!("{w}x{h} float32 pixels do not fit in a file of {} bytes", bytes.len()));
+    }
     let mut raw = Vec::with_capacity(w * h * 4);
     for i in 0..offsets.1 {
         let (off, len) = (strip(offsets, i)?, strip(counts, i)?);
@@ -177,5 +182,12 @@ mod tests {
         t[at..at + 2].copy_from_slice(&16u16.to_le_bytes());
         assert!(parse_depth(&t).unwrap_err().contains("expected one 32-bit float sample"));
         assert!(parse_depth(&tiff(3, 2, &[0.0; 6])[..20]).is_err(), "a truncated header is an error, not a panic");
+        // A header claiming 32768 x 32768 pixels in a 130-byte file.
+        let mut t = tiff(3, 2, &[0.0; 6]);
+        for tag in [0, 1] {
+            let at = 8 + 2 + tag * 12 + 8;
+            t[at..at + 4].copy_from_slice(&32768u32.to_le_bytes());
+        }
+        assert!(parse_depth(&t).unwrap_err().contains("do not fit"), "{}", parse_depth(&t).unwrap_err());
     }
 }

@@ -2,6 +2,7 @@
 //! image-, object- and category-wise folds, and a synthetic generator that writes the same layout so
 //! tests need no external data.
 
+pub mod container;
 pub mod dataset;
 pub mod depth;
 pub mod error;

@@ -61,8 +61,8 @@ pub struct ModelSpec {
     /// Channel multiplier (1.0 = the paper's 32/64/128 filters; 0.5 = 16/32/64, ~4x cheaper).
     #[serde(default = "one")]
     pub width: f64,
-    /// What the patch's three channels hold: colour, or red, green and height above the table
-    /// (`rgd`, which needs depth maps). Checkpoints from before RG-D read as `rgb`.
+    /// What the patch's three channels hold: colour, or red, green and depth (`rgd`, the
+    /// default since issue 10; it needs depth maps). Checkpoints from before RG-D read as `rgb`.
     #[serde(default)]
     pub input: grasp_core::InputChannels,
 }
@@ -80,7 +80,7 @@ impl Default for ModelSpec {
             size_features: true,
             input_size: 24,
             width: 1.0,
-            input: grasp_core::InputChannels::Rgb,
+            input: grasp_core::InputChannels::Rgd,
         }
     }
 }

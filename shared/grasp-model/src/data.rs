@@ -6,7 +6,7 @@
 use crate::net::GraspNet;
 use grasp_core::InputChannels;
 use grasp_core::metric::Labels;
-use grasp_core::patch::{PATCH, PATCH_LEN, cut_patch};
+use grasp_core::patch::{PATCH, PATCH_LEN, cut_patch_as};
 use grasp_core::preprocess::{CenterSource, PreparedFrame, prepare_input};
 use grasp_core::pso::SizeLimits;
 use grasp_core::rng::Rng;
@@ -24,6 +24,8 @@ pub struct TrainImage {
     pub labels: Labels,
     /// Negatives found by hard-negative mining.
     pub mined: Vec<Grasp>,
+    /// What the model reads from the frame (how patches are cut for it).
+    pub input: InputChannels,
 }
 
 impl TrainImage {
@@ -40,6 +42,7 @@ impl TrainImage {
             negatives: s.negatives.iter().map(|r| to_frame(r).to_grasp()).collect(),
             labels: Labels::new(&pos_rects),
             mined: Vec::new(),
+            input,
             frame,
         })
     }
@@ -119,7 +122,7 @@ impl PatchSet {
     fn push(&mut self, img: &TrainImage, g: &Grasp, label: i64) {
         let at = self.patches.len();
         self.patches.resize(at + PATCH_LEN, 0.0);
-        cut_patch(&img.frame.image, g, &mut self.patches[at..]);
+        cut_patch_as(img.input, &img.frame.image, g, &mut self.patches[at..]);
         self.sizes.extend(GraspNet::size_features(std::slice::from_ref(g)));
         self.labels.push(label);
     }

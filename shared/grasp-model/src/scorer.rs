@@ -4,7 +4,7 @@
 //! scored the same way wherever it runs.
 
 use crate::net::GraspNet;
-use grasp_core::patch::{PATCH, PATCH_LEN, cut_patch, cut_patches_into};
+use grasp_core::patch::{PATCH, PATCH_LEN, cut_patch_as, cut_patches_into_as};
 use grasp_core::pso::{BatchScorer, ScoreError};
 use grasp_core::search::{FrameBatch, MergedScorer, StageTimes};
 use grasp_core::{Grasp, RgbImage};
@@ -34,6 +34,7 @@ impl GraspNet {
     pub fn score_frames(&self, batches: &[(&RgbImage, &[Grasp])], cutting: Cutting, buf: &mut ScoreBuffers) -> Vec<f32> {
         let t0 = Instant::now();
         let total: usize = batches.iter().map(|(_, g)| g.len()).sum();
+        let input = self.meta.spec.input;
         buf.patches.resize(total * PATCH_LEN, 0.0);
         buf.sizes.clear();
         let mut at = 0;
@@ -41,10 +42,10 @@ impl GraspNet {
             let n = grasps.len() * PATCH_LEN;
             let out = &mut buf.patches[at..at + n];
             match cutting {
-                Cutting::Parallel => cut_patches_into(frame, grasps, out),
+                Cutting::Parallel => cut_patches_into_as(input, frame, grasps, out),
                 Cutting::Serial => {
                     for (o, g) in out.chunks_exact_mut(PATCH_LEN).zip(grasps.iter()) {
-                        cut_patch(frame, g, o);
+                        cut_patch_as(input, frame, g, o);
                     }
                 }
             }

@@ -183,7 +183,7 @@ fn a_patch_scores_the_same_alone_or_merged_with_other_frames_batches() {
 
 #[test]
 fn test_time_flips_average_each_patch_with_its_mirror_across_the_long_axis() {
-    use grasp_core::patch::{PATCH, PATCH_LEN, cut_patches};
+    use grasp_core::patch::{PATCH, PATCH_LEN};
     let mut rng = Rng::new(12);
     let mut frame = grasp_core::RgbImage::new(224, 224);
     for v in frame.data.iter_mut() {
@@ -197,8 +197,9 @@ fn test_time_flips_average_each_patch_with_its_mirror_across_the_long_axis() {
     let plain = net.score_frames(&[(&frame, &grasps[..])], grasp_model::Cutting::Serial, &mut buf);
     net.set_flip_tta(true);
     let tta = net.score_frames(&[(&frame, &grasps[..])], grasp_model::Cutting::Serial, &mut buf);
-    // The mirrors by hand: rows in reverse order.
-    let patches = cut_patches(&frame, &grasps);
+    // The mirrors by hand: rows in reverse order, of the patches as this model reads them.
+    let mut patches = vec![0f32; grasps.len() * PATCH_LEN];
+    grasp_core::patch::cut_patches_into_as(net.meta.spec.input, &frame, &grasps, &mut patches);
     let mirrored: Vec<f32> = patches.chunks_exact(PATCH_LEN).flat_map(|p| p.chunks_exact(PATCH * 3).rev().flatten().copied()).collect();
     let m = net.score_patches(&mirrored, &GraspNet::size_features(&grasps));
     assert_eq!(tta.len(), grasps.len());

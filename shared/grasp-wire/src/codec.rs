@@ -39,6 +39,16 @@ pub fn rgb_len(width: u32, height: u32) -> Option<usize> {
     (width as usize).checked_mul(height as usize)?.checked_mul(3)
 }
 
+/// A depth section (f32 LE metres, row-major): its length is checked against the frame size
+/// before anything is allocated.
+pub fn depth_from_bytes(width: usize, height: usize, b: &[u8]) -> Option<grasp_core::DepthMap> {
+    (width.checked_mul(height)?.checked_mul(4)? == b.len()).then(|| grasp_core::DepthMap {
+        width,
+        height,
+        data: b.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes"))).collect(),
+    })
+}
+
 pub fn f64s_to_bytes(v: &[f64]) -> Vec<u8> {
     v.iter().flat_map(|x| x.to_le_bytes()).collect()
 }

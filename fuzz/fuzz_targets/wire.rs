@@ -1,0 +1,33 @@
+//! Every decoder of what a peer sends: section tables against payloads, the numeric codecs
+//! (grasps, scores, rectangles, images, depth), and the JSON payloads (jobs, frame outcomes, run
+//! summaries). Input: a 4-byte section count and lengths, then the payload.
+#![no_main]
+use grasp_wire::codec;
+
+libfuzzer_sys::fuzz_target!(|data: &[u8]| {
+    if data.len() < 8 {
+        return;
+    }
+    let n = (data[0] % 8) as usize + 1;
+    let lens: Vec<u32> = data[1..].chunks(4).take(n).map(|c| c.iter().fold(0u32, |a, &b| a << 8 | u32::from(b))).collect();
+    let payload = &data[(1 + 4 * n).min(data.len())..];
+    for i in 0..lens.len() {
+        let Ok(sec) = grasp_wire::sections::get(payload, &lens, i) else { continue };
+        let count = lens.first().copied().unwrap_or(0);
+        let mut grasps = Vec::new();
+        if codec::get_grasps_exact(count, sec, &mut grasps) {
+            assert_eq!(grasps.len(), count as usize);
+        }
+        let mut scores = Vec::new();
+        codec::get_f32s(sec, &mut scores);
+        let _ = codec::bytes_to_rects(sec);
+        let (w, h) = (count as usize & 0xffff, (count >> 16) as usize);
+        if let Some(d) = codec::depth_from_bytes(w, h, sec) {
+            assert_eq!(d.data.len() * 4, sec.len());
+        }
+        let _ = codec::rgb_len(count, count).and_then(|l| (l == sec.len()).then(|| grasp_core::RgbImage::from_raw(count as usize, count as usize, sec.to_vec())));
+        let _ = serde_json::from_slice::<grasp_wire::job::JobSpec>(sec);
+        let _ = serde_json::from_slice::<grasp_core::outcome::FrameOutcome>(sec);
+        let _ = serde_json::from_slice::<grasp_core::outcome::RunSummary>(sec);
+    }
+});
