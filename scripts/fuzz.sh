@@ -8,6 +8,8 @@
 set -euo pipefail
 cd "$(dirname "$0")/../fuzz"
 runs=${1:-10000}
+# Its own target folder (fuzz/target): the instrumented build never mixes with the main one.
+unset CARGO_TARGET_DIR
 # cargo fuzz needs nightly flags: a nightly toolchain where rustup has one, else the stable
 # compiler with its nightly features unlocked.
 if rustup toolchain list 2>/dev/null | grep -q '^nightly'; then tc=(+nightly); else tc=(); export RUSTC_BOOTSTRAP=1; fi
