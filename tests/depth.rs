@@ -29,21 +29,7 @@ fn train_rgd(data: &Path, model: &Path) -> std::process::Output {
 }
 
 fn eval(data: &Path, model: &Path, out: &Path) -> serde_json::Value {
-    ok(&grasp(&[
-        "eval",
-        "--dataset",
-        data.to_str().unwrap(),
-        "--model",
-        model.to_str().unwrap(),
-        "--swarm-size",
-        "16",
-        "--max-iter",
-        "3",
-        "--json",
-        out.to_str().unwrap(),
-        "--quiet",
-    ]));
-    json(out)
+    eval_report(data, &["--model", model.to_str().unwrap(), "--swarm-size", "16", "--max-iter", "3"], out)
 }
 
 #[test]

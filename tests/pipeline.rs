@@ -9,8 +9,7 @@ use std::path::Path;
 use std::process::Command;
 
 fn eval_json(dataset: &Path, out: &Path) -> serde_json::Value {
-    ok(&grasp(&["eval", "--dataset", dataset.to_str().unwrap(), "--json", out.to_str().unwrap(), "--quiet"]));
-    json(out)
+    eval_report(dataset, &[], out)
 }
 
 fn run_json(cell: &str, dataset: &Path, scorers: usize, run_dir: &Path, out: &Path) -> serde_json::Value {

@@ -27,9 +27,7 @@ fn a_run_whose_orchestrator_was_killed_resumes_to_the_same_grasps_with_every_fra
     let d = tempfile::tempdir().unwrap();
     let data = d.path().join("data");
     synth(&data, 16, 4);
-    let eval_out = d.path().join("eval.json");
-    ok(&grasp(&["eval", "--dataset", data.to_str().unwrap(), "--json", eval_out.to_str().unwrap(), "--quiet"]));
-    let eval = json(&eval_out);
+    let eval = eval_report(&data, &[], &d.path().join("eval.json"));
     let config = d.path().join("cell.toml");
     std::fs::write(&config, CELL_CONFIG).unwrap();
     let run_dir = d.path().join("run");

@@ -25,7 +25,9 @@ libfuzzer_sys::fuzz_target!(|data: &[u8]| {
         if let Some(d) = codec::depth_from_bytes(w, h, sec) {
             assert_eq!(d.data.len() * 4, sec.len());
         }
-        let _ = codec::rgb_len(count, count).and_then(|l| (l == sec.len()).then(|| grasp_core::RgbImage::from_raw(count as usize, count as usize, sec.to_vec())));
+        if let Some(img) = grasp_core::RgbImage::from_raw(w, h, sec.to_vec()) {
+            assert_eq!(Some(img.data.len()), grasp_core::RgbImage::byte_len(w, h));
+        }
         let _ = serde_json::from_slice::<grasp_wire::job::JobSpec>(sec);
         let _ = serde_json::from_slice::<grasp_core::outcome::FrameOutcome>(sec);
         let _ = serde_json::from_slice::<grasp_core::outcome::RunSummary>(sec);

@@ -45,6 +45,15 @@ pub fn synth(dir: &std::path::Path, images: usize, objects: usize) {
     ok(&grasp(&["synth", "--out", dir.to_str().unwrap(), "--images", &images.to_string(), "--objects", &objects.to_string(), "--seed", "5"]));
 }
 
+/// `grasp eval --dataset DATASET EXTRA... --json OUT --quiet`, and its report.
+pub fn eval_report(dataset: &std::path::Path, extra: &[&str], out: &std::path::Path) -> serde_json::Value {
+    let mut args = vec!["eval", "--dataset", dataset.to_str().unwrap()];
+    args.extend(extra);
+    args.extend(["--json", out.to_str().unwrap(), "--quiet"]);
+    ok(&grasp(&args));
+    json(out)
+}
+
 pub fn json(path: &std::path::Path) -> serde_json::Value {
     serde_json::from_slice(&std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))).unwrap()
 }

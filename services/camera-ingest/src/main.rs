@@ -100,7 +100,7 @@ fn frame_message(job: &JobSpec, seq: u64, item: &FrameItem, backgrounds: &grasp_
         Ok(s) => {
             let bg = if job.detector.use_backgrounds { s.background.as_ref().map_or(&[][..], |b| &b.data[..]) } else { &[] };
             let labels = rects_to_bytes(&s.positives);
-            let depth: Vec<u8> = s.depth.as_ref().map_or_else(Vec::new, |d| d.data.iter().flat_map(|v| v.to_le_bytes()).collect());
+            let depth = s.depth.as_ref().map_or_else(Vec::new, grasp_wire::codec::depth_to_bytes);
             let parts: [&[u8]; 7] = [&s.image.data, bg, &labels, item.id.as_bytes(), path.as_bytes(), b"", &depth];
             h.status = frame_status::OK;
             (h.width, h.height) = (s.image.width as u32, s.image.height as u32);

@@ -111,7 +111,8 @@ impl JobArgs {
         let source = std::fs::canonicalize(&source).with_context(|| format!("dataset {} not found", source.display()))?;
         let bytes = std::fs::read(&model).with_context(|| format!("cannot read model {}", model.display()))?;
         let model_fingerprint = format!("{:016x}", grasp_core::rng::fnv1a64(&bytes));
-        let input = grasp_model::checkpoint::read_meta(&model)?.spec.input;
+        // The same bytes as the fingerprint: the model file is read once.
+        let input = grasp_model::checkpoint::meta_of(&bytes, &model)?.spec.input;
         Ok(JobSetup {
             cfg,
             config_path: self.cell.config.clone(),

@@ -238,8 +238,9 @@ impl<T: Transport> Orchestrator<T> {
         }
         r.mark_first_frame();
         let (id, path) = (text(PreparedHeader::SOURCE_ID), text(PreparedHeader::SOURCE_PATH));
-        let image =
-            sections::get(p, &h.sections, PreparedHeader::IMAGE).ok().filter(|b| grasp_wire::codec::rgb_len(h.width, h.height) == Some(b.len()));
+        let image = sections::get(p, &h.sections, PreparedHeader::IMAGE)
+            .ok()
+            .filter(|b| grasp_core::RgbImage::byte_len(h.width as usize, h.height as usize) == Some(b.len()));
         let failure = match (h.status, image, &r.unscorable) {
             (frame_status::OK, _, Some(msg)) => Some(msg.clone()),
             (frame_status::OK, None, None) => Some(format!("frame {} ({id}): the prepared image is not {}x{} RGB", h.seq, h.width, h.height)),

@@ -21,11 +21,15 @@ impl RgbImage {
         Self { width, height, data: vec![0; width * height * 3] }
     }
 
-    /// Wraps a buffer; `None` when its length is not `width * height * 3` (sizes from a peer
-    /// whose product overflows are refused, not wrapped).
+    /// Bytes of a `width` x `height` image; `None` when the product overflows (sizes from a
+    /// peer's header are refused, not wrapped: on 64 bits `u32::MAX^2 * 3` overflows).
+    pub fn byte_len(width: usize, height: usize) -> Option<usize> {
+        width.checked_mul(height)?.checked_mul(3)
+    }
+
+    /// Wraps a buffer; `None` when its length is not [`RgbImage::byte_len`].
     pub fn from_raw(width: usize, height: usize, data: Vec<u8>) -> Option<Self> {
-        let len = width.checked_mul(height)?.checked_mul(3)?;
-        (data.len() == len).then_some(Self { width, height, data })
+        (Some(data.len()) == Self::byte_len(width, height)).then_some(Self { width, height, data })
     }
 
     pub fn filled(width: usize, height: usize, rgb: [u8; 3]) -> Self {

@@ -45,7 +45,12 @@ pub fn save(net: &GraspNet, path: &Path) -> Result<(), CheckpointError> {
 /// verify the whole file when they load it.
 pub fn read_meta(path: &Path) -> Result<ModelMeta, CheckpointError> {
     let bytes = std::fs::read(path).map_err(|e| CheckpointError::Io { path: path.to_path_buf(), msg: e.to_string() })?;
-    let meta = container::meta_only(&bytes).map_err(|e| container_error(path, e))?;
+    meta_of(&bytes, path)
+}
+
+/// [`read_meta`] of a checkpoint already in memory (`path` names it in errors).
+pub fn meta_of(bytes: &[u8], path: &Path) -> Result<ModelMeta, CheckpointError> {
+    let meta = container::meta_only(bytes).map_err(|e| container_error(path, e))?;
     serde_json::from_slice(meta).map_err(|e| CheckpointError::Format { path: path.to_path_buf(), msg: format!("metadata: {e}") })
 }
 

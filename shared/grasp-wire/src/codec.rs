@@ -33,20 +33,22 @@ pub fn get_grasps_exact(n: u32, bytes: &[u8], out: &mut Vec<Grasp>) -> bool {
     true
 }
 
-/// Bytes of a `width` x `height` RGB8 image as a header states them; `None` when the product
-/// overflows (a malformed header: on 64 bits, `u32::MAX^2 * 3` does).
-pub fn rgb_len(width: u32, height: u32) -> Option<usize> {
-    (width as usize).checked_mul(height as usize)?.checked_mul(3)
-}
-
 /// A depth section (f32 LE metres, row-major): its length is checked against the frame size
 /// before anything is allocated.
 pub fn depth_from_bytes(width: usize, height: usize, b: &[u8]) -> Option<grasp_core::DepthMap> {
-    (width.checked_mul(height)?.checked_mul(4)? == b.len()).then(|| grasp_core::DepthMap {
-        width,
-        height,
-        data: b.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes"))).collect(),
-    })
+    if width.checked_mul(height)?.checked_mul(4)? != b.len() {
+        return None;
+    }
+    let mut data = Vec::new();
+    get_f32s(b, &mut data);
+    Some(grasp_core::DepthMap { width, height, data })
+}
+
+/// A depth map as a DEPTH section (what [`depth_from_bytes`] reads).
+pub fn depth_to_bytes(d: &grasp_core::DepthMap) -> Vec<u8> {
+    let mut out = vec![0; d.data.len() * 4];
+    put_f32s(&mut out, &d.data);
+    out
 }
 
 pub fn f64s_to_bytes(v: &[f64]) -> Vec<u8> {
@@ -116,5 +118,23 @@ mod tests {
         assert!(fresh.is_empty() && fresh.capacity() == 0, "nothing was reserved: capacity {}", fresh.capacity());
         assert!(!get_grasps_exact(3, &bytes, &mut out));
         assert!(!get_grasps_exact(2, &bytes[..bytes.len() - 1], &mut out), "a cut payload is refused");
+    }
+
+    #[test]
+    fn image_sizes_from_a_header_never_wrap() {
+        assert_eq!(grasp_core::RgbImage::byte_len(224, 224), Some(224 * 224 * 3));
+        assert_eq!(grasp_core::RgbImage::byte_len(u32::MAX as usize, u32::MAX as usize), None);
+        // 0xAAAA_AAAA_AAAA_AAAB * 3 * 3 wraps to 3 on 64 bits: such an image must not pass for
+        // a 3-byte payload.
+        assert!(grasp_core::RgbImage::from_raw(0xAAAA_AAAA_AAAA_AAAB, 3, vec![0; 3]).is_none());
+    }
+
+    #[test]
+    fn depth_sections_round_trip_and_a_wrong_size_is_refused() {
+        let d = grasp_core::DepthMap { width: 3, height: 2, data: vec![0.5, 0.6, 0.0, 0.7, 1.25, 0.65] };
+        let b = depth_to_bytes(&d);
+        assert_eq!(depth_from_bytes(3, 2, &b), Some(d));
+        assert_eq!(depth_from_bytes(2, 2, &b), None);
+        assert_eq!(depth_from_bytes(usize::MAX, 2, &b), None, "an overflowing size is refused");
     }
 }
