@@ -5,7 +5,7 @@
 mod common;
 
 use common::*;
-use grasp_wire::Iceoryx;
+use grasp_wire_iceoryx::Iceoryx;
 use std::process::{Child, Command};
 
 fn up(cell: &str) -> Child {

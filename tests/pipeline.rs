@@ -304,7 +304,8 @@ fn a_sweep_runs_each_setting_like_eval_and_duckdb_reads_the_grid() {
 #[test]
 fn a_scorer_that_refuses_every_batch_fails_the_frames_instead_of_hanging_the_run() {
     use grasp_wire::messages::{ScoresHeader, WorkHeader, score_status, work_kind};
-    use grasp_wire::{Iceoryx, Receiver, Sender, Transport, topics};
+    use grasp_wire::{Receiver, Sender, Transport, topics};
+    use grasp_wire_iceoryx::Iceoryx;
     let cell = "e2e-refuse";
     let d = tempfile::tempdir().unwrap();
     let data = d.path().join("data");
@@ -366,7 +367,8 @@ impl Drop for Services {
 
 /// Ingest, preprocess and orchestrator of `cell`, without a launcher and without a scorer.
 fn headless_cell(cell: &str) -> Services {
-    use grasp_wire::{Iceoryx, topics};
+    use grasp_wire::topics;
+    use grasp_wire_iceoryx::Iceoryx;
     Iceoryx::clean_dead_nodes(cell).unwrap();
     Iceoryx::purge_idle_cell(cell).unwrap();
     let services: Vec<std::process::Child> = ["camera-ingest", "preprocess", "swarm-orchestrator"]

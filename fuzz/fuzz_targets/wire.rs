@@ -1,10 +1,27 @@
 //! Every decoder of what a peer sends: section tables against payloads, the numeric codecs
 //! (grasps, scores, rectangles, images, depth), and the JSON payloads (jobs, frame outcomes, run
-//! summaries). Input: a 4-byte section count and lengths, then the payload.
+//! summaries), and the envelope every backend wraps a message in. Input: a 4-byte section count
+//! and lengths, then the payload.
 #![no_main]
 use grasp_wire::codec;
 
+/// A whole received buffer as each header type: parsed or refused, never a panic.
+fn envelopes(data: &[u8]) {
+    use grasp_wire::envelope::parse;
+    use grasp_wire::messages::*;
+    let _ = parse::<JobHeader>(data);
+    let _ = parse::<FrameHeader>(data);
+    let _ = parse::<PreparedHeader>(data);
+    let _ = parse::<WorkHeader>(data);
+    let _ = parse::<ScoresHeader>(data);
+    if let Ok((_, h, p)) = parse::<ResultHeader>(data) {
+        assert_eq!(p.len() + grasp_wire::envelope::prefix_len::<ResultHeader>(), data.len());
+        let _ = h.kind;
+    }
+}
+
 libfuzzer_sys::fuzz_target!(|data: &[u8]| {
+    envelopes(data);
     if data.len() < 8 {
         return;
     }

@@ -9,7 +9,7 @@ use grasp_service::{Idle, ServiceArgs, ServiceError};
 use grasp_wire::codec::rects_to_bytes;
 use grasp_wire::job::JobSpec;
 use grasp_wire::messages::{FrameHeader, JobHeader, frame_status};
-use grasp_wire::{Iceoryx, Receiver, Sender, Stop, Transport, sections, topics};
+use grasp_wire::{Receiver, Sender, Stop, Transport, sections, topics};
 use std::time::{Duration, Instant, SystemTime};
 
 #[derive(Parser)]
@@ -25,7 +25,7 @@ fn main() {
 
 fn run(args: &Args) -> Result<(), ServiceError> {
     let cfg = args.service.cell_config().map_err(ServiceError::Config)?;
-    let t = Iceoryx::join(&cfg.cell, topics::INGEST_NODE)?;
+    let t = grasp_transport::join(&cfg, topics::INGEST_NODE)?;
     let mut jobs = t.receiver::<JobHeader>(topics::JOBS, topics::JOBS_QOS)?;
     let mut frames = t.sender::<FrameHeader>(topics::FRAMES, topics::FRAMES_QOS)?;
     tracing::info!(cell = cfg.cell, "camera-ingest ready");
@@ -54,7 +54,7 @@ fn now_ns() -> u64 {
 }
 
 /// One job's frames, then the END marker. `Err(Stop)` when the process was asked to stop.
-fn replay(t: &Iceoryx, out: &mut impl Sender<FrameHeader>, job: &JobSpec) -> Result<(), Stop> {
+fn replay(t: &impl Transport, out: &mut impl Sender<FrameHeader>, job: &JobSpec) -> Result<(), Stop> {
     let items = match frames_in(std::path::Path::new(&job.source)) {
         Ok(items) => items,
         Err(e) => {
@@ -122,7 +122,7 @@ fn frame_message(job: &JobSpec, seq: u64, item: &FrameItem, backgrounds: &grasp_
 
 /// Sends once preprocess is connected and has room: its full buffer is the back-pressure that
 /// paces the replay.
-fn deliver(t: &Iceoryx, out: &mut impl Sender<FrameHeader>, h: &FrameHeader, payload: &[u8]) -> Result<(), Stop> {
+fn deliver(t: &impl Transport, out: &mut impl Sender<FrameHeader>, h: &FrameHeader, payload: &[u8]) -> Result<(), Stop> {
     let mut warned = Instant::now();
     // Waiting on a full buffer is most of a replay: back off instead of polling hot.
     let mut idle = Idle::new(Duration::ZERO, Duration::from_micros(100), Duration::from_millis(5));

@@ -12,7 +12,7 @@ use grasp_model::{Cutting, GraspNet, PrecisionChoice, ScoreBuffers};
 use grasp_service::{Idle, ServiceArgs, ServiceError};
 use grasp_wire::codec::{get_grasps_exact, put_f32s};
 use grasp_wire::messages::{ScoresHeader, WorkHeader, score_status, work_kind};
-use grasp_wire::{Iceoryx, Receiver, Sender, Transport, topics};
+use grasp_wire::{Receiver, Sender, Transport, topics};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
@@ -59,7 +59,7 @@ fn run(args: &Args) -> Result<(), ServiceError> {
     tch::set_num_threads(threads as i32);
     let _ = rayon::ThreadPoolBuilder::new().num_threads(threads).build_global();
     let id = args.id.clone().unwrap_or_else(|| std::process::id().to_string());
-    let t = Iceoryx::join(&cfg.cell, &format!("{}{id}", topics::SCORER_NODE_PREFIX))?;
+    let t = grasp_transport::join(&cfg, &format!("{}{id}", topics::SCORER_NODE_PREFIX))?;
     let mut work = t.receiver::<WorkHeader>(&topics::work(&id), topics::WORK_QOS)?;
     let mut scores = t.sender::<ScoresHeader>(&topics::scores(&id), topics::SCORES_QOS)?;
     tracing::info!(cell = cfg.cell, id, model = %model.display(), fingerprint = format!("{fingerprint:016x}"), threads, device = ?net.device(), precision = %net.precision(), "cnn-scorer ready");
@@ -178,7 +178,7 @@ fn score(
     }
 }
 
-fn send_reply(t: &Iceoryx, out: &mut impl Sender<ScoresHeader>, h: &ScoresHeader, s: &[f32]) -> Result<(), grasp_wire::Stop> {
+fn send_reply(t: &impl Transport, out: &mut impl Sender<ScoresHeader>, h: &ScoresHeader, s: &[f32]) -> Result<(), grasp_wire::Stop> {
     loop {
         if out.receivers() == 0 {
             // The orchestrator is gone (or restarting): it resends what it still needs.

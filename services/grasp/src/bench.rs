@@ -50,6 +50,11 @@ pub struct BenchArgs {
     /// Round trips for the transport bench.
     #[arg(long, default_value_t = 20000)]
     trips: usize,
+    /// Cell configs for the transport and pipeline benches, each measured in turn (default:
+    /// the built-in iceoryx2 cell); e.g. --config configs/local.toml,configs/zenoh-local.toml.
+    /// The transport bench runs a zenoh cell's router in its own process.
+    #[arg(long, value_name = "FILE", value_delimiter = ',')]
+    config: Vec<PathBuf>,
     /// Seconds per measurement.
     #[arg(long, default_value_t = 1.5)]
     seconds: f64,
@@ -200,8 +205,8 @@ pub fn run(a: BenchArgs) -> Result<()> {
         bench_scorer(&a)?;
     }
     match a.what {
-        What::Transport => crate::bench_pipeline::transport(a.trips)?,
-        What::Pipeline => crate::bench_pipeline::pipeline(a.dataset.clone(), &a.scorers)?,
+        What::Transport => crate::bench_pipeline::transports(a.trips, &a.config)?,
+        What::Pipeline => crate::bench_pipeline::pipeline(a.dataset.clone(), &a.scorers, &a.config)?,
         What::Detector => crate::bench_detector::run(a.dataset.clone(), a.baseline.clone(), a.rounds, &a.eval_args)?,
         _ => {}
     }

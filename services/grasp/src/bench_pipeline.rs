@@ -4,9 +4,10 @@ use crate::defaults;
 use anyhow::{Context, Result, bail};
 use grasp_core::Grasp;
 use grasp_service::Idle;
+use grasp_wire::cell::{CellConfig, TransportKind};
 use grasp_wire::codec::{GRASP_BYTES, get_grasps, put_f32s, put_grasps};
 use grasp_wire::messages::{ScoresHeader, WorkHeader, work_kind};
-use grasp_wire::{Iceoryx, Receiver, Sender, Transport, topics};
+use grasp_wire::{Receiver, Sender, Transport, topics};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
@@ -15,8 +16,8 @@ const ECHO_ID: &str = "bench-echo";
 
 /// The scorer's side of the round trip without the forward pass: decode the particles, answer
 /// one score each, on the scorer's topics with the scorer's idle strategy. Runs until stopped.
-pub fn echo(cell: &str) -> Result<()> {
-    let t = Iceoryx::join(cell, &format!("{}{ECHO_ID}", topics::SCORER_NODE_PREFIX))?;
+pub fn echo(cell: &str, config: Option<&Path>) -> Result<()> {
+    let t = grasp_transport::join(&bench_cell(cell, config)?, &format!("{}{ECHO_ID}", topics::SCORER_NODE_PREFIX))?;
     let mut work = t.receiver::<WorkHeader>(&topics::work(ECHO_ID), topics::WORK_QOS)?;
     let mut scores = t.sender::<ScoresHeader>(&topics::scores(ECHO_ID), topics::SCORES_QOS)?;
     let mut idle = Idle::new(Duration::from_micros(100), Duration::from_micros(100), Duration::from_micros(2000));
@@ -41,13 +42,31 @@ pub fn echo(cell: &str) -> Result<()> {
     }
 }
 
+/// The transport bench for each config (or the built-in iceoryx2 cell).
+pub fn transports(iterations: usize, configs: &[PathBuf]) -> Result<()> {
+    if configs.is_empty() {
+        return transport(iterations, None);
+    }
+    configs.iter().try_for_each(|c| transport(iterations, Some(c)))
+}
+
 /// Round trips of one 64-particle batch, orchestrator -> scorer -> orchestrator, between two
 /// processes, with encoding and decoding but no forward pass.
-pub fn transport(iterations: usize) -> Result<()> {
+pub fn transport(iterations: usize, config: Option<&Path>) -> Result<()> {
     let cell = "bench-rtt".to_string();
-    Iceoryx::clean_dead_nodes(&cell)?;
-    let t = Iceoryx::join(&cell, "bench-orchestrator")?;
-    let mut peer = Command::new(std::env::current_exe()?).args(["bench-echo", "--cell", &cell]).spawn().context("cannot start the echo peer")?;
+    let cfg = bench_cell(&cell, config)?;
+    grasp_transport::clean_stale(&cfg)?;
+    let _router = match cfg.transport {
+        TransportKind::Zenoh => Some(grasp_transport::Router::start(&cfg.zenoh)?),
+        TransportKind::Iceoryx2 => None,
+    };
+    let t = grasp_transport::join(&cfg, "bench-orchestrator")?;
+    let mut echo = Command::new(std::env::current_exe()?);
+    echo.args(["bench-echo", "--cell", &cell]);
+    if let Some(c) = config {
+        echo.arg("--config").arg(c);
+    }
+    let mut peer = echo.spawn().context("cannot start the echo peer")?;
     let result = (|| -> Result<Vec<f64>> {
         let mut work = t.sender::<WorkHeader>(&topics::work(ECHO_ID), topics::WORK_QOS)?;
         let mut scores = t.receiver::<ScoresHeader>(&topics::scores(ECHO_ID), topics::SCORES_QOS)?;
@@ -91,14 +110,28 @@ pub fn transport(iterations: usize) -> Result<()> {
         libc::kill(peer.id() as libc::pid_t, libc::SIGTERM);
     }
     let _ = peer.wait();
-    let _ = Iceoryx::clean_dead_nodes(&cell);
+    let _ = grasp_transport::clean_stale(&cfg);
     let mut rtts = result?;
     rtts.sort_by(f64::total_cmp);
     let q = |f: f64| rtts[((rtts.len() as f64 * f) as usize).min(rtts.len() - 1)];
     let mean = rtts.iter().sum::<f64>() / rtts.len() as f64;
-    println!("transport round trip (iceoryx2, 64 particles out, 64 scores back, 2 processes, no forward pass), {} trips:", rtts.len());
+    let backend = match cfg.transport {
+        TransportKind::Iceoryx2 => "iceoryx2".to_string(),
+        TransportKind::Zenoh => format!("zenoh via the router at {}", cfg.zenoh.connect.join(",")),
+    };
+    println!("transport round trip ({backend}, 64 particles out, 64 scores back, 2 processes, no forward pass), {} trips:", rtts.len());
     println!("  mean {mean:.1} us, p50 {:.1} us, p99 {:.1} us, max {:.1} us", q(0.5), q(0.99), rtts[rtts.len() - 1]);
     Ok(())
+}
+
+/// The bench's cell: `config`'s transport and endpoints under the bench's own cell name.
+fn bench_cell(cell: &str, config: Option<&Path>) -> Result<CellConfig> {
+    let mut cfg = match config {
+        Some(p) => CellConfig::load(p).map_err(|e| anyhow::anyhow!(e))?,
+        None => CellConfig::default(),
+    };
+    cfg.cell = cell.to_string();
+    Ok(cfg)
 }
 
 struct Measured {
@@ -130,7 +163,7 @@ fn grasp_json(args: &[&str], json: &Path) -> Result<serde_json::Value> {
 
 /// In-process `grasp eval` and `grasp run` with each scorer count, side by side on the same
 /// images (eval first and last, to show the machine's drift).
-pub fn pipeline(dataset: Option<PathBuf>, scorer_counts: &[usize]) -> Result<()> {
+pub fn pipeline(dataset: Option<PathBuf>, scorer_counts: &[usize], configs: &[PathBuf]) -> Result<()> {
     let data = defaults::dataset_or_default(dataset)?;
     let data = data.to_str().context("utf-8 dataset path")?.to_string();
     let tmp = std::env::temp_dir().join(format!("grasp-bench-pipeline-{}", std::process::id()));
@@ -144,19 +177,33 @@ pub fn pipeline(dataset: Option<PathBuf>, scorer_counts: &[usize]) -> Result<()>
         ))
     };
     rows.push(eval(1)?);
-    for &n in scorer_counts {
-        let run_dir = tmp.join(format!("run{n}"));
-        let doc = grasp_json(
-            &["run", "--dataset", &data, "--cell", "bench-pipeline", "--scorers", &n.to_string(), "--out", run_dir.to_str().context("utf-8")?],
-            &tmp.join(format!("run{n}.json")),
-        )?;
-        let s = {
-            let p = run_dir.join(grasp_store::SUMMARY_FILE);
-            let bytes = std::fs::read(&p).with_context(|| format!("cannot read {}", p.display()))?;
-            serde_json::from_slice::<serde_json::Value>(&bytes).with_context(|| format!("{} is not a run summary", p.display()))?
+    let configs: Vec<Option<&PathBuf>> = if configs.is_empty() { vec![None] } else { configs.iter().map(Some).collect() };
+    for (c, config) in configs.iter().enumerate() {
+        let transport = match config {
+            Some(p) => match CellConfig::load(p).map_err(|e| anyhow::anyhow!(e))?.transport {
+                TransportKind::Iceoryx2 => "iceoryx2",
+                TransportKind::Zenoh => "zenoh",
+            },
+            None => "iceoryx2",
         };
-        let extra = format!("{:.1} Parquet bytes/candidate ({} rows)", s["bytes_per_candidate"].as_f64().unwrap_or(f64::NAN), s["candidate_rows"]);
-        rows.push(measured(&format!("run, {n} scorer(s)"), &doc, extra));
+        for &n in scorer_counts {
+            let run_dir = tmp.join(format!("run{c}-{n}"));
+            let n_text = n.to_string();
+            let mut args =
+                vec!["run", "--dataset", &data, "--cell", "bench-pipeline", "--scorers", &n_text, "--out", run_dir.to_str().context("utf-8")?];
+            if let Some(p) = config {
+                args.extend(["--config", p.to_str().context("utf-8 config path")?]);
+            }
+            let doc = grasp_json(&args, &tmp.join(format!("run{c}-{n}.json")))?;
+            let s = {
+                let p = run_dir.join(grasp_store::SUMMARY_FILE);
+                let bytes = std::fs::read(&p).with_context(|| format!("cannot read {}", p.display()))?;
+                serde_json::from_slice::<serde_json::Value>(&bytes).with_context(|| format!("{} is not a run summary", p.display()))?
+            };
+            let extra =
+                format!("{:.1} Parquet bytes/candidate ({} rows)", s["bytes_per_candidate"].as_f64().unwrap_or(f64::NAN), s["candidate_rows"]);
+            rows.push(measured(&format!("run {transport}, {n} scorer(s)"), &doc, extra));
+        }
     }
     rows.push(eval(2)?);
     let base = (rows[0].images_per_s + rows[rows.len() - 1].images_per_s) / 2.0;

@@ -4,8 +4,8 @@
 //! leaving no stale shared memory.
 
 use anyhow::{Context, Result, bail};
-use grasp_wire::Iceoryx;
-use grasp_wire::cell::{CellConfig, RestartPolicy};
+use grasp_transport::{CellView, Router};
+use grasp_wire::cell::{CellConfig, RestartPolicy, TransportKind};
 use grasp_wire::topics;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -33,6 +33,9 @@ pub struct Cell {
     pending_restarts: Vec<Instant>,
     restart_delay: Duration,
     stopped: bool,
+    /// A zenoh cell's router (every member connects to it): stopped after the members.
+    router: Option<Router>,
+    view: CellView,
 }
 
 /// The service exit code for a bad configuration (grasp_service): restarting cannot help.
@@ -52,13 +55,13 @@ impl Cell {
     /// Cleans what a crashed earlier cell of this name left, refuses to start beside a live
     /// one, and starts every process.
     pub fn start(cfg: CellConfig, config_path: Option<PathBuf>, model: PathBuf, log: Option<PathBuf>) -> Result<Cell> {
-        let cleaned = Iceoryx::clean_dead_nodes(&cfg.cell)? + Iceoryx::purge_idle_cell(&cfg.cell)?;
+        let cleaned = grasp_transport::clean_stale(&cfg)?;
         if cleaned > 0 {
             eprintln!("cell {}: cleaned up {cleaned} stale node(s)/file(s) of an earlier cell", cfg.cell);
         }
-        let live = Iceoryx::live_nodes(&cfg.cell)?;
+        let live = CellView::open(&cfg)?.live()?;
         if let Some(p) = live.iter().find(|p| p.name == topics::ORCHESTRATOR_NODE) {
-            bail!("cell {:?} is already up (swarm-orchestrator pid {}); stop it first or pick another --cell", cfg.cell, p.pid);
+            bail!("cell {:?} is already up (swarm-orchestrator incarnation {:016x}); stop it first or pick another --cell", cfg.cell, p.incarnation);
         }
         let bin_dir = bin_dir()?;
         for b in ["camera-ingest", "preprocess", "swarm-orchestrator", "cnn-scorer"] {
@@ -68,6 +71,11 @@ impl Cell {
         }
         let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
         let threads = if cfg.scorer.threads > 0 { cfg.scorer.threads } else { (cores / cfg.scorers).max(1) };
+        let router = match cfg.transport {
+            TransportKind::Zenoh => Some(Router::start(&cfg.zenoh)?),
+            TransportKind::Iceoryx2 => None,
+        };
+        let view = CellView::open(&cfg)?;
         let mut cell = Cell {
             cfg,
             config_path,
@@ -81,6 +89,8 @@ impl Cell {
             pending_restarts: Vec::new(),
             restart_delay: FIRST_RESTART_DELAY,
             stopped: false,
+            router,
+            view,
         };
         for role in ["camera-ingest", "preprocess", "swarm-orchestrator"] {
             cell.spawn(role, None)?;
@@ -150,7 +160,7 @@ impl Cell {
         let start = Instant::now();
         loop {
             self.supervise()?;
-            let live = Iceoryx::live_nodes(&self.cfg.cell)?;
+            let live = self.view.live()?;
             let has = |n: &str| live.iter().any(|p| p.name == n);
             let scorers = live.iter().filter(|p| p.name.starts_with(topics::SCORER_NODE_PREFIX)).count();
             if has(topics::INGEST_NODE) && has(topics::PREPROCESS_NODE) && has(topics::ORCHESTRATOR_NODE) && scorers >= 1 {
@@ -160,7 +170,7 @@ impl Cell {
                 bail!("cell {}: processes did not come up within {:?} (see their log)", self.cfg.cell, timeout);
             }
             // Ctrl-C while the cell comes up: the caller drops the cell, which stops it in order.
-            if grasp_wire::iceoryx::interrupted() {
+            if grasp_wire::signals::interrupted() {
                 bail!("interrupted while cell {} was starting; it is being stopped", self.cfg.cell);
             }
             std::thread::sleep(Duration::from_millis(20));
@@ -245,7 +255,9 @@ impl Cell {
             }
         }
         self.procs.clear();
-        if let Err(e) = Iceoryx::clean_dead_nodes(&self.cfg.cell).and_then(|_| Iceoryx::purge_idle_cell(&self.cfg.cell)) {
+        self.view = CellView::Down;
+        self.router = None;
+        if let Err(e) = grasp_transport::clean_stale(&self.cfg) {
             eprintln!("cell {}: cleaning up: {e}", self.cfg.cell);
         }
     }

@@ -176,6 +176,8 @@ enum Cmd {
     BenchEcho {
         #[arg(long)]
         cell: String,
+        #[arg(long)]
+        config: Option<PathBuf>,
     },
     /// Benchmarks: patch-extraction throughput, PSO overhead per iteration, CNN scorer throughput.
     Bench(bench::BenchArgs),
@@ -192,7 +194,7 @@ fn real_main() -> Result<()> {
     let cli = Cli::parse();
     if matches!(cli.cmd, Cmd::Up(_) | Cmd::Run(_) | Cmd::Sweep(_)) {
         // These start cells: Ctrl-C must reach their clean-up, not kill them mid-start.
-        grasp_wire::iceoryx::handle_termination_signals();
+        grasp_wire::signals::handle_termination_signals();
     }
     match cli.cmd {
         Cmd::Detect { images, out, json, scorer, overrides, quiet } => {
@@ -260,6 +262,6 @@ fn real_main() -> Result<()> {
         Cmd::Run(args) => run_cmd::run(args),
         Cmd::Sweep(args) => sweep_cmd::sweep(args),
         Cmd::Bench(args) => bench::run(args),
-        Cmd::BenchEcho { cell } => bench_pipeline::echo(&cell),
+        Cmd::BenchEcho { cell, config } => bench_pipeline::echo(&cell, config.as_deref()),
     }
 }

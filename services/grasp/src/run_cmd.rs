@@ -9,9 +9,9 @@ use crate::session::{Session, new_run_name};
 use anyhow::{Context, Result, bail};
 use grasp_core::config::DetectorConfig;
 use grasp_core::outcome::{FrameOutcome, RunSummary};
+use grasp_wire::Transport;
 use grasp_wire::cell::CellConfig;
 use grasp_wire::job::JobSpec;
-use grasp_wire::{Iceoryx, Transport};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
@@ -210,10 +210,11 @@ pub fn up(a: UpArgs) -> Result<()> {
     let cfg = cell_config(a.config.as_deref(), a.cell.as_deref(), a.scorers)?;
     let model = std::fs::canonicalize(model_path(&a, &cfg.model)?)?;
     let name = cfg.cell.clone();
+    let member = cfg.clone();
     let mut cell = Cell::start(cfg, a.config.clone(), model.clone(), None)?;
     // The launcher's own node (joined after the start-up clean-up, which needs the cell empty):
     // it is how SIGINT/SIGTERM reach this loop.
-    let t = Iceoryx::join(&name, &format!("grasp-up/{}", std::process::id()))?;
+    let t = grasp_transport::join(&member, &format!("grasp-up/{}", std::process::id()))?;
     cell.wait_ready(Duration::from_secs(120))?;
     let pids: Vec<String> = cell.scorer_pids().iter().map(|(id, pid)| format!("{id}={pid}")).collect();
     eprintln!("cell {name} up: {} scorer(s) [{}], model {}; Ctrl-C stops it", cell.cfg.scorers, pids.join(" "), model.display());

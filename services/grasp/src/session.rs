@@ -5,10 +5,11 @@ use crate::cell::Cell;
 use crate::progress::bar;
 use anyhow::{Context, Result, bail};
 use grasp_core::outcome::{FrameOutcome, RunSummary};
+use grasp_transport::{AnyTransport, CellView};
 use grasp_wire::cell::CellConfig;
 use grasp_wire::job::JobSpec;
 use grasp_wire::messages::{JobHeader, ResultHeader, result_kind};
-use grasp_wire::{Iceoryx, Receiver, Sender, Transport, topics};
+use grasp_wire::{Receiver, Sender, Transport, topics};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant, SystemTime};
 
@@ -16,9 +17,9 @@ pub struct Session {
     cell_name: String,
     // Field order is drop order: the ports and our node go before the cell stops, so its
     // clean-up finds the cell empty.
-    results: <Iceoryx as Transport>::Receiver<ResultHeader>,
-    jobs: <Iceoryx as Transport>::Sender<JobHeader>,
-    t: Iceoryx,
+    results: <AnyTransport as Transport>::Receiver<ResultHeader>,
+    jobs: <AnyTransport as Transport>::Sender<JobHeader>,
+    t: AnyTransport,
     cell: Option<Cell>,
     /// A run gives up when the cell has had no scorer this long.
     pub no_scorer_timeout: Duration,
@@ -34,7 +35,7 @@ pub fn new_run_name(kind: &str) -> Result<(u64, String)> {
 impl Session {
     /// Joins `cfg.cell`, starting it first (logs into `log`) when no orchestrator is up.
     pub fn open(cfg: &CellConfig, config_path: Option<PathBuf>, model: &Path, log: &Path) -> Result<Session> {
-        let up = Iceoryx::live_nodes(&cfg.cell)?.iter().any(|p| p.name == topics::ORCHESTRATOR_NODE);
+        let up = CellView::open(cfg)?.live()?.iter().any(|p| p.name == topics::ORCHESTRATOR_NODE);
         let cell = if up {
             eprintln!("using the running cell {:?} (its scorers and model)", cfg.cell);
             None
@@ -44,7 +45,7 @@ impl Session {
             Some(c)
         };
         // Joined after a cell we start has cleaned up (that needs the cell empty).
-        let t = Iceoryx::join(&cfg.cell, &format!("grasp-run/{}", std::process::id()))?;
+        let t = grasp_transport::join(cfg, &format!("grasp-run/{}", std::process::id()))?;
         let results = t.receiver::<ResultHeader>(topics::RESULTS, topics::RESULTS_QOS)?;
         let jobs = t.sender::<JobHeader>(topics::JOBS, topics::JOBS_QOS)?;
         let mut s = Session { cell_name: cfg.cell.clone(), results, jobs, t, cell, no_scorer_timeout: Duration::from_secs(30) };
@@ -116,7 +117,7 @@ impl Session {
                     // A cell that died, or has no scorer, would leave this loop waiting forever.
                     if checked.elapsed() > Duration::from_millis(250) {
                         checked = Instant::now();
-                        let nodes = Iceoryx::live_nodes(&self.cell_name)?;
+                        let nodes = self.t.peers()?;
                         if !nodes.iter().any(|p| p.name == topics::ORCHESTRATOR_NODE) {
                             bail!("cell {:?}: the swarm-orchestrator is gone; the run's files so far are in {}", self.cell_name, out.display());
                         }

@@ -10,7 +10,7 @@ use grasp_service::{Idle, ServiceArgs, ServiceError};
 use grasp_wire::codec::bytes_to_rects;
 use grasp_wire::job::JobSpec;
 use grasp_wire::messages::{FrameHeader, JobHeader, PreparedHeader, frame_status};
-use grasp_wire::{Iceoryx, Receiver, Sender, Transport, sections, topics};
+use grasp_wire::{Receiver, Sender, Transport, sections, topics};
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
 
@@ -27,7 +27,7 @@ fn main() {
 
 fn run(args: &Args) -> Result<(), ServiceError> {
     let cfg = args.service.cell_config().map_err(ServiceError::Config)?;
-    let t = Iceoryx::join(&cfg.cell, topics::PREPROCESS_NODE)?;
+    let t = grasp_transport::join(&cfg, topics::PREPROCESS_NODE)?;
     let mut jobs = t.receiver::<JobHeader>(topics::JOBS, topics::JOBS_QOS)?;
     let mut frames = t.receiver::<FrameHeader>(topics::FRAMES, topics::FRAMES_QOS)?;
     let mut out = t.sender::<PreparedHeader>(topics::PREPARED, topics::PREPARED_QOS)?;

@@ -16,7 +16,7 @@ use grasp_service::{Idle, ServiceArgs, ServiceError};
 use grasp_wire::codec::{GRASP_BYTES, bytes_to_rects, get_f32s, put_grasps};
 use grasp_wire::job::JobSpec;
 use grasp_wire::messages::{JobHeader, PreparedHeader, ResultHeader, ScoresHeader, WorkHeader, frame_status, result_kind, score_status, work_kind};
-use grasp_wire::{Iceoryx, Receiver, Sender, Transport, WireError, sections, topics};
+use grasp_wire::{Receiver, Sender, Transport, WireError, sections, topics};
 use run::Run;
 use scorers::Scorers;
 use std::collections::{HashMap, VecDeque};
@@ -54,11 +54,11 @@ struct Orchestrator<T: Transport> {
 
 fn run(args: &Args) -> Result<(), ServiceError> {
     let cfg = args.service.cell_config().map_err(ServiceError::Config)?;
-    let t = Iceoryx::join(&cfg.cell, topics::ORCHESTRATOR_NODE)?;
+    let t = grasp_transport::join(&cfg, topics::ORCHESTRATOR_NODE)?;
     let mut jobs = t.receiver::<JobHeader>(topics::JOBS, topics::JOBS_QOS)?;
     let mut prepared = t.receiver::<PreparedHeader>(topics::PREPARED, topics::PREPARED_QOS)?;
     let results = t.sender::<ResultHeader>(topics::RESULTS, topics::RESULTS_QOS)?;
-    let mut o: Orchestrator<Iceoryx> = Orchestrator {
+    let mut o: Orchestrator<grasp_transport::AnyTransport> = Orchestrator {
         scorers: Scorers::new(),
         inflight: HashMap::new(),
         batch_timeout: Duration::from_millis(cfg.orchestrator.batch_timeout_ms),

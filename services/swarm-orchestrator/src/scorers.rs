@@ -6,7 +6,8 @@ use grasp_wire::{Peer, Sender, Transport, WireError, topics};
 use std::collections::{BTreeMap, HashSet};
 
 pub struct ScorerLink<T: Transport> {
-    pub pid: i32,
+    /// The scorer process's incarnation: a restart under the same id is a new scorer.
+    pub incarnation: u64,
     pub work: T::Sender<WorkHeader>,
     pub scores: T::Receiver<ScoresHeader>,
     /// (run, frame) keys this scorer was sent.
@@ -56,18 +57,20 @@ impl<T: Transport> Scorers<T> {
 
     /// Matches the links to the live peers named `cnn-scorer/<id>`.
     pub fn refresh(&mut self, t: &T, peers: &[Peer]) -> Result<Change, WireError> {
-        let live: BTreeMap<&str, i32> = peers.iter().filter_map(|p| p.name.strip_prefix(topics::SCORER_NODE_PREFIX).map(|id| (id, p.pid))).collect();
+        let live: BTreeMap<&str, u64> =
+            peers.iter().filter_map(|p| p.name.strip_prefix(topics::SCORER_NODE_PREFIX).map(|id| (id, p.incarnation))).collect();
         let mut change = Change { joined: Vec::new(), lost: Vec::new() };
-        let gone: Vec<String> = self.links.iter().filter(|(id, l)| live.get(id.as_str()) != Some(&l.pid)).map(|(id, _)| id.clone()).collect();
+        let gone: Vec<String> = self.links.iter().filter(|(id, l)| live.get(id.as_str()) != Some(&l.incarnation)).map(|(id, _)| id.clone()).collect();
         for id in gone {
             let link = self.links.remove(&id).expect("listed above");
             change.lost.push((id, link.owed.into_iter().collect()));
         }
-        for (id, pid) in live {
+        for (id, incarnation) in live {
             if !self.links.contains_key(id) {
                 let work = t.sender::<WorkHeader>(&topics::work(id), topics::WORK_QOS)?;
                 let scores = t.receiver::<ScoresHeader>(&topics::scores(id), topics::SCORES_QOS)?;
-                self.links.insert(id.to_string(), ScorerLink { pid, work, scores, cached: HashSet::new(), owed: HashSet::new(), excluded: false });
+                self.links
+                    .insert(id.to_string(), ScorerLink { incarnation, work, scores, cached: HashSet::new(), owed: HashSet::new(), excluded: false });
                 change.joined.push(id.to_string());
             }
         }

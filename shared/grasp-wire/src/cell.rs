@@ -9,8 +9,9 @@ use std::path::{Path, PathBuf};
 pub struct CellConfig {
     /// Name of the cell; processes of different cells never see each other.
     pub cell: String,
-    /// Only "iceoryx2" (one host) for now.
-    pub transport: String,
+    /// "iceoryx2": shared memory, one host. "zenoh": TCP through the cell's router, one host
+    /// or many (`[zenoh]` says where the router is).
+    pub transport: TransportKind,
     /// Checkpoint the scorers load; empty picks the shipped default model.
     pub model: PathBuf,
     /// Scorer processes `grasp up` starts.
@@ -18,6 +19,34 @@ pub struct CellConfig {
     pub supervisor: SupervisorConfig,
     pub orchestrator: OrchestratorConfig,
     pub scorer: ScorerConfig,
+    pub zenoh: ZenohConfig,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum TransportKind {
+    Iceoryx2,
+    Zenoh,
+}
+
+/// Where a zenoh cell's members meet: one router (run by the head host's launcher) that every
+/// member connects to as a client. One address to open in a firewall, one place for access
+/// control, and members never need each other's addresses.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ZenohConfig {
+    /// Endpoints the router listens on, e.g. "tcp/0.0.0.0:7447" on a head host.
+    pub listen: Vec<String>,
+    /// Endpoints members connect to: the router as the other hosts see it.
+    pub connect: Vec<String>,
+    /// How long a member keeps trying to reach the router when it starts, ms.
+    pub connect_timeout_ms: u64,
+}
+
+impl Default for ZenohConfig {
+    fn default() -> Self {
+        ZenohConfig { listen: vec!["tcp/127.0.0.1:7447".into()], connect: vec!["tcp/127.0.0.1:7447".into()], connect_timeout_ms: 10_000 }
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -79,12 +108,13 @@ impl Default for CellConfig {
     fn default() -> Self {
         CellConfig {
             cell: "local".into(),
-            transport: "iceoryx2".into(),
+            transport: TransportKind::Iceoryx2,
             model: PathBuf::new(),
             scorers: 1,
             supervisor: SupervisorConfig::default(),
             orchestrator: OrchestratorConfig::default(),
             scorer: ScorerConfig::default(),
+            zenoh: ZenohConfig::default(),
         }
     }
 }
@@ -115,6 +145,16 @@ impl Default for ScorerConfig {
     }
 }
 
+/// Cell names become iceoryx2 file-name prefixes (`grasp_<cell>_`) and zenoh key chunks: short
+/// and plain, and without `_`, which ends the prefix: with it allowed, cleaning cell `a`
+/// (prefix `grasp_a_`) would delete the shared memory of a live cell `a_b`.
+pub fn validate_cell_name(cell: &str) -> Result<(), String> {
+    if cell.is_empty() || cell.len() > 40 || !cell.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'-') {
+        return Err(format!("cell name {cell:?} must be 1-40 characters of A-Z a-z 0-9 and -"));
+    }
+    Ok(())
+}
+
 impl CellConfig {
     /// Reads and checks a cell config; errors name the file (and the key TOML complains about).
     pub fn load(path: &Path) -> Result<Self, String> {
@@ -125,9 +165,9 @@ impl CellConfig {
     }
 
     pub fn validate(&self) -> Result<(), String> {
-        crate::iceoryx::validate_cell_name(&self.cell).map_err(|e| e.to_string())?;
-        if self.transport != "iceoryx2" {
-            return Err(format!("transport = {:?}: only \"iceoryx2\" is built (zenoh comes next)", self.transport));
+        validate_cell_name(&self.cell)?;
+        if self.transport == TransportKind::Zenoh && (self.zenoh.connect.is_empty() || self.zenoh.listen.is_empty()) {
+            return Err("[zenoh] listen and connect need at least one endpoint each (e.g. \"tcp/127.0.0.1:7447\")".into());
         }
         if self.scorers == 0 || self.scorers > 64 {
             return Err(format!("scorers = {}: must be 1..=64", self.scorers));
@@ -164,6 +204,14 @@ mod tests {
     }
 
     #[test]
+    fn shipped_zenoh_config_is_the_local_cell_over_zenoh() {
+        let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/zenoh-local.toml");
+        let cfg = CellConfig::load(&p).unwrap();
+        assert_eq!(cfg.transport, TransportKind::Zenoh);
+        assert_eq!(CellConfig { transport: TransportKind::Iceoryx2, cell: "local".into(), ..cfg }, CellConfig::default());
+    }
+
+    #[test]
     fn bad_cell_configs_name_the_file_and_the_problem() {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("cell.toml");
@@ -172,8 +220,10 @@ mod tests {
         assert!(e.contains("cell.toml") && e.contains("threds"), "{e}");
         std::fs::write(&p, "cell = \"a b\"\n").unwrap();
         assert!(CellConfig::load(&p).unwrap_err().contains("cell name"));
-        std::fs::write(&p, "transport = \"zenoh\"\n").unwrap();
-        assert!(CellConfig::load(&p).unwrap_err().contains("zenoh"));
+        std::fs::write(&p, "transport = \"carrier-pigeon\"\n").unwrap();
+        assert!(CellConfig::load(&p).unwrap_err().contains("carrier-pigeon"));
+        std::fs::write(&p, "transport = \"zenoh\"\n[zenoh]\nconnect = []\n").unwrap();
+        assert!(CellConfig::load(&p).unwrap_err().contains("[zenoh]"));
         std::fs::write(&p, "scorers = 0\n").unwrap();
         assert!(CellConfig::load(&p).unwrap_err().contains("scorers = 0"));
     }

@@ -1,16 +1,13 @@
 //! The `#[repr(C)]` headers of every message. Payload sections are listed beside each header.
-//! A header's `type_name` carries a version: two builds that disagree on a layout do not connect
-//! (iceoryx2 refuses the service) instead of misreading each other. Layouts have no implicit
+//! A header's type name carries a version, and every message carries its tag: a receiver drops
+//! (and counts) messages of another layout instead of misreading them. Layouts have no implicit
 //! padding (explicit `reserved` fields, zero on send) and their sizes are asserted at compile
 //! time, so a header means the same bytes to every build and over any transport.
 
-use iceoryx2::prelude::ZeroCopySend;
-
 /// `grasp run` -> camera-ingest, preprocess, swarm-orchestrator. Payload: the [`crate::job::JobSpec`]
 /// as JSON (control plane: once per run).
-#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default)]
 #[repr(C)]
-#[type_name("grasp.JobHeader.v1")]
 pub struct JobHeader {
     pub run: u64,
 }
@@ -28,9 +25,8 @@ pub mod frame_status {
 /// camera-ingest -> preprocess. Sections: [`FrameHeader::IMAGE`] (RGB8 rows), `BACKGROUND` (RGB8, same
 /// size, may be empty), `LABELS` (positive rectangles, 8 f64 each), `SOURCE_ID`, `SOURCE_PATH`,
 /// `ERROR` (UTF-8), `DEPTH` (f32 LE metres, same size; empty unless the job's model reads depth).
-#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default)]
 #[repr(C)]
-#[type_name("grasp.FrameHeader.v2")]
 pub struct FrameHeader {
     pub run: u64,
     /// 0-based position of the frame in its run.
@@ -57,9 +53,8 @@ impl FrameHeader {
 
 /// preprocess -> swarm-orchestrator. Sections: `IMAGE` (the prepared 224x224 RGB8 frame),
 /// `LABELS` (original pixels, 8 f64 each), `SOURCE_ID`, `SOURCE_PATH`, `ERROR`.
-#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default)]
 #[repr(C)]
-#[type_name("grasp.PreparedHeader.v2")]
 pub struct PreparedHeader {
     pub run: u64,
     pub seq: u64,
@@ -98,9 +93,8 @@ pub mod work_kind {
 }
 
 /// swarm-orchestrator -> one cnn-scorer (each scorer has its own work topic).
-#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default)]
 #[repr(C)]
-#[type_name("grasp.WorkHeader.v1")]
 pub struct WorkHeader {
     pub kind: u32,
     pub n: u32,
@@ -122,9 +116,8 @@ pub mod score_status {
 }
 
 /// one cnn-scorer -> swarm-orchestrator. Payload: `n` f32 scores (graspable probability).
-#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default)]
 #[repr(C)]
-#[type_name("grasp.ScoresHeader.v1")]
 pub struct ScoresHeader {
     pub status: u32,
     pub n: u32,
@@ -145,9 +138,8 @@ pub mod result_kind {
 }
 
 /// swarm-orchestrator -> whoever follows the run (`grasp run`).
-#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default)]
 #[repr(C)]
-#[type_name("grasp.ResultHeader.v2")]
 pub struct ResultHeader {
     pub kind: u32,
     pub reserved: u32,
@@ -162,3 +154,10 @@ const _: () = assert!(size_of::<PreparedHeader>() == 3 * 8 + 4 * 4 + 2 * 8 + 8 +
 const _: () = assert!(size_of::<WorkHeader>() == 4 + 4 + 3 * 8 + 4 + 4);
 const _: () = assert!(size_of::<ScoresHeader>() == 4 + 4 + 5 * 8);
 const _: () = assert!(size_of::<ResultHeader>() == 4 + 4 + 2 * 8);
+
+crate::wire_header!(JobHeader, "grasp.JobHeader.v1");
+crate::wire_header!(FrameHeader, "grasp.FrameHeader.v2");
+crate::wire_header!(PreparedHeader, "grasp.PreparedHeader.v2");
+crate::wire_header!(WorkHeader, "grasp.WorkHeader.v1");
+crate::wire_header!(ScoresHeader, "grasp.ScoresHeader.v1");
+crate::wire_header!(ResultHeader, "grasp.ResultHeader.v2");

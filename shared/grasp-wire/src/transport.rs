@@ -1,19 +1,47 @@
-//! The one transport trait: publish/subscribe of header + bytes messages, request/reply built
-//! from a pair of topics, and the liveness of peer processes.
+//! The one transport trait: publish/subscribe of header + bytes messages with flow control
+//! granted by the receiver, and the liveness of peer processes. Backends live in their own
+//! crates (grasp-wire-iceoryx, grasp-wire-zenoh); services only see this trait.
 
 use std::time::Duration;
 
-/// A header type that may cross process boundaries: plain `#[repr(C)]` data, no pointers.
-pub trait WireHeader: iceoryx2::prelude::ZeroCopySend + Default + std::fmt::Debug + Copy + Send + 'static {}
+/// A header type that may cross process boundaries as its bytes.
+///
+/// # Safety
+/// The type is `#[repr(C)]`, made only of integers, floats and arrays of them, with no
+/// implicit padding (explicit `reserved` fields instead, sizes asserted at compile time):
+/// every byte of it is initialised and every bit pattern is a valid value. Implement it with
+/// [`crate::wire_header!`].
+pub unsafe trait WireHeader: Default + std::fmt::Debug + Copy + Send + Sync + 'static {
+    /// Name and layout version (`grasp.FrameHeader.v2`): a receiver drops, and counts,
+    /// messages whose sender speaks another version, instead of misreading them.
+    const TYPE_NAME: &'static str;
 
-impl<T: iceoryx2::prelude::ZeroCopySend + Default + std::fmt::Debug + Copy + Send + 'static> WireHeader for T {}
+    /// Tag of [`Self::TYPE_NAME`] that travels in every message.
+    fn type_tag() -> u64 {
+        crate::envelope::fnv1a64(Self::TYPE_NAME.as_bytes())
+    }
+}
+
+/// Implements [`WireHeader`] for a `#[repr(C)]` header with no implicit padding.
+#[macro_export]
+macro_rules! wire_header {
+    ($t:ty, $name:literal) => {
+        // SAFETY: the header is #[repr(C)] plain numbers with explicit padding; its size is
+        // asserted equal to the sum of its fields beside its definition.
+        unsafe impl $crate::transport::WireHeader for $t {
+            const TYPE_NAME: &'static str = $name;
+        }
+    };
+}
 
 /// Quality of service of one topic. Both ends of a topic must ask for the same values, so they
 /// are defined once per topic in [`crate::topics`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Qos {
-    /// Messages a receiver holds before a sender sees it as full. Never overwritten: a full
-    /// receiver makes `send` deliver to nobody, and the sender keeps the message and retries.
+    /// Credits a receiver grants each sender: how many of its messages the receiver holds
+    /// unread before that sender sees it as full. Never overwritten: a full receiver makes
+    /// `send` deliver to nobody, and the sender keeps the message and retries. Over shared
+    /// memory the receiver's queue enforces it; over a network the receiver sends grants back.
     pub buffer: usize,
     pub max_senders: usize,
     pub max_receivers: usize,
@@ -38,14 +66,15 @@ pub struct Stop;
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Peer {
     pub name: String,
-    pub pid: i32,
+    /// Unique per process start: a peer that restarts under the same name is a new peer (a pid
+    /// would not do across hosts, and can be reused).
+    pub incarnation: u64,
 }
 
 /// Sends messages on one topic.
 pub trait Sender<H: WireHeader> {
     /// Sends `header` and a payload of `len` bytes that `fill` writes in place. Returns how many
-    /// receivers got it: fewer than [`Sender::receivers`] means a receiver was full and the
-    /// message did not reach it.
+    /// receivers got it: 0 when a receiver had no credit left (nothing was sent; try again).
     fn send(&mut self, header: &H, len: usize, fill: impl FnOnce(&mut [u8])) -> Result<usize, WireError>;
 
     /// Sends a payload that is already in memory.
@@ -60,8 +89,11 @@ pub trait Sender<H: WireHeader> {
 /// Receives messages of one topic, oldest first.
 pub trait Receiver<H: WireHeader> {
     /// Hands the oldest waiting message to `f` (a view, valid only inside `f`) and returns what
-    /// `f` returns; `None` when nothing waits.
+    /// `f` returns; `None` when nothing waits. Malformed messages are dropped and counted.
     fn recv<R>(&mut self, f: impl FnOnce(&H, &[u8]) -> R) -> Result<Option<R>, WireError>;
+
+    /// Messages dropped as malformed (too short, another layout version) so far.
+    fn dropped(&self) -> u64;
 }
 
 /// A process's connection to its cell.
@@ -76,6 +108,7 @@ pub trait Transport {
     /// removed, so a crashed peer never blocks the cell.
     fn peers(&self) -> Result<Vec<Peer>, WireError>;
 
-    /// Sleeps for `d` unless a termination signal arrived.
+    /// Sleeps for up to `d` (less when a message arrives, on backends that can tell) unless a
+    /// termination signal arrived.
     fn wait(&self, d: Duration) -> Result<(), Stop>;
 }

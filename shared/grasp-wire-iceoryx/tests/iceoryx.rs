@@ -3,7 +3,8 @@
 //! peers are seen coming and going.
 
 use grasp_wire::messages::WorkHeader;
-use grasp_wire::{Iceoryx, Qos, Receiver, Sender, Transport};
+use grasp_wire::{Qos, Receiver, Sender, Transport};
+use grasp_wire_iceoryx::Iceoryx;
 
 const QOS: Qos = Qos { buffer: 3, max_senders: 1, max_receivers: 1, initial_bytes: 64 };
 
@@ -38,6 +39,7 @@ fn messages_arrive_whole_in_order_and_a_full_receiver_is_never_overwritten() {
         assert_eq!(p, big[..(i as usize + 1) * 300]);
     }
     assert!(rx.recv(|_, _| ()).unwrap().is_none());
+    assert_eq!(rx.dropped(), 0);
     // Room again: the retried message goes through.
     assert_eq!(tx.send_bytes(&h4, b"late").unwrap(), 1);
     assert_eq!(rx.recv(|h, p| (h.batch, p.to_vec())).unwrap(), Some((103, b"late".to_vec())));
@@ -54,7 +56,9 @@ fn peers_are_listed_by_name_and_leave_when_dropped() {
         n
     };
     assert_eq!(names(&me), ["cnn-scorer/7", "swarm-orchestrator"]);
-    assert!(me.peers().unwrap().iter().all(|p| p.pid == std::process::id() as i32));
+    // Every node is its own incarnation, even in one process.
+    let inc: std::collections::HashSet<u64> = me.peers().unwrap().iter().map(|p| p.incarnation).collect();
+    assert_eq!(inc.len(), 2);
     drop(other);
     assert_eq!(names(&me), ["swarm-orchestrator"]);
     // Cells are separate worlds.
@@ -82,4 +86,21 @@ fn purging_an_idle_cell_leaves_a_live_cell_whose_name_extends_it_alone() {
     assert_eq!(node.peers().unwrap().iter().map(|p| p.name.clone()).collect::<Vec<_>>(), ["keeper"]);
     assert_eq!(tx.send_bytes(&WorkHeader { batch: 5, ..Default::default() }, b"still here").unwrap(), 1);
     assert_eq!(rx.recv(|h, p| (h.batch, p.to_vec())).unwrap(), Some((5, b"still here".to_vec())));
+}
+
+#[test]
+fn a_message_of_another_layout_is_counted_and_dropped() {
+    use grasp_wire::messages::ScoresHeader;
+    let c = cell("layout");
+    let a = Iceoryx::join(&c, "old-build").unwrap();
+    let b = Iceoryx::join(&c, "new-build").unwrap();
+    let qos = Qos { max_senders: 2, ..QOS };
+    let mut rx = b.receiver::<WorkHeader>("t/mixed", qos).unwrap();
+    let mut old = a.sender::<ScoresHeader>("t/mixed", qos).unwrap();
+    let mut new = a.sender::<WorkHeader>("t/mixed", qos).unwrap();
+    assert_eq!(old.send_bytes(&ScoresHeader { batch: 1, ..Default::default() }, b"x").unwrap(), 1);
+    assert_eq!(new.send_bytes(&WorkHeader { batch: 2, ..Default::default() }, b"y").unwrap(), 1);
+    // The foreign message is skipped, the next good one is handed over.
+    assert_eq!(rx.recv(|h, p| (h.batch, p.to_vec())).unwrap(), Some((2, b"y".to_vec())));
+    assert_eq!(rx.dropped(), 1);
 }

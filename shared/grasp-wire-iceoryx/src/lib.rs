@@ -1,55 +1,32 @@
-//! The iceoryx2 backend: zero-copy shared memory between the processes of one host.
+//! The iceoryx2 backend of the grasp wire: zero-copy shared memory between the processes of
+//! one host.
 //!
 //! Each cell gets its own iceoryx2 file prefix, so cells (and parallel tests) never see each
-//! other's services. Senders never block and never overwrite: safe overflow is off and a full
-//! receiver is reported to the caller (see [`Qos::buffer`]).
+//! other's services. A message is one `[u8]` sample laid out by [`grasp_wire::envelope`] (the
+//! payload is read in place, in shared memory). Senders never block and never overwrite: safe
+//! overflow is off, so a receiver's queue of [`Qos::buffer`] samples is the credit it grants,
+//! and a full receiver is reported to the caller.
 
-use crate::transport::{Peer, Qos, Receiver, Sender, Stop, Transport, WireError, WireHeader};
+use grasp_wire::envelope::{self, prefix_len};
+use grasp_wire::signals;
+use grasp_wire::transport::{Peer, Qos, Receiver, Sender, Stop, Transport, WireError, WireHeader};
 use iceoryx2::node::NodeView;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
+use std::marker::PhantomData;
 use std::time::Duration;
-
-/// SIGINT or SIGTERM seen by this process (by [`interrupted`] or by a node's wait, which both
-/// consume iceoryx2's record of the signal): latched, so every later check sees it too.
-static INTERRUPTED: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
-
-/// Installs iceoryx2's SIGINT/SIGTERM handler now, before this process has a node: a client
-/// that starts a cell (which takes seconds) stops in order on Ctrl-C instead of dying with
-/// the cell half started.
-pub fn handle_termination_signals() {
-    let _ = iceoryx2_bb_posix::signal::SignalHandler::last_signal();
-}
-
-/// Whether SIGINT or SIGTERM arrived (after [`handle_termination_signals`]).
-pub fn interrupted() -> bool {
-    use std::sync::atomic::Ordering::Relaxed;
-    if iceoryx2_bb_posix::signal::SignalHandler::termination_requested() {
-        INTERRUPTED.store(true, Relaxed);
-    }
-    INTERRUPTED.load(Relaxed)
-}
 
 /// One process's node in a cell.
 pub struct Iceoryx {
     node: Node<ipc::Service>,
     config: Config,
+    incarnation: u64,
 }
 
 fn err(e: impl std::fmt::Debug) -> WireError {
     WireError::Transport(format!("{e:?}"))
-}
-
-/// Cell names become file-name prefixes (`grasp_<cell>_`): short and plain, and without `_`,
-/// which ends the prefix: with it allowed, cleaning cell `a` (prefix `grasp_a_`) would delete
-/// the shared memory of a live cell `a_b`.
-pub fn validate_cell_name(cell: &str) -> Result<(), WireError> {
-    if cell.is_empty() || cell.len() > 40 || !cell.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'-') {
-        return Err(WireError::Transport(format!("cell name {cell:?} must be 1-40 characters of A-Z a-z 0-9 and -")));
-    }
-    Ok(())
 }
 
 /// The file-name prefix of everything iceoryx2 keeps for `cell`.
@@ -58,7 +35,7 @@ fn cell_prefix(cell: &str) -> String {
 }
 
 fn cell_config(cell: &str) -> Result<Config, WireError> {
-    validate_cell_name(cell)?;
+    grasp_wire::cell::validate_cell_name(cell).map_err(WireError::Transport)?;
     let mut config = Config::default();
     config.global.prefix = FileName::new(cell_prefix(cell).as_bytes()).map_err(err)?;
     // Dead nodes are reclaimed at known points only: by the launcher before it starts and
@@ -74,14 +51,17 @@ impl Iceoryx {
     /// Joins `cell` as the node `name` (e.g. "cnn-scorer/3"). Termination signals are caught so
     /// [`Transport::wait`] can report them and the process can leave cleanly.
     pub fn join(cell: &str, name: &str) -> Result<Self, WireError> {
+        signals::handle_termination_signals();
         let config = cell_config(cell)?;
         let node = NodeBuilder::new()
             .name(&NodeName::new(name).map_err(err)?)
             .config(&config)
-            .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
+            // grasp_wire::signals is the process's one handler.
+            .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<ipc::Service>()
             .map_err(|e| WireError::Transport(format!("cannot join cell {cell:?} as {name:?}: {e:?}")))?;
-        Ok(Iceoryx { node, config })
+        let incarnation = fold(node.id().value());
+        Ok(Iceoryx { node, config, incarnation })
     }
 
     /// Removes what crashed processes of `cell` left behind; returns how many dead nodes were
@@ -124,7 +104,7 @@ fn scan(config: &Config, reclaim_dead: bool) -> Result<(Vec<Peer>, usize), WireE
         match state {
             NodeState::Alive(view) => {
                 if let Some(d) = view.details() {
-                    peers.push(Peer { name: d.name().as_str().to_string(), pid: view_pid(d) });
+                    peers.push(Peer { name: d.name().as_str().to_string(), incarnation: fold(view.id().value()) });
                 }
             }
             NodeState::Dead(view) if reclaim_dead => dead.push(view),
@@ -166,15 +146,15 @@ fn purge(dir: &std::path::Path, prefix: &str) -> usize {
     removed
 }
 
-fn view_pid(d: &iceoryx2::node::NodeDetails) -> i32 {
-    d.process_id().value()
+/// A node's 128-bit unique id as the 64-bit incarnation of [`Peer`].
+fn fold(id: u128) -> u64 {
+    (id as u64) ^ ((id >> 64) as u64)
 }
 
-fn open_service<H: WireHeader>(node: &Node<ipc::Service>, topic: &str, qos: Qos) -> Result<PubSubFactory<ipc::Service, [u8], H>, WireError> {
+fn open_service(node: &Node<ipc::Service>, topic: &str, qos: Qos) -> Result<PubSubFactory<ipc::Service, [u8], ()>, WireError> {
     let name: ServiceName = topic.try_into().map_err(|e| WireError::Topic { topic: topic.into(), message: format!("bad name: {e:?}") })?;
     node.service_builder(&name)
         .publish_subscribe::<[u8]>()
-        .user_header::<H>()
         .enable_safe_overflow(false)
         .history_size(0)
         .subscriber_max_buffer_size(qos.buffer)
@@ -186,26 +166,33 @@ fn open_service<H: WireHeader>(node: &Node<ipc::Service>, topic: &str, qos: Qos)
 }
 
 pub struct IoxSender<H: WireHeader> {
-    publisher: Publisher<ipc::Service, [u8], H>,
-    service: PubSubFactory<ipc::Service, [u8], H>,
+    publisher: Publisher<ipc::Service, [u8], ()>,
+    service: PubSubFactory<ipc::Service, [u8], ()>,
     topic: String,
+    sender: u64,
+    _header: PhantomData<H>,
 }
 
 pub struct IoxReceiver<H: WireHeader> {
-    subscriber: Subscriber<ipc::Service, [u8], H>,
-    _service: PubSubFactory<ipc::Service, [u8], H>,
+    subscriber: Subscriber<ipc::Service, [u8], ()>,
+    _service: PubSubFactory<ipc::Service, [u8], ()>,
     topic: String,
+    dropped: u64,
+    _header: PhantomData<H>,
 }
 
 impl<H: WireHeader> Sender<H> for IoxSender<H> {
     fn send(&mut self, header: &H, len: usize, fill: impl FnOnce(&mut [u8])) -> Result<usize, WireError> {
         let topic = &self.topic;
-        let mut sample = self
+        let total = prefix_len::<H>() + len;
+        let sample = self
             .publisher
-            .loan_slice(len)
-            .map_err(|e| WireError::Topic { topic: topic.clone(), message: format!("cannot loan {len} bytes: {e:?}") })?;
-        *sample.user_header_mut() = *header;
-        fill(sample.payload_mut());
+            .loan_slice_uninit(total)
+            .map_err(|e| WireError::Topic { topic: topic.clone(), message: format!("cannot loan {total} bytes: {e:?}") })?;
+        let mut sample = sample.write_from_fn(|_| 0u8);
+        let buf = sample.payload_mut();
+        envelope::write_prefix(buf, self.sender, header);
+        fill(&mut buf[prefix_len::<H>()..]);
         sample.send().map_err(|e| WireError::Topic { topic: topic.clone(), message: format!("send failed: {e:?}") })
     }
 
@@ -216,11 +203,23 @@ impl<H: WireHeader> Sender<H> for IoxSender<H> {
 
 impl<H: WireHeader> Receiver<H> for IoxReceiver<H> {
     fn recv<R>(&mut self, f: impl FnOnce(&H, &[u8]) -> R) -> Result<Option<R>, WireError> {
-        match self.subscriber.receive() {
-            Ok(Some(sample)) => Ok(Some(f(sample.user_header(), sample.payload()))),
-            Ok(None) => Ok(None),
-            Err(e) => Err(WireError::Topic { topic: self.topic.clone(), message: format!("receive failed: {e:?}") }),
+        loop {
+            match self.subscriber.receive() {
+                Ok(Some(sample)) => match envelope::parse::<H>(sample.payload()) {
+                    Ok((_, h, payload)) => return Ok(Some(f(&h, payload))),
+                    Err(e) => {
+                        self.dropped += 1;
+                        tracing::warn!(topic = self.topic, "dropped a malformed message: {e:?}");
+                    }
+                },
+                Ok(None) => return Ok(None),
+                Err(e) => return Err(WireError::Topic { topic: self.topic.clone(), message: format!("receive failed: {e:?}") }),
+            }
         }
+    }
+
+    fn dropped(&self) -> u64 {
+        self.dropped
     }
 }
 
@@ -229,25 +228,25 @@ impl Transport for Iceoryx {
     type Receiver<H: WireHeader> = IoxReceiver<H>;
 
     fn sender<H: WireHeader>(&self, topic: &str, qos: Qos) -> Result<IoxSender<H>, WireError> {
-        let service = open_service::<H>(&self.node, topic, qos)?;
+        let service = open_service(&self.node, topic, qos)?;
         let publisher = service
             .publisher_builder()
-            .initial_max_slice_len(qos.initial_bytes.max(1))
+            .initial_max_slice_len(qos.initial_bytes.max(1) + prefix_len::<H>())
             .allocation_strategy(AllocationStrategy::PowerOfTwo)
             .backpressure_strategy(BackpressureStrategy::DiscardData)
             .create()
             .map_err(|e| WireError::Topic { topic: topic.into(), message: format!("cannot create sender: {e:?}") })?;
-        Ok(IoxSender { publisher, service, topic: topic.into() })
+        Ok(IoxSender { publisher, service, topic: topic.into(), sender: self.incarnation, _header: PhantomData })
     }
 
     fn receiver<H: WireHeader>(&self, topic: &str, qos: Qos) -> Result<IoxReceiver<H>, WireError> {
-        let service = open_service::<H>(&self.node, topic, qos)?;
+        let service = open_service(&self.node, topic, qos)?;
         let subscriber = service
             .subscriber_builder()
             .buffer_size(qos.buffer)
             .create()
             .map_err(|e| WireError::Topic { topic: topic.into(), message: format!("cannot create receiver: {e:?}") })?;
-        Ok(IoxReceiver { subscriber, _service: service, topic: topic.into() })
+        Ok(IoxReceiver { subscriber, _service: service, topic: topic.into(), dropped: 0, _header: PhantomData })
     }
 
     fn peers(&self) -> Result<Vec<Peer>, WireError> {
@@ -255,12 +254,18 @@ impl Transport for Iceoryx {
     }
 
     fn wait(&self, d: Duration) -> Result<(), Stop> {
-        if INTERRUPTED.load(std::sync::atomic::Ordering::Relaxed) {
-            return Err(Stop);
+        // Slices, so a signal ends a long wait soon.
+        const SLICE: Duration = Duration::from_millis(20);
+        let deadline = std::time::Instant::now() + d;
+        loop {
+            if signals::interrupted() {
+                return Err(Stop);
+            }
+            let left = deadline.saturating_duration_since(std::time::Instant::now());
+            if left.is_zero() {
+                return Ok(());
+            }
+            std::thread::sleep(left.min(SLICE));
         }
-        self.node.wait(d).map_err(|_| {
-            INTERRUPTED.store(true, std::sync::atomic::Ordering::Relaxed);
-            Stop
-        })
     }
 }

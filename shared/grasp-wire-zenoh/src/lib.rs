@@ -1,0 +1,16 @@
+//! The zenoh backend of the grasp wire: a cell over TCP, on one host or across hosts.
+//!
+//! Every member of a cell is a zenoh client of the cell's [`Router`] (run by the head host's
+//! launcher): one address to reach, one place for access control. On it:
+//! - messages are zenoh puts of [`grasp_wire::envelope`] bytes on `grasp/<cell>/data/<topic>`;
+//! - members hold a liveliness token `grasp/<cell>/peer/<incarnation>/<name>`, and receivers one
+//!   per topic (`grasp/<cell>/rx/<topic>/<receiver>`), so senders know who listens;
+//! - flow control is by credits the receiver grants each sender (`credit` module).
+
+mod credit;
+mod keys;
+mod router;
+mod session;
+
+pub use router::Router;
+pub use session::{Zenoh, ZenohReceiver, ZenohSender};

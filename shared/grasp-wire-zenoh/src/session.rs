@@ -1,0 +1,329 @@
+//! A member's zenoh session and its ports.
+
+use crate::credit::{ReceiverCredits, SenderCredits};
+use crate::keys;
+use crate::router::client_config;
+use grasp_wire::cell::CellConfig;
+use grasp_wire::envelope;
+use grasp_wire::signals;
+use grasp_wire::transport::{Peer, Qos, Receiver, Sender, Stop, Transport, WireError, WireHeader};
+use std::collections::{BTreeMap, VecDeque};
+use std::marker::PhantomData;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Condvar, Mutex};
+use std::time::{Duration, Instant};
+use zenoh::Wait;
+use zenoh::bytes::ZBytes;
+use zenoh::liveliness::LivelinessToken;
+use zenoh::pubsub::{Publisher, Subscriber};
+use zenoh::qos::CongestionControl;
+use zenoh::sample::SampleKind;
+
+/// How often a receiver repeats its grants while idle (a grant lost with a broken link).
+const REGRANT_EVERY: Duration = Duration::from_millis(500);
+
+fn err(what: impl std::fmt::Display, e: impl std::fmt::Display) -> WireError {
+    WireError::Transport(format!("{what}: {e}"))
+}
+
+fn topic_err(topic: &str, what: &str, e: impl std::fmt::Display) -> WireError {
+    WireError::Topic { topic: topic.into(), message: format!("{what}: {e}") }
+}
+
+/// Wakes a waiting member when a message arrives, so idling costs no latency.
+#[derive(Default)]
+struct Wake {
+    generation: Mutex<u64>,
+    cv: Condvar,
+}
+
+impl Wake {
+    fn notify(&self) {
+        *self.generation.lock().expect("wake lock") += 1;
+        self.cv.notify_all();
+    }
+}
+
+/// Ids unique to this process's ports: the incarnation plus a counter.
+static NEXT_PORT: AtomicU64 = AtomicU64::new(1);
+
+/// One process's membership of a zenoh cell.
+pub struct Zenoh {
+    session: zenoh::Session,
+    cell: String,
+    incarnation: u64,
+    _token: Option<LivelinessToken>,
+    peers: Arc<Mutex<BTreeMap<u64, Peer>>>,
+    _peer_watch: Subscriber<()>,
+    wake: Arc<Wake>,
+    seen: AtomicU64,
+}
+
+fn new_incarnation() -> u64 {
+    let t = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64);
+    // Time and pid, mixed: distinct for every process start on every host in practice.
+    envelope::fnv1a64(&[t.to_le_bytes(), u64::from(std::process::id()).to_le_bytes()].concat())
+}
+
+impl Zenoh {
+    /// Joins the cell of `cfg` as `name` (e.g. "cnn-scorer/3"): connects to its router, waiting
+    /// up to `[zenoh] connect_timeout_ms`, and announces itself.
+    pub fn join(cfg: &CellConfig, name: &str) -> Result<Self, WireError> {
+        Self::open(cfg, Some(name), cfg.zenoh.connect_timeout_ms)
+    }
+
+    /// Watches the cell's members without being one. Fails at once when no router answers:
+    /// the cell is not up.
+    pub fn observe(cfg: &CellConfig) -> Result<Self, WireError> {
+        Self::open(cfg, None, 0)
+    }
+
+    fn open(cfg: &CellConfig, name: Option<&str>, timeout_ms: u64) -> Result<Self, WireError> {
+        grasp_wire::cell::validate_cell_name(&cfg.cell).map_err(WireError::Transport)?;
+        signals::handle_termination_signals();
+        let session = zenoh::open(client_config(&cfg.zenoh, timeout_ms)?)
+            .wait()
+            .map_err(|e| err(format!("cannot reach cell {:?}'s router at {:?}", cfg.cell, cfg.zenoh.connect), e))?;
+        let cell = cfg.cell.clone();
+        let incarnation = new_incarnation();
+        let wake = Arc::new(Wake::default());
+        let peers: Arc<Mutex<BTreeMap<u64, Peer>>> = Arc::default();
+        let (p, w, c) = (peers.clone(), wake.clone(), cell.clone());
+        let peer_watch = session
+            .liveliness()
+            .declare_subscriber(keys::peers(&cell))
+            .history(true)
+            .callback(move |s| {
+                let Some((incarnation, name)) = keys::parse_peer(&c, s.key_expr().as_str()) else { return };
+                let mut peers = p.lock().expect("peers lock");
+                match s.kind() {
+                    SampleKind::Put => peers.insert(incarnation, Peer { name, incarnation }),
+                    SampleKind::Delete => peers.remove(&incarnation),
+                };
+                w.notify();
+            })
+            .wait()
+            .map_err(|e| err("cannot watch the cell's members", e))?;
+        let token = match name {
+            Some(n) => Some(
+                session
+                    .liveliness()
+                    .declare_token(keys::peer(&cell, incarnation, n))
+                    .wait()
+                    .map_err(|e| err(format!("cannot join cell {cell:?} as {n:?}"), e))?,
+            ),
+            None => None,
+        };
+        Ok(Zenoh { session, cell, incarnation, _token: token, peers, _peer_watch: peer_watch, wake, seen: AtomicU64::new(0) })
+    }
+
+    pub fn incarnation(&self) -> u64 {
+        self.incarnation
+    }
+
+    fn port_id(&self) -> u64 {
+        self.incarnation.wrapping_add(NEXT_PORT.fetch_add(1, Ordering::Relaxed).wrapping_mul(0x9e37_79b9_7f4a_7c15))
+    }
+}
+
+pub struct ZenohSender<H: WireHeader> {
+    publisher: Publisher<'static>,
+    credits: Arc<Mutex<SenderCredits>>,
+    id: u64,
+    topic: String,
+    _receivers: Subscriber<()>,
+    _grants: Subscriber<()>,
+    _header: PhantomData<H>,
+}
+
+pub struct ZenohReceiver<H: WireHeader> {
+    session: zenoh::Session,
+    queue: Arc<Mutex<VecDeque<ZBytes>>>,
+    overflowed: Arc<AtomicU64>,
+    credits: ReceiverCredits,
+    cell: String,
+    topic: String,
+    id: u64,
+    dropped: u64,
+    last_grants: Instant,
+    _data: Subscriber<()>,
+    _token: LivelinessToken,
+    _header: PhantomData<H>,
+}
+
+impl<H: WireHeader> Sender<H> for ZenohSender<H> {
+    fn send(&mut self, header: &H, len: usize, fill: impl FnOnce(&mut [u8])) -> Result<usize, WireError> {
+        let Some(n) = self.credits.lock().expect("credits lock").take() else { return Ok(0) };
+        if n == 0 {
+            return Ok(0);
+        }
+        let bytes = envelope::encode(self.id, header, len, fill);
+        self.publisher.put(bytes).wait().map_err(|e| topic_err(&self.topic, "send failed", e))?;
+        Ok(n)
+    }
+
+    fn receivers(&self) -> usize {
+        self.credits.lock().expect("credits lock").receivers()
+    }
+}
+
+impl<H: WireHeader> ZenohReceiver<H> {
+    fn grant(&self, tx: u64, total: u64) {
+        let key = keys::credit(&self.cell, &self.topic, self.id, tx);
+        if let Err(e) = self.session.put(key, total.to_le_bytes().to_vec()).congestion_control(CongestionControl::Block).wait() {
+            tracing::warn!(topic = self.topic, "cannot send a credit grant: {e}");
+        }
+    }
+}
+
+impl<H: WireHeader> Receiver<H> for ZenohReceiver<H> {
+    fn recv<R>(&mut self, f: impl FnOnce(&H, &[u8]) -> R) -> Result<Option<R>, WireError> {
+        loop {
+            let next = self.queue.lock().expect("queue lock").pop_front();
+            let Some(z) = next else {
+                if self.last_grants.elapsed() > REGRANT_EVERY {
+                    self.last_grants = Instant::now();
+                    for (tx, total) in self.credits.grants() {
+                        self.grant(tx, total);
+                    }
+                }
+                return Ok(None);
+            };
+            let bytes = z.to_bytes();
+            match envelope::parse::<H>(&bytes) {
+                Ok((tx, h, payload)) => {
+                    if let Some(total) = self.credits.consumed(tx) {
+                        self.grant(tx, total);
+                    }
+                    return Ok(Some(f(&h, payload)));
+                }
+                Err(e) => {
+                    self.dropped += 1;
+                    tracing::warn!(topic = self.topic, "dropped a malformed message: {e:?}");
+                }
+            }
+        }
+    }
+
+    fn dropped(&self) -> u64 {
+        self.dropped + self.overflowed.load(Ordering::Relaxed)
+    }
+}
+
+impl Transport for Zenoh {
+    type Sender<H: WireHeader> = ZenohSender<H>;
+    type Receiver<H: WireHeader> = ZenohReceiver<H>;
+
+    fn sender<H: WireHeader>(&self, topic: &str, qos: Qos) -> Result<ZenohSender<H>, WireError> {
+        let id = self.port_id();
+        let credits = Arc::new(Mutex::new(SenderCredits::new(qos.buffer)));
+        let c = credits.clone();
+        let receivers = self
+            .session
+            .liveliness()
+            .declare_subscriber(keys::receivers(&self.cell, topic))
+            .history(true)
+            .callback(move |s| {
+                let Some(rx) = keys::id_chunk(s.key_expr().as_str(), 0) else { return };
+                let mut c = c.lock().expect("credits lock");
+                match s.kind() {
+                    SampleKind::Put => c.joined(rx),
+                    SampleKind::Delete => c.left(rx),
+                }
+            })
+            .wait()
+            .map_err(|e| topic_err(topic, "cannot watch receivers", e))?;
+        let (c, w) = (credits.clone(), self.wake.clone());
+        let grants = self
+            .session
+            .declare_subscriber(keys::credits_for(&self.cell, topic, id))
+            .callback(move |s| {
+                let (Some(rx), Ok(total)) = (keys::id_chunk(s.key_expr().as_str(), 1), <[u8; 8]>::try_from(&*s.payload().to_bytes())) else { return };
+                c.lock().expect("credits lock").granted(rx, u64::from_le_bytes(total));
+                w.notify();
+            })
+            .wait()
+            .map_err(|e| topic_err(topic, "cannot watch credit grants", e))?;
+        let publisher = self
+            .session
+            .declare_publisher(keys::data(&self.cell, topic))
+            .congestion_control(CongestionControl::Block)
+            .express(true)
+            .wait()
+            .map_err(|e| topic_err(topic, "cannot create sender", e))?;
+        Ok(ZenohSender { publisher, credits, id, topic: topic.into(), _receivers: receivers, _grants: grants, _header: PhantomData })
+    }
+
+    fn receiver<H: WireHeader>(&self, topic: &str, qos: Qos) -> Result<ZenohReceiver<H>, WireError> {
+        let id = self.port_id();
+        let queue: Arc<Mutex<VecDeque<ZBytes>>> = Arc::default();
+        let overflowed = Arc::new(AtomicU64::new(0));
+        // Credits bound the queue at `buffer` per sender; this cap only guards against a peer
+        // that ignores them.
+        let cap = qos.buffer.max(1) * (qos.max_senders.max(1) + 1) + 16;
+        let (q, o, w, t) = (queue.clone(), overflowed.clone(), self.wake.clone(), topic.to_string());
+        let data = self
+            .session
+            .declare_subscriber(keys::data(&self.cell, topic))
+            .callback(move |s| {
+                let mut q = q.lock().expect("queue lock");
+                if q.len() >= cap {
+                    o.fetch_add(1, Ordering::Relaxed);
+                    tracing::warn!(topic = t, "a sender overran its credits; message dropped");
+                    return;
+                }
+                q.push_back(s.payload().clone());
+                drop(q);
+                w.notify();
+            })
+            .wait()
+            .map_err(|e| topic_err(topic, "cannot create receiver", e))?;
+        // Announced after the subscriber exists, so a sender that sees the token reaches it.
+        let token = self
+            .session
+            .liveliness()
+            .declare_token(keys::receiver(&self.cell, topic, id))
+            .wait()
+            .map_err(|e| topic_err(topic, "cannot announce receiver", e))?;
+        Ok(ZenohReceiver {
+            session: self.session.clone(),
+            queue,
+            overflowed,
+            credits: ReceiverCredits::new(qos.buffer),
+            cell: self.cell.clone(),
+            topic: topic.into(),
+            id,
+            dropped: 0,
+            last_grants: Instant::now(),
+            _data: data,
+            _token: token,
+            _header: PhantomData,
+        })
+    }
+
+    fn peers(&self) -> Result<Vec<Peer>, WireError> {
+        Ok(self.peers.lock().expect("peers lock").values().cloned().collect())
+    }
+
+    fn wait(&self, d: Duration) -> Result<(), Stop> {
+        // Signals are checked at least this often while waiting.
+        const SLICE: Duration = Duration::from_millis(20);
+        let deadline = Instant::now() + d;
+        let mut g = self.wake.generation.lock().expect("wake lock");
+        loop {
+            if signals::interrupted() {
+                return Err(Stop);
+            }
+            // A message that came since the last wait ends this one at once.
+            if *g != self.seen.load(Ordering::Relaxed) {
+                self.seen.store(*g, Ordering::Relaxed);
+                return Ok(());
+            }
+            let now = Instant::now();
+            if now >= deadline {
+                return Ok(());
+            }
+            g = self.wake.cv.wait_timeout(g, (deadline - now).min(SLICE)).expect("wake lock").0;
+        }
+    }
+}

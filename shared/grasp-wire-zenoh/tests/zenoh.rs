@@ -1,0 +1,146 @@
+//! The zenoh backend with a real router and real sessions over loopback TCP (in this process):
+//! messages arrive whole and in order, credits stop a sender at a full receiver and let it go
+//! on once the receiver reads, peers come and go by their liveliness, cells stay apart, and a
+//! message of another layout is counted and dropped.
+
+use grasp_wire::cell::{CellConfig, TransportKind, ZenohConfig};
+use grasp_wire::messages::{ScoresHeader, WorkHeader};
+use grasp_wire::{Qos, Receiver, Sender, Transport};
+use grasp_wire_zenoh::{Router, Zenoh};
+use std::time::{Duration, Instant};
+
+const QOS: Qos = Qos { buffer: 3, max_senders: 1, max_receivers: 2, initial_bytes: 64 };
+
+/// A cell config on a free loopback port, and its router.
+fn cell(name: &str) -> (CellConfig, Router) {
+    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let ep = format!("tcp/127.0.0.1:{port}");
+    let zenoh = ZenohConfig { listen: vec![ep.clone()], connect: vec![ep], connect_timeout_ms: 5000 };
+    let cfg = CellConfig { cell: name.into(), transport: TransportKind::Zenoh, zenoh, ..Default::default() };
+    let router = Router::start(&cfg.zenoh).unwrap();
+    (cfg, router)
+}
+
+/// Polls `f` until it holds; what the test waits for is named in the panic.
+fn until(what: &str, t: &Zenoh, mut f: impl FnMut() -> bool) {
+    let start = Instant::now();
+    while !f() {
+        assert!(start.elapsed() < Duration::from_secs(10), "timed out waiting for {what}");
+        t.wait(Duration::from_millis(5)).unwrap();
+    }
+}
+
+fn recv_one<H: grasp_wire::WireHeader + Copy>(t: &Zenoh, rx: &mut impl Receiver<H>) -> (H, Vec<u8>) {
+    let start = Instant::now();
+    loop {
+        if let Some(m) = rx.recv(|h, p| (*h, p.to_vec())).unwrap() {
+            return m;
+        }
+        assert!(start.elapsed() < Duration::from_secs(10), "no message within 10 s");
+        t.wait(Duration::from_millis(5)).unwrap();
+    }
+}
+
+#[test]
+fn messages_arrive_whole_in_order_and_credits_hold_a_sender_at_a_full_receiver() {
+    let (cfg, _router) = cell("zorder");
+    let a = Zenoh::join(&cfg, "sender").unwrap();
+    let b = Zenoh::join(&cfg, "receiver").unwrap();
+    let mut rx = b.receiver::<WorkHeader>("t/one", QOS).unwrap();
+    let mut tx = a.sender::<WorkHeader>("t/one", QOS).unwrap();
+    until("the receiver to be seen", &a, || tx.receivers() == 1);
+    let big: Vec<u8> = (0..100_000u32).map(|i| (i % 251) as u8).collect();
+    for i in 0..3u64 {
+        let h = WorkHeader { kind: 1, n: i as u32, run: 9, frame: i, batch: 100 + i, width: 0, height: 0 };
+        assert_eq!(tx.send_bytes(&h, &big[..(i as usize + 1) * 30_000]).unwrap(), 1);
+    }
+    // Three credits, three messages: the fourth is not sent, and nothing earlier is lost.
+    let h4 = WorkHeader { batch: 103, ..Default::default() };
+    assert_eq!(tx.send_bytes(&h4, b"late").unwrap(), 0);
+    for i in 0..3u64 {
+        let (h, p) = recv_one(&b, &mut rx);
+        assert_eq!((h.batch, h.frame, h.run), (100 + i, i, 9));
+        assert_eq!(p, big[..(i as usize + 1) * 30_000]);
+    }
+    // The receiver's grants come back: the retried message goes through.
+    until("a credit grant", &a, || tx.send_bytes(&h4, b"late").unwrap() == 1);
+    assert_eq!(recv_one(&b, &mut rx).0.batch, 103);
+    assert_eq!(rx.dropped(), 0);
+}
+
+#[test]
+fn a_sender_waits_for_every_receiver_and_a_receiver_that_leaves_stops_counting() {
+    let (cfg, _router) = cell("zfanout");
+    let a = Zenoh::join(&cfg, "sender").unwrap();
+    let (b, c) = (Zenoh::join(&cfg, "fast").unwrap(), Zenoh::join(&cfg, "slow").unwrap());
+    let mut fast = b.receiver::<WorkHeader>("t/fan", QOS).unwrap();
+    let slow = c.receiver::<WorkHeader>("t/fan", QOS).unwrap();
+    let mut tx = a.sender::<WorkHeader>("t/fan", QOS).unwrap();
+    until("both receivers", &a, || tx.receivers() == 2);
+    for i in 0..3 {
+        assert_eq!(tx.send_bytes(&WorkHeader { batch: i, ..Default::default() }, b"x").unwrap(), 2);
+    }
+    for _ in 0..3 {
+        recv_one(&b, &mut fast);
+    }
+    // The fast one has room again, the slow one none: the sender holds.
+    assert_eq!(tx.send_bytes(&WorkHeader { batch: 3, ..Default::default() }, b"x").unwrap(), 0);
+    drop(slow);
+    until("the slow receiver to leave and the fast one's grant", &a, || {
+        tx.send_bytes(&WorkHeader { batch: 3, ..Default::default() }, b"x").unwrap() == 1
+    });
+    assert_eq!(recv_one(&b, &mut fast).0.batch, 3);
+}
+
+#[test]
+fn peers_come_and_go_with_their_sessions_and_cells_stay_apart() {
+    let (cfg, _router) = cell("zpeers");
+    let me = Zenoh::join(&cfg, "swarm-orchestrator").unwrap();
+    let other = Zenoh::join(&cfg, "cnn-scorer/7").unwrap();
+    let names = |t: &Zenoh| {
+        let mut n: Vec<String> = t.peers().unwrap().into_iter().map(|p| p.name).collect();
+        n.sort();
+        n
+    };
+    until("both members", &me, || names(&me) == ["cnn-scorer/7", "swarm-orchestrator"]);
+    let inc: std::collections::HashSet<u64> = me.peers().unwrap().iter().map(|p| p.incarnation).collect();
+    assert_eq!(inc.len(), 2, "each member is its own incarnation");
+    assert!(inc.contains(&other.incarnation()));
+    // An observer sees the members without being one.
+    let view = Zenoh::observe(&cfg).unwrap();
+    until("the observer's view", &view, || names(&view) == ["cnn-scorer/7", "swarm-orchestrator"]);
+    drop(other);
+    until("the scorer to leave", &me, || names(&me) == ["swarm-orchestrator"]);
+    // Another cell through the same router sees nothing of this one.
+    let elsewhere = CellConfig { cell: "zelsewhere".into(), ..cfg.clone() };
+    let x = Zenoh::join(&elsewhere, "x").unwrap();
+    until("the other cell's member", &x, || names(&x) == ["x"]);
+    assert_eq!(names(&me), ["swarm-orchestrator"]);
+}
+
+#[test]
+fn a_message_of_another_layout_is_counted_and_dropped() {
+    let (cfg, _router) = cell("zlayout");
+    let a = Zenoh::join(&cfg, "old-build").unwrap();
+    let b = Zenoh::join(&cfg, "new-build").unwrap();
+    let mut rx = b.receiver::<WorkHeader>("t/mixed", QOS).unwrap();
+    let mut old = a.sender::<ScoresHeader>("t/mixed", QOS).unwrap();
+    let mut new = a.sender::<WorkHeader>("t/mixed", QOS).unwrap();
+    until("the receiver", &a, || old.receivers() == 1 && new.receivers() == 1);
+    assert_eq!(old.send_bytes(&ScoresHeader { batch: 1, ..Default::default() }, b"x").unwrap(), 1);
+    assert_eq!(new.send_bytes(&WorkHeader { batch: 2, ..Default::default() }, b"y").unwrap(), 1);
+    let (h, p) = recv_one(&b, &mut rx);
+    assert_eq!((h.batch, p), (2, b"y".to_vec()));
+    assert_eq!(rx.dropped(), 1);
+}
+
+#[test]
+fn no_router_means_the_cell_is_down_and_joining_names_the_endpoint() {
+    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let ep = format!("tcp/127.0.0.1:{port}");
+    let zenoh = ZenohConfig { listen: vec![ep.clone()], connect: vec![ep.clone()], connect_timeout_ms: 200 };
+    let cfg = CellConfig { cell: "zdown".into(), transport: TransportKind::Zenoh, zenoh, ..Default::default() };
+    assert!(Zenoh::observe(&cfg).is_err());
+    let e = Zenoh::join(&cfg, "x").err().expect("no router").to_string();
+    assert!(e.contains(&ep) && e.contains("zdown"), "{e}");
+}

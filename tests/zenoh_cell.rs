@@ -1,0 +1,79 @@
+//! Whole cells over zenoh: real processes, each a zenoh client of the router that the
+//! launcher runs, on loopback TCP. `configs/zenoh-local.toml` as shipped gives the grasps of
+//! the in-process `grasp eval`, and a scorer killed mid-run loses nothing, as over iceoryx2.
+
+mod common;
+
+use common::*;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+/// The shipped zenoh config under another cell name, on a free port (tests run in parallel).
+fn zenoh_config(dir: &Path, cell: &str) -> PathBuf {
+    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let text = std::fs::read_to_string(repo().join("configs/zenoh-local.toml")).unwrap();
+    assert!(text.contains("127.0.0.1:7447") && text.contains("cell = \"zlocal\""), "configs/zenoh-local.toml changed shape");
+    let text = text.replace("127.0.0.1:7447", &format!("127.0.0.1:{port}")).replace("cell = \"zlocal\"", &format!("cell = \"{cell}\""));
+    let p = dir.join(format!("{cell}.toml"));
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+fn run_args<'a>(config: &'a str, data: &'a str, scorers: &'a str, run_dir: &'a str, out: &'a str) -> Vec<&'a str> {
+    vec!["run", "--config", config, "--dataset", data, "--scorers", scorers, "--out", run_dir, "--json", out, "--quiet"]
+}
+
+#[test]
+fn the_shipped_zenoh_local_config_equals_in_process_eval() {
+    let d = tempfile::tempdir().unwrap();
+    let data = d.path().join("data");
+    synth(&data, 8, 4);
+    let eval = eval_report(&data, &[], &d.path().join("eval.json"));
+    let config = repo().join("configs/zenoh-local.toml");
+    let (run_dir, out) = (d.path().join("run"), d.path().join("run.json"));
+    let o = grasp(&run_args(config.to_str().unwrap(), data.to_str().unwrap(), "2", run_dir.to_str().unwrap(), out.to_str().unwrap()));
+    ok(&o);
+    let run = json(&out);
+    assert_same_detections(&eval, &run);
+    let s = json(&run_dir.join("run.json"));
+    assert_eq!(s["frames"], 8);
+    assert_eq!(s["scorers_seen"].as_array().unwrap().len(), 2, "{s}");
+    assert!(s["error"].is_null(), "{s}");
+}
+
+#[test]
+fn a_scorer_killed_mid_run_over_zenoh_loses_nothing() {
+    let d = tempfile::tempdir().unwrap();
+    let data = d.path().join("data");
+    synth(&data, 12, 4);
+    let eval = eval_report(&data, &[], &d.path().join("eval.json"));
+    let cell = "ze2e-kill";
+    let config = zenoh_config(d.path(), cell);
+    let (run_dir, out) = (d.path().join("run"), d.path().join("run.json"));
+    let mut child = Command::new(bin("grasp"))
+        .args(run_args(config.to_str().unwrap(), data.to_str().unwrap(), "3", run_dir.to_str().unwrap(), out.to_str().unwrap()))
+        .args(["--cell", cell])
+        .spawn()
+        .unwrap();
+    wait_for(120, "the run to start", || run_dir.join("job.json").exists());
+    let start: Vec<(i32, u64)> = pids_of("cnn-scorer", cell).into_iter().map(|p| (p, cpu_ticks(p))).collect();
+    assert_eq!(start.len(), 3);
+    let mut victim = None;
+    wait_for(120, "a busy scorer", || {
+        victim = start.iter().find(|&&(p, t0)| cpu_ticks(p) >= t0 + 10).map(|&(p, _)| p);
+        victim.is_some()
+    });
+    assert!(!run_dir.join("run.json").exists(), "the run ended before a scorer could be killed");
+    kill(victim.unwrap(), libc::SIGKILL);
+    let status = child.wait().unwrap();
+    assert!(status.success(), "grasp run over zenoh failed after a scorer was killed: {status}");
+    assert_same_detections(&eval, &json(&out));
+    let s = json(&run_dir.join("run.json"));
+    assert!(!s["scorers_lost"].as_array().unwrap().is_empty(), "the orchestrator noticed the lost scorer: {s}");
+    // The cell went down with its launcher: nothing of it is left.
+    wait_for(30, "the cell's processes to exit", || pids_of("cnn-scorer", cell).is_empty() && pids_of("swarm-orchestrator", cell).is_empty());
+}
