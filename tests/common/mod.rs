@@ -2,6 +2,8 @@
 
 #![allow(dead_code)]
 
+pub mod hosts;
+
 use std::path::PathBuf;
 use std::process::{Command, Output};
 

@@ -11,6 +11,39 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
+/// The part of a cell a launcher runs on its host.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Role {
+    /// The whole cell on this host (zenoh: with its router).
+    All,
+    /// camera-ingest, preprocess, swarm-orchestrator and `scorers` scorers (0 allowed), and a
+    /// zenoh cell's router: the host the others connect to.
+    Head,
+    /// `scorers` cnn-scorers that join the cell's head.
+    Scorers,
+    /// One camera-ingest that joins the cell's head.
+    Camera,
+}
+
+impl Role {
+    fn stages(self) -> &'static [&'static str] {
+        match self {
+            Role::All | Role::Head => &["camera-ingest", "preprocess", "swarm-orchestrator"],
+            Role::Camera => &["camera-ingest"],
+            Role::Scorers => &[],
+        }
+    }
+
+    fn runs_scorers(self) -> bool {
+        self != Role::Camera
+    }
+
+    /// Runs the zenoh router (and owns the cell's start: refuses a second orchestrator).
+    fn is_head(self) -> bool {
+        matches!(self, Role::All | Role::Head)
+    }
+}
+
 struct Proc {
     role: &'static str,
     /// Scorer id (scorers only).
@@ -20,6 +53,10 @@ struct Proc {
 
 pub struct Cell {
     pub cfg: CellConfig,
+    role: Role,
+    /// Scorer ids are `<prefix><n>`: `s` for a whole cell, host and launcher for a scorer host,
+    /// so that several hosts' scorers never share an id.
+    scorer_prefix: String,
     config_path: Option<PathBuf>,
     model: PathBuf,
     bin_dir: PathBuf,
@@ -55,12 +92,20 @@ impl Cell {
     /// Cleans what a crashed earlier cell of this name left, refuses to start beside a live
     /// one, and starts every process.
     pub fn start(cfg: CellConfig, config_path: Option<PathBuf>, model: PathBuf, log: Option<PathBuf>) -> Result<Cell> {
+        Self::start_role(cfg, Role::All, config_path, model, log)
+    }
+
+    /// Starts this host's part of the cell.
+    pub fn start_role(cfg: CellConfig, role: Role, config_path: Option<PathBuf>, model: PathBuf, log: Option<PathBuf>) -> Result<Cell> {
+        if role == Role::All && cfg.scorers == 0 {
+            bail!("cell {}: a whole cell needs at least one scorer (scorers = 0 is for --role head)", cfg.cell);
+        }
         let cleaned = grasp_transport::clean_stale(&cfg)?;
         if cleaned > 0 {
             eprintln!("cell {}: cleaned up {cleaned} stale node(s)/file(s) of an earlier cell", cfg.cell);
         }
         let live = CellView::open(&cfg)?.live()?;
-        if let Some(p) = live.iter().find(|p| p.name == topics::ORCHESTRATOR_NODE) {
+        if let Some(p) = live.iter().find(|p| p.name == topics::ORCHESTRATOR_NODE).filter(|_| role.is_head()) {
             bail!("cell {:?} is already up (swarm-orchestrator incarnation {:016x}); stop it first or pick another --cell", cfg.cell, p.incarnation);
         }
         let bin_dir = bin_dir()?;
@@ -70,14 +115,24 @@ impl Cell {
             }
         }
         let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-        let threads = if cfg.scorer.threads > 0 { cfg.scorer.threads } else { (cores / cfg.scorers).max(1) };
+        let threads = if cfg.scorer.threads > 0 { cfg.scorer.threads } else { (cores / cfg.scorers.max(1)).max(1) };
         let router = match cfg.transport {
-            TransportKind::Zenoh => Some(Router::start(&cfg.zenoh)?),
-            TransportKind::Iceoryx2 => None,
+            TransportKind::Zenoh if role.is_head() => Some(Router::start(&cfg.zenoh)?),
+            _ => None,
+        };
+        let scorer_prefix = match role {
+            Role::All | Role::Head => "s".to_string(),
+            _ => {
+                let host = std::fs::read_to_string("/proc/sys/kernel/hostname").unwrap_or_default();
+                let host: String = host.trim().chars().filter(|c| c.is_ascii_alphanumeric() || *c == '-').collect();
+                format!("{host}-{}-s", std::process::id())
+            }
         };
         let view = CellView::open(&cfg)?;
         let mut cell = Cell {
             cfg,
+            role,
+            scorer_prefix,
             config_path,
             model,
             bin_dir,
@@ -92,17 +147,19 @@ impl Cell {
             router,
             view,
         };
-        for role in ["camera-ingest", "preprocess", "swarm-orchestrator"] {
-            cell.spawn(role, None)?;
+        for stage in role.stages() {
+            cell.spawn(stage, None)?;
         }
-        for _ in 0..cell.cfg.scorers {
-            cell.spawn_scorer()?;
+        if role.runs_scorers() {
+            for _ in 0..cell.cfg.scorers {
+                cell.spawn_scorer()?;
+            }
         }
         Ok(cell)
     }
 
     fn spawn_scorer(&mut self) -> Result<()> {
-        let id = format!("s{}", self.next_scorer);
+        let id = format!("{}{}", self.scorer_prefix, self.next_scorer);
         self.next_scorer += 1;
         self.spawn("cnn-scorer", Some(id))
     }
@@ -155,15 +212,21 @@ impl Cell {
         self.procs.iter().filter_map(|p| p.id.clone().map(|id| (id, p.child.id()))).collect()
     }
 
-    /// Waits until every process has joined the cell.
+    /// Waits until every process this launcher started has joined the cell.
     pub fn wait_ready(&mut self, timeout: Duration) -> Result<()> {
         let start = Instant::now();
         loop {
             self.supervise()?;
+            if matches!(self.view, CellView::Down) {
+                // A host whose head is not up yet: look again.
+                self.view = CellView::open(&self.cfg)?;
+            }
             let live = self.view.live()?;
             let has = |n: &str| live.iter().any(|p| p.name == n);
-            let scorers = live.iter().filter(|p| p.name.starts_with(topics::SCORER_NODE_PREFIX)).count();
-            if has(topics::INGEST_NODE) && has(topics::PREPROCESS_NODE) && has(topics::ORCHESTRATOR_NODE) && scorers >= 1 {
+            let ours = format!("{}{}", topics::SCORER_NODE_PREFIX, self.scorer_prefix);
+            let scorers = live.iter().filter(|p| p.name.starts_with(&ours)).count();
+            let want_scorers = if self.role.runs_scorers() { self.cfg.scorers } else { 0 };
+            if self.role.stages().iter().all(|s| has(stage_node(s))) && scorers >= want_scorers.min(1) {
                 return Ok(());
             }
             if start.elapsed() > timeout {
@@ -260,6 +323,15 @@ impl Cell {
         if let Err(e) = grasp_transport::clean_stale(&self.cfg) {
             eprintln!("cell {}: cleaning up: {e}", self.cfg.cell);
         }
+    }
+}
+
+/// The member name a stage's binary joins as.
+fn stage_node(binary: &str) -> &'static str {
+    match binary {
+        "camera-ingest" => topics::INGEST_NODE,
+        "preprocess" => topics::PREPROCESS_NODE,
+        _ => topics::ORCHESTRATOR_NODE,
     }
 }
 

@@ -164,7 +164,7 @@ enum Cmd {
     },
     /// Start a local cell (camera-ingest, preprocess, swarm-orchestrator, N cnn-scorers over
     /// iceoryx2) and supervise it until Ctrl-C / SIGTERM.
-    Up(run_cmd::UpArgs),
+    Up(run_cmd::UpCmd),
     /// Run one batch job through a cell (starting one if none is up): every frame's candidates
     /// and results land in a Parquet run directory; prints the `grasp eval` summary.
     Run(run_cmd::RunArgs),

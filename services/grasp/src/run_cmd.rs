@@ -1,7 +1,7 @@
 //! `grasp up` (start and supervise a local cell) and `grasp run` (one batch job through a
 //! cell, starting one for the job when none is up).
 
-use crate::cell::{Cell, cell_config};
+use crate::cell::{Cell, Role, cell_config};
 use crate::config::DetectorFlags;
 use crate::defaults;
 use crate::report::{EvalReport, PerImage, Skipped};
@@ -9,7 +9,6 @@ use crate::session::{Session, new_run_name};
 use anyhow::{Context, Result, bail};
 use grasp_core::config::DetectorConfig;
 use grasp_core::outcome::{FrameOutcome, RunSummary};
-use grasp_wire::Transport;
 use grasp_wire::cell::CellConfig;
 use grasp_wire::job::JobSpec;
 use std::path::{Path, PathBuf};
@@ -29,6 +28,18 @@ pub struct UpArgs {
     /// Checkpoint for the scorers (overrides the config's `model`; default: the shipped model).
     #[arg(long, value_name = "FILE")]
     pub model: Option<PathBuf>,
+}
+
+/// `grasp up`'s flags.
+#[derive(Debug, clap::Args)]
+pub struct UpCmd {
+    #[command(flatten)]
+    pub cell: UpArgs,
+    /// The part of the cell this host runs: all (one host), head (router, ingest, preprocess,
+    /// orchestrator, and --scorers N, 0 allowed), scorers (N scorers joining the head) or
+    /// camera (a camera-ingest joining the head).
+    #[arg(long, value_enum, default_value = "all")]
+    pub role: Role,
 }
 
 /// Flags of every command that submits jobs to a cell (run, sweep).
@@ -206,28 +217,24 @@ fn model_path(a: &UpArgs, cfg_model: &Path) -> Result<PathBuf> {
 
 /// `grasp up`: runs until SIGINT/SIGTERM, or until a process dies that the policy does not
 /// restart.
-pub fn up(a: UpArgs) -> Result<()> {
+pub fn up(cmd: UpCmd) -> Result<()> {
+    let a = &cmd.cell;
     let cfg = cell_config(a.config.as_deref(), a.cell.as_deref(), a.scorers)?;
-    let model = std::fs::canonicalize(model_path(&a, &cfg.model)?)?;
+    let model = std::fs::canonicalize(model_path(a, &cfg.model)?)?;
     let name = cfg.cell.clone();
-    let member = cfg.clone();
-    let mut cell = Cell::start(cfg, a.config.clone(), model.clone(), None)?;
-    // The launcher's own node (joined after the start-up clean-up, which needs the cell empty):
-    // it is how SIGINT/SIGTERM reach this loop.
-    let t = grasp_transport::join(&member, &format!("grasp-up/{}", std::process::id()))?;
+    let mut cell = Cell::start_role(cfg, cmd.role, a.config.clone(), model.clone(), None)?;
     cell.wait_ready(Duration::from_secs(120))?;
     let pids: Vec<String> = cell.scorer_pids().iter().map(|(id, pid)| format!("{id}={pid}")).collect();
-    eprintln!("cell {name} up: {} scorer(s) [{}], model {}; Ctrl-C stops it", cell.cfg.scorers, pids.join(" "), model.display());
+    eprintln!("cell {name} up ({:?} role): {} scorer(s) [{}], model {}; Ctrl-C stops it", cmd.role, pids.len(), pids.join(" "), model.display());
     loop {
         cell.supervise()?;
-        if t.wait(Duration::from_millis(50)).is_err() {
+        if grasp_wire::signals::interrupted() {
             eprintln!("cell {name}: stopping");
-            // Our node goes first, so the stop's clean-up finds the cell empty.
-            drop(t);
             cell.stop();
             eprintln!("cell {name}: stopped");
             return Ok(());
         }
+        std::thread::sleep(Duration::from_millis(50));
     }
 }
 

@@ -16,11 +16,12 @@ fn json_list(items: &[String]) -> String {
 }
 
 /// Settings every session of a cell shares.
-fn base(mode: &str) -> Result<zenoh::Config, WireError> {
+fn base(mode: &str, z: &ZenohConfig) -> Result<zenoh::Config, WireError> {
     let mut c = zenoh::Config::default();
     let set =
         |c: &mut zenoh::Config, k: &str, v: &str| c.insert_json5(k, v).map_err(|e| WireError::Transport(format!("zenoh config {k} = {v}: {e}")));
     set(&mut c, "mode", &format!("{mode:?}"))?;
+    set(&mut c, "transport/link/tx/lease", &z.lease_ms.to_string())?;
     set(&mut c, "scouting/multicast/enabled", "false")?;
     set(&mut c, "scouting/gossip/enabled", "false")?;
     Ok(c)
@@ -28,7 +29,7 @@ fn base(mode: &str) -> Result<zenoh::Config, WireError> {
 
 /// A member's session settings: a client of the router, trying for `connect_timeout_ms`.
 pub(crate) fn client_config(z: &ZenohConfig, timeout_ms: u64) -> Result<zenoh::Config, WireError> {
-    let mut c = base("client")?;
+    let mut c = base("client", z)?;
     let set =
         |c: &mut zenoh::Config, k: &str, v: String| c.insert_json5(k, &v).map_err(|e| WireError::Transport(format!("zenoh config {k} = {v}: {e}")));
     set(&mut c, "connect/endpoints", json_list(&z.connect))?;
@@ -40,7 +41,7 @@ pub(crate) fn client_config(z: &ZenohConfig, timeout_ms: u64) -> Result<zenoh::C
 impl Router {
     /// Starts the cell's router on `[zenoh] listen`.
     pub fn start(z: &ZenohConfig) -> Result<Router, WireError> {
-        let mut c = base("router")?;
+        let mut c = base("router", z)?;
         let list = json_list(&z.listen);
         c.insert_json5("listen/endpoints", &list).map_err(|e| WireError::Transport(format!("zenoh config listen/endpoints = {list}: {e}")))?;
         c.insert_json5("connect/endpoints", "[]").map_err(|e| WireError::Transport(e.to_string()))?;

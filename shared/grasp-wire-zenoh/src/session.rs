@@ -104,6 +104,22 @@ impl Zenoh {
             })
             .wait()
             .map_err(|e| err("cannot watch the cell's members", e))?;
+        // The watch's history arrives in the background; ask once and wait for the answer, so
+        // the first `peers()` already knows who is up (a client deciding whether to start a cell
+        // must not see an empty cell that is not empty).
+        let replies = session
+            .liveliness()
+            .get(keys::peers(&cell))
+            .timeout(Duration::from_secs(5))
+            .wait()
+            .map_err(|e| err("cannot list the cell's members", e))?;
+        while let Ok(reply) = replies.recv() {
+            if let Ok(s) = reply.result()
+                && let Some((incarnation, name)) = keys::parse_peer(&cell, s.key_expr().as_str())
+            {
+                peers.lock().expect("peers lock").insert(incarnation, Peer { name, incarnation });
+            }
+        }
         let token = match name {
             Some(n) => Some(
                 session

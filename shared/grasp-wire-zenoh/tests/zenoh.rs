@@ -15,7 +15,7 @@ const QOS: Qos = Qos { buffer: 3, max_senders: 1, max_receivers: 2, initial_byte
 fn cell(name: &str) -> (CellConfig, Router) {
     let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
     let ep = format!("tcp/127.0.0.1:{port}");
-    let zenoh = ZenohConfig { listen: vec![ep.clone()], connect: vec![ep], connect_timeout_ms: 5000 };
+    let zenoh = ZenohConfig { listen: vec![ep.clone()], connect: vec![ep], connect_timeout_ms: 5000, ..Default::default() };
     let cfg = CellConfig { cell: name.into(), transport: TransportKind::Zenoh, zenoh, ..Default::default() };
     let router = Router::start(&cfg.zenoh).unwrap();
     (cfg, router)
@@ -106,9 +106,10 @@ fn peers_come_and_go_with_their_sessions_and_cells_stay_apart() {
     let inc: std::collections::HashSet<u64> = me.peers().unwrap().iter().map(|p| p.incarnation).collect();
     assert_eq!(inc.len(), 2, "each member is its own incarnation");
     assert!(inc.contains(&other.incarnation()));
-    // An observer sees the members without being one.
+    // An observer sees the members without being one, from its first look (a client that
+    // decides whether to start a cell must not see an empty cell that is not empty).
     let view = Zenoh::observe(&cfg).unwrap();
-    until("the observer's view", &view, || names(&view) == ["cnn-scorer/7", "swarm-orchestrator"]);
+    assert_eq!(names(&view), ["cnn-scorer/7", "swarm-orchestrator"]);
     drop(other);
     until("the scorer to leave", &me, || names(&me) == ["swarm-orchestrator"]);
     // Another cell through the same router sees nothing of this one.
@@ -138,7 +139,7 @@ fn a_message_of_another_layout_is_counted_and_dropped() {
 fn no_router_means_the_cell_is_down_and_joining_names_the_endpoint() {
     let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
     let ep = format!("tcp/127.0.0.1:{port}");
-    let zenoh = ZenohConfig { listen: vec![ep.clone()], connect: vec![ep.clone()], connect_timeout_ms: 200 };
+    let zenoh = ZenohConfig { listen: vec![ep.clone()], connect: vec![ep.clone()], connect_timeout_ms: 200, ..Default::default() };
     let cfg = CellConfig { cell: "zdown".into(), transport: TransportKind::Zenoh, zenoh, ..Default::default() };
     assert!(Zenoh::observe(&cfg).is_err());
     let e = Zenoh::join(&cfg, "x").err().expect("no router").to_string();

@@ -41,11 +41,19 @@ pub struct ZenohConfig {
     pub connect: Vec<String>,
     /// How long a member keeps trying to reach the router when it starts, ms.
     pub connect_timeout_ms: u64,
+    /// A member silent this long (a host cut off) is dropped from the cell, ms; zenoh sends
+    /// keep-alives four times per lease.
+    pub lease_ms: u64,
 }
 
 impl Default for ZenohConfig {
     fn default() -> Self {
-        ZenohConfig { listen: vec!["tcp/127.0.0.1:7447".into()], connect: vec!["tcp/127.0.0.1:7447".into()], connect_timeout_ms: 10_000 }
+        ZenohConfig {
+            listen: vec!["tcp/127.0.0.1:7447".into()],
+            connect: vec!["tcp/127.0.0.1:7447".into()],
+            connect_timeout_ms: 10_000,
+            lease_ms: 10_000,
+        }
     }
 }
 
@@ -169,8 +177,8 @@ impl CellConfig {
         if self.transport == TransportKind::Zenoh && (self.zenoh.connect.is_empty() || self.zenoh.listen.is_empty()) {
             return Err("[zenoh] listen and connect need at least one endpoint each (e.g. \"tcp/127.0.0.1:7447\")".into());
         }
-        if self.scorers == 0 || self.scorers > 64 {
-            return Err(format!("scorers = {}: must be 1..=64", self.scorers));
+        if self.scorers > 64 {
+            return Err(format!("scorers = {}: must be 0..=64 (0 only for a head host that has none)", self.scorers));
         }
         let positive = [
             ("[scorer] max_merged_batches", self.scorer.max_merged_batches),
@@ -224,7 +232,7 @@ mod tests {
         assert!(CellConfig::load(&p).unwrap_err().contains("carrier-pigeon"));
         std::fs::write(&p, "transport = \"zenoh\"\n[zenoh]\nconnect = []\n").unwrap();
         assert!(CellConfig::load(&p).unwrap_err().contains("[zenoh]"));
-        std::fs::write(&p, "scorers = 0\n").unwrap();
-        assert!(CellConfig::load(&p).unwrap_err().contains("scorers = 0"));
+        std::fs::write(&p, "scorers = 65\n").unwrap();
+        assert!(CellConfig::load(&p).unwrap_err().contains("scorers = 65"));
     }
 }

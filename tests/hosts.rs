@@ -1,0 +1,137 @@
+//! A cell across hosts over zenoh. The hosts are network namespaces on one switch (a head and
+//! two scorer hosts, tests/common/hosts.rs); each runs `grasp up --role ...` for its part, and
+//! `grasp run` on the head submits the job. The run equals `grasp eval` bit for bit; a scorer
+//! host unplugged mid-run loses its batches to the other host and the results do not change;
+//! plugged back in, it gets work again.
+
+mod common;
+
+use common::hosts::Hosts;
+use common::*;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+
+/// A `grasp up` on one host, stopped (SIGINT, then reaped) on drop.
+struct Launcher {
+    child: Child,
+    log: PathBuf,
+}
+
+impl Launcher {
+    fn start(hosts: &Hosts, host: &str, config: &Path, role: &str, scorers: usize, log: PathBuf) -> Launcher {
+        let f = std::fs::File::create(&log).unwrap();
+        let child = hosts
+            .command(host, &bin("grasp"))
+            .args(["up", "--config", config.to_str().unwrap(), "--role", role, "--scorers", &scorers.to_string()])
+            .stdout(Stdio::null())
+            .stderr(f)
+            .spawn()
+            .unwrap();
+        Launcher { child, log }
+    }
+
+    fn wait_up(&mut self) {
+        let log = self.log.clone();
+        wait_for(120, &format!("the launcher logging to {} to be up", log.display()), || {
+            if let Ok(Some(s)) = self.child.try_wait() {
+                panic!("launcher exited ({s}):\n{}", std::fs::read_to_string(&log).unwrap_or_default());
+            }
+            std::fs::read_to_string(&log).unwrap_or_default().contains(" up (")
+        });
+    }
+
+    /// The pid of the launcher itself (`ip netns exec` execs it in place).
+    fn pid(&self) -> i32 {
+        self.child.id() as i32
+    }
+}
+
+impl Drop for Launcher {
+    fn drop(&mut self) {
+        kill(self.pid(), libc::SIGINT);
+        let _ = self.child.wait();
+    }
+}
+
+fn parent_of(pid: i32) -> Option<i32> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    stat.rsplit(')').next()?.split_whitespace().nth(1)?.parse().ok()
+}
+
+/// The cell config of configs/zenoh-local.toml with the head's address and a short lease.
+fn cell_config(dir: &Path, cell: &str, head: &str) -> PathBuf {
+    let text = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/zenoh-local.toml")).unwrap();
+    let text = text
+        .replace("127.0.0.1:7447", &format!("{head}:7447"))
+        .replace("cell = \"zlocal\"", &format!("cell = \"{cell}\""))
+        .replace("lease_ms = 10000", "lease_ms = 2000");
+    assert!(text.contains(&format!("{head}:7447")) && text.contains("lease_ms = 2000"), "configs/zenoh-local.toml changed shape");
+    let p = dir.join("cell.toml");
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+fn run_on_head(hosts: &Hosts, config: &Path, data: &Path, run_dir: &Path, out: &Path) -> Command {
+    let mut c = hosts.command("head", &bin("grasp"));
+    c.args(["run", "--config", config.to_str().unwrap(), "--dataset", data.to_str().unwrap()]).args([
+        "--out",
+        run_dir.to_str().unwrap(),
+        "--json",
+        out.to_str().unwrap(),
+        "--quiet",
+    ]);
+    c
+}
+
+#[test]
+fn a_cell_across_hosts_equals_eval_and_survives_a_scorer_host_cut_off_mid_run() {
+    let d = tempfile::tempdir().unwrap();
+    let data = d.path().join("data");
+    synth(&data, 40, 4);
+    let eval = eval_report(&data, &[], &d.path().join("eval.json"));
+    let hosts = Hosts::new(&["head", "sa", "sb"]);
+    let config = cell_config(d.path(), "hosts", &hosts.addr("head"));
+    let mut head = Launcher::start(&hosts, "head", &config, "head", 0, d.path().join("head.log"));
+    head.wait_up();
+    let mut sa = Launcher::start(&hosts, "sa", &config, "scorers", 1, d.path().join("sa.log"));
+    let mut sb = Launcher::start(&hosts, "sb", &config, "scorers", 1, d.path().join("sb.log"));
+    sa.wait_up();
+    sb.wait_up();
+
+    // 1. Both scorer hosts work, and the grasps equal eval's.
+    let (run_dir, out) = (d.path().join("run1"), d.path().join("run1.json"));
+    ok(&run_on_head(&hosts, &config, &data, &run_dir, &out).output().unwrap());
+    assert_same_detections(&eval, &json(&out));
+    let s = json(&run_dir.join("run.json"));
+    let by_scorer = s["batches_by_scorer"].as_object().unwrap().clone();
+    assert_eq!(by_scorer.len(), 2, "both scorer hosts scored batches: {s}");
+
+    // 2. Host sa's cable is pulled mid-run: its batches go to sb, the results do not change.
+    let victim = pids_of("cnn-scorer", "hosts").into_iter().find(|&p| parent_of(p) == Some(sa.pid())).expect("sa's scorer");
+    let (run_dir, out) = (d.path().join("run2"), d.path().join("run2.json"));
+    let mut run = run_on_head(&hosts, &config, &data, &run_dir, &out).spawn().unwrap();
+    wait_for(120, "the run to start", || run_dir.join("job.json").exists());
+    let t0 = cpu_ticks(victim);
+    wait_for(120, "sa's scorer to be busy", || cpu_ticks(victim) >= t0 + 10);
+    assert!(!run_dir.join("run.json").exists(), "the run ended before the cable could be pulled");
+    hosts.link("sa", false);
+    let status = run.wait().unwrap();
+    assert!(status.success(), "the run failed after a scorer host was cut off: {status}");
+    assert_same_detections(&eval, &json(&out));
+    let s = json(&run_dir.join("run.json"));
+    assert_eq!(s["scorers_lost"].as_array().unwrap().len(), 1, "the orchestrator noticed the lost host: {s}");
+    let lost = s["scorers_lost"][0].as_str().unwrap().to_string();
+
+    // 3. Plugged back in, sa's scorer rejoins (the orchestrator, which logs to the head's
+    // launcher log, says so a second time) and gets work again.
+    hosts.link("sa", true);
+    let joins =
+        |log: &Path| std::fs::read_to_string(log).unwrap_or_default().lines().filter(|l| l.contains("scorer joined") && l.contains(&lost)).count();
+    wait_for(60, &format!("scorer {lost} to rejoin"), || joins(&head.log) >= 2);
+    let (run_dir, out) = (d.path().join("run3"), d.path().join("run3.json"));
+    ok(&run_on_head(&hosts, &config, &data, &run_dir, &out).output().unwrap());
+    assert_same_detections(&eval, &json(&out));
+    let s = json(&run_dir.join("run.json"));
+    assert!(s["batches_by_scorer"].as_object().unwrap().contains_key(&lost), "scorer {lost} got no work after its link came back: {s}");
+    drop((sa, sb, head));
+}
