@@ -57,7 +57,7 @@ pub fn transport(iterations: usize, config: Option<&Path>) -> Result<()> {
     let cfg = bench_cell(&cell, config)?;
     grasp_transport::clean_stale(&cfg)?;
     let _router = match cfg.transport {
-        TransportKind::Zenoh => Some(grasp_transport::Router::start(&cfg.zenoh)?),
+        TransportKind::Zenoh => Some(grasp_transport::Router::start(&cfg)?),
         TransportKind::Iceoryx2 => None,
     };
     let t = grasp_transport::join(&cfg, "bench-orchestrator")?;

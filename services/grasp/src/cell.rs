@@ -117,7 +117,7 @@ impl Cell {
         let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
         let threads = if cfg.scorer.threads > 0 { cfg.scorer.threads } else { (cores / cfg.scorers.max(1)).max(1) };
         let router = match cfg.transport {
-            TransportKind::Zenoh if role.is_head() => Some(Router::start(&cfg.zenoh)?),
+            TransportKind::Zenoh if role.is_head() => Some(Router::start(&cfg)?),
             _ => None,
         };
         let scorer_prefix = match role {

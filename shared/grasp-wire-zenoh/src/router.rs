@@ -1,9 +1,10 @@
 //! The router of a zenoh cell: the one process every member connects to (the head host's
-//! launcher runs it). Scouting is off everywhere: members reach the cell only through the
-//! configured endpoints, never by multicast, so parallel cells and tests stay apart.
+//! launcher runs it), and the one place that checks who may connect and what they may touch.
+//! Scouting is off everywhere: members reach the cell only through the configured endpoints,
+//! never by multicast, so parallel cells and tests stay apart.
 
 use grasp_wire::WireError;
-use grasp_wire::cell::ZenohConfig;
+use grasp_wire::cell::{CellConfig, ZenohConfig};
 use zenoh::Wait;
 
 pub struct Router {
@@ -15,36 +16,88 @@ fn json_list(items: &[String]) -> String {
     format!("[{}]", quoted.join(", "))
 }
 
+fn set(c: &mut zenoh::Config, key: &str, value: &str) -> Result<(), WireError> {
+    c.insert_json5(key, value).map_err(|e| WireError::Transport(format!("zenoh config {key}: {e}")))
+}
+
+fn path(p: &std::path::Path, key: &str) -> Result<String, WireError> {
+    if !p.is_file() {
+        return Err(WireError::Transport(format!("[zenoh] {key} {} is not a file", p.display())));
+    }
+    Ok(format!("{:?}", p.display().to_string()))
+}
+
 /// Settings every session of a cell shares.
 fn base(mode: &str, z: &ZenohConfig) -> Result<zenoh::Config, WireError> {
     let mut c = zenoh::Config::default();
-    let set =
-        |c: &mut zenoh::Config, k: &str, v: &str| c.insert_json5(k, v).map_err(|e| WireError::Transport(format!("zenoh config {k} = {v}: {e}")));
     set(&mut c, "mode", &format!("{mode:?}"))?;
     set(&mut c, "transport/link/tx/lease", &z.lease_ms.to_string())?;
     set(&mut c, "scouting/multicast/enabled", "false")?;
     set(&mut c, "scouting/gossip/enabled", "false")?;
+    if !z.tls_ca_file.as_os_str().is_empty() {
+        set(&mut c, "transport/link/tls/root_ca_certificate", &path(&z.tls_ca_file, "tls_ca_file")?)?;
+        set(&mut c, "transport/link/tls/enable_mtls", &z.tls_mtls.to_string())?;
+        if !z.tls_cert_file.as_os_str().is_empty() {
+            let (cert, key) = (path(&z.tls_cert_file, "tls_cert_file")?, path(&z.tls_key_file, "tls_key_file")?);
+            let side = if mode == "router" { "listen" } else { "connect" };
+            set(&mut c, &format!("transport/link/tls/{side}_certificate"), &cert)?;
+            set(&mut c, &format!("transport/link/tls/{side}_private_key"), &key)?;
+        }
+    }
     Ok(c)
 }
 
-/// A member's session settings: a client of the router, trying for `connect_timeout_ms`.
+/// A member's session settings: a client of the router, trying for `timeout_ms`, with the
+/// member's credentials when it has some.
 pub(crate) fn client_config(z: &ZenohConfig, timeout_ms: u64) -> Result<zenoh::Config, WireError> {
     let mut c = base("client", z)?;
-    let set =
-        |c: &mut zenoh::Config, k: &str, v: String| c.insert_json5(k, &v).map_err(|e| WireError::Transport(format!("zenoh config {k} = {v}: {e}")));
-    set(&mut c, "connect/endpoints", json_list(&z.connect))?;
-    set(&mut c, "connect/timeout_ms", timeout_ms.to_string())?;
-    set(&mut c, "listen/endpoints", "[]".into())?;
+    set(&mut c, "connect/endpoints", &json_list(&z.connect))?;
+    set(&mut c, "connect/timeout_ms", &timeout_ms.to_string())?;
+    set(&mut c, "listen/endpoints", "[]")?;
+    if !z.user.is_empty() {
+        let password = std::fs::read_to_string(&z.password_file)
+            .map_err(|e| WireError::Transport(format!("[zenoh] password_file {}: {e}", z.password_file.display())))?;
+        set(&mut c, "transport/auth/usrpwd/user", &format!("{:?}", z.user))?;
+        set(&mut c, "transport/auth/usrpwd/password", &format!("{:?}", password.trim()))?;
+    }
     Ok(c)
+}
+
+/// Access control: members may do anything under `grasp/<cell>/`, nobody anything else.
+fn access_control(cell: &str, members: &[String]) -> String {
+    format!(
+        r#"{{
+  enabled: true,
+  default_permission: "deny",
+  rules: [{{
+    id: "cell-members",
+    messages: ["put", "delete", "declare_subscriber", "query", "reply", "declare_queryable",
+               "liveliness_token", "liveliness_query", "declare_liveliness_subscriber"],
+    flows: ["ingress", "egress"],
+    permission: "allow",
+    key_exprs: ["grasp/{cell}/**"],
+  }}],
+  subjects: [{{ id: "members", usernames: {} }}],
+  policies: [{{ rules: ["cell-members"], subjects: ["members"] }}],
+}}"#,
+        json_list(members)
+    )
 }
 
 impl Router {
-    /// Starts the cell's router on `[zenoh] listen`.
-    pub fn start(z: &ZenohConfig) -> Result<Router, WireError> {
+    /// Starts the cell's router on `[zenoh] listen`; with `[zenoh] users_file`, it admits only
+    /// peers with valid credentials and lets only the cell's members touch its keys.
+    pub fn start(cfg: &CellConfig) -> Result<Router, WireError> {
+        let z = &cfg.zenoh;
         let mut c = base("router", z)?;
         let list = json_list(&z.listen);
-        c.insert_json5("listen/endpoints", &list).map_err(|e| WireError::Transport(format!("zenoh config listen/endpoints = {list}: {e}")))?;
-        c.insert_json5("connect/endpoints", "[]").map_err(|e| WireError::Transport(e.to_string()))?;
+        set(&mut c, "listen/endpoints", &list)?;
+        set(&mut c, "connect/endpoints", "[]")?;
+        if !z.users_file.as_os_str().is_empty() {
+            set(&mut c, "transport/auth/usrpwd/dictionary_file", &path(&z.users_file, "users_file")?)?;
+            let members = if z.members.is_empty() { vec![z.user.clone()] } else { z.members.clone() };
+            set(&mut c, "access_control", &access_control(&cfg.cell, &members))?;
+        }
         let session = zenoh::open(c).wait().map_err(|e| WireError::Transport(format!("cannot start the cell's zenoh router on {list}: {e}")))?;
         Ok(Router { _session: session })
     }

@@ -17,7 +17,7 @@ fn cell(name: &str) -> (CellConfig, Router) {
     let ep = format!("tcp/127.0.0.1:{port}");
     let zenoh = ZenohConfig { listen: vec![ep.clone()], connect: vec![ep], connect_timeout_ms: 5000, ..Default::default() };
     let cfg = CellConfig { cell: name.into(), transport: TransportKind::Zenoh, zenoh, ..Default::default() };
-    let router = Router::start(&cfg.zenoh).unwrap();
+    let router = Router::start(&cfg).unwrap();
     (cfg, router)
 }
 

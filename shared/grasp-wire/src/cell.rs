@@ -44,6 +44,25 @@ pub struct ZenohConfig {
     /// A member silent this long (a host cut off) is dropped from the cell, ms; zenoh sends
     /// keep-alives four times per lease.
     pub lease_ms: u64,
+    /// This member's user name for the router's user/password check; empty: no credentials.
+    pub user: String,
+    /// File holding `user`'s password (one line), so that no password sits in a config or on
+    /// a command line. Relative paths are relative to the config file.
+    pub password_file: PathBuf,
+    /// On the head: `user:password` lines of everyone who may connect. Set, the router turns
+    /// away peers without valid credentials, and only `members` may publish, subscribe to or
+    /// announce anything of this cell (zenoh access control, default deny).
+    pub users_file: PathBuf,
+    /// Users that are members of the cell (default: `user`).
+    pub members: Vec<String>,
+    /// TLS (endpoints `tls/host:port`): the CA that signed the router's certificate (and, with
+    /// `tls_mtls`, the members'). Relative paths are relative to the config file.
+    pub tls_ca_file: PathBuf,
+    /// This host's certificate and key: the router's, or a member's for mTLS.
+    pub tls_cert_file: PathBuf,
+    pub tls_key_file: PathBuf,
+    /// Mutual TLS: the router admits only members with a certificate the CA signed.
+    pub tls_mtls: bool,
 }
 
 impl Default for ZenohConfig {
@@ -53,6 +72,14 @@ impl Default for ZenohConfig {
             connect: vec!["tcp/127.0.0.1:7447".into()],
             connect_timeout_ms: 10_000,
             lease_ms: 10_000,
+            user: String::new(),
+            password_file: PathBuf::new(),
+            users_file: PathBuf::new(),
+            members: Vec::new(),
+            tls_ca_file: PathBuf::new(),
+            tls_cert_file: PathBuf::new(),
+            tls_key_file: PathBuf::new(),
+            tls_mtls: false,
         }
     }
 }
@@ -167,8 +194,15 @@ impl CellConfig {
     /// Reads and checks a cell config; errors name the file (and the key TOML complains about).
     pub fn load(path: &Path) -> Result<Self, String> {
         let text = std::fs::read_to_string(path).map_err(|e| format!("cannot read cell config {}: {e}", path.display()))?;
-        let cfg: CellConfig = toml::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
+        let mut cfg: CellConfig = toml::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
         cfg.validate().map_err(|e| format!("{}: {e}", path.display()))?;
+        let dir = path.parent().unwrap_or(Path::new("."));
+        let z = &mut cfg.zenoh;
+        for p in [&mut z.password_file, &mut z.users_file, &mut z.tls_ca_file, &mut z.tls_cert_file, &mut z.tls_key_file] {
+            if !p.as_os_str().is_empty() && p.is_relative() {
+                *p = dir.join(&*p);
+            }
+        }
         Ok(cfg)
     }
 
@@ -176,6 +210,9 @@ impl CellConfig {
         validate_cell_name(&self.cell)?;
         if self.transport == TransportKind::Zenoh && (self.zenoh.connect.is_empty() || self.zenoh.listen.is_empty()) {
             return Err("[zenoh] listen and connect need at least one endpoint each (e.g. \"tcp/127.0.0.1:7447\")".into());
+        }
+        if self.zenoh.user.is_empty() != self.zenoh.password_file.as_os_str().is_empty() {
+            return Err("[zenoh] user and password_file go together".into());
         }
         if self.scorers > 64 {
             return Err(format!("scorers = {}: must be 0..=64 (0 only for a head host that has none)", self.scorers));

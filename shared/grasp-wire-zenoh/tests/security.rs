@@ -1,0 +1,269 @@
+//! Security of a zenoh cell (real router, real sessions over loopback): with a users file, the
+//! router turns away a peer without credentials or with a wrong password, and a peer that
+//! authenticates as a user who is not a member of the cell can neither publish frames into it
+//! nor read its results, while members work as usual. Over mutual TLS (certificates made here
+//! with openssl), a member with a certificate of the cell's CA gets in; one without a
+//! certificate, or trusting another CA, does not.
+
+use grasp_wire::cell::{CellConfig, TransportKind, ZenohConfig};
+use grasp_wire::messages::ResultHeader;
+use grasp_wire::{Qos, Receiver, Sender, Transport, topics};
+use grasp_wire_zenoh::{Router, Zenoh};
+use std::path::Path;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+use zenoh::Wait;
+
+const QOS: Qos = Qos { buffer: 8, max_senders: 2, max_receivers: 2, initial_bytes: 64 };
+
+fn secured_cell(dir: &Path) -> (CellConfig, Router) {
+    std::fs::write(dir.join("users"), "member:s3cret-m\nguest:s3cret-g\n").unwrap();
+    std::fs::write(dir.join("member.pwd"), "s3cret-m\n").unwrap();
+    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let ep = format!("tcp/127.0.0.1:{port}");
+    let zenoh = ZenohConfig {
+        listen: vec![ep.clone()],
+        connect: vec![ep],
+        connect_timeout_ms: 2000,
+        user: "member".into(),
+        password_file: dir.join("member.pwd"),
+        users_file: dir.join("users"),
+        ..Default::default()
+    };
+    let cfg = CellConfig { cell: "zsecure".into(), transport: TransportKind::Zenoh, zenoh, ..Default::default() };
+    let router = Router::start(&cfg).unwrap();
+    (cfg, router)
+}
+
+fn as_user(cfg: &CellConfig, dir: &Path, user: &str, password: &str) -> CellConfig {
+    let mut c = cfg.clone();
+    if user.is_empty() {
+        c.zenoh.user.clear();
+        c.zenoh.password_file.clear();
+    } else {
+        let f = dir.join(format!("{user}-{password}.pwd"));
+        std::fs::write(&f, password).unwrap();
+        c.zenoh.user = user.into();
+        c.zenoh.password_file = f;
+    }
+    c
+}
+
+fn until(what: &str, t: &Zenoh, mut f: impl FnMut() -> bool) {
+    let start = Instant::now();
+    while !f() {
+        assert!(start.elapsed() < Duration::from_secs(10), "timed out waiting for {what}");
+        t.wait(Duration::from_millis(5)).unwrap();
+    }
+}
+
+#[test]
+fn peers_without_valid_credentials_are_turned_away() {
+    let d = tempfile::tempdir().unwrap();
+    let (cfg, _router) = secured_cell(d.path());
+    // The member itself gets in.
+    Zenoh::join(&cfg, "swarm-orchestrator").expect("a member with its password joins");
+    for (user, password) in [("", ""), ("member", "wrong"), ("nobody", "s3cret-m")] {
+        let c = as_user(&cfg, d.path(), user, password);
+        assert!(Zenoh::join(&c, "intruder").is_err(), "user {user:?} with password {password:?} was let in");
+    }
+}
+
+#[test]
+fn an_authenticated_non_member_can_neither_publish_frames_nor_read_results() {
+    let d = tempfile::tempdir().unwrap();
+    let (cfg, _router) = secured_cell(d.path());
+    let orchestrator = Zenoh::join(&cfg, "swarm-orchestrator").unwrap();
+    let follower = Zenoh::join(&cfg, "grasp-run/1").unwrap();
+    let mut frames = orchestrator.receiver::<ResultHeader>("grasp/test-frames", QOS).unwrap();
+    let mut results_rx = follower.receiver::<ResultHeader>(topics::RESULTS, QOS).unwrap();
+    let mut results = orchestrator.sender::<ResultHeader>(topics::RESULTS, QOS).unwrap();
+    until("the follower", &orchestrator, || results.receivers() == 1);
+
+    // A guest: valid credentials, not a member. Raw zenoh, so no part of ours is in its way;
+    // one session forges, another spies (a session would see its own puts).
+    let raw = |user: &str, password: &str| {
+        let mut zc = zenoh::Config::default();
+        zc.insert_json5("mode", "\"client\"").unwrap();
+        zc.insert_json5("connect/endpoints", &format!("{:?}", cfg.zenoh.connect)).unwrap();
+        zc.insert_json5("scouting/multicast/enabled", "false").unwrap();
+        zc.insert_json5("transport/auth/usrpwd/user", &format!("{user:?}")).unwrap();
+        zc.insert_json5("transport/auth/usrpwd/password", &format!("{password:?}")).unwrap();
+        zenoh::open(zc).wait().expect("a known user may connect")
+    };
+    let (intruder, spy) = (raw("guest", "s3cret-g"), raw("guest", "s3cret-g"));
+    let seen: Arc<Mutex<Vec<Vec<u8>>>> = Arc::default();
+    let s = seen.clone();
+    let _spy = spy
+        .declare_subscriber("grasp/zsecure/**")
+        .callback(move |sample| s.lock().unwrap().push(sample.payload().to_bytes().to_vec()))
+        .wait()
+        .unwrap();
+    // The control: the same raw subscription as a member does see the results, so what keeps
+    // the guest out below is the access control, not the subscription.
+    let member_spy = raw("member", "s3cret-m");
+    let member_seen: Arc<Mutex<usize>> = Arc::default();
+    let m = member_seen.clone();
+    let _member_spy = member_spy.declare_subscriber("grasp/zsecure/data/results").callback(move |_| *m.lock().unwrap() += 1).wait().unwrap();
+    let forged = grasp_wire::envelope::encode(7, &ResultHeader { seq: 666, ..Default::default() }, 4, |b| b.copy_from_slice(b"evil"));
+    for _ in 0..5 {
+        intruder.put("grasp/zsecure/data/test-frames", forged.clone()).wait().unwrap();
+    }
+
+    // The members' traffic flows: a result goes out and arrives.
+    for seq in 0..3 {
+        assert_eq!(results.send_bytes(&ResultHeader { seq, ..Default::default() }, b"ok").unwrap(), 1);
+    }
+    let mut got = Vec::new();
+    until("the member's results", &follower, || {
+        while let Some(seq) = results_rx.recv(|h, _| h.seq).unwrap() {
+            got.push(seq);
+        }
+        got.len() == 3
+    });
+    assert_eq!(got, [0, 1, 2]);
+    // The guest's spy was declared before the member's: once the member's has seen five puts,
+    // the guest's would have too, had the router let it subscribe.
+    until("the member's raw subscription", &follower, || {
+        member_spy.put("grasp/zsecure/data/results", b"probe".to_vec()).wait().unwrap();
+        *member_seen.lock().unwrap() >= 5
+    });
+    // A member's own put after the intruder's: once it arrives, the intruder's would have too.
+    let mut marker = follower.sender::<ResultHeader>("grasp/test-frames", QOS).unwrap();
+    until("the orchestrator's frame receiver", &follower, || marker.receivers() == 1);
+    assert_eq!(marker.send_bytes(&ResultHeader { seq: 1, ..Default::default() }, b"mark").unwrap(), 1);
+    let mut frame_seqs = Vec::new();
+    until("the member's frame", &orchestrator, || {
+        while let Some(seq) = frames.recv(|h, _| h.seq).unwrap() {
+            frame_seqs.push(seq);
+        }
+        !frame_seqs.is_empty()
+    });
+    assert_eq!(frame_seqs, [1], "the guest's forged frames reached the orchestrator");
+    assert!(seen.lock().unwrap().is_empty(), "the guest read the cell's traffic: {} messages", seen.lock().unwrap().len());
+    // And the guest is not a member: it appears in no one's member list.
+    assert!(orchestrator.peers().unwrap().iter().all(|p| p.name != "intruder"));
+}
+
+/// Runs openssl; a machine without it fails the TLS test, saying so.
+fn openssl(dir: &Path, args: &[&str]) {
+    let out = std::process::Command::new("openssl")
+        .args(args)
+        .current_dir(dir)
+        .output()
+        .unwrap_or_else(|e| panic!("cannot run openssl (the TLS test makes its certificates with it): {e}"));
+    assert!(out.status.success(), "openssl {}: {}", args.join(" "), String::from_utf8_lossy(&out.stderr));
+}
+
+/// A CA (`<ca>.pem`) and certificates it signs (`<name>.pem`, `<name>.key`), EC P-256.
+fn make_ca(dir: &Path, ca: &str, names: &[&str]) {
+    let key = |n: &str| format!("{n}.key");
+    openssl(
+        dir,
+        &[
+            "req",
+            "-x509",
+            "-newkey",
+            "ec",
+            "-pkeyopt",
+            "ec_paramgen_curve:prime256v1",
+            "-nodes",
+            "-keyout",
+            &key(ca),
+            "-out",
+            &format!("{ca}.pem"),
+            "-days",
+            "2",
+            "-subj",
+            &format!("/CN={ca}"),
+        ],
+    );
+    std::fs::write(dir.join("san.ext"), "subjectAltName=DNS:localhost\nbasicConstraints=CA:FALSE\n").unwrap();
+    for n in names {
+        openssl(
+            dir,
+            &[
+                "req",
+                "-newkey",
+                "ec",
+                "-pkeyopt",
+                "ec_paramgen_curve:prime256v1",
+                "-nodes",
+                "-keyout",
+                &key(n),
+                "-out",
+                &format!("{n}.csr"),
+                "-subj",
+                "/CN=localhost",
+            ],
+        );
+        openssl(
+            dir,
+            &[
+                "x509",
+                "-req",
+                "-in",
+                &format!("{n}.csr"),
+                "-CA",
+                &format!("{ca}.pem"),
+                "-CAkey",
+                &key(ca),
+                "-CAcreateserial",
+                "-out",
+                &format!("{n}.pem"),
+                "-days",
+                "2",
+                "-extfile",
+                "san.ext",
+            ],
+        );
+    }
+}
+
+#[test]
+fn over_mutual_tls_only_members_with_a_certificate_of_the_cells_ca_get_in() {
+    let d = tempfile::tempdir().unwrap();
+    let dir = d.path();
+    make_ca(dir, "cell-ca", &["router", "member"]);
+    make_ca(dir, "other-ca", &["stranger"]);
+    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let ep = format!("tls/localhost:{port}");
+    let tls = |cert: &str| ZenohConfig {
+        listen: vec![ep.clone()],
+        connect: vec![ep.clone()],
+        connect_timeout_ms: 2000,
+        tls_ca_file: dir.join("cell-ca.pem"),
+        tls_cert_file: dir.join(format!("{cert}.pem")),
+        tls_key_file: dir.join(format!("{cert}.key")),
+        tls_mtls: true,
+        ..Default::default()
+    };
+    let cell = |zenoh| CellConfig { cell: "ztls".into(), transport: TransportKind::Zenoh, zenoh, ..Default::default() };
+    let _router = Router::start(&cell(tls("router"))).unwrap();
+    let a = Zenoh::join(&cell(tls("member")), "orchestrator").expect("a member with a certificate of the cell's CA gets in");
+    let b = Zenoh::join(&cell(tls("member")), "scorer").unwrap();
+    let mut rx = b.receiver::<ResultHeader>("grasp/t", QOS).unwrap();
+    let mut tx = a.sender::<ResultHeader>("grasp/t", QOS).unwrap();
+    until("the receiver", &a, || tx.receivers() == 1);
+    assert_eq!(tx.send_bytes(&ResultHeader { seq: 42, ..Default::default() }, b"over tls").unwrap(), 1);
+    let mut got = None;
+    until("the message over TLS", &b, || {
+        got = rx.recv(|h, p| (h.seq, p.to_vec())).unwrap();
+        got.is_some()
+    });
+    assert_eq!(got, Some((42, b"over tls".to_vec())));
+    // No client certificate: refused by mTLS.
+    let mut no_cert = tls("member");
+    no_cert.tls_cert_file.clear();
+    no_cert.tls_key_file.clear();
+    assert!(Zenoh::join(&cell(no_cert), "x").is_err(), "a member without a certificate got in");
+    // A certificate of another CA: refused.
+    let mut stranger = tls("stranger");
+    stranger.tls_ca_file = dir.join("other-ca.pem");
+    assert!(Zenoh::join(&cell(stranger), "x").is_err(), "a certificate of another CA got in");
+    // Plain TCP to a TLS router: refused.
+    let mut plain = tls("member");
+    plain.connect = vec![format!("tcp/127.0.0.1:{port}")];
+    plain.tls_ca_file.clear();
+    assert!(Zenoh::join(&cell(plain), "x").is_err(), "plain TCP got in");
+}
