@@ -64,7 +64,9 @@ fn cell_config(dir: &Path, cell: &str, head: &str) -> PathBuf {
     let text = text
         .replace("127.0.0.1:7447", &format!("{head}:7447"))
         .replace("cell = \"zlocal\"", &format!("cell = \"{cell}\""))
-        .replace("lease_ms = 10000", "lease_ms = 2000");
+        .replace("lease_ms = 10000", "lease_ms = 2000")
+        // One torch thread per scorer: these hosts share the test machine's cores.
+        .replace("threads = 0", "threads = 1");
     assert!(text.contains(&format!("{head}:7447")) && text.contains("lease_ms = 2000"), "configs/zenoh-local.toml changed shape");
     let p = dir.join("cell.toml");
     std::fs::write(&p, text).unwrap();
@@ -134,4 +136,59 @@ fn a_cell_across_hosts_equals_eval_and_survives_a_scorer_host_cut_off_mid_run() 
     let s = json(&run_dir.join("run.json"));
     assert!(s["batches_by_scorer"].as_object().unwrap().contains_key(&lost), "scorer {lost} got no work after its link came back: {s}");
     drop((sa, sb, head));
+}
+
+/// Frames per camera in the run's results, read back by DuckDB.
+fn frames_per_camera(run_dir: &Path) -> String {
+    let python = std::env::var("GRASP_PYTHON").expect("GRASP_PYTHON is not set: run the suite through scripts/test.sh (it installs duckdb)");
+    let q = format!(
+        "import duckdb; print(duckdb.sql(\"select camera, count(distinct frame) from read_parquet('{}/results*.parquet') group by camera order by camera\").fetchall())",
+        run_dir.display()
+    );
+    let out = Command::new(python).args(["-c", &q]).output().unwrap();
+    ok(&out).trim().to_string()
+}
+
+#[test]
+fn two_camera_hosts_are_searched_at_once_and_each_cameras_grasps_equal_eval() {
+    let d = tempfile::tempdir().unwrap();
+    let (a, b) = (d.path().join("cam1"), d.path().join("cam2"));
+    synth(&a, 6, 3);
+    ok(&grasp(&["synth", "--out", b.to_str().unwrap(), "--images", "5", "--objects", "3", "--seed", "11"]));
+    let (eval_a, eval_b) = (eval_report(&a, &[], &d.path().join("a.json")), eval_report(&b, &[], &d.path().join("b.json")));
+    let hosts = Hosts::new(&["head", "ca", "cb", "sa", "sb"]);
+    let config = cell_config(d.path(), "cams", &hosts.addr("head"));
+    let mut head = Launcher::start(&hosts, "head", &config, "head", 0, d.path().join("head.log"));
+    head.wait_up();
+    let mut launchers = vec![head];
+    for (host, cam, dir) in [("ca", "1", &a), ("cb", "2", &b)] {
+        let log = d.path().join(format!("{host}.log"));
+        let f = std::fs::File::create(&log).unwrap();
+        let child = hosts
+            .command(host, &bin("grasp"))
+            .args(["up", "--config", config.to_str().unwrap(), "--role", "camera", "--camera", cam, "--source", dir.to_str().unwrap()])
+            .stdout(Stdio::null())
+            .stderr(f)
+            .spawn()
+            .unwrap();
+        launchers.push(Launcher { child, log });
+    }
+    for host in ["sa", "sb"] {
+        launchers.push(Launcher::start(&hosts, host, &config, "scorers", 1, d.path().join(format!("{host}.log"))));
+    }
+    for l in &mut launchers[1..] {
+        l.wait_up();
+    }
+    let (run_dir, out) = (d.path().join("run"), d.path().join("run.json"));
+    ok(&run_on_head(&hosts, &config, &a, &run_dir, &out).args(["--cameras", "1,2"]).output().unwrap());
+    let run = json(&out);
+    let per_image = run["per_image"].as_array().unwrap();
+    assert_eq!(per_image.len(), 11, "both cameras' frames: {run}");
+    // Frames are keyed by camera, then position: camera 1's first, then camera 2's.
+    for (got, want) in per_image.iter().zip(eval_a["per_image"].as_array().unwrap().iter().chain(eval_b["per_image"].as_array().unwrap())) {
+        assert_eq!(got["image"], want["image"]);
+        assert_eq!(got["grasps"], want["grasps"], "grasps of {}", want["image"]);
+    }
+    assert_eq!(frames_per_camera(&run_dir), "[(1, 6), (2, 5)]");
+    drop(launchers);
 }

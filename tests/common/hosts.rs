@@ -24,9 +24,12 @@ fn ip(args: &[&str]) {
 impl Hosts {
     /// Hosts named `names` (short: they go into interface names), on one switch.
     pub fn new(names: &[&str]) -> Hosts {
+        // Unique per process and per Hosts of this process (tests run in parallel).
+        static NEXT: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+        let n = NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         let id = std::process::id();
-        let tag = format!("{:x}", id & 0xfffff);
-        let subnet = format!("10.{}.{}", 100 + (id >> 8) % 100, id % 250);
+        let tag = format!("{:x}{n}", id & 0xffff);
+        let subnet = format!("10.{}.{}", 100 + (id >> 8) % 100, (id + 37 * n) % 250);
         let h = Hosts { tag: tag.clone(), subnet, names: names.iter().map(|n| n.to_string()).collect() };
         let sw = h.switch();
         ip(&["netns", "add", &sw]);

@@ -7,7 +7,7 @@ use clap::Parser;
 use grasp_data::frame_source::{FrameItem, frames_in};
 use grasp_service::{Idle, ServiceArgs, ServiceError};
 use grasp_wire::codec::rects_to_bytes;
-use grasp_wire::job::JobSpec;
+use grasp_wire::job::{JobSpec, frame_key};
 use grasp_wire::messages::{FrameHeader, JobHeader, frame_status};
 use grasp_wire::{Receiver, Sender, Stop, Transport, sections, topics};
 use std::time::{Duration, Instant, SystemTime};
@@ -17,6 +17,12 @@ use std::time::{Duration, Instant, SystemTime};
 struct Args {
     #[command(flatten)]
     service: ServiceArgs,
+    /// This camera's id: it replays the jobs that name it (a one-camera job names camera 0).
+    #[arg(long, default_value_t = 0)]
+    camera: u32,
+    /// Folder this camera replays, instead of the job's (a camera host's own images).
+    #[arg(long, value_name = "DIR")]
+    source: Option<String>,
 }
 
 fn main() {
@@ -28,13 +34,20 @@ fn run(args: &Args) -> Result<(), ServiceError> {
     let t = grasp_transport::join(&cfg, topics::INGEST_NODE)?;
     let mut jobs = t.receiver::<JobHeader>(topics::JOBS, topics::JOBS_QOS)?;
     let mut frames = t.sender::<FrameHeader>(topics::FRAMES, topics::FRAMES_QOS)?;
-    tracing::info!(cell = cfg.cell, "camera-ingest ready");
+    tracing::info!(cell = cfg.cell, camera = args.camera, "camera-ingest ready");
     let mut idle = Idle::new(Duration::from_micros(50), Duration::from_millis(1), Duration::from_millis(5));
     loop {
         let job = jobs.recv(|_, payload| serde_json::from_slice::<JobSpec>(payload))?;
         match job {
-            Some(Ok(job)) => {
+            Some(Ok(job)) if !job.cameras().contains(&args.camera) => {
+                tracing::info!(run = job.run, camera = args.camera, "the job is for other cameras");
+            }
+            Some(Ok(mut job)) => {
                 idle.worked();
+                job.camera = args.camera;
+                if let Some(s) = &args.source {
+                    job.source = s.clone();
+                }
                 if replay(&t, &mut frames, &job).is_err() {
                     return Ok(());
                 }
@@ -70,7 +83,7 @@ fn replay(t: &impl Transport, out: &mut impl Sender<FrameHeader>, job: &JobSpec)
     // A resumed run: frames already on disk are not sent again.
     let skip: std::collections::HashSet<u64> = job.skip_frames.iter().copied().collect();
     for (seq, item) in items.iter().enumerate() {
-        if skip.contains(&(seq as u64)) {
+        if skip.contains(&frame_key(job.camera, seq as u64)) {
             continue;
         }
         if let Some(p) = period {
@@ -79,7 +92,7 @@ fn replay(t: &impl Transport, out: &mut impl Sender<FrameHeader>, job: &JobSpec)
                 t.wait(due.saturating_duration_since(Instant::now()).min(Duration::from_millis(5)))?;
             }
         }
-        let (header, payload) = frame_message(job, seq as u64, item, &backgrounds);
+        let (header, payload) = frame_message(job, frame_key(job.camera, seq as u64), item, &backgrounds);
         deliver(t, out, &header, &payload)?;
     }
     let end = FrameHeader {

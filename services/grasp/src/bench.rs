@@ -55,6 +55,10 @@ pub struct BenchArgs {
     /// The transport bench runs a zenoh cell's router in its own process.
     #[arg(long, value_name = "FILE", value_delimiter = ',')]
     config: Vec<PathBuf>,
+    /// Transport bench: run the echo peer in this network namespace (`ip netns exec`), so the
+    /// round trip crosses a veth to another "host" (scripts/bench_hosts.sh).
+    #[arg(long, value_name = "NAME")]
+    echo_netns: Option<String>,
     /// Seconds per measurement.
     #[arg(long, default_value_t = 1.5)]
     seconds: f64,
@@ -205,7 +209,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
         bench_scorer(&a)?;
     }
     match a.what {
-        What::Transport => crate::bench_pipeline::transports(a.trips, &a.config)?,
+        What::Transport => crate::bench_pipeline::transports(a.trips, &a.config, a.echo_netns.as_deref())?,
         What::Pipeline => crate::bench_pipeline::pipeline(a.dataset.clone(), &a.scorers, &a.config)?,
         What::Detector => crate::bench_detector::run(a.dataset.clone(), a.baseline.clone(), a.rounds, &a.eval_args)?,
         _ => {}

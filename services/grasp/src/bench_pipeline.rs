@@ -43,16 +43,16 @@ pub fn echo(cell: &str, config: Option<&Path>) -> Result<()> {
 }
 
 /// The transport bench for each config (or the built-in iceoryx2 cell).
-pub fn transports(iterations: usize, configs: &[PathBuf]) -> Result<()> {
+pub fn transports(iterations: usize, configs: &[PathBuf], echo_netns: Option<&str>) -> Result<()> {
     if configs.is_empty() {
-        return transport(iterations, None);
+        return transport(iterations, None, echo_netns);
     }
-    configs.iter().try_for_each(|c| transport(iterations, Some(c)))
+    configs.iter().try_for_each(|c| transport(iterations, Some(c), echo_netns))
 }
 
 /// Round trips of one 64-particle batch, orchestrator -> scorer -> orchestrator, between two
 /// processes, with encoding and decoding but no forward pass.
-pub fn transport(iterations: usize, config: Option<&Path>) -> Result<()> {
+pub fn transport(iterations: usize, config: Option<&Path>, echo_netns: Option<&str>) -> Result<()> {
     let cell = "bench-rtt".to_string();
     let cfg = bench_cell(&cell, config)?;
     grasp_transport::clean_stale(&cfg)?;
@@ -61,7 +61,15 @@ pub fn transport(iterations: usize, config: Option<&Path>) -> Result<()> {
         TransportKind::Iceoryx2 => None,
     };
     let t = grasp_transport::join(&cfg, "bench-orchestrator")?;
-    let mut echo = Command::new(std::env::current_exe()?);
+    let exe = std::env::current_exe()?;
+    let mut echo = match echo_netns {
+        Some(ns) => {
+            let mut c = Command::new("ip");
+            c.args(["netns", "exec", ns]).arg(&exe);
+            c
+        }
+        None => Command::new(&exe),
+    };
     echo.args(["bench-echo", "--cell", &cell]);
     if let Some(c) = config {
         echo.arg("--config").arg(c);
@@ -118,6 +126,10 @@ pub fn transport(iterations: usize, config: Option<&Path>) -> Result<()> {
     let backend = match cfg.transport {
         TransportKind::Iceoryx2 => "iceoryx2".to_string(),
         TransportKind::Zenoh => format!("zenoh via the router at {}", cfg.zenoh.connect.join(",")),
+    };
+    let backend = match echo_netns {
+        Some(ns) => format!("{backend}, echo peer in network namespace {ns}"),
+        None => backend,
     };
     println!("transport round trip ({backend}, 64 particles out, 64 scores back, 2 processes, no forward pass), {} trips:", rtts.len());
     println!("  mean {mean:.1} us, p50 {:.1} us, p99 {:.1} us, max {:.1} us", q(0.5), q(0.99), rtts[rtts.len() - 1]);

@@ -44,6 +44,13 @@ impl Role {
     }
 }
 
+/// What this host's camera-ingest replays: its camera id and, optionally, its own folder.
+#[derive(Debug, Clone, Default)]
+pub struct CameraArgs {
+    pub id: Option<u32>,
+    pub source: Option<PathBuf>,
+}
+
 struct Proc {
     role: &'static str,
     /// Scorer id (scorers only).
@@ -54,6 +61,7 @@ struct Proc {
 pub struct Cell {
     pub cfg: CellConfig,
     role: Role,
+    camera: CameraArgs,
     /// Scorer ids are `<prefix><n>`: `s` for a whole cell, host and launcher for a scorer host,
     /// so that several hosts' scorers never share an id.
     scorer_prefix: String,
@@ -92,11 +100,18 @@ impl Cell {
     /// Cleans what a crashed earlier cell of this name left, refuses to start beside a live
     /// one, and starts every process.
     pub fn start(cfg: CellConfig, config_path: Option<PathBuf>, model: PathBuf, log: Option<PathBuf>) -> Result<Cell> {
-        Self::start_role(cfg, Role::All, config_path, model, log)
+        Self::start_role(cfg, Role::All, CameraArgs::default(), config_path, model, log)
     }
 
     /// Starts this host's part of the cell.
-    pub fn start_role(cfg: CellConfig, role: Role, config_path: Option<PathBuf>, model: PathBuf, log: Option<PathBuf>) -> Result<Cell> {
+    pub fn start_role(
+        cfg: CellConfig,
+        role: Role,
+        camera: CameraArgs,
+        config_path: Option<PathBuf>,
+        model: PathBuf,
+        log: Option<PathBuf>,
+    ) -> Result<Cell> {
         if role == Role::All && cfg.scorers == 0 {
             bail!("cell {}: a whole cell needs at least one scorer (scorers = 0 is for --role head)", cfg.cell);
         }
@@ -132,6 +147,7 @@ impl Cell {
         let mut cell = Cell {
             cfg,
             role,
+            camera,
             scorer_prefix,
             config_path,
             model,
@@ -170,6 +186,14 @@ impl Cell {
             cmd.arg("--config").arg(c);
         }
         cmd.arg("--cell").arg(&self.cfg.cell);
+        if role == "camera-ingest" {
+            if let Some(id) = self.camera.id {
+                cmd.arg("--camera").arg(id.to_string());
+            }
+            if let Some(s) = &self.camera.source {
+                cmd.arg("--source").arg(s);
+            }
+        }
         if let Some(id) = &id {
             cmd.arg("--id").arg(id).arg("--model").arg(&self.model).arg("--threads").arg(self.threads.to_string());
             // libtorch's OpenMP pool spins; keep it to the scorer's share of the cores.

@@ -1,7 +1,7 @@
 //! `grasp up` (start and supervise a local cell) and `grasp run` (one batch job through a
 //! cell, starting one for the job when none is up).
 
-use crate::cell::{Cell, Role, cell_config};
+use crate::cell::{CameraArgs, Cell, Role, cell_config};
 use crate::config::DetectorFlags;
 use crate::defaults;
 use crate::report::{EvalReport, PerImage, Skipped};
@@ -40,6 +40,13 @@ pub struct UpCmd {
     /// camera (a camera-ingest joining the head).
     #[arg(long, value_enum, default_value = "all")]
     pub role: Role,
+    /// The camera id of this host's camera-ingest (0, the head's, by default); jobs name the
+    /// cameras they want (`grasp run --cameras 1,2`).
+    #[arg(long, value_name = "ID")]
+    pub camera: Option<u32>,
+    /// Folder this host's camera replays, instead of each job's dataset.
+    #[arg(long, value_name = "DIR")]
+    pub source: Option<PathBuf>,
 }
 
 /// Flags of every command that submits jobs to a cell (run, sweep).
@@ -65,6 +72,10 @@ pub struct JobArgs {
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
+    /// Cameras whose frames make up the run (camera hosts started with `grasp up --role camera
+    /// --camera ID`, each replaying its own folder or the dataset); default: camera 0, the head's.
+    #[arg(long, value_name = "IDS", value_delimiter = ',')]
+    pub cameras: Vec<u32>,
 }
 
 #[derive(Debug, clap::Args)]
@@ -100,6 +111,7 @@ pub struct JobSetup {
     log_candidates: bool,
     no_scorer_timeout: std::time::Duration,
     pub quiet: bool,
+    cameras: Vec<u32>,
 }
 
 impl JobArgs {
@@ -135,6 +147,7 @@ impl JobArgs {
             log_candidates: earlier.map_or(!self.no_candidates, |j| j.log_candidates),
             no_scorer_timeout: std::time::Duration::from_secs_f64(self.no_scorer_timeout.max(0.1)),
             quiet: self.quiet,
+            cameras: self.cameras.clone(),
         })
     }
 }
@@ -159,7 +172,8 @@ impl JobSetup {
             name,
             source: self.source.display().to_string(),
             rate_hz,
-            camera: 0,
+            camera: self.cameras.first().copied().unwrap_or(0),
+            cameras: self.cameras.clone(),
             out_dir: out.display().to_string(),
             detector,
             model: self.model.display().to_string(),
@@ -222,7 +236,14 @@ pub fn up(cmd: UpCmd) -> Result<()> {
     let cfg = cell_config(a.config.as_deref(), a.cell.as_deref(), a.scorers)?;
     let model = std::fs::canonicalize(model_path(a, &cfg.model)?)?;
     let name = cfg.cell.clone();
-    let mut cell = Cell::start_role(cfg, cmd.role, a.config.clone(), model.clone(), None)?;
+    if let Some(dir) = &cmd.source
+        && !dir.is_dir()
+    {
+        bail!("--source {}: not a folder", dir.display());
+    }
+    let source = cmd.source.as_deref().map(std::fs::canonicalize).transpose()?;
+    let camera = CameraArgs { id: cmd.camera, source };
+    let mut cell = Cell::start_role(cfg, cmd.role, camera, a.config.clone(), model.clone(), None)?;
     cell.wait_ready(Duration::from_secs(120))?;
     let pids: Vec<String> = cell.scorer_pids().iter().map(|(id, pid)| format!("{id}={pid}")).collect();
     eprintln!("cell {name} up ({:?} role): {} scorer(s) [{}], model {}; Ctrl-C stops it", cmd.role, pids.len(), pids.join(" "), model.display());

@@ -32,6 +32,7 @@ fn run(args: &Args) -> Result<(), ServiceError> {
     let mut frames = t.receiver::<FrameHeader>(topics::FRAMES, topics::FRAMES_QOS)?;
     let mut out = t.sender::<PreparedHeader>(topics::PREPARED, topics::PREPARED_QOS)?;
     let mut detectors: HashMap<u64, (DetectorConfig, InputChannels)> = HashMap::new();
+    let mut cameras_left: HashMap<u64, usize> = HashMap::new();
     // A prepared frame the orchestrator had no room for yet: held (and no new frame taken)
     // until it goes, which passes the back-pressure on to ingest.
     let mut held: Option<(PreparedHeader, Vec<u8>)> = None;
@@ -43,6 +44,7 @@ fn run(args: &Args) -> Result<(), ServiceError> {
         while let Some(job) = jobs.recv(|_, p| serde_json::from_slice::<JobSpec>(p))? {
             match job {
                 Ok(j) => {
+                    cameras_left.insert(j.run, j.cameras().len());
                     detectors.insert(j.run, (j.detector, j.input));
                 }
                 Err(e) => tracing::error!("ignoring a malformed job: {e}"),
@@ -50,8 +52,14 @@ fn run(args: &Args) -> Result<(), ServiceError> {
         }
         if let Some((h, p)) = &held {
             if out.receivers() > 0 && out.send_bytes(h, p)? > 0 {
+                // A run's config goes once every camera's replay has ended.
                 if h.status == frame_status::END {
-                    detectors.remove(&h.run);
+                    let left = cameras_left.entry(h.run).or_insert(1);
+                    *left = left.saturating_sub(1);
+                    if *left == 0 {
+                        cameras_left.remove(&h.run);
+                        detectors.remove(&h.run);
+                    }
                 }
                 held = None;
                 idle.worked();

@@ -19,7 +19,7 @@ use grasp_wire::messages::{JobHeader, PreparedHeader, ResultHeader, ScoresHeader
 use grasp_wire::{Receiver, Sender, Transport, WireError, sections, topics};
 use run::Run;
 use scorers::Scorers;
-use std::collections::{HashMap, VecDeque};
+use std::collections::{BTreeMap, HashMap, VecDeque};
 use std::time::{Duration, Instant};
 
 /// Refused or malformed answers a frame's batches may get before the frame fails.
@@ -48,6 +48,8 @@ struct Orchestrator<T: Transport> {
     jobs: VecDeque<JobSpec>,
     run: Option<Run>,
     results: T::Sender<ResultHeader>,
+    /// Per-camera result topics, opened as cameras show up.
+    camera_results: BTreeMap<u32, T::Sender<ResultHeader>>,
     outbox: VecDeque<(ResultHeader, Vec<u8>)>,
     scores: Vec<f32>,
 }
@@ -67,6 +69,7 @@ fn run(args: &Args) -> Result<(), ServiceError> {
         jobs: VecDeque::new(),
         run: None,
         results,
+        camera_results: BTreeMap::new(),
         outbox: VecDeque::new(),
         scores: Vec::new(),
     };
@@ -124,7 +127,7 @@ fn run(args: &Args) -> Result<(), ServiceError> {
             o.outbox.push_back((h, serde_json::to_vec(&summary).unwrap_or_default()));
             worked = true;
         }
-        worked |= o.flush_results()?;
+        worked |= o.flush_results(&t)?;
         if worked {
             idle.worked();
         } else if idle.pause(&t).is_err() {
@@ -232,8 +235,13 @@ impl<T: Transport> Orchestrator<T> {
         }
         let text = |i| sections::get(p, &h.sections, i).map(|b| String::from_utf8_lossy(b).to_string()).unwrap_or_default();
         if h.status == frame_status::END {
-            // Camera-ingest skipped the frames already on disk (the job's skip list).
-            r.total = Some(h.seq.saturating_sub(r.resumed));
+            // Each camera's END carries its frame count; the run's total is known once every
+            // camera of the job has ended. Camera-ingest skipped the frames already on disk
+            // (the job's skip list).
+            r.ends.insert(h.camera, h.seq);
+            if r.job.cameras().iter().all(|c| r.ends.contains_key(c)) {
+                r.total = Some(r.ends.values().sum::<u64>().saturating_sub(r.resumed));
+            }
             return;
         }
         r.mark_first_frame();
@@ -372,7 +380,8 @@ impl<T: Transport> Orchestrator<T> {
     }
 
     /// Sends queued results; nobody listening drops them (they are in the Parquet files).
-    fn flush_results(&mut self) -> Result<bool, WireError> {
+    /// Each frame result also goes, best effort, to its camera's topic.
+    fn flush_results(&mut self, t: &T) -> Result<bool, WireError> {
         let mut sent = false;
         while let Some((h, p)) = self.outbox.front() {
             if self.results.receivers() == 0 {
@@ -381,6 +390,15 @@ impl<T: Transport> Orchestrator<T> {
             }
             if self.results.send_bytes(h, p)? == 0 {
                 break;
+            }
+            if h.kind == result_kind::FRAME {
+                let camera = match self.camera_results.entry(h.camera) {
+                    std::collections::btree_map::Entry::Occupied(e) => e.into_mut(),
+                    std::collections::btree_map::Entry::Vacant(e) => e.insert(t.sender(&topics::camera_results(h.camera), topics::RESULTS_QOS)?),
+                };
+                if camera.receivers() > 0 && camera.send_bytes(h, p)? == 0 {
+                    tracing::debug!(camera = h.camera, "a camera follower is full; its copy of a result was dropped");
+                }
             }
             self.outbox.pop_front();
             sent = true;
@@ -391,6 +409,6 @@ impl<T: Transport> Orchestrator<T> {
 
 /// Queues one frame's outcome for the results topic.
 fn queue_result(outbox: &mut VecDeque<(ResultHeader, Vec<u8>)>, run: u64, o: &grasp_core::outcome::FrameOutcome) {
-    let h = ResultHeader { kind: result_kind::FRAME, run, seq: o.seq, ..Default::default() };
+    let h = ResultHeader { kind: result_kind::FRAME, camera: o.camera, run, seq: o.seq };
     outbox.push_back((h, serde_json::to_vec(o).unwrap_or_default()));
 }

@@ -41,6 +41,8 @@ pub struct Run {
     /// Frames this attempt searches (the run's frames less those already on disk when it was
     /// resumed), known once its END marker arrived.
     pub total: Option<u64>,
+    /// Frames each camera sent, from its END marker.
+    pub ends: BTreeMap<u32, u64>,
     /// Frames whose results were on disk when this attempt started (a resumed run).
     pub resumed: u64,
     pub finished: u64,
@@ -108,6 +110,7 @@ impl Run {
             writer,
             slots: BTreeMap::new(),
             total: None,
+            ends: BTreeMap::new(),
             resumed,
             finished: 0,
             failed,

@@ -14,7 +14,12 @@ pub struct JobSpec {
     pub source: String,
     /// Frames per second to replay at; 0 replays as fast as downstream accepts.
     pub rate_hz: f64,
+    /// The camera of a one-camera run (the camera-ingest that replays `source`).
     pub camera: u32,
+    /// Cameras whose frames make up the run; empty: just `camera`. Each camera-ingest with one
+    /// of these ids replays its own source (or `source`), and the run ends when all have.
+    #[serde(default)]
+    pub cameras: Vec<u32>,
     /// Where the run's Parquet files go (created by the orchestrator).
     pub out_dir: String,
     pub detector: DetectorConfig,
@@ -32,7 +37,27 @@ pub struct JobSpec {
     /// Continue the run in `out_dir` (`grasp run --resume`): its parts stay, new ones follow.
     #[serde(default)]
     pub resume: bool,
-    /// Frames (seq) whose results are already on disk: camera-ingest does not send them.
+    /// Frames (keys, see [`frame_key`]) whose results are already on disk: camera-ingest
+    /// does not send them.
     #[serde(default)]
     pub skip_frames: Vec<u64>,
+}
+
+impl JobSpec {
+    /// The cameras whose frames make up the run.
+    pub fn cameras(&self) -> Vec<u32> {
+        if self.cameras.is_empty() { vec![self.camera] } else { self.cameras.clone() }
+    }
+}
+
+/// A frame's key in its run (the `seq` of its messages and results): camera in the high bits,
+/// the frame's position in that camera's replay in the low 40. Camera 0's keys are plain
+/// positions, so a one-camera run is numbered as it always was.
+pub fn frame_key(camera: u32, position: u64) -> u64 {
+    (u64::from(camera) << 40) | (position & ((1 << 40) - 1))
+}
+
+/// The camera of a frame key.
+pub fn key_camera(key: u64) -> u32 {
+    (key >> 40) as u32
 }

@@ -142,7 +142,8 @@ pub mod result_kind {
 #[repr(C)]
 pub struct ResultHeader {
     pub kind: u32,
-    pub reserved: u32,
+    /// The frame's camera (FRAME results).
+    pub camera: u32,
     pub run: u64,
     pub seq: u64,
 }
@@ -160,4 +161,4 @@ crate::wire_header!(FrameHeader, "grasp.FrameHeader.v2");
 crate::wire_header!(PreparedHeader, "grasp.PreparedHeader.v2");
 crate::wire_header!(WorkHeader, "grasp.WorkHeader.v1");
 crate::wire_header!(ScoresHeader, "grasp.ScoresHeader.v1");
-crate::wire_header!(ResultHeader, "grasp.ResultHeader.v2");
+crate::wire_header!(ResultHeader, "grasp.ResultHeader.v3");

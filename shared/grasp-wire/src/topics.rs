@@ -24,6 +24,13 @@ pub const PREPARED_QOS: Qos = Qos { buffer: 1, max_senders: 2, max_receivers: 2,
 pub const RESULTS: &str = "grasp/results";
 pub const RESULTS_QOS: Qos = Qos { buffer: 256, max_senders: 2, max_receivers: 4, initial_bytes: 8192 };
 
+/// One camera's frame results (the FRAME messages of [`RESULTS`] whose frame came from
+/// `camera`), for whoever follows a single camera. Best effort: the run's files and RESULTS
+/// carry everything.
+pub fn camera_results(camera: u32) -> String {
+    format!("grasp/results/camera/{camera}")
+}
+
 /// Work for one scorer: frames to cache, batches to score, frames to forget. The orchestrator
 /// bounds what it has outstanding per scorer below `buffer`.
 pub fn work(scorer: &str) -> String {
