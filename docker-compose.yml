@@ -1,63 +1,40 @@
-# A local cell as containers: the same four service binaries `grasp up` starts, sharing the
-# host's IPC namespace and /dev/shm so iceoryx2 zero-copy shared memory works across them.
-# Build the image with the workspace binaries and libtorch first (see README); no Docker
-# engine runs on the development machines, so this file is checked statically by the tests
-# (tests/cli.rs) and not run there.
-#
-#   docker compose up --scale cnn-scorer=3      # a cell with three scorers
-#   docker compose run --rm grasp run --dataset /data/cornell-sample
+# A zenoh cell as containers on a private network: a head (the router, camera-ingest,
+# preprocess, swarm-orchestrator), two scorer containers and a camera container (camera 1,
+# replaying /data). Set up, and what the variables are:
+#   bash scripts/docker_image.sh                      # base image (debootstrap) + grasp-pipeline:local
+#   export GRASP_TORCH_SITE=$(cd .libtorch/.. && pwd -P)  # torch and its nvidia libraries, mounted
+#                                                        # read-only at the same path
+#   GRASP_DATA=DIR GRASP_OUT=OUT docker compose up -d
+#   docker compose exec head grasp run --config configs/compose.toml --cameras 1 --dataset /data --out /out/run --json /out/run.json
+#   docker compose down
+# tests/compose.rs does exactly this, stops a scorer container mid-run, and checks the grasps
+# against `grasp eval`.
 
-x-service: &service
-  image: grasp-pipeline:latest
-  ipc: host
-  pid: host
-  volumes:
-    - /dev/shm:/dev/shm
-    - /tmp/iceoryx2:/tmp/iceoryx2
-    - ./configs:/app/configs:ro
-    - ./models:/app/models:ro
-  working_dir: /app
-  restart: on-failure
+x-grasp: &grasp
+  image: grasp-pipeline:local
   environment:
     RUST_LOG: info
+  volumes:
+    - ${GRASP_TORCH_SITE:?set GRASP_TORCH_SITE to the site-packages folder of the set-up cache (see above)}:${GRASP_TORCH_SITE}:ro
+    - ${GRASP_DATA:-./datasets}:/data:ro
+    - ${GRASP_OUT:-./out/compose}:/out
+  networks: [cell]
 
 services:
-  camera-ingest:
-    <<: *service
-    command: ["camera-ingest", "--config", "configs/local.toml"]
-    volumes:
-      - /dev/shm:/dev/shm
-      - /tmp/iceoryx2:/tmp/iceoryx2
-      - ./configs:/app/configs:ro
-      - ${GRASP_DATASETS:-../shared/datasets}:/data:ro
+  head:
+    <<: *grasp
+    command: ["up", "--config", "configs/compose.toml", "--role", "head", "--scorers", "0"]
+  scorer1:
+    <<: *grasp
+    command: ["up", "--config", "configs/compose.toml", "--role", "scorers", "--scorers", "1"]
+  scorer2:
+    <<: *grasp
+    command: ["up", "--config", "configs/compose.toml", "--role", "scorers", "--scorers", "1"]
+  camera:
+    <<: *grasp
+    command: ["up", "--config", "configs/compose.toml", "--role", "camera", "--camera", "1", "--source", "/data"]
 
-  preprocess:
-    <<: *service
-    command: ["preprocess", "--config", "configs/local.toml"]
-
-  swarm-orchestrator:
-    <<: *service
-    command: ["swarm-orchestrator", "--config", "configs/local.toml"]
-    volumes:
-      - /dev/shm:/dev/shm
-      - /tmp/iceoryx2:/tmp/iceoryx2
-      - ./configs:/app/configs:ro
-      - ./runs:/app/runs
-
-  cnn-scorer:
-    <<: *service
-    # Each replica takes its process id as scorer id; scale with --scale cnn-scorer=N.
-    command: ["cnn-scorer", "--config", "configs/local.toml", "--model", "models/graspnet-default.gnet", "--threads", "1"]
-
-  grasp:
-    <<: *service
-    profiles: ["cli"]
-    entrypoint: ["grasp"]
-    restart: "no"
-    volumes:
-      - /dev/shm:/dev/shm
-      - /tmp/iceoryx2:/tmp/iceoryx2
-      - ./configs:/app/configs:ro
-      - ./models:/app/models:ro
-      - ./runs:/app/runs
-      - ${GRASP_DATASETS:-../shared/datasets}:/data:ro
+networks:
+  cell:
+    # Private: the cell's containers reach each other and nothing outside.
+    internal: true

@@ -169,42 +169,6 @@ fn services_reject_bad_configuration_with_the_file_named() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("bad-cell.toml"));
 }
 
-/// docker-compose.yml cannot run here (no Docker engine): check it statically. It parses, its
-/// services are the four binaries with flags they accept, and the files it mounts exist.
-#[test]
-fn docker_compose_names_real_services_flags_and_files() {
-    let python = std::env::var("GRASP_PYTHON").expect("GRASP_PYTHON is not set: run the suite through scripts/test.sh");
-    let root = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
-    let script = r#"
-import json, sys, yaml
-doc = yaml.safe_load(open(sys.argv[1] + "/docker-compose.yml"))
-out = {}
-for name, svc in doc["services"].items():
-    cmd = svc.get("command") or []
-    out[name] = {"command": cmd, "entrypoint": svc.get("entrypoint"), "ipc": svc.get("ipc")}
-print(json.dumps(out))
-"#;
-    let o = Command::new(&python).arg("-c").arg(script).arg(root).output().unwrap();
-    let services: serde_json::Value = serde_json::from_str(&ok(&o)).unwrap();
-    for b in ["camera-ingest", "preprocess", "swarm-orchestrator", "cnn-scorer"] {
-        let s = &services[b];
-        assert_eq!(s["ipc"], "host", "{b} shares the host's IPC namespace for shared memory");
-        let cmd: Vec<String> =
-            s["command"].as_array().unwrap_or_else(|| panic!("{b} missing")).iter().map(|v| v.as_str().unwrap().to_string()).collect();
-        assert_eq!(cmd[0], b);
-        // Flags the binary accepts: parse them with its own --help-checked parser (--help exits 0
-        // only when every other flag is known).
-        let mut args = cmd[1..].to_vec();
-        args.push("--help".into());
-        let out = Command::new(bin(b)).current_dir(root).args(&args).output().unwrap();
-        assert!(out.status.success(), "{b} {args:?}: {}", String::from_utf8_lossy(&out.stderr));
-        for w in cmd.windows(2).filter(|w| w[0] == "--config" || w[0] == "--model") {
-            assert!(std::path::Path::new(root).join(&w[1]).is_file(), "{b}: {} not found", w[1]);
-        }
-    }
-    assert_eq!(services["grasp"]["entrypoint"][0], "grasp");
-}
-
 /// A job for another model than the running cell's scorers fails loudly, naming the model,
 /// instead of waiting for a scorer that will never come.
 #[test]

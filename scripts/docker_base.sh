@@ -1,0 +1,21 @@
+#!/bin/bash
+# Builds the local base image grasp-base:bookworm, since these machines reach no container
+# registry: a minimal Debian root made by debootstrap from Debian's packages, `docker import`ed.
+# The root is cached in the set-up cache; the image is built once per Docker daemon.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+source scripts/env.sh
+IMAGE=grasp-base:bookworm
+if docker image inspect "$IMAGE" >/dev/null 2>&1; then
+  exit 0
+fi
+command -v debootstrap >/dev/null || { apt-get install -y debootstrap >/dev/null 2>&1 || { apt-get update >/dev/null && apt-get install -y debootstrap >/dev/null; }; }
+root="$GRASP_CACHE/debian-bookworm-root"
+if [ ! -e "$root/.complete" ]; then
+  echo "docker_base: debootstrap bookworm into $root (a few minutes, once)" >&2
+  rm -rf "$root"
+  debootstrap --variant=minbase bookworm "$root" http://deb.debian.org/debian >/dev/null
+  touch "$root/.complete"
+fi
+echo "docker_base: importing $root as $IMAGE" >&2
+tar -C "$root" --exclude=./.complete -c . | docker import - "$IMAGE" >/dev/null
