@@ -83,8 +83,11 @@ impl Session {
         }
         let pb = bar(frames, "run", quiet);
         let mut outcomes: Vec<FrameOutcome> = Vec::new();
-        // Once run.json exists every frame result has been delivered here; drain, then stop.
-        let mut ending = false;
+        // Once run.json exists every frame result has been sent to us. Over shared memory that
+        // means delivered; over a network the last ones may still be on their way, so the
+        // summary's frame count says how many to wait for (up to END_GRACE).
+        const END_GRACE: Duration = Duration::from_secs(10);
+        let mut ending: Option<(RunSummary, Instant)> = None;
         let (mut checked, mut scorer_seen) = (Instant::now(), Instant::now());
         let summary: RunSummary = loop {
             let msg = self.results.recv(|h, p| (h.kind, h.run, p.to_vec()))?;
@@ -106,12 +109,15 @@ impl Session {
                     self.supervise()?;
                     // The DONE message is best effort; the summary on disk is the word that
                     // the run ended (the orchestrator writes it after sending every result).
-                    if ending {
+                    if let Some((s, since)) = &ending {
+                        if outcomes.len() as u64 >= s.frames.saturating_sub(s.frames_resumed) || since.elapsed() > END_GRACE {
+                            break s.clone();
+                        }
+                    } else if summary_path.is_file() {
                         let text = std::fs::read_to_string(&summary_path).with_context(|| format!("cannot read {}", summary_path.display()))?;
-                        break serde_json::from_str(&text).with_context(|| format!("{} is not a run summary", summary_path.display()))?;
-                    }
-                    if summary_path.is_file() {
-                        ending = true;
+                        let s: RunSummary =
+                            serde_json::from_str(&text).with_context(|| format!("{} is not a run summary", summary_path.display()))?;
+                        ending = Some((s, Instant::now()));
                         continue;
                     }
                     // A cell that died, or has no scorer, would leave this loop waiting forever.
