@@ -191,12 +191,16 @@ pub fn pipeline(dataset: Option<PathBuf>, scorer_counts: &[usize], configs: &[Pa
     rows.push(eval(1)?);
     let configs: Vec<Option<&PathBuf>> = if configs.is_empty() { vec![None] } else { configs.iter().map(Some).collect() };
     for (c, config) in configs.iter().enumerate() {
+        // The label names the config file too: two zenoh configs can differ (shared memory).
         let transport = match config {
-            Some(p) => match CellConfig::load(p).map_err(|e| anyhow::anyhow!(e))?.transport {
-                TransportKind::Iceoryx2 => "iceoryx2",
-                TransportKind::Zenoh => "zenoh",
-            },
-            None => "iceoryx2",
+            Some(p) => {
+                let kind = match CellConfig::load(p).map_err(|e| anyhow::anyhow!(e))?.transport {
+                    TransportKind::Iceoryx2 => "iceoryx2",
+                    TransportKind::Zenoh => "zenoh",
+                };
+                format!("{kind} ({})", p.file_stem().map_or(String::new(), |s| s.to_string_lossy().to_string()))
+            }
+            None => "iceoryx2".to_string(),
         };
         for &n in scorer_counts {
             let run_dir = tmp.join(format!("run{c}-{n}"));
@@ -220,10 +224,10 @@ pub fn pipeline(dataset: Option<PathBuf>, scorer_counts: &[usize], configs: &[Pa
     rows.push(eval(2)?);
     let base = (rows[0].images_per_s + rows[rows.len() - 1].images_per_s) / 2.0;
     println!("pipeline vs in-process on {data} (same detector, model, seed):");
-    println!("  {:<24} {:>9} {:>12} {:>9} {:>10}", "", "images/s", "ms/image", "top-1", "vs eval");
+    println!("  {:<44} {:>9} {:>12} {:>9} {:>10}", "", "images/s", "ms/image", "top-1", "vs eval");
     for r in &rows {
         println!(
-            "  {:<24} {:>9.2} {:>12.1} {:>8.1}% {:>9.1}%  {}",
+            "  {:<44} {:>9.2} {:>12.1} {:>8.1}% {:>9.1}%  {}",
             r.label,
             r.images_per_s,
             r.ms_mean,
