@@ -42,8 +42,11 @@ fn a_cell_starts_after_a_crash_takes_jobs_and_new_scorers_and_stops_cleanly() {
     // 1. A cell that crashes: every process killed with SIGKILL, nothing cleaned up.
     let mut first = up(cell);
     wait_for(120, "the first cell", || orchestrator_live(cell));
-    let services: Vec<i32> = ["camera-ingest", "preprocess", "swarm-orchestrator", "cnn-scorer"].iter().flat_map(|b| pids_of(b, cell)).collect();
-    assert_eq!(services.len(), 4, "four services in the cell");
+    // The launcher may still be starting the scorer when the orchestrator is already up.
+    let services =
+        || -> Vec<i32> { ["camera-ingest", "preprocess", "swarm-orchestrator", "cnn-scorer"].iter().flat_map(|b| pids_of(b, cell)).collect() };
+    wait_for(60, "the first cell's four services", || services().len() == 4);
+    let services = services();
     // The launcher is frozen first: it neither restarts nor cleans up, and its death (which
     // sends its children SIGTERM) comes after theirs.
     kill(first.id() as i32, libc::SIGSTOP);

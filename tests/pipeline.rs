@@ -207,18 +207,7 @@ fn a_scorer_killed_mid_run_loses_nothing() {
         ])
         .spawn()
         .unwrap();
-    // Mid-run: the run has started (its files exist; the cell was up before the job went
-    // out), and a scorer has since spent CPU on batches (not on loading the model).
-    wait_for(120, "the run to start", || run_dir.join("job.json").exists());
-    let start: Vec<(i32, u64)> = pids_of("cnn-scorer", cell).into_iter().map(|p| (p, cpu_ticks(p))).collect();
-    assert_eq!(start.len(), 3);
-    let mut victim = None;
-    wait_for(120, "a busy scorer", || {
-        victim = start.iter().find(|&&(p, t0)| cpu_ticks(p) >= t0 + 10).map(|&(p, _)| p);
-        victim.is_some()
-    });
-    assert!(!run_dir.join("run.json").exists(), "the run ended before a scorer could be killed");
-    kill(victim.unwrap(), libc::SIGKILL);
+    kill_a_busy_scorer(cell, 3, &run_dir);
     let status = child.wait().unwrap();
     assert!(status.success(), "grasp run failed after a scorer was killed: {status}");
     let run = json(&out);

@@ -120,3 +120,19 @@ pub fn assert_same_detections(eval: &serde_json::Value, run: &serde_json::Value)
         assert_eq!(eval[k], run[k], "{k}");
     }
 }
+
+/// Mid-run: once the run has started (its job.json exists; the cell was up before the job
+/// went out) and one of the cell's `scorers` scorers has since spent CPU on batches (not on
+/// loading the model), SIGKILLs that scorer. Panics if the run ended first.
+pub fn kill_a_busy_scorer(cell: &str, scorers: usize, run_dir: &std::path::Path) {
+    wait_for(120, "the run to start", || run_dir.join("job.json").exists());
+    let start: Vec<(i32, u64)> = pids_of("cnn-scorer", cell).into_iter().map(|p| (p, cpu_ticks(p))).collect();
+    assert_eq!(start.len(), scorers);
+    let mut victim = None;
+    wait_for(120, "a busy scorer", || {
+        victim = start.iter().find(|&&(p, t0)| cpu_ticks(p) >= t0 + 10).map(|&(p, _)| p);
+        victim.is_some()
+    });
+    assert!(!run_dir.join("run.json").exists(), "the run ended before a scorer could be killed");
+    kill(victim.unwrap(), libc::SIGKILL);
+}

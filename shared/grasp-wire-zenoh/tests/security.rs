@@ -157,66 +157,34 @@ fn openssl(dir: &Path, args: &[&str]) {
 
 /// A CA (`<ca>.pem`) and certificates it signs (`<name>.pem`, `<name>.key`), EC P-256.
 fn make_ca(dir: &Path, ca: &str, names: &[&str]) {
-    let key = |n: &str| format!("{n}.key");
-    openssl(
-        dir,
-        &[
-            "req",
-            "-x509",
-            "-newkey",
-            "ec",
-            "-pkeyopt",
-            "ec_paramgen_curve:prime256v1",
-            "-nodes",
-            "-keyout",
-            &key(ca),
-            "-out",
-            &format!("{ca}.pem"),
-            "-days",
-            "2",
-            "-subj",
-            &format!("/CN={ca}"),
-        ],
-    );
+    let new_key = |key: String| -> Vec<String> {
+        ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes", "-keyout"].iter().map(|s| s.to_string()).chain([key]).collect()
+    };
+    let run = |args: Vec<String>| openssl(dir, &args.iter().map(String::as_str).collect::<Vec<_>>());
+    let tail = |v: &[&str]| v.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+    run([tail(&["req", "-x509"]), new_key(format!("{ca}.key")), tail(&["-out", &format!("{ca}.pem"), "-days", "2", "-subj", &format!("/CN={ca}")])]
+        .concat());
     std::fs::write(dir.join("san.ext"), "subjectAltName=DNS:localhost\nbasicConstraints=CA:FALSE\n").unwrap();
     for n in names {
-        openssl(
-            dir,
-            &[
-                "req",
-                "-newkey",
-                "ec",
-                "-pkeyopt",
-                "ec_paramgen_curve:prime256v1",
-                "-nodes",
-                "-keyout",
-                &key(n),
-                "-out",
-                &format!("{n}.csr"),
-                "-subj",
-                "/CN=localhost",
-            ],
-        );
-        openssl(
-            dir,
-            &[
-                "x509",
-                "-req",
-                "-in",
-                &format!("{n}.csr"),
-                "-CA",
-                &format!("{ca}.pem"),
-                "-CAkey",
-                &key(ca),
-                "-CAcreateserial",
-                "-out",
-                &format!("{n}.pem"),
-                "-days",
-                "2",
-                "-extfile",
-                "san.ext",
-            ],
-        );
+        run([tail(&["req"]), new_key(format!("{n}.key")), tail(&["-out", &format!("{n}.csr"), "-subj", "/CN=localhost"])].concat());
+        let (csr, cert, ca_pem, ca_key) = (format!("{n}.csr"), format!("{n}.pem"), format!("{ca}.pem"), format!("{ca}.key"));
+        run(tail(&[
+            "x509",
+            "-req",
+            "-in",
+            &csr,
+            "-CA",
+            &ca_pem,
+            "-CAkey",
+            &ca_key,
+            "-CAcreateserial",
+            "-out",
+            &cert,
+            "-days",
+            "2",
+            "-extfile",
+            "san.ext",
+        ]));
     }
 }
 
