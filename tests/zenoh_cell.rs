@@ -49,14 +49,16 @@ fn the_shipped_zenoh_local_config_equals_in_process_eval() {
 fn a_scorer_killed_mid_run_over_zenoh_loses_nothing() {
     let d = tempfile::tempdir().unwrap();
     let data = d.path().join("data");
-    synth(&data, 12, 4);
+    synth(&data, 24, 4);
     let eval = eval_report(&data, &[], &d.path().join("eval.json"));
     let cell = "ze2e-kill";
     let config = zenoh_config(d.path(), cell);
     let (run_dir, out) = (d.path().join("run"), d.path().join("run.json"));
     let mut child = Command::new(bin("grasp"))
         .args(run_args(config.to_str().unwrap(), data.to_str().unwrap(), "3", run_dir.to_str().unwrap(), out.to_str().unwrap()))
-        .args(["--cell", cell])
+        // Replayed at 8 frames/s: the run goes on for seconds after the kill, so the
+        // orchestrator sees the scorer's liveliness token go even if it owed nothing then.
+        .args(["--cell", cell, "--rate", "8"])
         .spawn()
         .unwrap();
     kill_a_busy_scorer(cell, 3, &run_dir);
@@ -64,7 +66,9 @@ fn a_scorer_killed_mid_run_over_zenoh_loses_nothing() {
     assert!(status.success(), "grasp run over zenoh failed after a scorer was killed: {status}");
     assert_same_detections(&eval, &json(&out));
     let s = json(&run_dir.join("run.json"));
-    assert!(!s["scorers_lost"].as_array().unwrap().is_empty(), "the orchestrator noticed the lost scorer: {s}");
+    let log = std::fs::read_to_string(run_dir.join("cell.log")).unwrap_or_default();
+    let scorer_lines: Vec<&str> = log.lines().filter(|l| l.contains("scorer") && !l.contains("INFO cnn_scorer")).collect();
+    assert!(!s["scorers_lost"].as_array().unwrap().is_empty(), "the orchestrator noticed the lost scorer: {s}\n{}", scorer_lines.join("\n"));
     // The cell went down with its launcher: nothing of it is left.
     wait_for(30, "the cell's processes to exit", || pids_of("cnn-scorer", cell).is_empty() && pids_of("swarm-orchestrator", cell).is_empty());
 }

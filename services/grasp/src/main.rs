@@ -4,7 +4,6 @@
 mod bench;
 mod bench_detector;
 mod bench_pipeline;
-mod cell;
 mod config;
 mod defaults;
 mod draw;
@@ -13,7 +12,6 @@ mod progress;
 mod report;
 mod run_cmd;
 mod scorers;
-mod session;
 mod sweep_cmd;
 mod train_cmd;
 

@@ -1,5 +1,6 @@
 //! Progress bars for multi-image work (hidden with --quiet or when there is nothing to show).
 
+use grasp_core::outcome::FrameOutcome;
 use indicatif::{ProgressBar, ProgressStyle};
 
 pub fn bar(len: u64, what: &str, quiet: bool) -> ProgressBar {
@@ -12,4 +13,27 @@ pub fn bar(len: u64, what: &str, quiet: bool) -> ProgressBar {
             .expect("valid template"),
     );
     pb
+}
+
+/// A run followed on a progress bar: one step per frame, failed frames as warnings above it.
+pub struct RunBar(pub ProgressBar);
+
+impl RunBar {
+    pub fn new(frames: u64, quiet: bool) -> Self {
+        RunBar(bar(frames, "run", quiet))
+    }
+}
+
+impl grasp_cell::RunProgress for RunBar {
+    fn frame(&self, o: &FrameOutcome) {
+        self.0.set_message(o.image.clone());
+        if let Some(e) = &o.error {
+            self.0.suspend(|| eprintln!("warning: {} ({}): {e}", o.image, o.path));
+        }
+        self.0.inc(1);
+    }
+
+    fn finished(&self) {
+        self.0.finish_and_clear();
+    }
 }

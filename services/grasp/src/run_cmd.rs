@@ -1,12 +1,12 @@
 //! `grasp up` (start and supervise a local cell) and `grasp run` (one batch job through a
 //! cell, starting one for the job when none is up).
 
-use crate::cell::{CameraArgs, Cell, Role, cell_config};
 use crate::config::DetectorFlags;
 use crate::defaults;
+use crate::progress::RunBar;
 use crate::report::{EvalReport, PerImage, Skipped};
-use crate::session::{Session, new_run_name};
 use anyhow::{Context, Result, bail};
+use grasp_cell::{CameraArgs, Cell, Role, Session, cell_config, new_run_name};
 use grasp_core::config::DetectorConfig;
 use grasp_core::outcome::{FrameOutcome, RunSummary};
 use grasp_wire::cell::CellConfig;
@@ -304,7 +304,7 @@ pub fn run(a: RunArgs) -> Result<()> {
         }
     };
     let mut session = setup.open_session(&out.join("cell.log"))?;
-    let outcome = session.run_job(&job, setup.frames().saturating_sub(job.skip_frames.len() as u64), setup.quiet);
+    let outcome = session.run_job(&job, &RunBar::new(setup.frames().saturating_sub(job.skip_frames.len() as u64), setup.quiet));
     session.close();
     let (summary, mut outcomes) = outcome?;
     if job.resume {

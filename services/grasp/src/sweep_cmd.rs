@@ -1,9 +1,10 @@
 //! `grasp sweep`: a grid over PSO's w, c1 and c2 through one cell, one Parquet run per
 //! setting in hive-style folders (`w=0.7/c1=1.5/c2=1.5/`), and a table of what each gave.
 
+use crate::progress::RunBar;
 use crate::run_cmd::JobArgs;
-use crate::session::new_run_name;
 use anyhow::{Context, Result, bail};
+use grasp_cell::new_run_name;
 use std::path::PathBuf;
 
 #[derive(Debug, clap::Args)]
@@ -74,7 +75,7 @@ pub fn sweep(a: SweepArgs) -> Result<()> {
         if !setup.quiet {
             eprintln!("sweep {}/{}: w={w} c1={c1} c2={c2}", i + 1, grid.len());
         }
-        let (summary, outcomes) = session.run_job(&job, frames, setup.quiet)?;
+        let (summary, outcomes) = session.run_job(&job, &RunBar::new(frames, setup.quiet))?;
         let r = setup.report(&summary, outcomes, &det)?;
         rows.push(SweepRow {
             w,

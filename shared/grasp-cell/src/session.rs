@@ -1,8 +1,7 @@
 //! A client's session with a cell: uses the running cell or starts one for the session, then
 //! submits jobs and follows each to its end. `grasp run` submits one job, `grasp sweep` many.
 
-use crate::cell::Cell;
-use crate::progress::bar;
+use crate::launcher::Cell;
 use anyhow::{Context, Result, bail};
 use grasp_core::outcome::{FrameOutcome, RunSummary};
 use grasp_transport::{AnyTransport, CellView};
@@ -12,6 +11,14 @@ use grasp_wire::messages::{JobHeader, ResultHeader, result_kind};
 use grasp_wire::{Receiver, Sender, Transport, topics};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant, SystemTime};
+
+/// What a client shows while a run goes (the CLI: a progress bar and warnings).
+pub trait RunProgress {
+    /// One frame's outcome arrived (`o.error` says when the frame failed).
+    fn frame(&self, o: &FrameOutcome);
+    /// The run ended.
+    fn finished(&self);
+}
 
 pub struct Session {
     cell_name: String,
@@ -72,7 +79,7 @@ impl Session {
 
     /// Submits `job` and follows it: a progress bar over `frames`, every frame's outcome, the
     /// run's summary.
-    pub fn run_job(&mut self, job: &JobSpec, frames: u64, quiet: bool) -> Result<(RunSummary, Vec<FrameOutcome>)> {
+    pub fn run_job(&mut self, job: &JobSpec, progress: &dyn RunProgress) -> Result<(RunSummary, Vec<FrameOutcome>)> {
         let out = PathBuf::from(&job.out_dir);
         std::fs::create_dir_all(&out).with_context(|| format!("cannot create run directory {}", out.display()))?;
         let summary_path = out.join(grasp_store::SUMMARY_FILE);
@@ -81,7 +88,6 @@ impl Session {
         if self.jobs.send_bytes(&JobHeader { run: job.run }, &serde_json::to_vec(job)?)? < 3 {
             bail!("cell {:?}: the job did not reach every stage", self.cell_name);
         }
-        let pb = bar(frames, "run", quiet);
         let mut outcomes: Vec<FrameOutcome> = Vec::new();
         // Once run.json exists every frame result has been sent to us. Over shared memory that
         // means delivered; over a network the last ones may still be on their way, so the
@@ -95,12 +101,8 @@ impl Session {
                 Some((kind, run, p)) if run == job.run => match kind {
                     result_kind::FRAME => {
                         let o: FrameOutcome = serde_json::from_slice(&p)?;
-                        pb.set_message(o.image.clone());
-                        if let Some(e) = &o.error {
-                            pb.suspend(|| eprintln!("warning: {} ({}): {e}", o.image, o.path));
-                        }
+                        progress.frame(&o);
                         outcomes.push(o);
-                        pb.inc(1);
                     }
                     _ => break serde_json::from_slice(&p)?,
                 },
@@ -145,7 +147,7 @@ impl Session {
                 }
             }
         };
-        pb.finish_and_clear();
+        progress.finished();
         if let Some(e) = &summary.error {
             bail!("run {} failed: {e}", summary.name);
         }
