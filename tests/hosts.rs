@@ -66,13 +66,8 @@ fn cell_config(dir: &Path, cell: &str, head: &str) -> PathBuf {
         .replace("cell = \"zlocal\"", &format!("cell = \"{cell}\""))
         .replace("lease_ms = 10000", "lease_ms = 2000")
         // One torch thread per scorer: these hosts share the test machine's cores.
-        .replace("threads = 0", "threads = 1")
-        // Real hosts share no memory: these must not either (they share /dev/shm).
-        .replace("shared_memory = true", "shared_memory = false");
-    assert!(
-        text.contains(&format!("{head}:7447")) && text.contains("lease_ms = 2000") && text.contains("shared_memory = false"),
-        "configs/zenoh-local.toml changed shape"
-    );
+        .replace("threads = 0", "threads = 1");
+    assert!(text.contains(&format!("{head}:7447")) && text.contains("lease_ms = 2000"), "configs/zenoh-local.toml changed shape");
     let p = dir.join("cell.toml");
     std::fs::write(&p, text).unwrap();
     p

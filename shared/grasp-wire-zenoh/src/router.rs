@@ -34,7 +34,6 @@ fn base(mode: &str, z: &ZenohConfig) -> Result<zenoh::Config, WireError> {
     set(&mut c, "transport/link/tx/lease", &z.lease_ms.to_string())?;
     set(&mut c, "scouting/multicast/enabled", "false")?;
     set(&mut c, "scouting/gossip/enabled", "false")?;
-    set(&mut c, "transport/shared_memory/enabled", &z.shared_memory.to_string())?;
     if !z.tls_ca_file.as_os_str().is_empty() {
         set(&mut c, "transport/link/tls/root_ca_certificate", &path(&z.tls_ca_file, "tls_ca_file")?)?;
         set(&mut c, "transport/link/tls/enable_mtls", &z.tls_mtls.to_string())?;

@@ -63,9 +63,6 @@ pub struct ZenohConfig {
     pub tls_key_file: PathBuf,
     /// Mutual TLS: the router admits only members with a certificate the CA signed.
     pub tls_mtls: bool,
-    /// zenoh shared memory between processes that share /dev/shm (one host): large messages
-    /// travel as references instead of bytes; across hosts zenoh falls back to the network.
-    pub shared_memory: bool,
 }
 
 impl Default for ZenohConfig {
@@ -83,7 +80,6 @@ impl Default for ZenohConfig {
             tls_cert_file: PathBuf::new(),
             tls_key_file: PathBuf::new(),
             tls_mtls: false,
-            shared_memory: true,
         }
     }
 }
