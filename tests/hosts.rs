@@ -107,6 +107,13 @@ fn a_cell_across_hosts_equals_eval_and_survives_a_scorer_host_cut_off_mid_run() 
     let s = json(&run_dir.join("run.json"));
     let by_scorer = s["batches_by_scorer"].as_object().unwrap().clone();
     assert_eq!(by_scorer.len(), 2, "both scorer hosts scored batches: {s}");
+    // Latency is summed from each stage's own clock, never by comparing two hosts' wall
+    // clocks: positive, and within the run's wall time (plus what ingest held the first frame).
+    let wall_ms = s["wall_s"].as_f64().unwrap() * 1000.0;
+    for im in json(&out)["per_image"].as_array().unwrap() {
+        let ms = im["ms"].as_f64().unwrap();
+        assert!(ms > 0.0 && ms < wall_ms + 1000.0, "latency {ms} ms of {} against a {wall_ms} ms run", im["image"]);
+    }
 
     // 2. Host sa's cable is pulled mid-run: its batches go to sb, the results do not change.
     let victim = pids_of("cnn-scorer", "hosts").into_iter().find(|&p| parent_of(p) == Some(sa.pid())).expect("sa's scorer");

@@ -10,7 +10,7 @@ use grasp_wire::codec::rects_to_bytes;
 use grasp_wire::job::{JobSpec, frame_key};
 use grasp_wire::messages::{FrameHeader, JobHeader, frame_status};
 use grasp_wire::{Receiver, Sender, Stop, Transport, sections, topics};
-use std::time::{Duration, Instant, SystemTime};
+use std::time::{Duration, Instant};
 
 #[derive(Parser)]
 #[command(name = "camera-ingest", about = "Replays image folders into a grasp cell as frames (started by `grasp up`)")]
@@ -62,10 +62,6 @@ fn run(args: &Args) -> Result<(), ServiceError> {
     }
 }
 
-fn now_ns() -> u64 {
-    SystemTime::now().duration_since(SystemTime::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
-}
-
 /// One job's frames, then the END marker. `Err(Stop)` when the process was asked to stop.
 fn replay(t: &impl Transport, out: &mut impl Sender<FrameHeader>, job: &JobSpec) -> Result<(), Stop> {
     let items = match frames_in(std::path::Path::new(&job.source)) {
@@ -92,23 +88,17 @@ fn replay(t: &impl Transport, out: &mut impl Sender<FrameHeader>, job: &JobSpec)
                 t.wait(due.saturating_duration_since(Instant::now()).min(Duration::from_millis(5)))?;
             }
         }
+        let born = Instant::now();
         let (header, payload) = frame_message(job, frame_key(job.camera, seq as u64), item, &backgrounds);
-        deliver(t, out, &header, &payload)?;
+        deliver(t, out, &header, &payload, born)?;
     }
-    let end = FrameHeader {
-        run: job.run,
-        seq: items.len() as u64,
-        stamp_ns: now_ns(),
-        camera: job.camera,
-        status: frame_status::END,
-        ..Default::default()
-    };
-    deliver(t, out, &end, &[])
+    let end = FrameHeader { run: job.run, seq: items.len() as u64, camera: job.camera, status: frame_status::END, ..Default::default() };
+    deliver(t, out, &end, &[], Instant::now())
 }
 
 fn frame_message(job: &JobSpec, seq: u64, item: &FrameItem, backgrounds: &grasp_data::BackgroundCache) -> (FrameHeader, Vec<u8>) {
     let path = item.path.display().to_string();
-    let mut h = FrameHeader { run: job.run, seq, stamp_ns: now_ns(), camera: job.camera, ..Default::default() };
+    let mut h = FrameHeader { run: job.run, seq, camera: job.camera, ..Default::default() };
     match item.load_rgbd(backgrounds, job.input.needs_depth()) {
         Ok(s) => {
             let bg = if job.detector.use_backgrounds { s.background.as_ref().map_or(&[][..], |b| &b.data[..]) } else { &[] };
@@ -135,13 +125,16 @@ fn frame_message(job: &JobSpec, seq: u64, item: &FrameItem, backgrounds: &grasp_
 
 /// Sends once preprocess is connected and has room: its full buffer is the back-pressure that
 /// paces the replay.
-fn deliver(t: &impl Transport, out: &mut impl Sender<FrameHeader>, h: &FrameHeader, payload: &[u8]) -> Result<(), Stop> {
+/// The frame's age is what this process held it, from `born` (before it was read) to the send.
+fn deliver(t: &impl Transport, out: &mut impl Sender<FrameHeader>, h: &FrameHeader, payload: &[u8], born: Instant) -> Result<(), Stop> {
+    let mut h = *h;
     let mut warned = Instant::now();
     // Waiting on a full buffer is most of a replay: back off instead of polling hot.
     let mut idle = Idle::new(Duration::ZERO, Duration::from_micros(100), Duration::from_millis(5));
     loop {
         if out.receivers() > 0 {
-            match out.send_bytes(h, payload) {
+            h.age_ns = born.elapsed().as_nanos() as u64;
+            match out.send_bytes(&h, payload) {
                 Ok(n) if n > 0 => return Ok(()),
                 Ok(_) => {}
                 Err(e) => tracing::error!("sending frame {}: {e}", h.seq),

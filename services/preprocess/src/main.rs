@@ -35,7 +35,7 @@ fn run(args: &Args) -> Result<(), ServiceError> {
     let mut cameras_left: HashMap<u64, usize> = HashMap::new();
     // A prepared frame the orchestrator had no room for yet: held (and no new frame taken)
     // until it goes, which passes the back-pressure on to ingest.
-    let mut held: Option<(PreparedHeader, Vec<u8>)> = None;
+    let mut held: Option<(PreparedHeader, Vec<u8>, Instant)> = None;
     let mut idle = Idle::new(Duration::from_micros(50), Duration::from_micros(200), Duration::from_millis(2));
     tracing::info!(cell = cfg.cell, "preprocess ready");
     loop {
@@ -50,7 +50,9 @@ fn run(args: &Args) -> Result<(), ServiceError> {
                 Err(e) => tracing::error!("ignoring a malformed job: {e}"),
             }
         }
-        if let Some((h, p)) = &held {
+        if let Some((h, p, since)) = &held {
+            // The frame's age grows by what this process held it: preparing, then waiting.
+            let h = &PreparedHeader { age_ns: h.age_ns + since.elapsed().as_nanos() as u64, ..*h };
             if out.receivers() > 0 && out.send_bytes(h, p)? > 0 {
                 // A run's config goes once every camera's replay has ended.
                 if h.status == frame_status::END {
@@ -68,9 +70,13 @@ fn run(args: &Args) -> Result<(), ServiceError> {
             }
             continue;
         }
-        match frames.recv(|h, p| prepare_frame(h, p, &detectors))? {
-            Some(msg) => {
-                held = Some(msg);
+        let prepared = frames.recv(|h, p| {
+            let received = Instant::now();
+            (prepare_frame(h, p, &detectors), received)
+        })?;
+        match prepared {
+            Some(((h, p), received)) => {
+                held = Some((h, p, received));
                 idle.worked();
             }
             None => {
@@ -85,7 +91,7 @@ fn run(args: &Args) -> Result<(), ServiceError> {
 /// The prepared message for one frame message (a failed frame keeps its source and error).
 fn prepare_frame(h: &FrameHeader, payload: &[u8], detectors: &HashMap<u64, (DetectorConfig, InputChannels)>) -> (PreparedHeader, Vec<u8>) {
     let t0 = Instant::now();
-    let mut out = PreparedHeader { run: h.run, seq: h.seq, stamp_ns: h.stamp_ns, camera: h.camera, status: h.status, ..Default::default() };
+    let mut out = PreparedHeader { run: h.run, seq: h.seq, age_ns: h.age_ns, camera: h.camera, status: h.status, ..Default::default() };
     if h.status == frame_status::END {
         return (out, Vec::new());
     }

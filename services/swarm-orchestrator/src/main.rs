@@ -192,7 +192,8 @@ impl<T: Transport> Orchestrator<T> {
         let seqs: Vec<u64> = r.slots.keys().copied().collect();
         for seq in seqs {
             let slot = r.slots.remove(&seq).expect("listed above");
-            let o = r.fail_frame(seq, slot.image, slot.path, slot.camera, slot.stamp_ns, msg.clone());
+            let age = slot.age_now();
+            let o = r.fail_frame(seq, slot.image, slot.path, slot.camera, age, msg.clone());
             queue_result(&mut self.outbox, r.job.run, &o);
         }
         self.ready.clear();
@@ -210,7 +211,8 @@ impl<T: Transport> Orchestrator<T> {
             return;
         }
         let slot = r.slots.remove(&seq).expect("looked up above");
-        let o = r.fail_frame(seq, slot.image, slot.path, slot.camera, slot.stamp_ns, format!("{reason}; given up after {MAX_REJECTIONS} tries"));
+        let age = slot.age_now();
+        let o = r.fail_frame(seq, slot.image, slot.path, slot.camera, age, format!("{reason}; given up after {MAX_REJECTIONS} tries"));
         for l in self.scorers.links.values_mut() {
             l.forget(run, seq);
         }
@@ -259,11 +261,11 @@ impl<T: Transport> Orchestrator<T> {
         match (failure, image) {
             (None, Some(frame)) => {
                 let labels = sections::get(p, &h.sections, PreparedHeader::LABELS).map(bytes_to_rects).unwrap_or_default();
-                r.add_frame(h.seq, id, path, h.camera, h.stamp_ns, h.prep_ns, h.width, h.height, frame.to_vec(), h.origin, h.scale, h.prior, labels);
+                r.add_frame(h.seq, id, path, h.camera, h.age_ns, h.prep_ns, h.width, h.height, frame.to_vec(), h.origin, h.scale, h.prior, labels);
                 self.ready.push_back(h.seq);
             }
             (failure, _) => {
-                let o = r.fail_frame(h.seq, id, path, h.camera, h.stamp_ns, failure.unwrap_or_default());
+                let o = r.fail_frame(h.seq, id, path, h.camera, h.age_ns, failure.unwrap_or_default());
                 queue_result(&mut self.outbox, run, &o);
             }
         }

@@ -11,14 +11,17 @@ use grasp_core::{Grasp, Point, Rectangle};
 use grasp_store::{CandidateBatch, Flush, RunMeta, RunWriter};
 use grasp_wire::job::JobSpec;
 use std::collections::BTreeMap;
-use std::time::{Instant, SystemTime};
+use std::time::Instant;
 
 /// One frame's swarm.
 pub struct Slot {
     pub image: String,
     pub path: String,
     pub camera: u32,
-    pub stamp_ns: u64,
+    /// The frame's age when it arrived here (time spent upstream, by the stages' own clocks),
+    /// and when that was on this process's clock: its latency needs no other host's clock.
+    pub age_ns: u64,
+    pub arrived: Instant,
     /// Preprocessing plus scorer time spent on this frame, ns.
     pub compute_ns: u64,
     pub width: u32,
@@ -32,6 +35,13 @@ pub struct Slot {
     pub batch: Option<u64>,
     /// Batches of this frame a scorer refused or answered with the wrong number of scores.
     pub rejected: u32,
+}
+
+impl Slot {
+    /// Ingest-to-now latency: the age it arrived with plus the time since, on this clock.
+    pub fn age_now(&self) -> u64 {
+        self.age_ns + self.arrived.elapsed().as_nanos() as u64
+    }
 }
 
 pub struct Run {
@@ -55,10 +65,6 @@ pub struct Run {
     pub batches_by_scorer: std::collections::BTreeMap<String, u64>,
     /// Set when no scorer may score this run: later frames fail at once with this reason.
     pub unscorable: Option<String>,
-}
-
-fn now_ns() -> u64 {
-    SystemTime::now().duration_since(SystemTime::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
 }
 
 impl Run {
@@ -140,7 +146,7 @@ impl Run {
         image: String,
         path: String,
         camera: u32,
-        stamp_ns: u64,
+        age_ns: u64,
         prep_ns: u64,
         width: u32,
         height: u32,
@@ -156,7 +162,22 @@ impl Run {
         let transform = CropTransform { origin: Point::new(origin[0], origin[1]), scale };
         self.slots.insert(
             seq,
-            Slot { image, path, camera, stamp_ns, compute_ns: prep_ns, width, height, frame, transform, labels, swarm, batch: None, rejected: 0 },
+            Slot {
+                image,
+                path,
+                camera,
+                age_ns,
+                arrived: Instant::now(),
+                compute_ns: prep_ns,
+                width,
+                height,
+                frame,
+                transform,
+                labels,
+                swarm,
+                batch: None,
+                rejected: 0,
+            },
         );
     }
 
@@ -188,6 +209,7 @@ impl Run {
     /// The finished swarm's outcome (judged when the frame has labels), recorded.
     pub fn finish_frame(&mut self, seq: u64) -> Option<FrameOutcome> {
         let slot = self.slots.remove(&seq)?;
+        let age = slot.age_now();
         let res = slot.swarm.result();
         let det = Detection::from_swarm(&res, &slot.transform);
         let verdict = (!slot.labels.is_empty()).then(|| {
@@ -202,7 +224,7 @@ impl Run {
             iterations: det.iterations,
             evaluations: det.evaluations,
             converged: det.converged,
-            latency_ms: now_ns().saturating_sub(slot.stamp_ns) as f64 / 1e6,
+            latency_ms: age as f64 / 1e6,
             compute_ms: slot.compute_ns as f64 / 1e6,
             verdict,
             error: None,
@@ -212,7 +234,8 @@ impl Run {
     }
 
     /// A frame that could not be searched (unreadable image, preprocessing failure).
-    pub fn fail_frame(&mut self, seq: u64, image: String, path: String, camera: u32, stamp_ns: u64, error: String) -> FrameOutcome {
+    /// `age_ns`: the frame's age now (see [`Slot::age_now`]).
+    pub fn fail_frame(&mut self, seq: u64, image: String, path: String, camera: u32, age_ns: u64, error: String) -> FrameOutcome {
         tracing::warn!(run = self.job.run, seq, file = path, "frame failed: {error}");
         self.failed.push(FailedFrame { seq, image: image.clone(), path: path.clone(), error: error.clone() });
         let o = FrameOutcome {
@@ -224,7 +247,7 @@ impl Run {
             iterations: 0,
             evaluations: 0,
             converged: false,
-            latency_ms: now_ns().saturating_sub(stamp_ns) as f64 / 1e6,
+            latency_ms: age_ns as f64 / 1e6,
             compute_ms: 0.0,
             verdict: None,
             error: Some(error),

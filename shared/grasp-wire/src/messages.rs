@@ -31,8 +31,10 @@ pub struct FrameHeader {
     pub run: u64,
     /// 0-based position of the frame in its run.
     pub seq: u64,
-    /// Wall clock at ingest, ns since the Unix epoch.
-    pub stamp_ns: u64,
+    /// Time the frame has spent in the cell so far, ns: the sum of what each stage that held
+    /// it measured on its own monotonic clock. No wall clocks are compared across hosts (time on
+    /// the wire between hosts is not in it).
+    pub age_ns: u64,
     pub camera: u32,
     pub status: u32,
     pub width: u32,
@@ -58,7 +60,8 @@ impl FrameHeader {
 pub struct PreparedHeader {
     pub run: u64,
     pub seq: u64,
-    pub stamp_ns: u64,
+    /// As [`FrameHeader::age_ns`], up to the moment preprocess sent it.
+    pub age_ns: u64,
     pub camera: u32,
     pub status: u32,
     pub width: u32,
@@ -157,8 +160,8 @@ const _: () = assert!(size_of::<ScoresHeader>() == 4 + 4 + 5 * 8);
 const _: () = assert!(size_of::<ResultHeader>() == 4 + 4 + 2 * 8);
 
 crate::wire_header!(JobHeader, "grasp.JobHeader.v1");
-crate::wire_header!(FrameHeader, "grasp.FrameHeader.v2");
-crate::wire_header!(PreparedHeader, "grasp.PreparedHeader.v2");
+crate::wire_header!(FrameHeader, "grasp.FrameHeader.v3");
+crate::wire_header!(PreparedHeader, "grasp.PreparedHeader.v3");
 crate::wire_header!(WorkHeader, "grasp.WorkHeader.v1");
 crate::wire_header!(ScoresHeader, "grasp.ScoresHeader.v1");
 crate::wire_header!(ResultHeader, "grasp.ResultHeader.v3");
