@@ -398,3 +398,48 @@ fn a_run_against_a_cell_without_scorers_ends_with_the_reason() {
     assert!(!out.status.success() && err.contains("has had no scorer for 2 s") && err.contains("e2e-noscorer"), "{err}");
     drop(services);
 }
+
+/// Live mode: the camera runs at 200 frames/s, faster than one scorer searches. The frames
+/// that wait are replaced by newer ones and counted as dropped; every frame that was searched
+/// has exactly eval's grasps, and searched + dropped is every frame of the folder.
+#[test]
+fn a_live_run_drops_the_frames_it_cannot_keep_up_with_and_searches_the_newest() {
+    let d = tempfile::tempdir().unwrap();
+    let data = d.path().join("data");
+    synth(&data, 30, 4);
+    let eval = eval_json(&data, &d.path().join("eval.json"));
+    let (run_dir, out) = (d.path().join("run"), d.path().join("run.json"));
+    let o = grasp(&[
+        "run",
+        "--cell",
+        "e2e-live",
+        "--dataset",
+        data.to_str().unwrap(),
+        "--scorers",
+        "1",
+        "--live",
+        "--rate",
+        "200",
+        "--out",
+        run_dir.to_str().unwrap(),
+        "--json",
+        out.to_str().unwrap(),
+        "--quiet",
+    ]);
+    ok(&o);
+    let s = summary(&run_dir);
+    let (searched, dropped) = (s["frames"].as_u64().unwrap(), s["frames_dropped"].as_u64().unwrap());
+    assert_eq!(searched + dropped, 30, "{s}");
+    assert!(dropped > 0, "one scorer kept up with 200 frames/s? {s}");
+    assert!(searched >= 2, "{s}");
+    let by_image: std::collections::HashMap<String, serde_json::Value> =
+        eval["per_image"].as_array().unwrap().iter().map(|p| (p["image"].as_str().unwrap().to_string(), p["grasps"].clone())).collect();
+    let run = json(&out);
+    let images = run["per_image"].as_array().unwrap();
+    assert_eq!(images.len() as u64, searched);
+    for p in images {
+        assert_eq!(p["grasps"], by_image[p["image"].as_str().unwrap()], "grasps of {}", p["image"]);
+    }
+    // The last frame is never dropped: nothing newer came to replace it.
+    assert_eq!(images.last().unwrap()["image"], eval["per_image"].as_array().unwrap().last().unwrap()["image"]);
+}

@@ -3,6 +3,8 @@
 //! rate. An image that cannot be read becomes an UNREADABLE frame naming the file, so the run
 //! reports it and goes on.
 
+mod live;
+
 use clap::Parser;
 use grasp_data::frame_source::{FrameItem, frames_in};
 use grasp_service::{Idle, ServiceArgs, ServiceError};
@@ -72,7 +74,10 @@ fn replay(t: &impl Transport, out: &mut impl Sender<FrameHeader>, job: &JobSpec)
             Vec::new()
         }
     };
-    tracing::info!(run = job.run, frames = items.len(), source = job.source, "replaying");
+    tracing::info!(run = job.run, frames = items.len(), source = job.source, live = job.live, "replaying");
+    if job.live {
+        return live::replay_live(t, out, job, &items);
+    }
     let period = (job.rate_hz > 0.0).then(|| Duration::from_secs_f64(1.0 / job.rate_hz));
     let start = Instant::now();
     let backgrounds = grasp_data::BackgroundCache::default();

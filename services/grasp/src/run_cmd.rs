@@ -97,6 +97,11 @@ pub struct RunArgs {
     /// Replay at this many frames per second (default: as fast as the pipeline accepts).
     #[arg(long, value_name = "HZ", default_value_t = 0.0)]
     pub rate: f64,
+    /// Live mode: the cameras run at --rate whatever the cell's pace, keeping only the newest
+    /// waiting frame; frames replaced while waiting are dropped and counted (run.json
+    /// `frames_dropped`). Without it every frame is searched (batch mode).
+    #[arg(long, requires = "rate")]
+    pub live: bool,
 }
 
 /// What the jobs of one command share, resolved (and the model fingerprinted) once.
@@ -181,6 +186,7 @@ impl JobSetup {
             input: self.input,
             revision: option_env!("GRASP_REVISION").unwrap_or("unknown").to_string(),
             log_candidates: self.log_candidates,
+            live: false,
             resume: false,
             skip_frames: Vec::new(),
         }
@@ -299,7 +305,11 @@ pub fn run(a: RunArgs) -> Result<()> {
             let out = a.out.clone().unwrap_or_else(|| PathBuf::from("runs").join(&name));
             std::fs::create_dir_all(&out).with_context(|| format!("cannot create run directory {}", out.display()))?;
             let out = std::fs::canonicalize(&out)?;
-            let job = setup.job(run_id, name, &out, setup.detector.clone(), a.rate);
+            if a.live && a.rate <= 0.0 {
+                bail!("--live needs --rate HZ > 0: the cameras' frame rate");
+            }
+            let mut job = setup.job(run_id, name, &out, setup.detector.clone(), a.rate);
+            job.live = a.live;
             (setup, job, out)
         }
     };

@@ -91,7 +91,8 @@ fn run(args: &Args) -> Result<(), ServiceError> {
 /// The prepared message for one frame message (a failed frame keeps its source and error).
 fn prepare_frame(h: &FrameHeader, payload: &[u8], detectors: &HashMap<u64, (DetectorConfig, InputChannels)>) -> (PreparedHeader, Vec<u8>) {
     let t0 = Instant::now();
-    let mut out = PreparedHeader { run: h.run, seq: h.seq, age_ns: h.age_ns, camera: h.camera, status: h.status, ..Default::default() };
+    let mut out =
+        PreparedHeader { run: h.run, seq: h.seq, age_ns: h.age_ns, camera: h.camera, status: h.status, dropped: h.dropped, ..Default::default() };
     if h.status == frame_status::END {
         return (out, Vec::new());
     }

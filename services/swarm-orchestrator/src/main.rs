@@ -241,6 +241,7 @@ impl<T: Transport> Orchestrator<T> {
             // camera of the job has ended. Camera-ingest skipped the frames already on disk
             // (the job's skip list).
             r.ends.insert(h.camera, h.seq);
+            r.dropped += u64::from(h.dropped);
             if r.job.cameras().iter().all(|c| r.ends.contains_key(c)) {
                 r.total = Some(r.ends.values().sum::<u64>().saturating_sub(r.resumed));
             }

@@ -53,6 +53,8 @@ pub struct Run {
     pub total: Option<u64>,
     /// Frames each camera sent, from its END marker.
     pub ends: BTreeMap<u32, u64>,
+    /// Frames the cameras dropped (live mode), from their END markers.
+    pub dropped: u64,
     /// Frames whose results were on disk when this attempt started (a resumed run).
     pub resumed: u64,
     pub finished: u64,
@@ -117,6 +119,7 @@ impl Run {
             slots: BTreeMap::new(),
             total: None,
             ends: BTreeMap::new(),
+            dropped: 0,
             resumed,
             finished: 0,
             failed,
@@ -285,6 +288,7 @@ impl Run {
             source: self.job.source.clone(),
             frames,
             frames_resumed: self.resumed,
+            frames_dropped: self.dropped,
             frames_ok: frames - self.failed.len() as u64,
             frames_failed: self.failed,
             wall_s: self.first_frame.map_or(0.0, |t| t.elapsed().as_secs_f64()),

@@ -68,6 +68,9 @@ pub struct RunSummary {
     pub frames_resumed: u64,
     pub frames_ok: u64,
     pub frames_failed: Vec<FailedFrame>,
+    /// Frames the cameras dropped in live mode (never searched, not in `frames`).
+    #[serde(default)]
+    pub frames_dropped: u64,
     /// First frame in to last result out.
     pub wall_s: f64,
     pub candidate_rows: u64,

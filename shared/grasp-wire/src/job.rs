@@ -34,6 +34,11 @@ pub struct JobSpec {
     pub revision: String,
     /// Write every scored particle to the candidates table.
     pub log_candidates: bool,
+    /// Live mode: cameras run at `rate_hz` whatever the cell's pace, keeping only the newest
+    /// frame that waits for room and counting the ones it replaced as dropped. Off: batch
+    /// mode, every frame goes through, paced by back-pressure.
+    #[serde(default)]
+    pub live: bool,
     /// Continue the run in `out_dir` (`grasp run --resume`): its parts stay, new ones follow.
     #[serde(default)]
     pub resume: bool,

@@ -40,7 +40,8 @@ pub struct FrameHeader {
     pub width: u32,
     pub height: u32,
     pub sections: [u32; 7],
-    pub reserved: u32,
+    /// END only: frames this camera dropped in live mode (a newer frame replaced them).
+    pub dropped: u32,
 }
 
 impl FrameHeader {
@@ -74,7 +75,8 @@ pub struct PreparedHeader {
     /// Preprocessing time, ns.
     pub prep_ns: u64,
     pub sections: [u32; 5],
-    pub reserved: u32,
+    /// END only: the camera's dropped frames, passed on.
+    pub dropped: u32,
 }
 
 impl PreparedHeader {
