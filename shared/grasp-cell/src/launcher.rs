@@ -250,7 +250,9 @@ impl Cell {
             let ours = format!("{}{}", topics::SCORER_NODE_PREFIX, self.scorer_prefix);
             let scorers = live.iter().filter(|p| p.name.starts_with(&ours)).count();
             let want_scorers = if self.role.runs_scorers() { self.cfg.scorers } else { 0 };
-            if self.role.stages().iter().all(|s| has(stage_node(s))) && scorers >= want_scorers.min(1) {
+            // Every scorer this launcher started, not just one: a job sent while a scorer still
+            // loads its model would start on fewer scorers than asked for.
+            if self.role.stages().iter().all(|s| has(stage_node(s))) && scorers >= want_scorers {
                 return Ok(());
             }
             if start.elapsed() > timeout {
