@@ -60,17 +60,16 @@ fn parent_of(pid: i32) -> Option<i32> {
 
 /// The cell config of configs/zenoh-local.toml with the head's address and a short lease.
 fn cell_config(dir: &Path, cell: &str, head: &str) -> PathBuf {
-    let text = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/zenoh-local.toml")).unwrap();
-    let text = text
-        .replace("127.0.0.1:7447", &format!("{head}:7447"))
-        .replace("cell = \"zlocal\"", &format!("cell = \"{cell}\""))
-        .replace("lease_ms = 10000", "lease_ms = 2000")
-        // One torch thread per scorer: these hosts share the test machine's cores.
-        .replace("threads = 0", "threads = 1");
-    assert!(text.contains(&format!("{head}:7447")) && text.contains("lease_ms = 2000"), "configs/zenoh-local.toml changed shape");
-    let p = dir.join("cell.toml");
-    std::fs::write(&p, text).unwrap();
-    p
+    zenoh_local_config(
+        &dir.join("cell.toml"),
+        &[
+            ("127.0.0.1:7447", format!("{head}:7447")),
+            ("cell = \"zlocal\"", format!("cell = \"{cell}\"")),
+            ("lease_ms = 10000", "lease_ms = 2000".into()),
+            // One torch thread per scorer: these hosts share the test machine's cores.
+            ("threads = 0", "threads = 1".into()),
+        ],
+    )
 }
 
 fn run_on_head(hosts: &Hosts, config: &Path, data: &Path, run_dir: &Path, out: &Path) -> Command {

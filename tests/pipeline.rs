@@ -13,21 +13,28 @@ fn eval_json(dataset: &Path, out: &Path) -> serde_json::Value {
 }
 
 fn run_json(cell: &str, dataset: &Path, scorers: usize, run_dir: &Path, out: &Path) -> serde_json::Value {
-    let o = grasp(&[
+    run_json_with(cell, dataset, scorers, run_dir, out, &[])
+}
+
+/// `grasp run` with `extra` flags, and its report.
+fn run_json_with(cell: &str, dataset: &Path, scorers: usize, run_dir: &Path, out: &Path, extra: &[&str]) -> serde_json::Value {
+    let scorers = scorers.to_string();
+    let mut args = vec![
         "run",
         "--cell",
         cell,
         "--dataset",
         dataset.to_str().unwrap(),
         "--scorers",
-        &scorers.to_string(),
+        &scorers,
         "--out",
         run_dir.to_str().unwrap(),
         "--json",
         out.to_str().unwrap(),
         "--quiet",
-    ]);
-    ok(&o);
+    ];
+    args.extend(extra);
+    ok(&grasp(&args));
     json(out)
 }
 
@@ -409,24 +416,7 @@ fn a_live_run_drops_the_frames_it_cannot_keep_up_with_and_searches_the_newest() 
     synth(&data, 30, 4);
     let eval = eval_json(&data, &d.path().join("eval.json"));
     let (run_dir, out) = (d.path().join("run"), d.path().join("run.json"));
-    let o = grasp(&[
-        "run",
-        "--cell",
-        "e2e-live",
-        "--dataset",
-        data.to_str().unwrap(),
-        "--scorers",
-        "1",
-        "--live",
-        "--rate",
-        "200",
-        "--out",
-        run_dir.to_str().unwrap(),
-        "--json",
-        out.to_str().unwrap(),
-        "--quiet",
-    ]);
-    ok(&o);
+    let run = run_json_with("e2e-live", &data, 1, &run_dir, &out, &["--live", "--rate", "200"]);
     let s = summary(&run_dir);
     let (searched, dropped) = (s["frames"].as_u64().unwrap(), s["frames_dropped"].as_u64().unwrap());
     assert_eq!(searched + dropped, 30, "{s}");
@@ -434,7 +424,6 @@ fn a_live_run_drops_the_frames_it_cannot_keep_up_with_and_searches_the_newest() 
     assert!(searched >= 2, "{s}");
     let by_image: std::collections::HashMap<String, serde_json::Value> =
         eval["per_image"].as_array().unwrap().iter().map(|p| (p["image"].as_str().unwrap().to_string(), p["grasps"].clone())).collect();
-    let run = json(&out);
     let images = run["per_image"].as_array().unwrap();
     assert_eq!(images.len() as u64, searched);
     for p in images {

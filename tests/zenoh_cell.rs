@@ -15,12 +15,10 @@ fn repo() -> PathBuf {
 /// The shipped zenoh config under another cell name, on a free port (tests run in parallel).
 fn zenoh_config(dir: &Path, cell: &str) -> PathBuf {
     let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
-    let text = std::fs::read_to_string(repo().join("configs/zenoh-local.toml")).unwrap();
-    assert!(text.contains("127.0.0.1:7447") && text.contains("cell = \"zlocal\""), "configs/zenoh-local.toml changed shape");
-    let text = text.replace("127.0.0.1:7447", &format!("127.0.0.1:{port}")).replace("cell = \"zlocal\"", &format!("cell = \"{cell}\""));
-    let p = dir.join(format!("{cell}.toml"));
-    std::fs::write(&p, text).unwrap();
-    p
+    zenoh_local_config(
+        &dir.join(format!("{cell}.toml")),
+        &[("127.0.0.1:7447", format!("127.0.0.1:{port}")), ("cell = \"zlocal\"", format!("cell = \"{cell}\""))],
+    )
 }
 
 fn run_args<'a>(config: &'a str, data: &'a str, scorers: &'a str, run_dir: &'a str, out: &'a str) -> Vec<&'a str> {
