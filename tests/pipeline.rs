@@ -254,49 +254,6 @@ fn frames_dropped_from_a_scorer_cache_are_resent_and_results_do_not_change() {
     assert!(s["batches_resent"].as_u64().unwrap() > 0, "the tiny cache forced resends: {s}");
 }
 
-/// `grasp sweep`: every (w, c1, c2) setting gives what `grasp eval` gives with that setting,
-/// and DuckDB reads the whole grid with its hive folders as columns.
-#[test]
-fn a_sweep_runs_each_setting_like_eval_and_duckdb_reads_the_grid() {
-    let python = std::env::var("GRASP_PYTHON").expect("GRASP_PYTHON is not set: run the suite through scripts/test.sh");
-    let d = tempfile::tempdir().unwrap();
-    let data = d.path().join("data");
-    synth(&data, 3, 2);
-    let out = d.path().join("sweep");
-    let fast = ["--swarm-size", "16", "--max-iter", "4"];
-    let mut args = vec![
-        "sweep",
-        "--cell",
-        "e2e-sweep",
-        "--dataset",
-        data.to_str().unwrap(),
-        "--w-grid",
-        "0.5,0.9",
-        "--c2-grid",
-        "1.2",
-        "--out",
-        out.to_str().unwrap(),
-        "--quiet",
-    ];
-    args.extend(fast);
-    ok(&grasp(&args));
-    let rows = json(&out.join("sweep.json"));
-    assert_eq!(rows.as_array().unwrap().len(), 2);
-    for r in rows.as_array().unwrap() {
-        let w = r["w"].as_f64().unwrap().to_string();
-        let e = d.path().join(format!("eval-{w}.json"));
-        let mut eargs = vec!["eval", "--dataset", data.to_str().unwrap(), "--w", &w, "--c2", "1.2", "--json", e.to_str().unwrap(), "--quiet"];
-        eargs.extend(fast);
-        ok(&grasp(&eargs));
-        let ev = json(&e);
-        assert_eq!((&r["accuracy_top1"], &r["accuracy_topk"], &r["images"]), (&ev["accuracy_top1"], &ev["accuracy_topk"], &ev["images"]), "w={w}");
-        assert!(r["run_dir"].as_str().unwrap().ends_with(&format!("w={w}/c1=1.5/c2=1.2")), "{r}");
-    }
-    let q = "import duckdb, sys; print(duckdb.sql(f\"select w::double, c2::double, count(distinct frame), min(pso_w) from read_parquet('{sys.argv[1]}/*/*/*/results*.parquet', hive_partitioning = true) group by all order by 1\").fetchall())";
-    let o = ok(&Command::new(&python).arg("-c").arg(q).arg(&out).output().unwrap());
-    assert_eq!(o.trim(), "[(0.5, 1.2, 3, 0.5), (0.9, 1.2, 3, 0.9)]");
-}
-
 #[test]
 fn a_scorer_that_refuses_every_batch_fails_the_frames_instead_of_hanging_the_run() {
     use grasp_wire::messages::{ScoresHeader, WorkHeader, score_status, work_kind};

@@ -2,7 +2,6 @@
 //! the rectangle metric.
 
 use crate::config::DetectorConfig;
-use crate::draw;
 use crate::progress::bar;
 use crate::report::{EngineReport, EvalReport, PerImage, Skipped};
 use crate::scorers::{Scorers, WorkerScorer};
@@ -44,16 +43,16 @@ pub fn run_image(s: &LoadedSample, cfg: &DetectorConfig, scorers: &Scorers) -> R
     Ok(ImageRun { grasps: det.grasps, iterations: det.iterations, evaluations: det.evaluations, ms: t0.elapsed().as_secs_f64() * 1e3 })
 }
 
-/// Draws labels (green) and predictions (top-1 red, others orange) onto the image.
+/// The image zoomed to the object, labels (green) and predictions (top-1 red, others orange)
+/// drawn on it, a caption and the colour key.
 pub fn annotate(s: &LoadedSample, grasps: &[Detected], path: &Path) -> Result<()> {
-    let mut img = s.image.clone();
-    for r in &s.positives {
-        draw::rectangle(&mut img, r, draw::LABEL, 1);
-    }
-    for (i, g) in grasps.iter().enumerate().rev() {
-        let (colour, thick) = if i == 0 { (draw::PREDICTED, 2) } else { (draw::PREDICTED_OTHER, 1) };
-        draw::rectangle(&mut img, &g.grasp().rectangle(), colour, thick);
-    }
+    let preds: Vec<grasp_core::Rectangle> = grasps.iter().map(|g| g.grasp().rectangle()).collect();
+    let caption = match grasps.first() {
+        Some(g) => format!("{}: {} grasp(s), best score {:.3}", s.id, grasps.len(), g.score),
+        None => format!("{}: no grasp", s.id),
+    };
+    let img =
+        grasp_report::annotate::annotated(&s.image, &s.positives, &preds, &caption, 420).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
     grasp_data::image_io::save_png(&img, path)?;
     Ok(())
 }

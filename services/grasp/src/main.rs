@@ -6,13 +6,16 @@ mod bench_detector;
 mod bench_pipeline;
 mod config;
 mod defaults;
-mod draw;
 mod eval;
 mod progress;
 mod report;
+mod report_cmd;
+mod report_run;
+mod report_sweep;
 mod run_cmd;
 mod scorers;
 mod sweep_cmd;
+mod sweep_trials;
 mod train_cmd;
 
 use anyhow::{Context, Result};
@@ -166,9 +169,14 @@ enum Cmd {
     /// Run one batch job through a cell (starting one if none is up): every frame's candidates
     /// and results land in a Parquet run directory; prints the `grasp eval` summary.
     Run(run_cmd::RunArgs),
-    /// A grid over PSO's w, c1, c2 through one cell: one Parquet run per setting in hive-style
-    /// folders (w=../c1=../c2=..), and a table of their accuracy and speed.
+    /// Search PSO's settings through one cell (grid, random or TPE; resumable): one Parquet run
+    /// per trial in SWEEP_DIR/trials/trial=NNNN/, and SWEEP_DIR/trials.parquet with one row per
+    /// trial (its settings, accuracy and speed).
     Sweep(sweep_cmd::SweepArgs),
+    /// Write RUN_OR_SWEEP_DIR/report/index.html with PNG plots: for a sweep, accuracy over each
+    /// setting, a w x c1 heat map and the speed/accuracy Pareto front; for a run, convergence,
+    /// score distributions and the worst frames.
+    Report(report_cmd::ReportArgs),
     /// The echo peer of `grasp bench transport` (internal).
     #[command(name = "bench-echo", hide = true)]
     BenchEcho {
@@ -259,6 +267,7 @@ fn real_main() -> Result<()> {
         Cmd::Up(args) => run_cmd::up(args),
         Cmd::Run(args) => run_cmd::run(args),
         Cmd::Sweep(args) => sweep_cmd::sweep(args),
+        Cmd::Report(args) => report_cmd::report(args),
         Cmd::Bench(args) => bench::run(args),
         Cmd::BenchEcho { cell, config } => bench_pipeline::echo(&cell, config.as_deref()),
     }

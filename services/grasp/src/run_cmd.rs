@@ -60,8 +60,6 @@ pub struct JobArgs {
     /// Detector TOML (see configs/grasp.toml); built-in defaults without it.
     #[arg(long = "detector-config", value_name = "FILE")]
     pub detector_config: Option<PathBuf>,
-    #[command(flatten)]
-    pub flags: DetectorFlags,
     /// Skip the candidates table (results only).
     #[arg(long = "no-candidates")]
     pub no_candidates: bool,
@@ -82,6 +80,8 @@ pub struct JobArgs {
 pub struct RunArgs {
     #[command(flatten)]
     pub job: JobArgs,
+    #[command(flatten)]
+    pub flags: DetectorFlags,
     /// Run directory for the candidates*.parquet and results*.parquet parts, job.json and
     /// run.json (default: runs/<run name>).
     #[arg(long, value_name = "RUN_DIR", conflicts_with = "resume")]
@@ -120,18 +120,19 @@ pub struct JobSetup {
 }
 
 impl JobArgs {
-    pub fn resolve(&self) -> Result<JobSetup> {
-        self.resolve_with(None)
+    /// The jobs' setup, with the detector from --detector-config (or the defaults) and `flags`.
+    pub fn resolve(&self, flags: &DetectorFlags) -> Result<JobSetup> {
+        self.resolve_with(flags, None)
     }
 
     /// As [`JobArgs::resolve`], but dataset, model, detector and candidate logging from `earlier`
     /// (the job of a run being resumed) instead of the flags.
-    pub fn resolve_with(&self, earlier: Option<&JobSpec>) -> Result<JobSetup> {
+    pub fn resolve_with(&self, flags: &DetectorFlags, earlier: Option<&JobSpec>) -> Result<JobSetup> {
         let cfg = cell_config(self.cell.config.as_deref(), self.cell.cell.as_deref(), self.cell.scorers)?;
         let (detector, model, source) = match earlier {
             Some(j) => (j.detector.clone(), PathBuf::from(&j.model), PathBuf::from(&j.source)),
             None => (
-                self.flags.resolve(self.detector_config.as_deref())?,
+                flags.resolve(self.detector_config.as_deref())?,
                 model_path(&self.cell, &cfg.model)?,
                 defaults::dataset_or_default(self.dataset.clone())?,
             ),
@@ -189,6 +190,8 @@ impl JobSetup {
             live: false,
             resume: false,
             skip_frames: Vec::new(),
+            trials: Vec::new(),
+            share_scores: false,
         }
     }
 
@@ -292,7 +295,7 @@ pub fn run(a: RunArgs) -> Result<()> {
                 .with_context(|| format!("cannot resume {}: it has no {} (not a run directory?)", dir.display(), grasp_store::JOB_FILE))?;
             let earlier: JobSpec =
                 serde_json::from_str(&text).with_context(|| format!("{}/{} is not a job", dir.display(), grasp_store::JOB_FILE))?;
-            let setup = a.job.resolve_with(Some(&earlier))?;
+            let setup = a.job.resolve_with(&a.flags, Some(&earlier))?;
             let job = resumed_job(&dir, earlier, &setup.model_fingerprint)?;
             if !setup.quiet {
                 eprintln!("resuming {}: {} frame(s) already done", dir.display(), job.skip_frames.len());
@@ -300,7 +303,7 @@ pub fn run(a: RunArgs) -> Result<()> {
             (setup, job, dir)
         }
         None => {
-            let setup = a.job.resolve()?;
+            let setup = a.job.resolve(&a.flags)?;
             let (run_id, name) = new_run_name("run")?;
             let out = a.out.clone().unwrap_or_else(|| PathBuf::from("runs").join(&name));
             std::fs::create_dir_all(&out).with_context(|| format!("cannot create run directory {}", out.display()))?;

@@ -1,124 +1,255 @@
-//! `grasp sweep`: a grid over PSO's w, c1 and c2 through one cell, one Parquet run per
-//! setting in hive-style folders (`w=0.7/c1=1.5/c2=1.5/`), and a table of what each gave.
+//! `grasp sweep`: a search over the detector's PSO settings through one cell. Each trial is a
+//! run (`SWEEP_DIR/trials/trial=NNNN/`); `SWEEP_DIR/trials.parquet` holds one row per trial
+//! and is what a repeated command (more --trials, or after a kill) continues from.
 
-use crate::progress::RunBar;
+use crate::config::{CenterMode, DetectorFlags};
 use crate::run_cmd::JobArgs;
+use crate::sweep_trials::{self, SweepPlan, TrialOutcome};
 use anyhow::{Context, Result, bail};
-use grasp_cell::new_run_name;
-use std::path::PathBuf;
+use grasp_store::trials::{COMPLETE, FAILED, RUNNING};
+use grasp_sweep::{Domain, Objective, Param, Search, Space, Trial, propose};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
 
 #[derive(Debug, clap::Args)]
 pub struct SweepArgs {
     #[command(flatten)]
     pub job: JobArgs,
-    /// Inertia weights to try (default: the config's w).
+    /// How trials are chosen: grid (every combination of the choices), random, or tpe (a
+    /// Tree-structured Parzen Estimator: random for the first 4 finished trials, then drawn
+    /// where the best quarter of the finished trials are). Default: grid when every setting is a
+    /// list of choices, random otherwise.
+    #[arg(long, value_name = "grid|random|tpe")]
+    pub search: Option<Search>,
+    /// Trials in all, counting those already in SWEEP_DIR (default: the grid's size; 10 for
+    /// random and tpe). Run the same command with a larger N to add trials.
+    #[arg(long, value_name = "N")]
+    pub trials: Option<usize>,
+    /// Inertia weight: a range `LO:HI`, choices `A,B,C` or one value.
+    #[arg(long, value_name = "SPEC", allow_hyphen_values = true)]
+    pub w: Option<String>,
+    /// Cognitive coefficient (range, choices or value).
+    #[arg(long, value_name = "SPEC")]
+    pub c1: Option<String>,
+    /// Social coefficient (range, choices or value).
+    #[arg(long, value_name = "SPEC")]
+    pub c2: Option<String>,
+    /// Particles per swarm (range, choices or value; whole numbers).
+    #[arg(long = "swarm-size", value_name = "SPEC")]
+    pub swarm_size: Option<String>,
+    /// Search iterations after initialisation (range, choices or value; whole numbers).
+    #[arg(long, alias = "max-iter", value_name = "SPEC")]
+    pub iterations: Option<String>,
+    /// Early-stop score (range, choices or value; > 1 never stops early).
+    #[arg(long, value_name = "SPEC")]
+    pub prob: Option<String>,
+    /// Initialisation ends once a particle scores above this (range, choices or value).
+    #[arg(long = "init-threshold", value_name = "SPEC")]
+    pub init_threshold: Option<String>,
+    /// The space as a file: one key per setting (w, c1, c2, swarm_size, iterations, prob,
+    /// init_threshold), each "LO:HI", a list or a value; flags override its keys.
+    #[arg(long, value_name = "FILE.toml")]
+    pub space: Option<PathBuf>,
+    /// Inertia weights to try, as a grid (the same as --w A,B,C).
     #[arg(long = "w-grid", value_delimiter = ',', value_name = "W,...")]
     pub w_grid: Vec<f64>,
-    /// Cognitive coefficients to try (default: the config's c1).
+    /// Cognitive coefficients to try, as a grid.
     #[arg(long = "c1-grid", value_delimiter = ',', value_name = "C1,...")]
     pub c1_grid: Vec<f64>,
-    /// Social coefficients to try (default: the config's c2).
+    /// Social coefficients to try, as a grid.
     #[arg(long = "c2-grid", value_delimiter = ',', value_name = "C2,...")]
     pub c2_grid: Vec<f64>,
-    /// Sweep directory (default: runs/sweep-<time>); each setting's run goes below it.
+    /// What the search maximises: top1 or topk accuracy.
+    #[arg(long, default_value = "top1", value_name = "top1|topk")]
+    pub objective: grasp_sweep::objective::Metric,
+    /// Accuracy under a budget: a trial whose mean compute per image (preprocessing plus
+    /// scoring) is over MS ranks below every trial within it.
+    #[arg(long = "budget-ms", value_name = "MS")]
+    pub budget_ms: Option<f64>,
+    /// Seed of the sampler and of every trial's swarms.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Grasps per image (top-k accuracy).
+    #[arg(long = "top-k", value_name = "K")]
+    pub top_k: Option<usize>,
+    /// Crop centre: image or labels.
+    #[arg(long)]
+    pub center: Option<CenterMode>,
+    /// Early stop on a stalled search (see grasp run --patience).
+    #[arg(long, value_name = "N")]
+    pub patience: Option<usize>,
+    /// Trials in flight at once, sharing the cell's scorers, each frame's preprocessing and
+    /// identical batches (trials with the same seed and swarm size start from the same swarm).
+    #[arg(long, value_name = "P", default_value_t = 4)]
+    pub parallel: usize,
+    /// Score every trial's batches itself (to measure what sharing saves).
+    #[arg(long = "no-shared-work")]
+    pub no_shared_work: bool,
+    /// Sweep directory (default: runs/sweep-<time>).
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
-    /// Also write the sweep table (sweep.json) here.
+    /// Also write the trials as JSON here.
     #[arg(long, value_name = "OUT")]
     pub json: Option<PathBuf>,
 }
 
-/// One setting's outcome.
-#[derive(Debug, serde::Serialize)]
-pub struct SweepRow {
-    pub w: f64,
-    pub c1: f64,
-    pub c2: f64,
-    pub images: usize,
-    pub accuracy_top1: f64,
-    pub accuracy_topk: f64,
-    pub evaluations_per_image_mean: Option<f64>,
-    pub images_per_second: Option<f64>,
-    pub run_dir: String,
+impl SweepArgs {
+    /// The space from --space, the setting flags and the grid flags (later ones win).
+    fn space(&self) -> Result<Space> {
+        let mut space = match &self.space {
+            Some(p) => {
+                let text = std::fs::read_to_string(p).with_context(|| format!("cannot read space file {}", p.display()))?;
+                Space::from_toml(&text).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?
+            }
+            None => Space::default(),
+        };
+        let flags = [
+            (Param::W, &self.w),
+            (Param::C1, &self.c1),
+            (Param::C2, &self.c2),
+            (Param::SwarmSize, &self.swarm_size),
+            (Param::Iterations, &self.iterations),
+            (Param::Prob, &self.prob),
+            (Param::InitThreshold, &self.init_threshold),
+        ];
+        for (p, spec) in flags {
+            if let Some(s) = spec {
+                space.set(p, Domain::parse(p, s).map_err(|e| anyhow::anyhow!("--{}: {e}", p.name().replace('_', "-")))?);
+            }
+        }
+        for (p, grid) in [(Param::W, &self.w_grid), (Param::C1, &self.c1_grid), (Param::C2, &self.c2_grid)] {
+            if !grid.is_empty() {
+                space.set(p, Domain::Choices(grid.clone()));
+            }
+        }
+        Ok(space)
+    }
 }
 
 pub fn sweep(a: SweepArgs) -> Result<()> {
-    let setup = a.job.resolve()?;
-    let base = &setup.detector;
-    let or_base = |g: &[f64], v: f64| if g.is_empty() { vec![v] } else { g.to_vec() };
-    let grid: Vec<(f64, f64, f64)> = or_base(&a.w_grid, base.pso.w)
-        .iter()
-        .flat_map(|&w| or_base(&a.c1_grid, base.pso.c1).into_iter().map(move |c1| (w, c1)))
-        .flat_map(|(w, c1)| or_base(&a.c2_grid, base.pso.c2).into_iter().map(move |c2| (w, c1, c2)))
-        .collect();
+    let flags = DetectorFlags { seed: a.seed, top_k: a.top_k, center: a.center, patience: a.patience, ..Default::default() };
+    let setup = a.job.resolve(&flags)?;
+    let space = a.space()?;
+    let all_choices = space.dims.iter().all(|(_, d)| matches!(d, Domain::Choices(_)));
+    let search = a.search.unwrap_or(if all_choices { Search::Grid } else { Search::Random });
+    let capacity = search.capacity(&space).map_err(|e| anyhow::anyhow!("--search grid: {e}"))?;
+    let trials = a.trials.unwrap_or(capacity.unwrap_or(10));
+    if trials == 0 {
+        bail!("--trials must be at least 1");
+    }
+    if a.parallel == 0 {
+        bail!("--parallel must be at least 1");
+    }
     let out = match &a.out {
         Some(o) => o.clone(),
-        None => PathBuf::from("runs").join(new_run_name("sweep")?.1),
+        None => PathBuf::from("runs").join(grasp_cell::new_run_name("sweep")?.1),
     };
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create sweep directory {}", out.display()))?;
     let out = std::fs::canonicalize(&out)?;
-    let mut settings = Vec::new();
-    for &(w, c1, c2) in &grid {
-        let mut det = base.clone();
-        (det.pso.w, det.pso.c1, det.pso.c2) = (w, c1, c2);
-        det.pso.validate().map_err(|e| anyhow::anyhow!("w={w} c1={c1} c2={c2}: {e}"))?;
-        settings.push(det);
-    }
-    let frames = setup.frames();
-    let mut session = setup.open_session(&out.join("cell.log"))?;
-    let mut rows = Vec::new();
-    for (i, det) in settings.into_iter().enumerate() {
-        let (w, c1, c2) = (det.pso.w, det.pso.c1, det.pso.c2);
-        let dir = out.join(format!("w={w}")).join(format!("c1={c1}")).join(format!("c2={c2}"));
-        let (run, name) = new_run_name("run")?;
-        let job = setup.job(run, name, &dir, det.clone(), 0.0);
-        if !setup.quiet {
-            eprintln!("sweep {}/{}: w={w} c1={c1} c2={c2}", i + 1, grid.len());
+    let objective = Objective { metric: a.objective, budget_ms: a.budget_ms };
+    let plan = SweepPlan { search, space, base: setup.detector.clone(), objective, dataset: setup.source.display().to_string() };
+    plan.check_or_record(&out)?;
+
+    let mut rows = grasp_store::read_trials(&out)?;
+    for r in rows.iter_mut().filter(|r| r.state == RUNNING) {
+        // Killed while it ran: it runs again, from scratch, with the values it was given.
+        if !a.job.quiet {
+            eprintln!("trial {} was cut short; running it again", r.trial);
         }
-        let (summary, outcomes) = session.run_job(&job, &RunBar::new(frames, setup.quiet))?;
-        let r = setup.report(&summary, outcomes, &det)?;
-        rows.push(SweepRow {
-            w,
-            c1,
-            c2,
-            images: r.images,
-            accuracy_top1: r.accuracy_top1,
-            accuracy_topk: r.accuracy_topk,
-            evaluations_per_image_mean: r.evaluations_per_image_mean,
-            images_per_second: r.images_per_second,
-            run_dir: dir.display().to_string(),
-        });
+        let _ = std::fs::remove_dir_all(&r.run_dir);
+    }
+    let finished = rows.iter().filter(|r| r.state != RUNNING).count();
+    if !a.job.quiet && finished > 0 {
+        eprintln!("{}: {finished} trial(s) already finished", out.display());
+    }
+    let mut session = setup.open_session(&out.join("cell.log"))?;
+    let started = Instant::now();
+    let mut new_failures = 0;
+    let (mut evaluations, mut shared) = (0u64, 0u64);
+    let mut index = 0;
+    let limit = capacity.map_or(trials, |c| trials.min(c));
+    while index < limit {
+        // The next wave: up to --parallel unfinished trials, proposed from every finished one.
+        let mut wave = Vec::new();
+        while index < limit && wave.len() < a.parallel {
+            if rows.iter().any(|r| r.trial as usize == index && r.state != RUNNING) {
+                index += 1;
+                continue;
+            }
+            let values = match rows.iter().find(|r| r.trial as usize == index) {
+                Some(r) => plan.values_of(r),
+                None => {
+                    let history: Vec<Trial> = rows.iter().map(|r| Trial { values: plan.values_of(r), objective: r.objective }).collect();
+                    match propose(plan.search, &plan.space, plan.base.seed, index, &history) {
+                        Some(v) => v,
+                        None => break,
+                    }
+                }
+            };
+            let row = plan.running_row(index as u32, &values, &out);
+            rows.retain(|r| r.trial != row.trial);
+            rows.push(row);
+            wave.push((index, values));
+            index += 1;
+        }
+        if wave.is_empty() {
+            break;
+        }
+        rows.sort_by_key(|r| r.trial);
+        grasp_store::write_trials(&out, &rows)?;
+        let outcomes = sweep_trials::run_wave(&mut session, &setup, &plan, &out, &wave, !a.no_shared_work)?;
+        for (i, o) in outcomes {
+            let row = rows.iter_mut().find(|r| r.trial as usize == i).expect("wave rows were added");
+            match o {
+                TrialOutcome::Complete(f) => {
+                    evaluations += f.evaluations;
+                    shared += f.evaluations_shared;
+                    row.state = COMPLETE.into();
+                    row.accuracy_top1 = Some(f.top1);
+                    row.accuracy_topk = Some(f.topk);
+                    row.ms_per_image_mean = f.ms_per_image;
+                    row.images_per_second = f.images_per_second;
+                    row.evaluations_per_image_mean = f.evaluations_per_image;
+                    row.objective = Some(plan.objective.value(f.top1, f.topk, f.ms_per_image));
+                    row.duration_s = Some(f.duration_s);
+                }
+                TrialOutcome::Failed(e) => {
+                    eprintln!("trial {i} failed: {e:#}");
+                    new_failures += 1;
+                    row.state = FAILED.into();
+                    row.error = Some(format!("{e:#}"));
+                }
+            }
+        }
+        grasp_store::write_trials(&out, &rows)?;
     }
     session.close();
-    if rows.is_empty() {
-        bail!("empty grid");
-    }
-    let text = serde_json::to_string_pretty(&rows)? + "\n";
-    let table = out.join("sweep.json");
-    std::fs::write(&table, &text).with_context(|| format!("cannot write {}", table.display()))?;
+    let text = serde_json::to_string_pretty(&rows.iter().map(sweep_trials::row_json).collect::<Vec<_>>())? + "\n";
     if let Some(p) = &a.json {
         std::fs::write(p, &text).with_context(|| format!("cannot write {}", p.display()))?;
     }
-    let mut order: Vec<&SweepRow> = rows.iter().collect();
-    order.sort_by(|x, y| y.accuracy_top1.total_cmp(&x.accuracy_top1));
-    println!("{:>6} {:>6} {:>6} {:>7} {:>7} {:>8} {:>9}", "w", "c1", "c2", "top-1", "top-k", "evals", "images/s");
-    for r in order {
-        println!(
-            "{:>6} {:>6} {:>6} {:>6.1}% {:>6.1}% {:>8.0} {:>9.2}",
-            r.w,
-            r.c1,
-            r.c2,
-            100.0 * r.accuracy_top1,
-            100.0 * r.accuracy_topk,
-            r.evaluations_per_image_mean.unwrap_or(f64::NAN),
-            r.images_per_second.unwrap_or(f64::NAN)
-        );
-    }
+    print!("{}", sweep_trials::table(&plan, &rows));
     eprintln!(
-        "sweep: {} runs in {} (query them all: read_parquet('{}/*/*/*/results*.parquet', hive_partitioning = true))",
+        "sweep: {} trial(s) in {} ({:.1} s this time); trials.parquet is the table, and read_parquet('{}/trials/*/results*.parquet', hive_partitioning = true) every trial's results",
         rows.len(),
         out.display(),
+        started.elapsed().as_secs_f64(),
         out.display()
     );
+    if evaluations > 0 {
+        eprintln!(
+            "sweep: {shared} of the {evaluations} particle evaluations run this time ({:.1}%) were another trial's identical batch, scored once{}",
+            100.0 * shared as f64 / evaluations as f64,
+            if a.no_shared_work { " (--no-shared-work: none shared)" } else { "" }
+        );
+    }
+    if new_failures > 0 {
+        bail!("{new_failures} trial(s) failed (see above and {})", out.join(grasp_store::trials::TRIALS_FILE).display());
+    }
     Ok(())
+}
+
+/// Where trial `i` runs.
+pub fn trial_dir(out: &Path, i: u32) -> PathBuf {
+    out.join("trials").join(format!("trial={i:04}"))
 }

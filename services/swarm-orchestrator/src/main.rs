@@ -1,7 +1,12 @@
-//! swarm-orchestrator: one particle swarm per prepared frame, many frames in flight. Each
-//! swarm iteration goes to one scorer as one batch; the PSO update runs when its scores come
-//! back. Every scored particle and every result goes to the run's Parquet files; results also
-//! go out on the results topic.
+//! swarm-orchestrator: one particle swarm per prepared frame and run, many frames in flight.
+//! Each swarm iteration goes to one scorer as one batch; the PSO update runs when its scores
+//! come back. Every scored particle and every result goes to the run's Parquet files; results
+//! also go out on the results topic.
+//!
+//! A job may hold several runs over the same frames (a sweep's trials): each frame is taken
+//! once and sent to each scorer once, every run searches it with its own swarm, and their
+//! batches share the scorers; with `share_scores`, identical batches are scored once
+//! (`shared`).
 //!
 //! Fault tolerance: scorers are found (and lost) through the transport's peer list. A batch
 //! whose scorer died, or that a scorer could not score because it lacked the frame, is sent
@@ -10,15 +15,18 @@
 
 mod run;
 mod scorers;
+mod shared;
 
 use clap::Parser;
 use grasp_service::{Idle, ServiceArgs, ServiceError};
+use grasp_store::Flush;
 use grasp_wire::codec::{GRASP_BYTES, bytes_to_rects, get_f32s, put_grasps};
 use grasp_wire::job::JobSpec;
 use grasp_wire::messages::{JobHeader, PreparedHeader, ResultHeader, ScoresHeader, WorkHeader, frame_status, result_kind, score_status, work_kind};
 use grasp_wire::{Receiver, Sender, Transport, WireError, sections, topics};
 use run::Run;
 use scorers::Scorers;
+use shared::{Lookup, SharedFrame, batch_key};
 use std::collections::{BTreeMap, HashMap, VecDeque};
 use std::time::{Duration, Instant};
 
@@ -36,17 +44,42 @@ fn main() {
     grasp_service::main("swarm-orchestrator", run)
 }
 
+/// A batch out for scoring.
+struct InFlight {
+    run: u64,
+    seq: u64,
+    scorer: String,
+    sent: Instant,
+    /// Its key in the frame's shared batches, when other runs may wait for its scores.
+    key: Option<u64>,
+}
+
+/// `Slot::batch` of a swarm whose pending batch waits for another run's identical one.
+const WAITING: u64 = 0;
+
+/// The job being run: its frames and its runs (one, or a sweep's trials).
+struct Active {
+    /// The job's id: its frames carry it, and scorers cache them under it for every run.
+    stream: u64,
+    share: bool,
+    runs: BTreeMap<u64, Run>,
+    frames: BTreeMap<u64, SharedFrame>,
+    /// Every camera's END arrived: no more frames of this job.
+    ended: bool,
+}
+
 struct Orchestrator<T: Transport> {
     scorers: Scorers<T>,
-    /// batch id -> (run, frame seq, scorer id, when sent)
-    inflight: HashMap<u64, (u64, u64, String, Instant)>,
+    inflight: HashMap<u64, InFlight>,
     /// A batch unanswered this long is sent again elsewhere (a scorer that hangs).
     batch_timeout: Duration,
-    /// Frames whose next batch waits for a scorer.
-    ready: VecDeque<u64>,
+    /// (run, frame) swarms whose next batch waits for a scorer.
+    ready: VecDeque<(u64, u64)>,
+    /// Batch ids start at 1 (0 is [`WAITING`]).
     next_batch: u64,
     jobs: VecDeque<JobSpec>,
-    run: Option<Run>,
+    active: Option<Active>,
+    flush: Flush,
     results: T::Sender<ResultHeader>,
     /// Per-camera result topics, opened as cameras show up.
     camera_results: BTreeMap<u32, T::Sender<ResultHeader>>,
@@ -67,7 +100,12 @@ fn run(args: &Args) -> Result<(), ServiceError> {
         ready: VecDeque::new(),
         next_batch: 1,
         jobs: VecDeque::new(),
-        run: None,
+        active: None,
+        flush: Flush {
+            candidate_group: cfg.orchestrator.candidate_row_group,
+            result_group: cfg.orchestrator.result_row_group,
+            every: Duration::from_millis(cfg.orchestrator.flush_ms),
+        },
         results,
         camera_results: BTreeMap::new(),
         outbox: VecDeque::new(),
@@ -89,16 +127,10 @@ fn run(args: &Args) -> Result<(), ServiceError> {
             }
             worked = true;
         }
-        if o.run.is_none()
+        if o.active.is_none()
             && let Some(j) = o.jobs.pop_front()
         {
-            let present = o.scorers.links.keys().cloned().collect();
-            let flush = grasp_store::Flush {
-                candidate_group: cfg.orchestrator.candidate_row_group,
-                result_group: cfg.orchestrator.result_row_group,
-                every: Duration::from_millis(cfg.orchestrator.flush_ms),
-            };
-            o.run = Some(Run::start(j, flush, present));
+            o.start(j);
             worked = true;
         }
         if last_refresh.elapsed() > Duration::from_millis(20) {
@@ -106,11 +138,11 @@ fn run(args: &Args) -> Result<(), ServiceError> {
             last_refresh = Instant::now();
         }
         worked |= o.receive_scores()?;
-        // Take new frames while there is room; none once the run's END arrived (the next
-        // run's frames wait until this run is closed).
+        // Take new frames while there is room; none once the job's END arrived (the next
+        // job's frames wait until this one is closed).
         let room = cfg.frames_in_flight(o.scorers.usable());
-        while let Some(r) = o.run.as_ref() {
-            if r.total.is_some() || r.slots.len() >= room {
+        while let Some(a) = o.active.as_ref() {
+            if a.ended || a.frames.len() >= room {
                 break;
             }
             match prepared.recv(|h, p| o.take_prepared(h, p))? {
@@ -119,14 +151,7 @@ fn run(args: &Args) -> Result<(), ServiceError> {
             }
         }
         worked |= o.dispatch()?;
-        // Close only once every frame result went out: run.json on disk tells `grasp run` the
-        // run is over, so nothing of it may still be waiting here.
-        if o.outbox.is_empty() && o.run.as_ref().is_some_and(Run::is_complete) {
-            let summary = o.run.take().expect("checked").close();
-            let h = ResultHeader { kind: result_kind::DONE, run: summary.run, seq: summary.frames, ..Default::default() };
-            o.outbox.push_back((h, serde_json::to_vec(&summary).unwrap_or_default()));
-            worked = true;
-        }
+        worked |= o.close_finished();
         worked |= o.flush_results(&t)?;
         if worked {
             idle.worked();
@@ -137,181 +162,279 @@ fn run(args: &Args) -> Result<(), ServiceError> {
 }
 
 impl<T: Transport> Orchestrator<T> {
+    fn start(&mut self, job: JobSpec) {
+        let present: Vec<String> = self.scorers.links.keys().cloned().collect();
+        let runs: BTreeMap<u64, Run> = job.runs().into_iter().map(|j| (j.run, Run::start(j, self.flush, present.clone()))).collect();
+        if runs.len() > 1 {
+            tracing::info!(job = job.run, runs = runs.len(), share = job.share_scores, "job with several runs over its frames");
+        }
+        self.active = Some(Active { stream: job.run, share: job.share_scores && runs.len() > 1, runs, frames: BTreeMap::new(), ended: false });
+    }
+
+    /// Closes the runs that are complete, once every frame result went out: run.json on disk
+    /// tells `grasp run` the run is over, so nothing of it may still be waiting here.
+    fn close_finished(&mut self) -> bool {
+        if !self.outbox.is_empty() {
+            return false;
+        }
+        let Some(a) = self.active.as_mut() else { return false };
+        let done: Vec<u64> = a.runs.iter().filter(|(_, r)| r.is_complete()).map(|(&id, _)| id).collect();
+        for id in &done {
+            let summary = a.runs.remove(id).expect("listed above").close();
+            let h = ResultHeader { kind: result_kind::DONE, run: summary.run, seq: summary.frames, ..Default::default() };
+            self.outbox.push_back((h, serde_json::to_vec(&summary).unwrap_or_default()));
+        }
+        if a.runs.is_empty() {
+            self.active = None;
+            self.ready.clear();
+        }
+        !done.is_empty()
+    }
+
     fn refresh(&mut self, t: &T) -> Result<(), WireError> {
         let peers = t.peers()?;
         let change = self.scorers.refresh(t, &peers)?;
-        for id in change.joined {
+        let runs = self.active.as_mut().map(|a| &mut a.runs);
+        let mut runs = runs.into_iter().flat_map(|r| r.values_mut()).collect::<Vec<_>>();
+        for id in &change.joined {
             tracing::info!(scorer = id, "scorer joined");
-            if let Some(r) = self.run.as_mut()
-                && !r.scorers_seen.contains(&id)
-            {
-                r.scorers_seen.push(id);
+            for r in runs.iter_mut().filter(|r| !r.scorers_seen.contains(id)) {
+                r.scorers_seen.push(id.clone());
+            }
+        }
+        for (id, _) in &change.lost {
+            for r in runs.iter_mut() {
+                r.scorers_lost.push(id.clone());
             }
         }
         for (id, owed) in change.lost {
             tracing::warn!(scorer = id, owed = owed.len(), "scorer lost; its batches go to the others");
             for b in owed {
-                if let Some((run, seq, _, _)) = self.inflight.remove(&b) {
-                    self.requeue(run, seq);
+                if let Some(f) = self.inflight.remove(&b) {
+                    self.requeue_batch(f);
                 }
             }
-            if let Some(r) = self.run.as_mut() {
-                r.scorers_lost.push(id);
-            }
         }
-        let overdue: Vec<u64> = self.inflight.iter().filter(|(_, v)| v.3.elapsed() > self.batch_timeout).map(|(&b, _)| b).collect();
+        let overdue: Vec<u64> = self.inflight.iter().filter(|(_, f)| f.sent.elapsed() > self.batch_timeout).map(|(&b, _)| b).collect();
         for b in overdue {
-            let (run, seq, id, _) = self.inflight.remove(&b).expect("listed above");
-            tracing::warn!(scorer = id, batch = b, "no answer within {:?}; batch sent again", self.batch_timeout);
-            if let Some(l) = self.scorers.links.get_mut(&id) {
+            let f = self.inflight.remove(&b).expect("listed above");
+            tracing::warn!(scorer = f.scorer, batch = b, "no answer within {:?}; batch sent again", self.batch_timeout);
+            if let Some(l) = self.scorers.links.get_mut(&f.scorer) {
                 l.owed.remove(&b);
             }
-            self.requeue(run, seq);
+            self.requeue_batch(f);
         }
         self.fail_if_unscorable();
         Ok(())
     }
 
-    /// A run none of whose scorers may score it (all run another model) cannot finish: its
+    /// A job none of whose scorers may score it (all run another model) cannot finish: its
     /// frames fail with the reason instead of waiting forever.
     fn fail_if_unscorable(&mut self) {
-        let Some(r) = self.run.as_mut() else { return };
         let all_excluded = !self.scorers.links.is_empty() && self.scorers.links.values().all(|l| l.excluded);
         if !all_excluded {
             return;
         }
-        let msg = format!(
-            "no scorer in the cell runs the job's model {} ({}); start the cell with that model or pass the cell's model to grasp run",
-            r.job.model_fingerprint, r.job.model
-        );
-        if r.error.is_none() {
-            tracing::error!(run = r.job.run, "{msg}");
-            r.error = Some(msg.clone());
+        let Some(a) = self.active.as_mut() else { return };
+        let mut finished = Vec::new();
+        for r in a.runs.values_mut() {
+            let msg = format!(
+                "no scorer in the cell runs the job's model {} ({}); start the cell with that model or pass the cell's model to grasp run",
+                r.job.model_fingerprint, r.job.model
+            );
+            if r.error.is_none() {
+                tracing::error!(run = r.job.run, "{msg}");
+                r.error = Some(msg.clone());
+            }
+            r.unscorable = Some(msg.clone());
+            let seqs: Vec<u64> = r.slots.keys().copied().collect();
+            for seq in seqs {
+                let slot = r.slots.remove(&seq).expect("listed above");
+                let age = slot.age_now();
+                let o = r.fail_frame(seq, slot.image, slot.path, slot.camera, age, msg.clone());
+                queue_result(&mut self.outbox, r.job.run, &o);
+                finished.push(seq);
+            }
         }
-        r.unscorable = Some(msg.clone());
-        let seqs: Vec<u64> = r.slots.keys().copied().collect();
-        for seq in seqs {
-            let slot = r.slots.remove(&seq).expect("listed above");
-            let age = slot.age_now();
-            let o = r.fail_frame(seq, slot.image, slot.path, slot.camera, age, msg.clone());
-            queue_result(&mut self.outbox, r.job.run, &o);
+        for seq in finished {
+            self.frame_done(seq);
         }
         self.ready.clear();
+    }
+
+    /// One run is done with frame `seq`; once every run is, scorers forget it.
+    fn frame_done(&mut self, seq: u64) {
+        let Some(a) = self.active.as_mut() else { return };
+        let Some(f) = a.frames.get_mut(&seq) else { return };
+        f.searching = f.searching.saturating_sub(1);
+        if f.searching == 0 {
+            a.frames.remove(&seq);
+            for l in self.scorers.links.values_mut() {
+                l.forget(a.stream, seq);
+            }
+        }
     }
 
     /// A batch refused by a scorer, or answered with the wrong number of scores: sent again up
     /// to [`MAX_REJECTIONS`] times per frame, then the frame fails with the reason. Requeueing
     /// forever was a livelock: a scorer that always refuses kept the run from ever ending.
-    fn reject(&mut self, run: u64, seq: u64, reason: String) {
-        let Some(r) = self.run.as_mut().filter(|r| r.job.run == run) else { return };
+    fn reject(&mut self, f: InFlight, reason: String) {
+        let (run, seq) = (f.run, f.seq);
+        let Some(r) = self.active.as_mut().and_then(|a| a.runs.get_mut(&run)) else { return };
         let Some(slot) = r.slots.get_mut(&seq) else { return };
         slot.rejected += 1;
         if slot.rejected < MAX_REJECTIONS {
-            self.requeue(run, seq);
+            self.requeue_batch(f);
             return;
         }
         let slot = r.slots.remove(&seq).expect("looked up above");
         let age = slot.age_now();
         let o = r.fail_frame(seq, slot.image, slot.path, slot.camera, age, format!("{reason}; given up after {MAX_REJECTIONS} tries"));
-        for l in self.scorers.links.values_mut() {
-            l.forget(run, seq);
-        }
         queue_result(&mut self.outbox, run, &o);
+        self.release_waiters(&f);
+        self.frame_done(seq);
     }
 
-    fn requeue(&mut self, run: u64, seq: u64) {
-        if let Some(r) = self.run.as_mut().filter(|r| r.job.run == run)
-            && let Some(slot) = r.slots.get_mut(&seq)
+    /// The runs waiting for `f`'s scores try again themselves.
+    fn release_waiters(&mut self, f: &InFlight) {
+        let Some(key) = f.key else { return };
+        let Some(a) = self.active.as_mut() else { return };
+        let waiting = a.frames.get_mut(&f.seq).map(|fr| fr.abandon(key)).unwrap_or_default();
+        for run in waiting {
+            if let Some(slot) = a.runs.get_mut(&run).and_then(|r| r.slots.get_mut(&f.seq)) {
+                slot.batch = None;
+                self.ready.push_back((run, f.seq));
+            }
+        }
+    }
+
+    /// A batch that must be sent again (its scorer died, timed out or lost the frame).
+    fn requeue_batch(&mut self, f: InFlight) {
+        self.release_waiters(&f);
+        if let Some(r) = self.active.as_mut().and_then(|a| a.runs.get_mut(&f.run))
+            && let Some(slot) = r.slots.get_mut(&f.seq)
         {
             slot.batch = None;
             r.resent += 1;
-            self.ready.push_back(seq);
+            self.ready.push_back((f.run, f.seq));
         }
     }
 
     fn take_prepared(&mut self, h: &PreparedHeader, p: &[u8]) {
-        let Some(r) = self.run.as_mut() else { return };
-        if h.run != r.job.run {
-            tracing::warn!(run = h.run, "dropping a frame of a run this orchestrator is not running");
+        let Some(a) = self.active.as_mut() else { return };
+        if h.run != a.stream {
+            tracing::warn!(run = h.run, "dropping a frame of a job this orchestrator is not running");
             return;
         }
         let text = |i| sections::get(p, &h.sections, i).map(|b| String::from_utf8_lossy(b).to_string()).unwrap_or_default();
         if h.status == frame_status::END {
-            // Each camera's END carries its frame count; the run's total is known once every
+            // Each camera's END carries its frame count; the job's total is known once every
             // camera of the job has ended. Camera-ingest skipped the frames already on disk
             // (the job's skip list).
-            r.ends.insert(h.camera, h.seq);
-            r.dropped += u64::from(h.dropped);
-            if r.job.cameras().iter().all(|c| r.ends.contains_key(c)) {
-                r.total = Some(r.ends.values().sum::<u64>().saturating_sub(r.resumed));
+            for r in a.runs.values_mut() {
+                r.ends.insert(h.camera, h.seq);
+                r.dropped += u64::from(h.dropped);
+                if r.job.cameras().iter().all(|c| r.ends.contains_key(c)) {
+                    r.total = Some(r.ends.values().sum::<u64>().saturating_sub(r.resumed));
+                    a.ended = true;
+                }
             }
             return;
         }
-        r.mark_first_frame();
         let (id, path) = (text(PreparedHeader::SOURCE_ID), text(PreparedHeader::SOURCE_PATH));
         let image = sections::get(p, &h.sections, PreparedHeader::IMAGE)
             .ok()
             .filter(|b| grasp_core::RgbImage::byte_len(h.width as usize, h.height as usize) == Some(b.len()));
-        let failure = match (h.status, image, &r.unscorable) {
-            (frame_status::OK, _, Some(msg)) => Some(msg.clone()),
+        let unscorable = a.runs.values().find_map(|r| r.unscorable.clone());
+        let failure = match (h.status, image, unscorable) {
+            (frame_status::OK, _, Some(msg)) => Some(msg),
             (frame_status::OK, None, None) => Some(format!("frame {} ({id}): the prepared image is not {}x{} RGB", h.seq, h.width, h.height)),
             (frame_status::OK, Some(_), None) => None,
             _ => Some(text(PreparedHeader::ERROR)),
         };
-        let run = r.job.run;
         match (failure, image) {
             (None, Some(frame)) => {
                 let labels = sections::get(p, &h.sections, PreparedHeader::LABELS).map(bytes_to_rects).unwrap_or_default();
-                r.add_frame(h.seq, id, path, h.camera, h.age_ns, h.prep_ns, h.width, h.height, frame.to_vec(), h.origin, h.scale, h.prior, labels);
-                self.ready.push_back(h.seq);
+                a.frames.insert(h.seq, SharedFrame::new(h.width, h.height, frame.to_vec(), a.runs.len()));
+                for (&run, r) in a.runs.iter_mut() {
+                    r.mark_first_frame();
+                    r.add_frame(h.seq, id.clone(), path.clone(), h.camera, h.age_ns, h.prep_ns, h.origin, h.scale, h.prior, labels.clone());
+                    self.ready.push_back((run, h.seq));
+                }
             }
             (failure, _) => {
-                let o = r.fail_frame(h.seq, id, path, h.camera, h.age_ns, failure.unwrap_or_default());
-                queue_result(&mut self.outbox, run, &o);
+                for (&run, r) in a.runs.iter_mut() {
+                    r.mark_first_frame();
+                    let o = r.fail_frame(h.seq, id.clone(), path.clone(), h.camera, h.age_ns, failure.clone().unwrap_or_default());
+                    queue_result(&mut self.outbox, run, &o);
+                }
             }
         }
     }
 
-    /// Sends every ready frame's pending batch to a scorer (its frame first, if that scorer
-    /// does not have it).
+    /// Sends every ready swarm's pending batch to a scorer (its frame first, if that scorer
+    /// does not have it). A batch another run already scored takes those scores; one another
+    /// run has out for scoring waits for it.
     fn dispatch(&mut self) -> Result<bool, WireError> {
-        let Some(r) = self.run.as_mut() else { return Ok(false) };
-        let run = r.job.run;
+        let Some(a) = self.active.as_mut() else { return Ok(false) };
+        let stream = a.stream;
         let mut sent = false;
         let mut retry = VecDeque::new();
-        while let Some(seq) = self.ready.pop_front() {
-            let Some(slot) = r.slots.get_mut(&seq) else { continue };
+        let mut reuse = Vec::new();
+        while let Some((run, seq)) = self.ready.pop_front() {
+            let Some(slot) = a.runs.get_mut(&run).and_then(|r| r.slots.get_mut(&seq)) else { continue };
             if slot.batch.is_some() {
                 continue;
             }
-            let Some(id) = self.scorers.pick((run, seq)) else {
-                retry.push_back(seq);
+            let Some(frame) = a.frames.get_mut(&seq) else { continue };
+            let particles = slot.swarm.pending().expect("frames in flight have a pending batch");
+            let key = if a.share {
+                let k = batch_key(particles);
+                match frame.lookup(k, particles, run) {
+                    Lookup::Scored(scores, busy_ns) => {
+                        reuse.push((run, seq, scores, busy_ns));
+                        continue;
+                    }
+                    Lookup::Wait => {
+                        slot.batch = Some(WAITING);
+                        continue;
+                    }
+                    Lookup::Score => Some(k),
+                }
+            } else {
+                None
+            };
+            let Some(id) = self.scorers.pick((stream, seq)) else {
+                retry.push_back((run, seq));
                 break;
             };
             let link = self.scorers.links.get_mut(&id).expect("picked from links");
-            if !link.cached.contains(&(run, seq)) {
-                let h = WorkHeader { kind: work_kind::FRAME, n: 0, run, frame: seq, batch: 0, width: slot.width, height: slot.height };
-                if !link.send(&h, slot.frame.len(), |b| b.copy_from_slice(&slot.frame))? {
-                    retry.push_back(seq);
+            if !link.cached.contains(&(stream, seq)) {
+                let h = WorkHeader { kind: work_kind::FRAME, n: 0, run: stream, frame: seq, batch: 0, width: frame.width, height: frame.height };
+                if !link.send(&h, frame.frame.len(), |b| b.copy_from_slice(&frame.frame))? {
+                    retry.push_back((run, seq));
                     continue;
                 }
-                link.cached.insert((run, seq));
+                link.cached.insert((stream, seq));
             }
-            let particles = slot.swarm.pending().expect("frames in flight have a pending batch");
             let batch = self.next_batch;
-            let h = WorkHeader { kind: work_kind::BATCH, n: particles.len() as u32, run, frame: seq, batch, width: 0, height: 0 };
+            let h = WorkHeader { kind: work_kind::BATCH, n: particles.len() as u32, run: stream, frame: seq, batch, width: 0, height: 0 };
             if !link.send(&h, particles.len() * GRASP_BYTES, |b| put_grasps(b, particles))? {
-                retry.push_back(seq);
+                retry.push_back((run, seq));
                 continue;
             }
             self.next_batch += 1;
             link.owed.insert(batch);
             slot.batch = Some(batch);
-            self.inflight.insert(batch, (run, seq, id, Instant::now()));
+            self.inflight.insert(batch, InFlight { run, seq, scorer: id, sent: Instant::now(), key });
             sent = true;
         }
         retry.extend(self.ready.drain(..));
         self.ready = retry;
+        for (run, seq, scores, busy_ns) in reuse {
+            self.deliver(run, seq, &scores, busy_ns, true);
+            sent = true;
+        }
         Ok(sent)
     }
 
@@ -335,51 +458,84 @@ impl<T: Transport> Orchestrator<T> {
     }
 
     fn on_scores(&mut self, id: &str, h: &ScoresHeader) -> Result<(), WireError> {
-        let Some((run, seq, _, _)) = self.inflight.remove(&h.batch) else {
+        let Some(f) = self.inflight.remove(&h.batch) else {
             // Answer to a batch already resent elsewhere (its scorer was thought lost).
             return Ok(());
         };
+        let Some(a) = self.active.as_mut() else { return Ok(()) };
+        let stream = a.stream;
         let link = self.scorers.links.get_mut(id).expect("scores come from links");
         link.owed.remove(&h.batch);
         match h.status {
             score_status::OK => {}
             score_status::UNKNOWN_FRAME => {
-                link.cached.remove(&(run, seq));
-                self.requeue(run, seq);
+                link.cached.remove(&(stream, f.seq));
+                self.requeue_batch(f);
                 return Ok(());
             }
             s => {
                 tracing::error!(scorer = id, batch = h.batch, status = s, "scorer rejected a batch");
-                self.reject(run, seq, format!("scorer {id} rejected its batch (status {s})"));
+                self.reject(f, format!("scorer {id} rejected its batch (status {s})"));
                 return Ok(());
             }
         }
-        let Some(r) = self.run.as_mut().filter(|r| r.job.run == run) else { return Ok(()) };
+        let Some(r) = a.runs.get_mut(&f.run) else { return Ok(()) };
         let fp = format!("{:016x}", h.model);
         if fp != r.job.model_fingerprint {
             tracing::error!(scorer = id, model = fp, expected = r.job.model_fingerprint, "scorer runs another model; excluded");
             link.excluded = true;
-            self.requeue(run, seq);
+            self.requeue_batch(f);
             self.fail_if_unscorable();
             return Ok(());
         }
         *r.batches_by_scorer.entry(id.to_string()).or_default() += 1;
-        match r.submit(seq, &self.scores, h.busy_ns) {
-            Ok(true) => {
-                if let Some(o) = r.finish_frame(seq) {
-                    for l in self.scorers.links.values_mut() {
-                        l.forget(run, seq);
-                    }
-                    queue_result(&mut self.outbox, run, &o);
-                }
-            }
-            Ok(false) => self.ready.push_back(seq),
-            Err(e) => {
-                tracing::error!(seq, "bad scores: {e}; batch resent");
-                self.reject(run, seq, format!("scorer {id} answered with bad scores: {e}"));
+        let scores = std::mem::take(&mut self.scores);
+        // The runs that waited for this batch get the same scores.
+        let mut waiting = Vec::new();
+        let fits = r.slots.get(&f.seq).and_then(|s| s.swarm.pending()).is_some_and(|p| p.len() == scores.len());
+        if let Some(key) = f.key
+            && fits
+            && let Some(particles) = r.slots.get(&f.seq).and_then(|s| s.swarm.pending())
+            && let Some(frame) = a.frames.get_mut(&f.seq)
+        {
+            waiting = frame.scored(key, particles, &scores, h.busy_ns);
+        } else if !fits {
+            // Scores that do not fit fail this batch (below); the runs waiting for it must not
+            // wait forever.
+            self.release_waiters(&f);
+        }
+        self.deliver(f.run, f.seq, &scores, h.busy_ns, false);
+        for run in waiting {
+            if let Some(slot) = self.active.as_mut().and_then(|a| a.runs.get_mut(&run)).and_then(|r| r.slots.get_mut(&f.seq)) {
+                slot.batch = None;
+                self.deliver(run, f.seq, &scores, h.busy_ns, true);
             }
         }
+        self.scores = scores;
         Ok(())
+    }
+
+    /// Feeds scores to one run's swarm for `seq`: its next batch is made ready, or the frame
+    /// finishes. `shared`: the scores were computed for another run.
+    fn deliver(&mut self, run: u64, seq: u64, scores: &[f32], busy_ns: u64, shared: bool) {
+        let Some(r) = self.active.as_mut().and_then(|a| a.runs.get_mut(&run)) else { return };
+        if shared {
+            r.evaluations_shared += scores.len() as u64;
+        }
+        match r.submit(seq, scores, busy_ns) {
+            Ok(true) => {
+                if let Some(o) = r.finish_frame(seq) {
+                    queue_result(&mut self.outbox, run, &o);
+                    self.frame_done(seq);
+                }
+            }
+            Ok(false) => self.ready.push_back((run, seq)),
+            Err(e) => {
+                tracing::error!(seq, "bad scores: {e}; batch resent");
+                let f = InFlight { run, seq, scorer: String::new(), sent: Instant::now(), key: None };
+                self.reject(f, format!("a scorer answered with bad scores: {e}"));
+            }
+        }
     }
 
     /// Sends queued results; nobody listening drops them (they are in the Parquet files).

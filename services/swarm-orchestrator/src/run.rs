@@ -24,10 +24,6 @@ pub struct Slot {
     pub arrived: Instant,
     /// Preprocessing plus scorer time spent on this frame, ns.
     pub compute_ns: u64,
-    pub width: u32,
-    pub height: u32,
-    /// The prepared frame, kept to send to scorers that do not have it yet.
-    pub frame: Vec<u8>,
     pub transform: CropTransform,
     pub labels: Vec<Rectangle>,
     pub swarm: Swarm,
@@ -67,6 +63,8 @@ pub struct Run {
     pub batches_by_scorer: std::collections::BTreeMap<String, u64>,
     /// Set when no scorer may score this run: later frames fail at once with this reason.
     pub unscorable: Option<String>,
+    /// Particles scored for another run of the job and handed to this one.
+    pub evaluations_shared: u64,
 }
 
 impl Run {
@@ -130,6 +128,7 @@ impl Run {
             resent: 0,
             batches_by_scorer: Default::default(),
             unscorable: None,
+            evaluations_shared: 0,
         }
     }
 
@@ -151,9 +150,6 @@ impl Run {
         camera: u32,
         age_ns: u64,
         prep_ns: u64,
-        width: u32,
-        height: u32,
-        frame: Vec<u8>,
         origin: [f64; 2],
         scale: f64,
         prior: [f64; 6],
@@ -165,22 +161,7 @@ impl Run {
         let transform = CropTransform { origin: Point::new(origin[0], origin[1]), scale };
         self.slots.insert(
             seq,
-            Slot {
-                image,
-                path,
-                camera,
-                age_ns,
-                arrived: Instant::now(),
-                compute_ns: prep_ns,
-                width,
-                height,
-                frame,
-                transform,
-                labels,
-                swarm,
-                batch: None,
-                rejected: 0,
-            },
+            Slot { image, path, camera, age_ns, arrived: Instant::now(), compute_ns: prep_ns, transform, labels, swarm, batch: None, rejected: 0 },
         );
     }
 
@@ -299,6 +280,7 @@ impl Run {
             scorers_lost: self.scorers_lost,
             batches_resent: self.resent,
             batches_by_scorer: self.batches_by_scorer,
+            evaluations_shared: self.evaluations_shared,
             model: self.job.model.clone(),
             model_fingerprint: self.job.model_fingerprint.clone(),
             revision: self.job.revision.clone(),

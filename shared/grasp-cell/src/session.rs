@@ -80,54 +80,51 @@ impl Session {
     /// Submits `job` and follows it: a progress bar over `frames`, every frame's outcome, the
     /// run's summary.
     pub fn run_job(&mut self, job: &JobSpec, progress: &dyn RunProgress) -> Result<(RunSummary, Vec<FrameOutcome>)> {
-        let out = PathBuf::from(&job.out_dir);
-        std::fs::create_dir_all(&out).with_context(|| format!("cannot create run directory {}", out.display()))?;
-        let summary_path = out.join(grasp_store::SUMMARY_FILE);
-        // A stale summary must never be mistaken for this run's.
-        let _ = std::fs::remove_file(&summary_path);
+        self.run_runs(job, progress)?.into_iter().next().expect("a job has at least one run")
+    }
+
+    /// Submits `job` and follows each of its runs (one, or a sweep's trials) to its end: per
+    /// run, in `job.runs()` order, its summary and frame outcomes, or why it failed.
+    pub fn run_runs(&mut self, job: &JobSpec, progress: &dyn RunProgress) -> Result<Vec<Result<(RunSummary, Vec<FrameOutcome>)>>> {
+        let mut runs: Vec<Followed> = Vec::new();
+        for j in job.runs() {
+            let out = PathBuf::from(&j.out_dir);
+            std::fs::create_dir_all(&out).with_context(|| format!("cannot create run directory {}", out.display()))?;
+            let summary_path = out.join(grasp_store::SUMMARY_FILE);
+            // A stale summary must never be mistaken for this run's.
+            let _ = std::fs::remove_file(&summary_path);
+            runs.push(Followed { run: j.run, out, summary_path, outcomes: Vec::new(), ending: None, summary: None });
+        }
         if self.jobs.send_bytes(&JobHeader { run: job.run }, &serde_json::to_vec(job)?)? < 3 {
             bail!("cell {:?}: the job did not reach every stage", self.cell_name);
         }
-        let mut outcomes: Vec<FrameOutcome> = Vec::new();
-        // Once run.json exists every frame result has been sent to us. Over shared memory that
-        // means delivered; over a network the last ones may still be on their way, so the
-        // summary's frame count says how many to wait for (up to END_GRACE).
-        const END_GRACE: Duration = Duration::from_secs(10);
-        let mut ending: Option<(RunSummary, Instant)> = None;
+        let dirs = runs_dirs(&runs);
         let (mut checked, mut scorer_seen) = (Instant::now(), Instant::now());
-        let summary: RunSummary = loop {
+        while runs.iter().any(|r| r.summary.is_none()) {
             let msg = self.results.recv(|h, p| (h.kind, h.run, p.to_vec()))?;
             match msg {
-                Some((kind, run, p)) if run == job.run => match kind {
-                    result_kind::FRAME => {
-                        let o: FrameOutcome = serde_json::from_slice(&p)?;
-                        progress.frame(&o);
-                        outcomes.push(o);
+                Some((kind, run, p)) => {
+                    let Some(r) = runs.iter_mut().find(|r| r.run == run && r.summary.is_none()) else { continue };
+                    match kind {
+                        result_kind::FRAME => {
+                            let o: FrameOutcome = serde_json::from_slice(&p)?;
+                            progress.frame(&o);
+                            r.outcomes.push(o);
+                        }
+                        _ => r.summary = Some(serde_json::from_slice(&p)?),
                     }
-                    _ => break serde_json::from_slice(&p)?,
-                },
-                Some(_) => {}
+                }
                 None => {
                     self.supervise()?;
-                    // The DONE message is best effort; the summary on disk is the word that
-                    // the run ended (the orchestrator writes it after sending every result).
-                    if let Some((s, since)) = &ending {
-                        if outcomes.len() as u64 >= s.frames.saturating_sub(s.frames_resumed) || since.elapsed() > END_GRACE {
-                            break s.clone();
-                        }
-                    } else if summary_path.is_file() {
-                        let text = std::fs::read_to_string(&summary_path).with_context(|| format!("cannot read {}", summary_path.display()))?;
-                        let s: RunSummary =
-                            serde_json::from_str(&text).with_context(|| format!("{} is not a run summary", summary_path.display()))?;
-                        ending = Some((s, Instant::now()));
-                        continue;
+                    for r in runs.iter_mut().filter(|r| r.summary.is_none()) {
+                        r.check_ending()?;
                     }
                     // A cell that died, or has no scorer, would leave this loop waiting forever.
                     if checked.elapsed() > Duration::from_millis(250) {
                         checked = Instant::now();
                         let nodes = self.t.peers()?;
                         if !nodes.iter().any(|p| p.name == topics::ORCHESTRATOR_NODE) {
-                            bail!("cell {:?}: the swarm-orchestrator is gone; the run's files so far are in {}", self.cell_name, out.display());
+                            bail!("cell {:?}: the swarm-orchestrator is gone; the run's files so far are in {}", self.cell_name, dirs);
                         }
                         if nodes.iter().any(|p| p.name.starts_with(topics::SCORER_NODE_PREFIX)) {
                             scorer_seen = Instant::now();
@@ -137,32 +134,75 @@ impl Session {
                                 self.cell_name,
                                 self.no_scorer_timeout.as_secs_f64(),
                                 self.cell_name,
-                                out.display()
+                                dirs
                             );
                         }
                     }
                     if self.t.wait(Duration::from_millis(2)).is_err() {
-                        bail!("interrupted; the run's files so far are in {}", out.display());
+                        bail!("interrupted; the run's files so far are in {}", dirs);
                     }
                 }
             }
-        };
+        }
         progress.finished();
+        Ok(runs.into_iter().map(Followed::finish).collect())
+    }
+
+    /// Leaves the cell, stopping it if this session started it (dropping does the same).
+    pub fn close(self) {}
+}
+
+/// One run of a job, as the session follows it.
+struct Followed {
+    run: u64,
+    out: PathBuf,
+    summary_path: PathBuf,
+    outcomes: Vec<FrameOutcome>,
+    /// run.json seen, and when: the results still on their way get END_GRACE.
+    ending: Option<(RunSummary, Instant)>,
+    summary: Option<RunSummary>,
+}
+
+/// Once run.json exists every frame result has been sent to us. Over shared memory that means
+/// delivered; over a network the last ones may still be on their way, so the summary's frame
+/// count says how many to wait for (up to this long).
+const END_GRACE: Duration = Duration::from_secs(10);
+
+impl Followed {
+    /// The DONE message is best effort; the summary on disk is the word that the run ended (the
+    /// orchestrator writes it after sending every result).
+    fn check_ending(&mut self) -> Result<()> {
+        if let Some((s, since)) = &self.ending {
+            if self.outcomes.len() as u64 >= s.frames.saturating_sub(s.frames_resumed) || since.elapsed() > END_GRACE {
+                self.summary = Some(s.clone());
+            }
+        } else if self.summary_path.is_file() {
+            let text = std::fs::read_to_string(&self.summary_path).with_context(|| format!("cannot read {}", self.summary_path.display()))?;
+            let s: RunSummary = serde_json::from_str(&text).with_context(|| format!("{} is not a run summary", self.summary_path.display()))?;
+            self.ending = Some((s, Instant::now()));
+        }
+        Ok(())
+    }
+
+    fn finish(self) -> Result<(RunSummary, Vec<FrameOutcome>)> {
+        let summary = self.summary.expect("followed to its end");
         if let Some(e) = &summary.error {
             bail!("run {} failed: {e}", summary.name);
         }
+        let mut outcomes = self.outcomes;
         if (outcomes.len() as u64) < summary.frames - summary.frames_resumed {
             bail!(
                 "received {} of {} frame results; read {} for all of them",
                 outcomes.len(),
                 summary.frames - summary.frames_resumed,
-                out.join(grasp_store::RESULTS_GLOB).display()
+                self.out.join(grasp_store::RESULTS_GLOB).display()
             );
         }
         outcomes.sort_by_key(|o| o.seq);
         Ok((summary, outcomes))
     }
+}
 
-    /// Leaves the cell, stopping it if this session started it (dropping does the same).
-    pub fn close(self) {}
+fn runs_dirs(runs: &[Followed]) -> String {
+    runs.iter().map(|r| r.out.display().to_string()).collect::<Vec<_>>().join(", ")
 }

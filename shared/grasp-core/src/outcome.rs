@@ -83,6 +83,10 @@ pub struct RunSummary {
     pub batches_resent: u64,
     /// Batches each scorer scored.
     pub batches_by_scorer: std::collections::BTreeMap<String, u64>,
+    /// Particles whose scores this run took from an identical batch of another run of its job
+    /// (a sweep's trials sharing their initial swarm) instead of a scorer.
+    #[serde(default)]
+    pub evaluations_shared: u64,
     pub model: String,
     pub model_fingerprint: String,
     pub revision: String,

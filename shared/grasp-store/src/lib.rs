@@ -9,9 +9,13 @@
 pub mod parts;
 pub mod reader;
 pub mod schema;
+pub mod trials;
 pub mod writer;
 
-pub use reader::{ResultRow, count_rows, count_table, frames_in_results, read_kv_metadata, read_outcomes, read_results};
+pub use reader::{
+    ResultRow, ScoredBatch, count_rows, count_table, frames_in_results, read_batch_bests, read_kv_metadata, read_outcomes, read_results,
+};
+pub use trials::{TrialRow, read_trials, write_trials};
 pub use writer::{CandidateBatch, Flush, RunMeta, RunWriter, StoreError, write_summary};
 
 /// Table names: the prefixes of their part files.

@@ -67,6 +67,35 @@ pub fn frames_in_results(dir: &Path) -> Result<std::collections::BTreeSet<u64>, 
     Ok(frames)
 }
 
+/// One scored batch of a frame's swarm, as the candidates table has it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ScoredBatch {
+    pub frame: u64,
+    pub phase: String,
+    pub iteration: u32,
+    pub best: f32,
+}
+
+/// The best score of each scored batch of the run in `dir`, in the order the swarms ran them
+/// (each frame's batches are consecutive rows of one iteration).
+pub fn read_batch_bests(dir: &Path) -> Result<Vec<ScoredBatch>, StoreError> {
+    let mut out: Vec<ScoredBatch> = Vec::new();
+    for (_, path) in crate::parts::list_parts(dir, crate::CANDIDATES)? {
+        for b in batches(&path)? {
+            let (frame, phase) = (col::<UInt64Array>(&b, "frame", &path)?, col::<StringArray>(&b, "phase", &path)?);
+            let (iter, score) = (col::<UInt32Array>(&b, "iteration", &path)?, col::<Float32Array>(&b, "score", &path)?);
+            for i in 0..b.num_rows() {
+                let (f, p, it, s) = (frame.value(i), phase.value(i), iter.value(i), score.value(i));
+                match out.last_mut() {
+                    Some(last) if last.frame == f && last.iteration == it && last.phase == p => last.best = last.best.max(s),
+                    _ => out.push(ScoredBatch { frame: f, phase: p.to_string(), iteration: it, best: s }),
+                }
+            }
+        }
+    }
+    Ok(out)
+}
+
 fn read_results_part(path: &Path) -> Result<Vec<ResultRow>, StoreError> {
     let mut rows = Vec::new();
     for b in batches(path)? {

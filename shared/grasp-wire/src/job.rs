@@ -46,9 +46,49 @@ pub struct JobSpec {
     /// does not send them.
     #[serde(default)]
     pub skip_frames: Vec<u64>,
+    /// Several runs over the job's frames at once (a sweep's trials in flight together), each
+    /// with its own id, name, directory and PSO settings. The frames are read, prepared and sent
+    /// to each scorer once for all of them. Empty: the job is the one run `run`, `out_dir`,
+    /// `detector`.
+    #[serde(default)]
+    pub trials: Vec<TrialRun>,
+    /// A batch identical to one already scored for the same frame (trials with the same seed
+    /// and swarm size start from the same swarm) takes its scores instead of being scored again.
+    #[serde(default)]
+    pub share_scores: bool,
+}
+
+/// One run of a job with several (see [`JobSpec::trials`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrialRun {
+    pub run: u64,
+    pub name: String,
+    pub out_dir: String,
+    /// Its detector: the job's, with other PSO settings (the frames are prepared once, so
+    /// everything but `pso` must equal the job's).
+    pub detector: DetectorConfig,
 }
 
 impl JobSpec {
+    /// The runs this job makes, each as a one-run job (what its job.json records): the job
+    /// itself, or one per trial.
+    pub fn runs(&self) -> Vec<JobSpec> {
+        if self.trials.is_empty() {
+            return vec![self.clone()];
+        }
+        self.trials
+            .iter()
+            .map(|t| JobSpec {
+                run: t.run,
+                name: t.name.clone(),
+                out_dir: t.out_dir.clone(),
+                detector: t.detector.clone(),
+                trials: Vec::new(),
+                ..self.clone()
+            })
+            .collect()
+    }
+
     /// The cameras whose frames make up the run.
     pub fn cameras(&self) -> Vec<u32> {
         if self.cameras.is_empty() { vec![self.camera] } else { self.cameras.clone() }

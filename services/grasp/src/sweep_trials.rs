@@ -1,0 +1,243 @@
+//! A sweep's trials: what the sweep is (recorded in SWEEP_DIR/sweep.json so a repeated command
+//! can tell it continues the same search), running a wave of trials through the cell, and the
+//! rows of trials.parquet.
+
+use crate::progress::RunBar;
+use crate::run_cmd::JobSetup;
+use crate::sweep_cmd::trial_dir;
+use anyhow::{Context, Result, bail};
+use grasp_cell::{Session, new_run_name};
+use grasp_core::config::DetectorConfig;
+use grasp_core::outcome::{FrameOutcome, RunSummary};
+use grasp_store::trials::{RUNNING, TrialRow};
+use grasp_sweep::{Objective, Param, Search, Space};
+use grasp_wire::job::TrialRun;
+use std::path::Path;
+
+/// The definition file of a sweep directory.
+pub const PLAN_FILE: &str = "sweep.json";
+
+/// What a sweep searches: a repeated command must describe the same one.
+pub struct SweepPlan {
+    pub search: Search,
+    pub space: Space,
+    pub base: DetectorConfig,
+    pub objective: Objective,
+    pub dataset: String,
+}
+
+impl SweepPlan {
+    fn to_json(&self) -> serde_json::Value {
+        let space: serde_json::Map<String, serde_json::Value> =
+            self.space.dims.iter().map(|(p, d)| (p.name().to_string(), serde_json::Value::String(d.describe()))).collect();
+        serde_json::json!({
+            "search": self.search.to_string(),
+            "space": space,
+            "objective": match self.objective.metric { grasp_sweep::objective::Metric::Top1 => "top1", grasp_sweep::objective::Metric::Topk => "topk" },
+            "budget_ms": self.objective.budget_ms,
+            "dataset": self.dataset,
+            "base_detector": self.base,
+        })
+    }
+
+    /// Writes sweep.json in a new sweep directory, or checks that an existing one describes
+    /// this sweep (its trials would not be comparable otherwise).
+    pub fn check_or_record(&self, out: &Path) -> Result<()> {
+        let path = out.join(PLAN_FILE);
+        let now = self.to_json();
+        if path.is_file() {
+            let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
+            let then: serde_json::Value = serde_json::from_str(&text).with_context(|| format!("{} is not a sweep definition", path.display()))?;
+            if then != now {
+                let differs: Vec<&str> = ["search", "space", "objective", "budget_ms", "dataset", "base_detector"]
+                    .into_iter()
+                    .filter(|k| then.get(k) != now.get(k))
+                    .collect();
+                bail!(
+                    "{} holds another sweep ({} differ{}); repeat its command with only --trials changed, or give a new --out",
+                    out.display(),
+                    differs.join(", "),
+                    if differs.len() == 1 { "s" } else { "" }
+                );
+            }
+            return Ok(());
+        }
+        grasp_store::writer::write_json(out, PLAN_FILE, &now)?;
+        Ok(())
+    }
+
+    /// A row's values of the varied settings, in the space's order.
+    pub fn values_of(&self, r: &TrialRow) -> Vec<f64> {
+        let all = row_params(r);
+        self.space.dims.iter().map(|(p, _)| all[Param::ALL.iter().position(|q| q == p).expect("ALL has every param")]).collect()
+    }
+
+    pub fn detector(&self, values: &[f64]) -> DetectorConfig {
+        DetectorConfig { pso: self.space.apply(&self.base.pso, values), ..self.base.clone() }
+    }
+
+    /// The row of a trial that starts now.
+    pub fn running_row(&self, trial: u32, values: &[f64], out: &Path) -> TrialRow {
+        let p = self.detector(values).pso;
+        TrialRow {
+            trial,
+            state: RUNNING.into(),
+            w: p.w,
+            c1: p.c1,
+            c2: p.c2,
+            swarm_size: p.swarm_size as u32,
+            iterations: p.max_iter as u32,
+            prob: f64::from(p.prob_threshold),
+            init_threshold: f64::from(p.init_threshold),
+            seed: self.base.seed,
+            accuracy_top1: None,
+            accuracy_topk: None,
+            ms_per_image_mean: None,
+            images_per_second: None,
+            evaluations_per_image_mean: None,
+            objective: None,
+            duration_s: None,
+            run_dir: trial_dir(out, trial).display().to_string(),
+            error: None,
+        }
+    }
+}
+
+/// Every setting of a row, in [`Param::ALL`] order.
+fn row_params(r: &TrialRow) -> [f64; 7] {
+    // prob and init_threshold are f32 in the detector and widened exactly into the row, so a
+    // resumed trial gets back the values it ran with.
+    [r.w, r.c1, r.c2, f64::from(r.swarm_size), f64::from(r.iterations), r.prob, r.init_threshold]
+}
+
+/// A finished trial's figures.
+pub struct TrialFigures {
+    pub top1: f64,
+    pub topk: f64,
+    /// Mean preprocessing-plus-scoring time spent on each image: its cost, whatever else the
+    /// cell ran at the same time.
+    pub ms_per_image: Option<f64>,
+    pub images_per_second: Option<f64>,
+    pub evaluations_per_image: Option<f64>,
+    pub duration_s: f64,
+    /// Particles the trial's swarms evaluated, and how many of those another trial's identical
+    /// batch scored for it.
+    pub evaluations: u64,
+    pub evaluations_shared: u64,
+}
+
+pub enum TrialOutcome {
+    Complete(TrialFigures),
+    Failed(anyhow::Error),
+}
+
+fn figures(setup: &JobSetup, s: &RunSummary, outcomes: Vec<FrameOutcome>, det: &DetectorConfig) -> Result<TrialFigures> {
+    let compute: Vec<f64> = outcomes.iter().filter(|o| o.error.is_none()).map(|o| o.compute_ms).collect();
+    let ms_per_image = (!compute.is_empty()).then(|| compute.iter().sum::<f64>() / compute.len() as f64);
+    let evaluations = outcomes.iter().map(|o| o.evaluations as u64).sum();
+    let r = setup.report(s, outcomes, det)?;
+    if r.images == 0 {
+        bail!("no image of the dataset was judged (no labels, or every frame failed)");
+    }
+    Ok(TrialFigures {
+        top1: r.accuracy_top1,
+        topk: r.accuracy_topk,
+        ms_per_image,
+        images_per_second: r.images_per_second,
+        evaluations_per_image: r.evaluations_per_image_mean,
+        duration_s: s.wall_s,
+        evaluations,
+        evaluations_shared: s.evaluations_shared,
+    })
+}
+
+/// Runs one wave of trials (index, values) as one job: its frames are read and prepared once,
+/// every trial searches each of them with its own swarm, and (with `share`) batches identical
+/// across trials are scored once. Returns each trial's outcome.
+pub fn run_wave(
+    session: &mut Session,
+    setup: &JobSetup,
+    plan: &SweepPlan,
+    out: &Path,
+    wave: &[(usize, Vec<f64>)],
+    share: bool,
+) -> Result<Vec<(usize, TrialOutcome)>> {
+    let mut done = Vec::new();
+    let mut trials = Vec::new();
+    let mut indices = Vec::new();
+    for (i, values) in wave {
+        let det = plan.detector(values);
+        if let Err(e) = det.pso.validate() {
+            done.push((*i, TrialOutcome::Failed(anyhow::anyhow!("invalid settings: {e}"))));
+            continue;
+        }
+        let (run, name) = new_run_name("trial")?;
+        // Distinct ids even within one clock tick.
+        let run = run ^ (*i as u64).rotate_left(20);
+        if !setup.quiet {
+            eprintln!("trial {i}: {}", describe(plan, values));
+        }
+        trials.push(TrialRun { run, name, out_dir: trial_dir(out, *i as u32).display().to_string(), detector: det });
+        indices.push(*i);
+    }
+    if trials.is_empty() {
+        return Ok(done);
+    }
+    let (stream, name) = new_run_name("wave")?;
+    let mut job = setup.job(stream, name, Path::new(&trials[0].out_dir), plan.base.clone(), 0.0);
+    job.trials = trials;
+    job.share_scores = share;
+    let bar = RunBar::new(setup.frames() * indices.len() as u64, setup.quiet);
+    let results = session.run_runs(&job, &bar)?;
+    for ((i, result), det) in indices.into_iter().zip(results).zip(job.trials.iter().map(|t| &t.detector)) {
+        let outcome = result.and_then(|(summary, outcomes)| figures(setup, &summary, outcomes, det));
+        done.push((i, outcome.map_or_else(TrialOutcome::Failed, TrialOutcome::Complete)));
+    }
+    Ok(done)
+}
+
+fn describe(plan: &SweepPlan, values: &[f64]) -> String {
+    plan.space.dims.iter().zip(values).map(|((p, _), v)| format!("{}={}", p.name(), fmt_value(*p, *v))).collect::<Vec<_>>().join(" ")
+}
+
+fn fmt_value(p: Param, v: f64) -> String {
+    if p.integer() { format!("{v:.0}") } else { format!("{v:.4}").trim_end_matches('0').trim_end_matches('.').to_string() }
+}
+
+/// A row as JSON (for --json).
+pub fn row_json(r: &TrialRow) -> serde_json::Value {
+    serde_json::json!({
+        "trial": r.trial, "state": r.state, "w": r.w, "c1": r.c1, "c2": r.c2, "swarm_size": r.swarm_size,
+        "iterations": r.iterations, "prob": r.prob, "init_threshold": r.init_threshold, "seed": r.seed,
+        "accuracy_top1": r.accuracy_top1, "accuracy_topk": r.accuracy_topk, "ms_per_image_mean": r.ms_per_image_mean,
+        "images_per_second": r.images_per_second, "evaluations_per_image_mean": r.evaluations_per_image_mean,
+        "objective": r.objective, "duration_s": r.duration_s, "run_dir": r.run_dir, "error": r.error,
+    })
+}
+
+/// The trials as a table, best objective first; columns for the varied settings only.
+pub fn table(plan: &SweepPlan, rows: &[TrialRow]) -> String {
+    let mut order: Vec<&TrialRow> = rows.iter().collect();
+    order.sort_by(|a, b| b.objective.unwrap_or(f64::MIN).total_cmp(&a.objective.unwrap_or(f64::MIN)));
+    let mut s = format!("{:>5} {:>9}", "trial", "state");
+    for (p, _) in &plan.space.dims {
+        s += &format!(" {:>14}", p.name());
+    }
+    s += &format!(" {:>7} {:>7} {:>8} {:>7}\n", "top-1", "top-k", "ms/img", "evals");
+    let pct = |v: Option<f64>| v.map_or("-".into(), |x| format!("{:.1}%", 100.0 * x));
+    let num = |v: Option<f64>, d: usize| v.map_or("-".into(), |x| format!("{x:.d$}"));
+    for r in order {
+        s += &format!("{:>5} {:>9}", r.trial, r.state);
+        for (v, (p, _)) in plan.values_of(r).iter().zip(&plan.space.dims) {
+            s += &format!(" {:>14}", fmt_value(*p, *v));
+        }
+        s += &format!(
+            " {:>7} {:>7} {:>8} {:>7}\n",
+            pct(r.accuracy_top1),
+            pct(r.accuracy_topk),
+            num(r.ms_per_image_mean, 1),
+            num(r.evaluations_per_image_mean, 0)
+        );
+    }
+    s
+}

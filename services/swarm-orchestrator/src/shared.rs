@@ -1,0 +1,130 @@
+//! What the runs of one job share per frame: the prepared frame (sent to each scorer once, for
+//! every run) and, when the job shares scores, every batch scored so far. Trials of a sweep
+//! with the same seed and swarm size draw the same initial swarm, so their first batches are
+//! identical: one is scored, the others wait for its scores. A patch's score depends only on
+//! the frame, the particle and the model, so a run gets exactly what a scorer would give it.
+
+use grasp_core::Grasp;
+use std::collections::HashMap;
+
+/// A batch's identity: its particles, bit for bit.
+pub fn batch_key(particles: &[Grasp]) -> u64 {
+    let mut bytes = Vec::with_capacity(particles.len() * 40);
+    for g in particles {
+        for v in [g.x, g.y, g.theta, g.h, g.w] {
+            bytes.extend_from_slice(&v.to_bits().to_le_bytes());
+        }
+    }
+    grasp_core::rng::fnv1a64(&bytes)
+}
+
+enum Memo {
+    /// Out for scoring by `owner`'s batch; these runs wait for its scores.
+    Scoring {
+        owner: u64,
+        waiting: Vec<u64>,
+    },
+    Scored {
+        particles: Vec<Grasp>,
+        scores: Vec<f32>,
+        busy_ns: u64,
+    },
+}
+
+/// What a run should do with its pending batch.
+pub enum Lookup {
+    /// Scored before: these scores, and the scorer time they cost.
+    Scored(Vec<f32>, u64),
+    /// Being scored for another run: wait (the run is handed the scores when they come).
+    Wait,
+    /// Score it (this run now owns the batch).
+    Score,
+}
+
+pub struct SharedFrame {
+    pub width: u32,
+    pub height: u32,
+    pub frame: Vec<u8>,
+    /// Runs still searching this frame; at 0 the frame is forgotten.
+    pub searching: usize,
+    memo: HashMap<u64, Memo>,
+}
+
+impl SharedFrame {
+    pub fn new(width: u32, height: u32, frame: Vec<u8>, runs: usize) -> Self {
+        SharedFrame { width, height, frame, searching: runs, memo: HashMap::new() }
+    }
+
+    pub fn lookup(&mut self, key: u64, particles: &[Grasp], run: u64) -> Lookup {
+        match self.memo.get_mut(&key) {
+            Some(Memo::Scored { particles: p, scores, busy_ns }) if p == particles => Lookup::Scored(scores.clone(), *busy_ns),
+            // A hash collision with another batch: score this one (and keep the first).
+            Some(Memo::Scored { .. }) => Lookup::Score,
+            Some(Memo::Scoring { owner, waiting }) if *owner != run => {
+                waiting.push(run);
+                Lookup::Wait
+            }
+            Some(Memo::Scoring { .. }) => Lookup::Score,
+            None => {
+                self.memo.insert(key, Memo::Scoring { owner: run, waiting: Vec::new() });
+                Lookup::Score
+            }
+        }
+    }
+
+    /// The owner's batch came back scored: remembered, and the runs that waited for it.
+    pub fn scored(&mut self, key: u64, particles: &[Grasp], scores: &[f32], busy_ns: u64) -> Vec<u64> {
+        let waiting = match self.memo.remove(&key) {
+            Some(Memo::Scoring { waiting, .. }) => waiting,
+            _ => Vec::new(),
+        };
+        self.memo.insert(key, Memo::Scored { particles: particles.to_vec(), scores: scores.to_vec(), busy_ns });
+        waiting
+    }
+
+    /// The owner's batch was lost (scorer died, refused it): the waiting runs must try again
+    /// themselves.
+    pub fn abandon(&mut self, key: u64) -> Vec<u64> {
+        match self.memo.remove(&key) {
+            Some(Memo::Scoring { waiting, .. }) => waiting,
+            Some(m) => {
+                self.memo.insert(key, m);
+                Vec::new()
+            }
+            None => Vec::new(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn batch(x: f64) -> Vec<Grasp> {
+        vec![Grasp { x, y: 2.0, theta: 0.1, h: 10.0, w: 20.0 }]
+    }
+
+    #[test]
+    fn one_run_scores_the_others_wait_then_reuse() {
+        let mut f = SharedFrame::new(1, 1, vec![0; 3], 3);
+        let b = batch(1.0);
+        let k = batch_key(&b);
+        assert!(matches!(f.lookup(k, &b, 10), Lookup::Score));
+        assert!(matches!(f.lookup(k, &b, 11), Lookup::Wait));
+        assert_eq!(f.scored(k, &b, &[0.5], 7), vec![11]);
+        assert!(matches!(f.lookup(k, &b, 12), Lookup::Scored(s, 7) if s == vec![0.5]));
+        assert_ne!(batch_key(&batch(1.0)), batch_key(&batch(1.0000001)));
+    }
+
+    #[test]
+    fn a_lost_batch_releases_its_waiters() {
+        let mut f = SharedFrame::new(1, 1, vec![0; 3], 2);
+        let b = batch(3.0);
+        let k = batch_key(&b);
+        assert!(matches!(f.lookup(k, &b, 1), Lookup::Score));
+        assert!(matches!(f.lookup(k, &b, 2), Lookup::Wait));
+        assert_eq!(f.abandon(k), vec![2]);
+        // The waiter now scores it itself.
+        assert!(matches!(f.lookup(k, &b, 2), Lookup::Score));
+    }
+}
