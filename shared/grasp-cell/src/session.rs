@@ -20,6 +20,9 @@ pub trait RunProgress {
     fn finished(&self);
 }
 
+/// A finished run: its summary and its frames' outcomes in frame order.
+pub type RunOutcome = (RunSummary, Vec<FrameOutcome>);
+
 pub struct Session {
     cell_name: String,
     // Field order is drop order: the ports and our node go before the cell stops, so its
@@ -79,13 +82,13 @@ impl Session {
 
     /// Submits `job` and follows it: a progress bar over `frames`, every frame's outcome, the
     /// run's summary.
-    pub fn run_job(&mut self, job: &JobSpec, progress: &dyn RunProgress) -> Result<(RunSummary, Vec<FrameOutcome>)> {
+    pub fn run_job(&mut self, job: &JobSpec, progress: &dyn RunProgress) -> Result<RunOutcome> {
         self.run_runs(job, progress)?.into_iter().next().expect("a job has at least one run")
     }
 
     /// Submits `job` and follows each of its runs (one, or a sweep's trials) to its end: per
     /// run, in `job.runs()` order, its summary and frame outcomes, or why it failed.
-    pub fn run_runs(&mut self, job: &JobSpec, progress: &dyn RunProgress) -> Result<Vec<Result<(RunSummary, Vec<FrameOutcome>)>>> {
+    pub fn run_runs(&mut self, job: &JobSpec, progress: &dyn RunProgress) -> Result<Vec<Result<RunOutcome>>> {
         let mut runs: Vec<Followed> = Vec::new();
         for j in job.runs() {
             let out = PathBuf::from(&j.out_dir);
@@ -184,7 +187,7 @@ impl Followed {
         Ok(())
     }
 
-    fn finish(self) -> Result<(RunSummary, Vec<FrameOutcome>)> {
+    fn finish(self) -> Result<RunOutcome> {
         let summary = self.summary.expect("followed to its end");
         if let Some(e) = &summary.error {
             bail!("run {} failed: {e}", summary.name);
