@@ -96,7 +96,7 @@ fn legend(area: &DrawingArea<BitMapBackend, plotters::coord::Shift>, x: i32, y: 
         let col = RGBColor(c[0], c[1], c[2]);
         area.draw(&PathElement::new(vec![(at, y + 9), (at + 22, y + 9)], col.stroke_width(3))).map_err(err)?;
         area.draw(&Text::new(text, (at + 28, y + 1), ("sans-serif", 14))).map_err(err)?;
-        at += 40 + 8 * text.len() as i32;
+        at += 40 + 7 * text.len() as i32;
     }
     Ok(())
 }
@@ -105,7 +105,7 @@ fn legend(area: &DrawingArea<BitMapBackend, plotters::coord::Shift>, x: i32, y: 
 /// `grasp eval --annotate` writes).
 pub fn annotated(img: &RgbImage, labels: &[Rectangle], predictions: &[Rectangle], caption: &str, size: usize) -> Result<RgbImage, String> {
     let tile = zoomed(img, labels, predictions, size);
-    let width = size.max(470);
+    let width = size.max(540);
     let mut out = RgbImage::filled(width, CAPTION + size + LEGEND, [255, 255, 255]);
     blit(&mut out, &tile, (width - size) / 2, CAPTION);
     overlay(&mut out, |a| {

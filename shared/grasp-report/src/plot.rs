@@ -15,6 +15,8 @@ pub const ORANGE_: RGBColor = RGBColor(255, 127, 14);
 pub const GREEN_: RGBColor = RGBColor(44, 160, 44);
 pub const RED_: RGBColor = RGBColor(214, 39, 40);
 pub const GREY_: RGBColor = RGBColor(150, 150, 150);
+/// The fine grid: barely there, so the data stands out.
+const LIGHT: RGBColor = RGBColor(242, 242, 242);
 
 type Area<'a> = DrawingArea<BitMapBackend<'a>, Shift>;
 
@@ -64,7 +66,7 @@ pub fn scatter(title: &str, x_desc: &str, y_desc: &str, series: &[Series], y_ran
             .y_label_area_size(56)
             .build_cartesian_2d(xs, ys)
             .map_err(err)?;
-        chart.configure_mesh().x_desc(x_desc).y_desc(y_desc).label_style(("sans-serif", 13)).draw().map_err(err)?;
+        chart.configure_mesh().x_desc(x_desc).y_desc(y_desc).label_style(("sans-serif", 13)).light_line_style(LIGHT).draw().map_err(err)?;
         for s in series {
             let c = s.colour;
             chart
@@ -144,7 +146,7 @@ pub fn heatmap(title: &str, x_desc: &str, y_desc: &str, cells: &[(f64, f64, f64)
             .y_label_area_size(56)
             .build_cartesian_2d(ex[0]..ex[ex.len() - 1], ey[0]..ey[ey.len() - 1])
             .map_err(err)?;
-        chart.configure_mesh().disable_mesh().x_desc(x_desc).y_desc(y_desc).label_style(("sans-serif", 13)).draw().map_err(err)?;
+        chart.configure_mesh().disable_mesh().x_desc(x_desc).y_desc(y_desc).label_style(("sans-serif", 13)).light_line_style(LIGHT).draw().map_err(err)?;
         for (i, col) in sum.iter().enumerate() {
             for (j, &(s, n)) in col.iter().enumerate() {
                 let (x0, x1, y0, y1) = (ex[i], ex[i + 1], ey[j], ey[j + 1]);
@@ -190,7 +192,7 @@ pub fn pareto(title: &str, y_desc: &str, points: &[(f64, f64)], front: &[bool]) 
             .y_label_area_size(56)
             .build_cartesian_2d(xs, ys)
             .map_err(err)?;
-        chart.configure_mesh().x_desc("ms per image (preprocessing + scoring)").y_desc(y_desc).label_style(("sans-serif", 13)).draw().map_err(err)?;
+        chart.configure_mesh().x_desc("ms per image (preprocessing + scoring)").y_desc(y_desc).label_style(("sans-serif", 13)).light_line_style(LIGHT).draw().map_err(err)?;
         let mut on: Vec<(f64, f64)> = points.iter().zip(front).filter(|(_, f)| **f).map(|(p, _)| *p).collect();
         on.sort_by(|a, b| a.0.total_cmp(&b.0));
         chart
@@ -266,14 +268,18 @@ pub fn convergence(title: &str, curves: &[Vec<f64>]) -> Result<RgbImage, String>
     })
 }
 
-/// Histograms of several samples over [0, 1], side by side in each bin.
+/// Histograms of several samples of scores in [0, 1], side by side in each bin, over the
+/// part of [0, 1] the samples occupy (from the 0.05 step below their least value).
 pub fn histogram(title: &str, x_desc: &str, samples: &[Series], n_bins: usize) -> Result<RgbImage, String> {
+    let least = samples.iter().flat_map(|s| s.points.iter().map(|p| p.0)).fold(1.0f64, f64::min);
+    let lo = ((least.clamp(0.0, 1.0) * 20.0).floor() / 20.0).min(0.95);
     let counts: Vec<Vec<usize>> = samples
         .iter()
         .map(|s| {
             let mut c = vec![0usize; n_bins];
             for &(v, _) in &s.points {
-                c[((v.clamp(0.0, 1.0) * n_bins as f64) as usize).min(n_bins - 1)] += 1;
+                let t = (v.clamp(lo, 1.0) - lo) / (1.0 - lo);
+                c[((t * n_bins as f64) as usize).min(n_bins - 1)] += 1;
             }
             c
         })
@@ -285,16 +291,24 @@ pub fn histogram(title: &str, x_desc: &str, samples: &[Series], n_bins: usize) -
             .margin(12)
             .x_label_area_size(40)
             .y_label_area_size(56)
-            .build_cartesian_2d(0.0..1.0, 0.0..top * 1.1)
+            .build_cartesian_2d(lo..1.0, 0.0..top * 1.1)
             .map_err(err)?;
-        chart.configure_mesh().x_desc(x_desc).y_desc("frames").label_style(("sans-serif", 13)).draw().map_err(err)?;
-        let width = 1.0 / n_bins as f64;
+        chart
+            .configure_mesh()
+            .x_desc(x_desc)
+            .y_desc("frames")
+            .y_label_formatter(&|v| format!("{v:.0}"))
+            .label_style(("sans-serif", 13))
+            .light_line_style(LIGHT)
+            .draw()
+            .map_err(err)?;
+        let width = (1.0 - lo) / n_bins as f64;
         let k = samples.len().max(1) as f64;
         for (si, (s, c)) in samples.iter().zip(&counts).enumerate() {
             let col = s.colour;
             chart
                 .draw_series(c.iter().enumerate().filter(|(_, n)| **n > 0).map(|(b, &n)| {
-                    let x0 = b as f64 * width + si as f64 * width / k;
+                    let x0 = lo + b as f64 * width + si as f64 * width / k;
                     Rectangle::new([(x0, 0.0), (x0 + width / k * 0.9, n as f64)], col.filled())
                 }))
                 .map_err(err)?
