@@ -34,6 +34,20 @@ if ! "$PY" -c "import pyarrow, duckdb, yaml, polars, sys; sys.exit(0 if (pyarrow
   echo "setup: installing pyarrow==$PYARROW_VERSION duckdb==$DUCKDB_VERSION pyyaml==$PYYAML_VERSION polars==$POLARS_VERSION into $VENV"
   "$VENV/bin/pip" install --quiet --disable-pip-version-check "pyarrow==$PYARROW_VERSION" "duckdb==$DUCKDB_VERSION" "pyyaml==$PYYAML_VERSION" "polars==$POLARS_VERSION"
 fi
+# From Debian's packages: the font the report's plots are labelled with, and a headless
+# browser for the test that screenshots a report page.
+need=()
+[ -f /usr/share/fonts/truetype/dejavu/DejaVuSans.ttf ] || need+=(fonts-dejavu-core)
+command -v chromium >/dev/null 2>&1 || need+=(chromium)
+if [ "${#need[@]}" -gt 0 ]; then
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+    echo "setup: installing ${need[*]} from Debian's packages"
+    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends "${need[@]}" >/dev/null
+  else
+    echo "setup: ${need[*]} missing and not installable here (needs root and apt-get): grasp report and its tests will fail" >&2
+  fi
+fi
+
 # A launcher (not a symlink: a venv's python must be started by its own path).
 rm -f "$CACHE/python"
 printf '#!/bin/sh\nexec "%s" "$@"\n' "$PY" > "$CACHE/python"

@@ -20,7 +20,8 @@ fn floats(s: &str) -> Vec<f64> {
 
 #[test]
 fn the_readme_one_liners_read_runs_and_sweeps() {
-    let python = std::env::var("GRASP_PYTHON").expect("GRASP_PYTHON is not set: run the suite through scripts/test.sh (it installs pyarrow, duckdb and polars)");
+    let python = std::env::var("GRASP_PYTHON")
+        .expect("GRASP_PYTHON is not set: run the suite through scripts/test.sh (it installs pyarrow, duckdb and polars)");
     let d = tempfile::tempdir().unwrap();
     let data = d.path().join("data");
     synth(&data, 5, 2);
@@ -30,7 +31,19 @@ fn the_readme_one_liners_read_runs_and_sweeps() {
     let mut args = vec!["run", "--cell", "e2e-readers", "--max-iter", "3", "--out", run.to_str().unwrap(), "--json", run_json.to_str().unwrap()];
     args.extend(small);
     ok(&grasp(&args));
-    let mut args = vec!["sweep", "--cell", "e2e-readers", "--w", "0.5,0.9", "--iterations", "3", "--out", sweep.to_str().unwrap(), "--json", sweep_json.to_str().unwrap()];
+    let mut args = vec![
+        "sweep",
+        "--cell",
+        "e2e-readers",
+        "--w",
+        "0.5,0.9",
+        "--iterations",
+        "3",
+        "--out",
+        sweep.to_str().unwrap(),
+        "--json",
+        sweep_json.to_str().unwrap(),
+    ];
     args.extend(small);
     ok(&grasp(&args));
     let run_top1 = json(&run_json)["accuracy_top1"].as_f64().unwrap();

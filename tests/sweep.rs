@@ -150,6 +150,16 @@ fn a_random_sweep_on_cornell_grows_without_touching_finished_trials_and_reports(
     for p in &pngs {
         assert_picture(&out.join("report").join(p), 300, 200);
     }
+    // The page itself, as a browser shows it.
+    let shot = d.path().join("page.png");
+    let chromium = Command::new("chromium")
+        .args(["--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars", "--window-size=1200,1800"])
+        .arg(format!("--screenshot={}", shot.display()))
+        .arg(format!("file://{}", out.join("report/index.html").display()))
+        .output()
+        .expect("chromium is not installed: scripts/setup.sh installs it from Debian's packages");
+    assert!(chromium.status.success(), "chromium: {}", String::from_utf8_lossy(&chromium.stderr));
+    assert_picture(&shot, 1200, 1800);
 }
 
 /// A sweep SIGKILLed while a trial runs: the same command finishes it, rerunning only the

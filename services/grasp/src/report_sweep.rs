@@ -33,6 +33,11 @@ fn varied(dir: &Path, rows: &[TrialRow]) -> Vec<String> {
     names
 }
 
+/// A setting's value to 4 decimals, without trailing zeros.
+fn short(v: f64) -> String {
+    format!("{v:.4}").trim_end_matches('0').trim_end_matches('.').to_string()
+}
+
 pub fn sweep_report(dir: &Path, r: &mut Report) -> Result<()> {
     let rows = grasp_store::read_trials(dir)?;
     let done: Vec<&TrialRow> = rows.iter().filter(|t| t.state == COMPLETE && t.accuracy_top1.is_some()).collect();
@@ -49,7 +54,7 @@ pub fn sweep_report(dir: &Path, r: &mut Report) -> Result<()> {
                     b.trial,
                     pct(b.accuracy_top1),
                     pct(b.accuracy_topk),
-                    names.iter().map(|n| format!("{n}={}", value(b, n))).collect::<Vec<_>>().join(" ")
+                    names.iter().map(|n| format!("{n}={}", short(value(b, n)))).collect::<Vec<_>>().join(" ")
                 )
             }),
         ),
@@ -98,7 +103,7 @@ pub fn sweep_report(dir: &Path, r: &mut Report) -> Result<()> {
         .iter()
         .map(|t| {
             let mut c = vec![t.trial.to_string(), t.state.clone()];
-            c.extend(names.iter().map(|n| format!("{:.4}", value(t, n)).trim_end_matches('0').trim_end_matches('.').to_string()));
+            c.extend(names.iter().map(|n| short(value(t, n))));
             c.push(pct(t.accuracy_top1));
             c.push(pct(t.accuracy_topk));
             c.push(t.ms_per_image_mean.map_or("-".into(), |v| format!("{v:.1}")));

@@ -146,7 +146,15 @@ pub fn heatmap(title: &str, x_desc: &str, y_desc: &str, cells: &[(f64, f64, f64)
             .y_label_area_size(56)
             .build_cartesian_2d(ex[0]..ex[ex.len() - 1], ey[0]..ey[ey.len() - 1])
             .map_err(err)?;
-        chart.configure_mesh().disable_mesh().x_desc(x_desc).y_desc(y_desc).label_style(("sans-serif", 13)).light_line_style(LIGHT).draw().map_err(err)?;
+        chart
+            .configure_mesh()
+            .disable_mesh()
+            .x_desc(x_desc)
+            .y_desc(y_desc)
+            .label_style(("sans-serif", 13))
+            .light_line_style(LIGHT)
+            .draw()
+            .map_err(err)?;
         for (i, col) in sum.iter().enumerate() {
             for (j, &(s, n)) in col.iter().enumerate() {
                 let (x0, x1, y0, y1) = (ex[i], ex[i + 1], ey[j], ey[j + 1]);
@@ -192,7 +200,14 @@ pub fn pareto(title: &str, y_desc: &str, points: &[(f64, f64)], front: &[bool]) 
             .y_label_area_size(56)
             .build_cartesian_2d(xs, ys)
             .map_err(err)?;
-        chart.configure_mesh().x_desc("ms per image (preprocessing + scoring)").y_desc(y_desc).label_style(("sans-serif", 13)).light_line_style(LIGHT).draw().map_err(err)?;
+        chart
+            .configure_mesh()
+            .x_desc("ms per image (preprocessing + scoring)")
+            .y_desc(y_desc)
+            .label_style(("sans-serif", 13))
+            .light_line_style(LIGHT)
+            .draw()
+            .map_err(err)?;
         let mut on: Vec<(f64, f64)> = points.iter().zip(front).filter(|(_, f)| **f).map(|(p, _)| *p).collect();
         on.sort_by(|a, b| a.0.total_cmp(&b.0));
         chart
