@@ -1,6 +1,8 @@
-//! Crash-safe runs: the swarm-orchestrator is SIGKILLed in the middle of `grasp run`; what the
-//! run had finished stays readable (DuckDB over the globs), and `grasp run --resume` finishes
-//! it with every frame's rows exactly once and the grasps of `grasp eval`.
+//! Crash-safe runs: the swarm-orchestrator is SIGKILLed in the middle of `grasp run`. In a cell
+//! that may not restart it, what the run had finished stays readable (DuckDB over the globs)
+//! and `grasp run --resume` finishes it; in a cell whose launcher restarts it, the new
+//! orchestrator resumes the job by itself. Either way every frame's rows are there exactly once
+//! with the grasps of `grasp eval`.
 
 mod common;
 
@@ -10,6 +12,8 @@ use std::process::Command;
 
 /// Results reach disk every two frames or within 50 ms, so a kill finds some frames durable.
 const CELL_CONFIG: &str = "cell = \"e2e-resume\"\nscorers = 1\n[orchestrator]\nresult_row_group = 2\nflush_ms = 50\n";
+/// Added to it: a launcher that stops the cell when anything dies (the whole-cell crash).
+const NO_RESTART: &str = "[supervisor]\nrestart = \"never\"\n";
 
 fn duckdb(python: &str, run_dir: &Path, query: &str) -> String {
     let script = format!("import duckdb, sys; run = sys.argv[1]; print(duckdb.sql(f\"{query}\").fetchall())");
@@ -29,7 +33,7 @@ fn a_run_whose_orchestrator_was_killed_resumes_to_the_same_grasps_with_every_fra
     synth(&data, 16, 4);
     let eval = eval_report(&data, &[], &d.path().join("eval.json"));
     let config = d.path().join("cell.toml");
-    std::fs::write(&config, CELL_CONFIG).unwrap();
+    std::fs::write(&config, format!("{CELL_CONFIG}{NO_RESTART}")).unwrap();
     let run_dir = d.path().join("run");
     // Replayed at 8 frames/s so that the kill lands mid-run.
     let mut child = Command::new(bin("grasp"))
@@ -85,6 +89,60 @@ fn a_run_whose_orchestrator_was_killed_resumes_to_the_same_grasps_with_every_fra
         "select count(*) from (select frame, max(score) s from read_parquet('{run}/candidates*.parquet') group by frame) c join (select frame, score from read_parquet('{run}/results*.parquet') where rank = 0) r using (frame) where c.s = r.score",
     );
     assert_eq!(agree, "[(16,)]");
+}
+
+/// `grasp run` in a cell it started with the default policy: the orchestrator is SIGKILLed
+/// twice mid-run, the launcher restarts it each time, the new one resumes the job, and the run
+/// ends on its own with every frame once and eval's grasps.
+#[test]
+fn a_restarted_orchestrator_resumes_its_job_and_the_run_ends_as_if_nothing_happened() {
+    let python =
+        std::env::var("GRASP_PYTHON").expect("GRASP_PYTHON is not set: run the suite through scripts/test.sh (it installs pyarrow and duckdb)");
+    let d = tempfile::tempdir().unwrap();
+    let data = d.path().join("data");
+    synth(&data, 24, 4);
+    let eval = eval_report(&data, &[], &d.path().join("eval.json"));
+    let config = d.path().join("cell.toml");
+    std::fs::write(&config, CELL_CONFIG.replace("e2e-resume", "e2e-restart")).unwrap();
+    let (run_dir, out) = (d.path().join("run"), d.path().join("run-report.json"));
+    // 4 frames/s: the 24 frames take 6 s, time for two kills.
+    let mut child = KillOnDrop(
+        Command::new(bin("grasp"))
+            .args(["run", "--config", config.to_str().unwrap(), "--dataset", data.to_str().unwrap(), "--rate", "4"])
+            .args(["--out", run_dir.to_str().unwrap(), "--json", out.to_str().unwrap(), "--quiet"])
+            .stdout(std::process::Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let mut killed = Vec::new();
+    for parts in [1, 4] {
+        wait_for(120, "frames on disk", || result_parts(&run_dir) >= parts);
+        let mut now = Vec::new();
+        // The restarted orchestrator is a new process.
+        wait_for(60, "a (new) orchestrator", || {
+            now = pids_of("swarm-orchestrator", "e2e-restart").into_iter().filter(|p| !killed.contains(p)).collect();
+            now.len() == 1
+        });
+        assert!(!run_dir.join("run.json").exists(), "the run ended before the kill");
+        kill(now[0], libc::SIGKILL);
+        killed.push(now[0]);
+    }
+    let status = child.0.wait().unwrap();
+    assert!(status.success(), "grasp run must finish: its orchestrator was restarted");
+    let log = std::fs::read_to_string(run_dir.join("cell.log")).unwrap_or_default();
+    assert!(log.contains("resuming the job that was running"), "the new orchestrator resumed: {log}");
+    assert_same_detections(&eval, &json(&out));
+    let s = json(&run_dir.join("run.json"));
+    assert_eq!(s["frames"].as_u64(), Some(24), "{s}");
+    assert!(s["frames_resumed"].as_u64().unwrap() >= 1, "{s}");
+    let rows = duckdb(&python, &run_dir, "select count(*), count(distinct frame) from read_parquet('{run}/results*.parquet') where rank = 0");
+    assert_eq!(rows, "[(24, 24)]");
+    let cand = duckdb(
+        &python,
+        &run_dir,
+        "select count(*) = count(distinct (frame, iteration, phase, particle)) from read_parquet('{run}/candidates*.parquet')",
+    );
+    assert_eq!(cand, "[(True,)]");
 }
 
 #[test]

@@ -149,3 +149,16 @@ pub fn zenoh_local_config(path: &std::path::Path, replace: &[(&str, String)]) ->
     std::fs::write(path, text).unwrap();
     path.to_path_buf()
 }
+
+/// A child process that is killed (SIGINT, then waited for) when the test ends, passing or
+/// not: a panicking test must not leave its cell running.
+pub struct KillOnDrop(pub std::process::Child);
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        if let Ok(None) = self.0.try_wait() {
+            kill(self.0.id() as i32, libc::SIGINT);
+            let _ = self.0.wait();
+        }
+    }
+}

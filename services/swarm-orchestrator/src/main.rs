@@ -13,6 +13,7 @@
 //! again; since each swarm is seeded by (run seed, image id) and a patch's score does not
 //! depend on which scorer computed it, the run's results are the same either way.
 
+mod restart;
 mod run;
 mod scorers;
 mod shared;
@@ -38,6 +39,10 @@ const MAX_REJECTIONS: u32 = 3;
 struct Args {
     #[command(flatten)]
     service: ServiceArgs,
+    /// Continue the job a previous orchestrator of this cell was running when it died (the
+    /// launcher passes this when it restarts the orchestrator).
+    #[arg(long = "resume-active-job", hide = true)]
+    resume_active_job: bool,
 }
 
 fn main() {
@@ -85,6 +90,9 @@ struct Orchestrator<T: Transport> {
     camera_results: BTreeMap<u32, T::Sender<ResultHeader>>,
     outbox: VecDeque<(ResultHeader, Vec<u8>)>,
     scores: Vec<f32>,
+    cell: String,
+    /// Jobs already taken (a resumed job this orchestrator announced comes back to it).
+    taken: std::collections::HashSet<u64>,
 }
 
 fn run(args: &Args) -> Result<(), ServiceError> {
@@ -110,7 +118,48 @@ fn run(args: &Args) -> Result<(), ServiceError> {
         camera_results: BTreeMap::new(),
         outbox: VecDeque::new(),
         scores: Vec::new(),
+        cell: cfg.cell.clone(),
+        taken: Default::default(),
     };
+    // Kept for the process's life: a shared-memory message is gone with its sender.
+    let mut announce = None;
+    if args.resume_active_job {
+        match restart::resumed(&cfg.cell) {
+            Ok(Some(job)) => {
+                tracing::warn!(
+                    job = job.run,
+                    runs = job.trials.len(),
+                    skipped = job.skip_frames.len(),
+                    "restarted: resuming the job that was running"
+                );
+                // The cameras replay what no run has finished (they get the job like any other).
+                // A failure here is logged, not fatal: the runs still resume with the frames
+                // that reach this orchestrator.
+                match t.sender::<JobHeader>(topics::JOBS, topics::JOBS_QOS) {
+                    Ok(s) => {
+                        let s = announce.insert(s);
+                        let start = Instant::now();
+                        while s.receivers() < 3 && start.elapsed() < Duration::from_secs(30) {
+                            if t.wait(Duration::from_millis(5)).is_err() {
+                                return Ok(());
+                            }
+                        }
+                        match s.send_bytes(&JobHeader { run: job.run }, &serde_json::to_vec(&job).unwrap_or_default()) {
+                            Ok(n) if n >= 2 => {}
+                            Ok(n) => tracing::error!(receivers = n, "the resumed job did not reach camera-ingest and preprocess"),
+                            Err(e) => tracing::error!("cannot announce the resumed job: {e}"),
+                        }
+                    }
+                    Err(e) => tracing::error!("cannot announce the resumed job: {e}"),
+                }
+                o.start(job);
+            }
+            Ok(None) => tracing::info!("restarted with no job to resume"),
+            Err(e) => tracing::error!("cannot resume the job that was running: {e}"),
+        }
+    } else {
+        restart::clear(&cfg.cell);
+    }
     let mut idle = Idle::new(
         Duration::from_micros(100),
         Duration::from_micros(cfg.orchestrator.idle_sleep_us),
@@ -122,6 +171,7 @@ fn run(args: &Args) -> Result<(), ServiceError> {
         let mut worked = false;
         while let Some(job) = jobs.recv(|_, p| serde_json::from_slice::<JobSpec>(p))? {
             match job {
+                Ok(j) if o.taken.contains(&j.run) => {}
                 Ok(j) => o.jobs.push_back(j),
                 Err(e) => tracing::error!("ignoring a malformed job: {e}"),
             }
@@ -163,6 +213,8 @@ fn run(args: &Args) -> Result<(), ServiceError> {
 
 impl<T: Transport> Orchestrator<T> {
     fn start(&mut self, job: JobSpec) {
+        restart::record(&self.cell, &job);
+        self.taken.insert(job.run);
         let present: Vec<String> = self.scorers.links.keys().cloned().collect();
         let runs: BTreeMap<u64, Run> = job.runs().into_iter().map(|j| (j.run, Run::start(j, self.flush, present.clone()))).collect();
         if runs.len() > 1 {
@@ -187,6 +239,7 @@ impl<T: Transport> Orchestrator<T> {
         if a.runs.is_empty() {
             self.active = None;
             self.ready.clear();
+            restart::clear(&self.cell);
         }
         !done.is_empty()
     }
@@ -355,15 +408,21 @@ impl<T: Transport> Orchestrator<T> {
         match (failure, image) {
             (None, Some(frame)) => {
                 let labels = sections::get(p, &h.sections, PreparedHeader::LABELS).map(bytes_to_rects).unwrap_or_default();
-                a.frames.insert(h.seq, SharedFrame::new(h.width, h.height, frame.to_vec(), a.runs.len()));
-                for (&run, r) in a.runs.iter_mut() {
+                // A resumed job's runs each skip what they already finished (the cameras skip
+                // only what every run has).
+                let wanted = a.runs.values().filter(|r| r.wants(h.seq)).count();
+                if wanted == 0 {
+                    return;
+                }
+                a.frames.insert(h.seq, SharedFrame::new(h.width, h.height, frame.to_vec(), wanted));
+                for (&run, r) in a.runs.iter_mut().filter(|(_, r)| r.wants(h.seq)) {
                     r.mark_first_frame();
                     r.add_frame(h.seq, id.clone(), path.clone(), h.camera, h.age_ns, h.prep_ns, h.origin, h.scale, h.prior, labels.clone());
                     self.ready.push_back((run, h.seq));
                 }
             }
             (failure, _) => {
-                for (&run, r) in a.runs.iter_mut() {
+                for (&run, r) in a.runs.iter_mut().filter(|(_, r)| r.wants(h.seq)) {
                     r.mark_first_frame();
                     let o = r.fail_frame(h.seq, id.clone(), path.clone(), h.camera, h.age_ns, failure.clone().unwrap_or_default());
                     queue_result(&mut self.outbox, run, &o);

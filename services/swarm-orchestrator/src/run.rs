@@ -132,6 +132,12 @@ impl Run {
         }
     }
 
+    /// Whether frame `seq` is still to be searched: not in flight, not finished (in this
+    /// attempt or, for a resumed run, an earlier one).
+    pub fn wants(&self, seq: u64) -> bool {
+        !self.slots.contains_key(&seq) && !self.writer.as_ref().is_some_and(|w| w.done().contains(&seq))
+    }
+
     pub fn is_complete(&self) -> bool {
         self.total == Some(self.finished) && self.slots.is_empty()
     }

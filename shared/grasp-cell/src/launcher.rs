@@ -73,9 +73,10 @@ pub struct Cell {
     procs: Vec<Proc>,
     next_scorer: usize,
     restarts: usize,
-    /// Scorer restarts waiting for their time, and the delay the next one waits: it doubles
-    /// from 100 ms to 5 s, so a scorer that dies at once is not respawned in a hot loop.
-    pending_restarts: Vec<Instant>,
+    /// Restarts (scorers, the orchestrator) waiting for their time, and the delay the next one
+    /// waits: it doubles from 100 ms to 5 s, so a process that dies at once is not respawned in
+    /// a hot loop.
+    pending_restarts: Vec<(Instant, &'static str)>,
     restart_delay: Duration,
     stopped: bool,
     /// A zenoh cell's router (every member connects to it): stopped after the members.
@@ -181,7 +182,12 @@ impl Cell {
     }
 
     fn spawn(&mut self, role: &'static str, id: Option<String>) -> Result<()> {
+        self.spawn_with(role, id, &[])
+    }
+
+    fn spawn_with(&mut self, role: &'static str, id: Option<String>, extra: &[&str]) -> Result<()> {
         let mut cmd = Command::new(self.bin_dir.join(role));
+        cmd.args(extra);
         if let Some(c) = &self.config_path {
             cmd.arg("--config").arg(c);
         }
@@ -282,17 +288,21 @@ impl Cell {
                 None => format!("{} (pid {})", p.role, p.child.id()),
             };
             let bad_config = status.code() == Some(EXIT_BAD_CONFIG);
+            // Scorers are interchangeable; a new orchestrator resumes the job the dead one was
+            // running (`--resume-active-job`). Ingest and preprocess hold no state worth a
+            // restart's risk: their death stops the cell.
             let restart = !bad_config
-                && p.role == "cnn-scorer"
+                && matches!(p.role, "cnn-scorer" | "swarm-orchestrator")
                 && self.cfg.supervisor.restart == RestartPolicy::Scorers
                 && self.restarts < self.cfg.supervisor.max_restarts;
             if restart {
                 self.restarts += 1;
+                let what = if p.role == "cnn-scorer" { "a new scorer" } else { "a new swarm-orchestrator, which resumes its job," };
                 eprintln!(
-                    "cell {}: {who} exited ({status}); starting a new scorer in {:?} ({} of {} restarts)",
+                    "cell {}: {who} exited ({status}); starting {what} in {:?} ({} of {} restarts)",
                     self.cfg.cell, self.restart_delay, self.restarts, self.cfg.supervisor.max_restarts
                 );
-                self.pending_restarts.push(Instant::now() + self.restart_delay);
+                self.pending_restarts.push((Instant::now() + self.restart_delay, p.role));
                 self.restart_delay = (self.restart_delay * 2).min(MAX_RESTART_DELAY);
             } else {
                 self.stop();
@@ -306,10 +316,13 @@ impl Cell {
             }
         }
         let now = Instant::now();
-        let due = self.pending_restarts.iter().filter(|t| **t <= now).count();
-        self.pending_restarts.retain(|t| *t > now);
-        for _ in 0..due {
-            self.spawn_scorer()?;
+        let due: Vec<&'static str> = self.pending_restarts.iter().filter(|(t, _)| *t <= now).map(|(_, r)| *r).collect();
+        self.pending_restarts.retain(|(t, _)| *t > now);
+        for role in due {
+            match role {
+                "cnn-scorer" => self.spawn_scorer()?,
+                _ => self.spawn_with(role, None, &["--resume-active-job"])?,
+            }
         }
         Ok(())
     }

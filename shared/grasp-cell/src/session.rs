@@ -102,7 +102,7 @@ impl Session {
             bail!("cell {:?}: the job did not reach every stage", self.cell_name);
         }
         let dirs = runs_dirs(&runs);
-        let (mut checked, mut scorer_seen) = (Instant::now(), Instant::now());
+        let (mut checked, mut scorer_seen, mut orchestrator_seen) = (Instant::now(), Instant::now(), Instant::now());
         while runs.iter().any(|r| r.summary.is_none()) {
             let msg = self.results.recv(|h, p| (h.kind, h.run, p.to_vec()))?;
             match msg {
@@ -126,8 +126,17 @@ impl Session {
                     if checked.elapsed() > Duration::from_millis(250) {
                         checked = Instant::now();
                         let nodes = self.t.peers()?;
-                        if !nodes.iter().any(|p| p.name == topics::ORCHESTRATOR_NODE) {
-                            bail!("cell {:?}: the swarm-orchestrator is gone; the run's files so far are in {}", self.cell_name, dirs);
+                        // A launcher restarts a dead orchestrator, which resumes the job: wait for it
+                        // a while before giving up.
+                        if nodes.iter().any(|p| p.name == topics::ORCHESTRATOR_NODE) {
+                            orchestrator_seen = Instant::now();
+                        } else if orchestrator_seen.elapsed() > ORCHESTRATOR_GRACE {
+                            bail!(
+                                "cell {:?}: the swarm-orchestrator is gone (and no new one came within {} s); the run's files so far are in {}; `grasp run --resume` continues it",
+                                self.cell_name,
+                                ORCHESTRATOR_GRACE.as_secs(),
+                                dirs
+                            );
                         }
                         if nodes.iter().any(|p| p.name.starts_with(topics::SCORER_NODE_PREFIX)) {
                             scorer_seen = Instant::now();
@@ -171,12 +180,17 @@ struct Followed {
 /// count says how many to wait for (up to this long).
 const END_GRACE: Duration = Duration::from_secs(10);
 
+/// How long a run waits for a restarted swarm-orchestrator (a launcher starts a new one within
+/// its restart delay, at most 5 s).
+const ORCHESTRATOR_GRACE: Duration = Duration::from_secs(10);
+
 impl Followed {
     /// The DONE message is best effort; the summary on disk is the word that the run ended (the
     /// orchestrator writes it after sending every result).
     fn check_ending(&mut self) -> Result<()> {
         if let Some((s, since)) = &self.ending {
-            if self.outcomes.len() as u64 >= s.frames.saturating_sub(s.frames_resumed) || since.elapsed() > END_GRACE {
+            let distinct: std::collections::HashSet<u64> = self.outcomes.iter().map(|o| o.seq).collect();
+            if distinct.len() as u64 >= s.frames.saturating_sub(s.frames_resumed) || since.elapsed() > END_GRACE {
                 self.summary = Some(s.clone());
             }
         } else if self.summary_path.is_file() {
@@ -192,7 +206,10 @@ impl Followed {
         if let Some(e) = &summary.error {
             bail!("run {} failed: {e}", summary.name);
         }
-        let mut outcomes = self.outcomes;
+        // A frame searched again after the orchestrator restarted (its result had not reached
+        // the disk) arrives twice: the later outcome counts.
+        let by_seq: std::collections::BTreeMap<u64, FrameOutcome> = self.outcomes.into_iter().map(|o| (o.seq, o)).collect();
+        let outcomes: Vec<FrameOutcome> = by_seq.into_values().collect();
         if (outcomes.len() as u64) < summary.frames - summary.frames_resumed {
             bail!(
                 "received {} of {} frame results; read {} for all of them",
@@ -201,7 +218,6 @@ impl Followed {
                 self.out.join(grasp_store::RESULTS_GLOB).display()
             );
         }
-        outcomes.sort_by_key(|o| o.seq);
         Ok((summary, outcomes))
     }
 }

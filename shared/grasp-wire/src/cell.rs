@@ -87,7 +87,8 @@ impl Default for ZenohConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum RestartPolicy {
-    /// A scorer that dies is restarted; any other process dying stops the cell.
+    /// A scorer that dies is restarted, and so is the swarm-orchestrator (which resumes the
+    /// job it was running); camera-ingest or preprocess dying stops the cell.
     Scorers,
     /// Any process dying stops the cell.
     Never,
