@@ -319,13 +319,8 @@ pub fn run(a: RunArgs) -> Result<()> {
     let mut session = setup.open_session(&out.join("cell.log"))?;
     let outcome = session.run_job(&job, &RunBar::new(setup.frames().saturating_sub(job.skip_frames.len() as u64), setup.quiet));
     session.close();
-    let (summary, mut outcomes) = outcome?;
-    if job.resume {
-        // The earlier attempts' frames, from disk.
-        let done: std::collections::HashSet<u64> = job.skip_frames.iter().copied().collect();
-        outcomes.extend(grasp_store::read_outcomes(&out)?.into_iter().filter(|o| done.contains(&o.seq)));
-        outcomes.sort_by_key(|o| o.seq);
-    }
+    // Every frame's outcome, the earlier attempts' ones (a resumed run) read from its files.
+    let (summary, outcomes) = outcome?;
     let report = setup.report(&summary, outcomes, &setup.detector)?;
     print!("{}", report.table());
     eprintln!(

@@ -208,13 +208,21 @@ impl Followed {
         }
         // A frame searched again after the orchestrator restarted (its result had not reached
         // the disk) arrives twice: the later outcome counts.
-        let by_seq: std::collections::BTreeMap<u64, FrameOutcome> = self.outcomes.into_iter().map(|o| (o.seq, o)).collect();
+        let mut by_seq: std::collections::BTreeMap<u64, FrameOutcome> = self.outcomes.into_iter().map(|o| (o.seq, o)).collect();
+        // Frames finished by an earlier attempt (`--resume`, or an orchestrator that died after
+        // writing a result it never sent) come from the run's files.
+        if (by_seq.len() as u64) < summary.frames {
+            let on_disk = grasp_store::read_outcomes(&self.out).with_context(|| format!("reading the results in {}", self.out.display()))?;
+            for o in on_disk {
+                by_seq.entry(o.seq).or_insert(o);
+            }
+        }
         let outcomes: Vec<FrameOutcome> = by_seq.into_values().collect();
-        if (outcomes.len() as u64) < summary.frames - summary.frames_resumed {
+        if (outcomes.len() as u64) < summary.frames {
             bail!(
                 "received {} of {} frame results; read {} for all of them",
                 outcomes.len(),
-                summary.frames - summary.frames_resumed,
+                summary.frames,
                 self.out.join(grasp_store::RESULTS_GLOB).display()
             );
         }
