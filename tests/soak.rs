@@ -21,8 +21,11 @@ fn rss_kb(pid: i32) -> Option<u64> {
     s.lines().find_map(|l| l.strip_prefix("VmRSS:")).and_then(|v| v.split_whitespace().next()?.parse().ok())
 }
 
-/// (seconds since start, role, pid, RSS kB) every 500 ms until `stop`.
-fn sample_rss(stop: Arc<AtomicBool>, out: Arc<Mutex<Vec<(f64, &'static str, i32, u64)>>>) {
+/// (seconds since start, role, pid, RSS kB).
+type Sample = (f64, &'static str, i32, u64);
+
+/// Samples every process of the cell every 500 ms until `stop`.
+fn sample_rss(stop: Arc<AtomicBool>, out: Arc<Mutex<Vec<Sample>>>) {
     let start = Instant::now();
     while !stop.load(Ordering::Relaxed) {
         for role in ROLES {
