@@ -23,10 +23,10 @@ pub struct Overrides {
     pub flags: DetectorFlags,
 }
 
-/// Detector settings a flag can override (shared by detect, eval and run).
+/// Detector settings every command that runs the detector takes (detect, eval, run, sweep).
 #[derive(Debug, Clone, Default, clap::Args)]
-pub struct DetectorFlags {
-    /// Run seed.
+pub struct CommonFlags {
+    /// Run seed (a sweep's sampler too).
     #[arg(long)]
     pub seed: Option<u64>,
     /// Grasps to return per image (multigrasp); eval reports top-1 and top-k.
@@ -36,6 +36,18 @@ pub struct DetectorFlags {
     /// GR-ConvNet's evaluation crops; needs labelled images).
     #[arg(long)]
     pub center: Option<CenterMode>,
+    /// Stop a search whose best score has not risen (by more than 0.005) for N iterations
+    /// (0 = never).
+    #[arg(long, value_name = "N")]
+    pub patience: Option<usize>,
+}
+
+/// Detector settings a flag can override (detect, eval and run; a sweep takes the PSO ones
+/// as ranges instead).
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct DetectorFlags {
+    #[command(flatten)]
+    pub common: CommonFlags,
     /// Particles per swarm.
     #[arg(long = "swarm-size", value_name = "N")]
     pub swarm_size: Option<usize>,
@@ -54,10 +66,6 @@ pub struct DetectorFlags {
     /// PSO social coefficient.
     #[arg(long)]
     pub c2: Option<f64>,
-    /// Stop a search whose best score has not risen (by more than 0.005) for N iterations
-    /// (0 = never).
-    #[arg(long, value_name = "N")]
-    pub patience: Option<usize>,
 }
 
 impl Overrides {
@@ -73,17 +81,19 @@ impl DetectorFlags {
             Some(p) => load_detector_config(p)?,
             None => DetectorConfig::default(),
         };
-        if let Some(v) = self.seed {
+        let c = &self.common;
+        if let Some(v) = c.seed {
             cfg.seed = v;
         }
-        if let Some(v) = self.center {
+        if let Some(v) = c.center {
             cfg.center = v;
         }
         let p = &mut cfg.pso;
         macro_rules! set {
-            ($($field:ident),*) => { $( if let Some(v) = self.$field { p.$field = v; } )* };
+            ($from:expr; $($field:ident),*) => { $( if let Some(v) = $from.$field { p.$field = v; } )* };
         }
-        set!(top_k, swarm_size, max_iter, prob_threshold, w, c1, c2, patience);
+        set!(c; top_k, patience);
+        set!(self; swarm_size, max_iter, prob_threshold, w, c1, c2);
         p.validate().map_err(|e| anyhow::anyhow!("invalid PSO settings: {e}"))?;
         Ok(cfg)
     }
@@ -115,7 +125,8 @@ mod tests {
 
     #[test]
     fn overrides_win_over_the_file() {
-        let o = Overrides { flags: DetectorFlags { seed: Some(9), w: Some(0.4), top_k: Some(1), ..Default::default() }, ..Default::default() };
+        let common = CommonFlags { seed: Some(9), top_k: Some(1), ..Default::default() };
+        let o = Overrides { flags: DetectorFlags { common, w: Some(0.4), ..Default::default() }, ..Default::default() };
         let c = o.resolve().unwrap();
         assert_eq!((c.seed, c.pso.w, c.pso.top_k), (9, 0.4, 1));
         assert!(DetectorFlags { swarm_size: Some(0), ..Default::default() }.resolve(None).is_err());

@@ -2,7 +2,7 @@
 //! run (`SWEEP_DIR/trials/trial=NNNN/`); `SWEEP_DIR/trials.parquet` holds one row per trial
 //! and is what a repeated command (more --trials, or after a kill) continues from.
 
-use crate::config::{CenterMode, DetectorFlags};
+use crate::config::{CommonFlags, DetectorFlags};
 use crate::run_cmd::JobArgs;
 use crate::sweep_trials::{self, SweepPlan, TrialOutcome};
 use anyhow::{Context, Result, bail};
@@ -66,18 +66,8 @@ pub struct SweepArgs {
     /// scoring) is over MS ranks below every trial within it.
     #[arg(long = "budget-ms", value_name = "MS")]
     pub budget_ms: Option<f64>,
-    /// Seed of the sampler and of every trial's swarms.
-    #[arg(long)]
-    pub seed: Option<u64>,
-    /// Grasps per image (top-k accuracy).
-    #[arg(long = "top-k", value_name = "K")]
-    pub top_k: Option<usize>,
-    /// Crop centre: image or labels.
-    #[arg(long)]
-    pub center: Option<CenterMode>,
-    /// Early stop on a stalled search (see grasp run --patience).
-    #[arg(long, value_name = "N")]
-    pub patience: Option<usize>,
+    #[command(flatten)]
+    pub common: CommonFlags,
     /// Trials in flight at once, sharing the cell's scorers, each frame's preprocessing and
     /// identical batches (trials with the same seed and swarm size start from the same swarm).
     #[arg(long, value_name = "P", default_value_t = 4)]
@@ -127,7 +117,7 @@ impl SweepArgs {
 }
 
 pub fn sweep(a: SweepArgs) -> Result<()> {
-    let flags = DetectorFlags { seed: a.seed, top_k: a.top_k, center: a.center, patience: a.patience, ..Default::default() };
+    let flags = DetectorFlags { common: a.common.clone(), ..Default::default() };
     let setup = a.job.resolve(&flags)?;
     let space = a.space()?;
     let all_choices = space.dims.iter().all(|(_, d)| matches!(d, Domain::Choices(_)));

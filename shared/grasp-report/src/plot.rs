@@ -3,6 +3,7 @@
 use crate::font;
 use grasp_core::RgbImage;
 use plotters::coord::Shift;
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 use std::ops::Range;
@@ -19,6 +20,28 @@ pub const GREY_: RGBColor = RGBColor(150, 150, 150);
 const LIGHT: RGBColor = RGBColor(242, 242, 242);
 
 type Area<'a> = DrawingArea<BitMapBackend<'a>, Shift>;
+type Chart<'a, 'b> = ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// Every plot's frame: title, margins, label areas, the axes' ranges.
+fn chart<'a, 'b>(area: &'a Area<'b>, title: &str, xs: Range<f64>, ys: Range<f64>) -> Result<Chart<'a, 'b>, String> {
+    ChartBuilder::on(area)
+        .caption(title, ("sans-serif", 20))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(56)
+        .build_cartesian_2d(xs, ys)
+        .map_err(err)
+}
+
+/// Axes with their descriptions and a faint grid.
+fn axes(c: &mut Chart, x_desc: &str, y_desc: &str) -> Result<(), String> {
+    c.configure_mesh().x_desc(x_desc).y_desc(y_desc).label_style(("sans-serif", 13)).light_line_style(LIGHT).draw().map_err(err)
+}
+
+/// The series' legend box.
+fn legend<'a, 'b: 'a>(c: &mut Chart<'a, 'b>, at: SeriesLabelPosition) -> Result<(), String> {
+    c.configure_series_labels().position(at).background_style(WHITE.mix(0.85)).border_style(BLACK).label_font(("sans-serif", 13)).draw().map_err(err)
+}
 
 pub(crate) fn err(e: impl std::fmt::Display) -> String {
     format!("drawing a plot: {e}")
@@ -59,14 +82,8 @@ pub fn scatter(title: &str, x_desc: &str, y_desc: &str, series: &[Series], y_ran
     render(WIDTH, HEIGHT, |root| {
         let xs = span(series.iter().flat_map(|s| s.points.iter().map(|p| p.0)));
         let ys = y_range.clone().unwrap_or_else(|| span(series.iter().flat_map(|s| s.points.iter().map(|p| p.1))));
-        let mut chart = ChartBuilder::on(root)
-            .caption(title, ("sans-serif", 20))
-            .margin(12)
-            .x_label_area_size(40)
-            .y_label_area_size(56)
-            .build_cartesian_2d(xs, ys)
-            .map_err(err)?;
-        chart.configure_mesh().x_desc(x_desc).y_desc(y_desc).label_style(("sans-serif", 13)).light_line_style(LIGHT).draw().map_err(err)?;
+        let mut chart = chart(root, title, xs, ys)?;
+        axes(&mut chart, x_desc, y_desc)?;
         for s in series {
             let c = s.colour;
             chart
@@ -75,14 +92,7 @@ pub fn scatter(title: &str, x_desc: &str, y_desc: &str, series: &[Series], y_ran
                 .label(s.label.as_str())
                 .legend(move |(x, y)| Circle::new((x + 8, y), 5, c.filled()));
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::LowerRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 13))
-            .draw()
-            .map_err(err)?;
+        legend(&mut chart, SeriesLabelPosition::LowerRight)?;
         Ok(())
     })
 }
@@ -139,13 +149,7 @@ pub fn heatmap(title: &str, x_desc: &str, y_desc: &str, cells: &[(f64, f64, f64)
     let (lo, hi) = means.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
     render(WIDTH, HEIGHT, |root| {
         let (plot, bar) = root.split_horizontally(WIDTH - 90);
-        let mut chart = ChartBuilder::on(&plot)
-            .caption(title, ("sans-serif", 20))
-            .margin(12)
-            .x_label_area_size(40)
-            .y_label_area_size(56)
-            .build_cartesian_2d(ex[0]..ex[ex.len() - 1], ey[0]..ey[ey.len() - 1])
-            .map_err(err)?;
+        let mut chart = chart(&plot, title, ex[0]..ex[ex.len() - 1], ey[0]..ey[ey.len() - 1])?;
         chart
             .configure_mesh()
             .disable_mesh()
@@ -193,21 +197,8 @@ pub fn pareto(title: &str, y_desc: &str, points: &[(f64, f64)], front: &[bool]) 
     render(WIDTH, HEIGHT, |root| {
         let xs = span(points.iter().map(|p| p.0));
         let ys = span(points.iter().map(|p| p.1));
-        let mut chart = ChartBuilder::on(root)
-            .caption(title, ("sans-serif", 20))
-            .margin(12)
-            .x_label_area_size(40)
-            .y_label_area_size(56)
-            .build_cartesian_2d(xs, ys)
-            .map_err(err)?;
-        chart
-            .configure_mesh()
-            .x_desc("ms per image (preprocessing + scoring)")
-            .y_desc(y_desc)
-            .label_style(("sans-serif", 13))
-            .light_line_style(LIGHT)
-            .draw()
-            .map_err(err)?;
+        let mut chart = chart(root, title, xs, ys)?;
+        axes(&mut chart, "ms per image (preprocessing + scoring)", y_desc)?;
         let mut on: Vec<(f64, f64)> = points.iter().zip(front).filter(|(_, f)| **f).map(|(p, _)| *p).collect();
         on.sort_by(|a, b| a.0.total_cmp(&b.0));
         chart
@@ -221,14 +212,7 @@ pub fn pareto(title: &str, y_desc: &str, points: &[(f64, f64)], front: &[bool]) 
             .map_err(err)?
             .label("Pareto front")
             .legend(|(x, y)| Circle::new((x + 8, y), 7, RED_.filled()));
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::LowerRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 13))
-            .draw()
-            .map_err(err)?;
+        legend(&mut chart, SeriesLabelPosition::LowerRight)?;
         Ok(())
     })
 }
@@ -245,13 +229,7 @@ pub fn convergence(title: &str, curves: &[Vec<f64>]) -> Result<RgbImage, String>
         .collect();
     render(WIDTH, HEIGHT, |root| {
         let ys = span(curves.iter().flatten().copied());
-        let mut chart = ChartBuilder::on(root)
-            .caption(title, ("sans-serif", 20))
-            .margin(12)
-            .x_label_area_size(40)
-            .y_label_area_size(56)
-            .build_cartesian_2d(-0.3..(len as f64 - 0.7).max(1.0), ys)
-            .map_err(err)?;
+        let mut chart = chart(root, title, -0.3..(len as f64 - 0.7).max(1.0), ys)?;
         chart
             .configure_mesh()
             .x_desc("swarm iteration (0 = initial swarm)")
@@ -271,14 +249,7 @@ pub fn convergence(title: &str, curves: &[Vec<f64>]) -> Result<RgbImage, String>
             .map_err(err)?
             .label("mean over frames")
             .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], BLUE_.stroke_width(3)));
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::LowerRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 13))
-            .draw()
-            .map_err(err)?;
+        legend(&mut chart, SeriesLabelPosition::LowerRight)?;
         Ok(())
     })
 }
@@ -301,13 +272,7 @@ pub fn histogram(title: &str, x_desc: &str, samples: &[Series], n_bins: usize) -
         .collect();
     let top = counts.iter().flatten().copied().max().unwrap_or(1).max(1) as f64;
     render(WIDTH, HEIGHT, |root| {
-        let mut chart = ChartBuilder::on(root)
-            .caption(title, ("sans-serif", 20))
-            .margin(12)
-            .x_label_area_size(40)
-            .y_label_area_size(56)
-            .build_cartesian_2d(lo..1.0, 0.0..top * 1.1)
-            .map_err(err)?;
+        let mut chart = chart(root, title, lo..1.0, 0.0..top * 1.1)?;
         chart
             .configure_mesh()
             .x_desc(x_desc)
@@ -330,14 +295,7 @@ pub fn histogram(title: &str, x_desc: &str, samples: &[Series], n_bins: usize) -
                 .label(format!("{} ({})", s.label, s.points.len()))
                 .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 12, y + 5)], col.filled()));
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperLeft)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 13))
-            .draw()
-            .map_err(err)?;
+        legend(&mut chart, SeriesLabelPosition::UpperLeft)?;
         Ok(())
     })
 }
@@ -355,10 +313,12 @@ mod tests {
         assert_eq!(bin_of(&e, 1.0), Some(0));
         assert_eq!(bin_of(&e, 1.5), Some(1));
         assert_eq!(bin_of(&e, 2.0), Some(2));
+        // 20 distinct values: ceil(sqrt(20)) = 5 equal bins, the top value in the last.
         let many: Vec<f64> = (0..20).map(|i| f64::from(i) / 19.0).collect();
         let e = bins(&many, 6);
-        assert_eq!(e.len(), 7);
-        assert_eq!(bin_of(&e, 1.0), Some(5));
+        assert_eq!(e.len(), 6);
+        assert_eq!(bin_of(&e, 1.0), Some(4));
+        assert_eq!(bins(&(0..100).map(f64::from).collect::<Vec<_>>(), 6).len(), 7, "at most n bins");
         assert_eq!(bins(&[0.7], 6).len(), 2);
     }
 
