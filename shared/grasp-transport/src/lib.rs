@@ -51,7 +51,7 @@ impl CellView {
                 grasp_wire::cell::validate_cell_name(&cfg.cell).map_err(WireError::Transport)?;
                 CellView::Iceoryx(cfg.cell.clone())
             }
-            TransportKind::Zenoh => Zenoh::observe(cfg).map_or(CellView::Down, CellView::Zenoh),
+            TransportKind::Zenoh => Zenoh::observe(cfg)?.map_or(CellView::Down, CellView::Zenoh),
         })
     }
 

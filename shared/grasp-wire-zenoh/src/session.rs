@@ -69,21 +69,28 @@ impl Zenoh {
     /// Joins the cell of `cfg` as `name` (e.g. "cnn-scorer/3"): connects to its router, waiting
     /// up to `[zenoh] connect_timeout_ms`, and announces itself.
     pub fn join(cfg: &CellConfig, name: &str) -> Result<Self, WireError> {
-        Self::open(cfg, Some(name), cfg.zenoh.connect_timeout_ms)
-    }
-
-    /// Watches the cell's members without being one. Fails at once when no router answers:
-    /// the cell is not up.
-    pub fn observe(cfg: &CellConfig) -> Result<Self, WireError> {
-        Self::open(cfg, None, 0)
-    }
-
-    fn open(cfg: &CellConfig, name: Option<&str>, timeout_ms: u64) -> Result<Self, WireError> {
         grasp_wire::cell::validate_cell_name(&cfg.cell).map_err(WireError::Transport)?;
-        signals::handle_termination_signals();
-        let session = zenoh::open(client_config(&cfg.zenoh, timeout_ms)?)
+        let session = zenoh::open(client_config(&cfg.zenoh, cfg.zenoh.connect_timeout_ms)?)
             .wait()
             .map_err(|e| err(format!("cannot reach cell {:?}'s router at {:?}", cfg.cell, cfg.zenoh.connect), e))?;
+        Self::on(session, cfg, Some(name))
+    }
+
+    /// Watches the cell's members without being one: `None` at once when no router answers
+    /// (the cell is not up). A configuration that cannot work (an unreadable password file, a
+    /// bad endpoint) is an error naming it, never taken for a cell that is down.
+    pub fn observe(cfg: &CellConfig) -> Result<Option<Self>, WireError> {
+        grasp_wire::cell::validate_cell_name(&cfg.cell).map_err(WireError::Transport)?;
+        let config = client_config(&cfg.zenoh, 0)?;
+        match zenoh::open(config).wait() {
+            Ok(session) => Self::on(session, cfg, None).map(Some),
+            Err(_) => Ok(None),
+        }
+    }
+
+    /// The cell over a session connected to its router; a member when `name` is given.
+    fn on(session: zenoh::Session, cfg: &CellConfig, name: Option<&str>) -> Result<Self, WireError> {
+        signals::handle_termination_signals();
         let cell = cfg.cell.clone();
         let incarnation = new_incarnation();
         let wake = Arc::new(Wake::default());

@@ -108,7 +108,7 @@ fn peers_come_and_go_with_their_sessions_and_cells_stay_apart() {
     assert!(inc.contains(&other.incarnation()));
     // An observer sees the members without being one, from its first look (a client that
     // decides whether to start a cell must not see an empty cell that is not empty).
-    let view = Zenoh::observe(&cfg).unwrap();
+    let view = Zenoh::observe(&cfg).unwrap().expect("the router is up");
     assert_eq!(names(&view), ["cnn-scorer/7", "swarm-orchestrator"]);
     drop(other);
     until("the scorer to leave", &me, || names(&me) == ["swarm-orchestrator"]);
@@ -141,7 +141,13 @@ fn no_router_means_the_cell_is_down_and_joining_names_the_endpoint() {
     let ep = format!("tcp/127.0.0.1:{port}");
     let zenoh = ZenohConfig { listen: vec![ep.clone()], connect: vec![ep.clone()], connect_timeout_ms: 200, ..Default::default() };
     let cfg = CellConfig { cell: "zdown".into(), transport: TransportKind::Zenoh, zenoh, ..Default::default() };
-    assert!(Zenoh::observe(&cfg).is_err());
+    assert!(matches!(Zenoh::observe(&cfg), Ok(None)), "no router: the cell is down");
     let e = Zenoh::join(&cfg, "x").err().expect("no router").to_string();
     assert!(e.contains(&ep) && e.contains("zdown"), "{e}");
+    // A configuration that cannot work is an error naming its cause, not a cell that is down.
+    let mut bad = cfg.clone();
+    bad.zenoh.user = "grasp".into();
+    bad.zenoh.password_file = "/nonexistent/cell-password".into();
+    let e = Zenoh::observe(&bad).err().expect("an unreadable password file").to_string();
+    assert!(e.contains("password_file") && e.contains("/nonexistent/cell-password"), "{e}");
 }
