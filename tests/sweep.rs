@@ -289,3 +289,34 @@ fn a_run_report_draws_convergence_scores_and_the_worst_frames() {
     let o = grasp(&["report", d.path().to_str().unwrap()]);
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("neither a sweep"), "{o:?}");
 }
+
+/// Waves of one trial each (`--parallel 1`): the second trial's first batches come from the
+/// first trial's (same seed and swarm size, same prepared frames), and every grasp is the one
+/// scoring them again gives.
+#[test]
+fn first_batches_carry_from_one_wave_to_the_next_without_changing_a_grasp() {
+    let d = tempfile::tempdir().unwrap();
+    let data = d.path().join("data");
+    synth(&data, 4, 2);
+    let sweep = |out: &Path, extra: &[&str]| {
+        let mut args =
+            vec!["sweep", "--cell", "e2e-sweep-carry", "--w-grid", "0.5,0.9", "--swarm-size", "16", "--iterations", "3", "--parallel", "1"];
+        args.extend(["--dataset", data.to_str().unwrap(), "--quiet", "--out", out.to_str().unwrap()]);
+        args.extend(extra);
+        let o = grasp(&args);
+        ok(&o);
+        String::from_utf8_lossy(&o.stderr).to_string()
+    };
+    let (shared, alone) = (d.path().join("shared"), d.path().join("alone"));
+    let log = sweep(&shared, &[]);
+    // 4 frames x one 16-particle first batch, reused by the second trial.
+    assert!(log.contains("sweep: 64 of the"), "{log}");
+    sweep(&alone, &["--no-shared-work"]);
+    let rows = |dir: &Path| {
+        duckdb(
+            "select trial, frame, rank, x, y, theta, score from read_parquet('{d}/trials/*/results*.parquet', hive_partitioning = true) order by all",
+            dir,
+        )
+    };
+    assert_eq!(rows(&shared), rows(&alone));
+}

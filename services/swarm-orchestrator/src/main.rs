@@ -27,9 +27,12 @@ use grasp_wire::messages::{JobHeader, PreparedHeader, ResultHeader, ScoresHeader
 use grasp_wire::{Receiver, Sender, Transport, WireError, sections, topics};
 use run::Run;
 use scorers::Scorers;
-use shared::{Lookup, SharedFrame, batch_key};
+use shared::{Carried, Lookup, SharedFrame, batch_key};
 use std::collections::{BTreeMap, HashMap, VecDeque};
 use std::time::{Duration, Instant};
+
+/// Frames whose first batches are carried to later jobs (about 2 KB each per swarm size).
+const CARRIED_FRAMES: usize = 4096;
 
 /// Refused or malformed answers a frame's batches may get before the frame fails.
 const MAX_REJECTIONS: u32 = 3;
@@ -91,6 +94,10 @@ struct Orchestrator<T: Transport> {
     outbox: VecDeque<(ResultHeader, Vec<u8>)>,
     scores: Vec<f32>,
     cell: String,
+    /// First batches of recent frames (by content), carried from one job to the next: a
+    /// sweep's later waves start where the earlier ones did. Bounded by [`CARRIED_FRAMES`].
+    carried: HashMap<u64, Vec<Carried>>,
+    carried_order: VecDeque<u64>,
     /// Jobs already taken (a resumed job this orchestrator announced comes back to it).
     taken: std::collections::HashSet<u64>,
 }
@@ -119,6 +126,8 @@ fn run(args: &Args) -> Result<(), ServiceError> {
         outbox: VecDeque::new(),
         scores: Vec::new(),
         cell: cfg.cell.clone(),
+        carried: HashMap::new(),
+        carried_order: VecDeque::new(),
         taken: Default::default(),
     };
     // Kept for the process's life: a shared-memory message is gone with its sender.
@@ -220,7 +229,7 @@ impl<T: Transport> Orchestrator<T> {
         if runs.len() > 1 {
             tracing::info!(job = job.run, runs = runs.len(), share = job.share_scores, "job with several runs over its frames");
         }
-        self.active = Some(Active { stream: job.run, share: job.share_scores && runs.len() > 1, runs, frames: BTreeMap::new(), ended: false });
+        self.active = Some(Active { stream: job.run, share: job.share_scores, runs, frames: BTreeMap::new(), ended: false });
     }
 
     /// Closes the runs that are complete, once every frame result went out: run.json on disk
@@ -321,7 +330,19 @@ impl<T: Transport> Orchestrator<T> {
         let Some(f) = a.frames.get_mut(&seq) else { return };
         f.searching = f.searching.saturating_sub(1);
         if f.searching == 0 {
-            a.frames.remove(&seq);
+            let f = a.frames.remove(&seq).expect("looked up above");
+            if a.share {
+                let first = f.first_batches();
+                if !first.is_empty() {
+                    if self.carried.insert(f.content, first).is_none() {
+                        self.carried_order.push_back(f.content);
+                    }
+                    while self.carried_order.len() > CARRIED_FRAMES {
+                        let old = self.carried_order.pop_front().expect("longer than the bound");
+                        self.carried.remove(&old);
+                    }
+                }
+            }
             for l in self.scorers.links.values_mut() {
                 l.forget(a.stream, seq);
             }
@@ -414,7 +435,14 @@ impl<T: Transport> Orchestrator<T> {
                 if wanted == 0 {
                     return;
                 }
-                a.frames.insert(h.seq, SharedFrame::new(h.width, h.height, frame.to_vec(), wanted));
+                let model = a.runs.values().next().map_or("", |r| r.job.model_fingerprint.as_str());
+                let mut shared = SharedFrame::new(h.width, h.height, frame.to_vec(), wanted, model);
+                if a.share
+                    && let Some(c) = self.carried.get(&shared.content)
+                {
+                    shared.remember(c);
+                }
+                a.frames.insert(h.seq, shared);
                 for (&run, r) in a.runs.iter_mut().filter(|(_, r)| r.wants(h.seq)) {
                     r.mark_first_frame();
                     r.add_frame(h.seq, id.clone(), path.clone(), h.camera, h.age_ns, h.prep_ns, h.origin, h.scale, h.prior, labels.clone());
@@ -552,12 +580,13 @@ impl<T: Transport> Orchestrator<T> {
         // The runs that waited for this batch get the same scores.
         let mut waiting = Vec::new();
         let fits = r.slots.get(&f.seq).and_then(|s| s.swarm.pending()).is_some_and(|p| p.len() == scores.len());
+        let first = r.slots.get(&f.seq).is_some_and(|s| s.swarm.evaluations() == 0);
         if let Some(key) = f.key
             && fits
             && let Some(particles) = r.slots.get(&f.seq).and_then(|s| s.swarm.pending())
             && let Some(frame) = a.frames.get_mut(&f.seq)
         {
-            waiting = frame.scored(key, particles, &scores, h.busy_ns);
+            waiting = frame.scored(key, particles, &scores, h.busy_ns, first);
         } else if !fits {
             // Scores that do not fit fail this batch (below); the runs waiting for it must not
             // wait forever.

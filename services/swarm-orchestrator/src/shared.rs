@@ -20,16 +20,14 @@ pub fn batch_key(particles: &[Grasp]) -> u64 {
 
 enum Memo {
     /// Out for scoring by `owner`'s batch; these runs wait for its scores.
-    Scoring {
-        owner: u64,
-        waiting: Vec<u64>,
-    },
-    Scored {
-        particles: Vec<Grasp>,
-        scores: Vec<f32>,
-        busy_ns: u64,
-    },
+    Scoring { owner: u64, waiting: Vec<u64> },
+    /// `keep`: a swarm's first batch, carried over to later jobs on the same frame.
+    Scored { particles: Vec<Grasp>, scores: Vec<f32>, busy_ns: u64, keep: bool },
 }
+
+/// A scored first batch carried from one job to the next (a sweep's next wave of trials on
+/// the same frame): key, particles, scores, scorer ns.
+pub type Carried = (u64, Vec<Grasp>, Vec<f32>, u64);
 
 /// What a run should do with its pending batch.
 pub enum Lookup {
@@ -45,19 +43,46 @@ pub struct SharedFrame {
     pub width: u32,
     pub height: u32,
     pub frame: Vec<u8>,
+    /// The prepared frame's bytes and the model, hashed: what scores carried from another
+    /// job may be reused for.
+    pub content: u64,
     /// Runs still searching this frame; at 0 the frame is forgotten.
     pub searching: usize,
     memo: HashMap<u64, Memo>,
 }
 
 impl SharedFrame {
-    pub fn new(width: u32, height: u32, frame: Vec<u8>, runs: usize) -> Self {
-        SharedFrame { width, height, frame, searching: runs, memo: HashMap::new() }
+    pub fn new(width: u32, height: u32, frame: Vec<u8>, runs: usize, model: &str) -> Self {
+        let content = grasp_core::rng::fnv1a64(&frame) ^ grasp_core::rng::fnv1a64(model.as_bytes()).rotate_left(1);
+        SharedFrame { width, height, frame, content, searching: runs, memo: HashMap::new() }
+    }
+
+    /// First batches scored for this frame by an earlier job.
+    pub fn remember(&mut self, carried: &[Carried]) {
+        for (key, particles, scores, busy_ns) in carried {
+            self.memo.entry(*key).or_insert_with(|| Memo::Scored {
+                particles: particles.clone(),
+                scores: scores.clone(),
+                busy_ns: *busy_ns,
+                keep: true,
+            });
+        }
+    }
+
+    /// The first batches scored for this frame, to carry to a later job.
+    pub fn first_batches(&self) -> Vec<Carried> {
+        self.memo
+            .iter()
+            .filter_map(|(k, m)| match m {
+                Memo::Scored { particles, scores, busy_ns, keep: true } => Some((*k, particles.clone(), scores.clone(), *busy_ns)),
+                _ => None,
+            })
+            .collect()
     }
 
     pub fn lookup(&mut self, key: u64, particles: &[Grasp], run: u64) -> Lookup {
         match self.memo.get_mut(&key) {
-            Some(Memo::Scored { particles: p, scores, busy_ns }) if p == particles => Lookup::Scored(scores.clone(), *busy_ns),
+            Some(Memo::Scored { particles: p, scores, busy_ns, .. }) if p == particles => Lookup::Scored(scores.clone(), *busy_ns),
             // A hash collision with another batch: score this one (and keep the first).
             Some(Memo::Scored { .. }) => Lookup::Score,
             Some(Memo::Scoring { owner, waiting }) if *owner != run => {
@@ -73,12 +98,13 @@ impl SharedFrame {
     }
 
     /// The owner's batch came back scored: remembered, and the runs that waited for it.
-    pub fn scored(&mut self, key: u64, particles: &[Grasp], scores: &[f32], busy_ns: u64) -> Vec<u64> {
+    /// `first`: it was its swarm's first batch.
+    pub fn scored(&mut self, key: u64, particles: &[Grasp], scores: &[f32], busy_ns: u64, first: bool) -> Vec<u64> {
         let waiting = match self.memo.remove(&key) {
             Some(Memo::Scoring { waiting, .. }) => waiting,
             _ => Vec::new(),
         };
-        self.memo.insert(key, Memo::Scored { particles: particles.to_vec(), scores: scores.to_vec(), busy_ns });
+        self.memo.insert(key, Memo::Scored { particles: particles.to_vec(), scores: scores.to_vec(), busy_ns, keep: first });
         waiting
     }
 
@@ -106,19 +132,25 @@ mod tests {
 
     #[test]
     fn one_run_scores_the_others_wait_then_reuse() {
-        let mut f = SharedFrame::new(1, 1, vec![0; 3], 3);
+        let mut f = SharedFrame::new(1, 1, vec![0; 3], 3, "m");
         let b = batch(1.0);
         let k = batch_key(&b);
         assert!(matches!(f.lookup(k, &b, 10), Lookup::Score));
         assert!(matches!(f.lookup(k, &b, 11), Lookup::Wait));
-        assert_eq!(f.scored(k, &b, &[0.5], 7), vec![11]);
+        assert_eq!(f.scored(k, &b, &[0.5], 7, true), vec![11]);
         assert!(matches!(f.lookup(k, &b, 12), Lookup::Scored(s, 7) if s == vec![0.5]));
         assert_ne!(batch_key(&batch(1.0)), batch_key(&batch(1.0000001)));
+        // A later job on the same frame starts with the first batch already scored.
+        let mut later = SharedFrame::new(1, 1, vec![0; 3], 1, "m");
+        assert_eq!(later.content, f.content);
+        later.remember(&f.first_batches());
+        assert!(matches!(later.lookup(k, &b, 20), Lookup::Scored(s, 7) if s == vec![0.5]));
+        assert_ne!(SharedFrame::new(1, 1, vec![0; 3], 1, "other model").content, f.content);
     }
 
     #[test]
     fn a_lost_batch_releases_its_waiters() {
-        let mut f = SharedFrame::new(1, 1, vec![0; 3], 2);
+        let mut f = SharedFrame::new(1, 1, vec![0; 3], 2, "m");
         let b = batch(3.0);
         let k = batch_key(&b);
         assert!(matches!(f.lookup(k, &b, 1), Lookup::Score));
