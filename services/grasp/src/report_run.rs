@@ -2,7 +2,7 @@
 //! misses, and a contact sheet of the worst frames, zoomed and annotated.
 
 use crate::report_cmd::{Report, pct, summary};
-use anyhow::Result;
+use anyhow::{Context, Result};
 use grasp_report::annotate::{Tile, contact_sheet, zoomed};
 use grasp_report::plot::{self, GREEN_, RED_, Series};
 use grasp_store::ResultRow;
@@ -45,10 +45,10 @@ pub fn run_report(dir: &Path, worst: usize, r: &mut Report) -> Result<()> {
     } else {
         let all: Vec<Vec<f64>> = curves.into_values().collect();
         let shown: Vec<Vec<f64>> = all.iter().take(CURVES_SHOWN).cloned().collect();
-        let mean_only = plot::convergence(&format!("Global best per swarm iteration ({} frames)", all.len()), &shown);
+        let curves_plot = plot::convergence(&format!("Global best per swarm iteration ({} frames)", all.len()), &shown);
         r.picture(
             "convergence.png",
-            mean_only,
+            curves_plot,
             "Each frame's global best score after each scored batch of its swarm (faint; initial swarms first), and their mean (bold). A frame that stopped early keeps its final best in the mean.",
         )?;
     }
@@ -66,7 +66,7 @@ pub fn run_report(dir: &Path, worst: usize, r: &mut Report) -> Result<()> {
     )?;
 
     r.page.heading("Worst frames");
-    match worst_sheet(dir, &top, worst) {
+    match worst_sheet(dir, &rows, &top, worst) {
         Ok(Some(img)) => r.picture(
             "worst.png",
             Ok(img),
@@ -79,15 +79,16 @@ pub fn run_report(dir: &Path, worst: usize, r: &mut Report) -> Result<()> {
 }
 
 /// Up to `n` missed frames, least overlap first, as a contact sheet.
-fn worst_sheet(dir: &Path, top: &[&ResultRow], n: usize) -> Result<Option<grasp_core::RgbImage>> {
+fn worst_sheet(dir: &Path, all: &[ResultRow], top: &[&ResultRow], n: usize) -> Result<Option<grasp_core::RgbImage>> {
     let mut missed: Vec<&&ResultRow> = top.iter().filter(|x| x.top1 == Some(false)).collect();
     if missed.is_empty() || n == 0 {
         return Ok(None);
     }
     missed.sort_by(|a, b| a.best_iou.unwrap_or(0.0).total_cmp(&b.best_iou.unwrap_or(0.0)).then(a.frame.cmp(&b.frame)));
-    let job: grasp_wire::job::JobSpec = serde_json::from_str(&std::fs::read_to_string(dir.join(grasp_store::JOB_FILE))?)?;
+    let job_file = dir.join(grasp_store::JOB_FILE);
+    let text = std::fs::read_to_string(&job_file).with_context(|| format!("cannot read {}", job_file.display()))?;
+    let job: grasp_wire::job::JobSpec = serde_json::from_str(&text).with_context(|| format!("{} is not a job", job_file.display()))?;
     let data = grasp_data::Dataset::open(Path::new(&job.source)).map_err(|e| anyhow::anyhow!("the run's dataset: {e}"))?;
-    let all = grasp_store::read_results(dir)?;
     let mut tiles = Vec::new();
     for m in missed.into_iter().take(n) {
         let sample = data.get(&m.image).ok_or_else(|| anyhow::anyhow!("{} is not in {}", m.image, job.source))?.load()?;

@@ -2,50 +2,33 @@
 //! against accuracy with the Pareto front; then the trials as a table.
 
 use crate::report_cmd::{Report, pct};
+use crate::sweep_trials::{fmt_value, row_value};
 use anyhow::Result;
 use grasp_report::plot::{self, BLUE_, ORANGE_, Series};
 use grasp_store::trials::{COMPLETE, TrialRow};
+use grasp_sweep::Param;
 use std::path::Path;
 
-/// A setting's value in a row, by its column name.
-fn value(r: &TrialRow, name: &str) -> f64 {
-    match name {
-        "w" => r.w,
-        "c1" => r.c1,
-        "c2" => r.c2,
-        "swarm_size" => f64::from(r.swarm_size),
-        "iterations" => f64::from(r.iterations),
-        "prob" => r.prob,
-        _ => r.init_threshold,
-    }
-}
-
 /// The settings the sweep varied (from sweep.json), else every one that differs across rows.
-fn varied(dir: &Path, rows: &[TrialRow]) -> Vec<String> {
+fn varied(dir: &Path, rows: &[TrialRow]) -> Vec<Param> {
     let from_plan = std::fs::read_to_string(dir.join(crate::sweep_trials::PLAN_FILE))
         .ok()
         .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
-        .and_then(|v| v.get("space")?.as_object().map(|m| m.keys().cloned().collect::<Vec<_>>()));
-    let all = ["w", "c1", "c2", "swarm_size", "iterations", "prob", "init_threshold"];
-    let mut names =
-        from_plan.unwrap_or_else(|| all.iter().filter(|n| rows.iter().any(|r| value(r, n) != value(&rows[0], n))).map(|n| n.to_string()).collect());
-    names.sort_by_key(|n| all.iter().position(|a| a == n));
-    names
-}
-
-/// A setting's value to 4 decimals, without trailing zeros.
-fn short(v: f64) -> String {
-    format!("{v:.4}").trim_end_matches('0').trim_end_matches('.').to_string()
+        .and_then(|v| v.get("space")?.as_object().map(|m| m.keys().filter_map(|k| Param::from_name(k)).collect::<Vec<_>>()));
+    let mut params =
+        from_plan.unwrap_or_else(|| Param::ALL.into_iter().filter(|&p| rows.iter().any(|r| row_value(r, p) != row_value(&rows[0], p))).collect());
+    params.sort();
+    params
 }
 
 pub fn sweep_report(dir: &Path, r: &mut Report) -> Result<()> {
     let rows = grasp_store::read_trials(dir)?;
     let done: Vec<&TrialRow> = rows.iter().filter(|t| t.state == COMPLETE && t.accuracy_top1.is_some()).collect();
-    let names = varied(dir, &rows);
+    let params = varied(dir, &rows);
     let best = done.iter().max_by(|a, b| a.objective.unwrap_or(f64::MIN).total_cmp(&b.objective.unwrap_or(f64::MIN)));
     r.page.figures(&[
         ("trials".into(), format!("{} ({} complete)", rows.len(), done.len())),
-        ("settings varied".into(), names.join(", ")),
+        ("settings varied".into(), params.iter().map(|p| p.name()).collect::<Vec<_>>().join(", ")),
         (
             "best trial".into(),
             best.map_or("-".into(), |b| {
@@ -54,7 +37,7 @@ pub fn sweep_report(dir: &Path, r: &mut Report) -> Result<()> {
                     b.trial,
                     pct(b.accuracy_top1),
                     pct(b.accuracy_topk),
-                    names.iter().map(|n| format!("{n}={}", short(value(b, n)))).collect::<Vec<_>>().join(" ")
+                    params.iter().map(|&p| format!("{}={}", p.name(), fmt_value(p, row_value(b, p)))).collect::<Vec<_>>().join(" ")
                 )
             }),
         ),
@@ -64,10 +47,11 @@ pub fn sweep_report(dir: &Path, r: &mut Report) -> Result<()> {
         return Ok(());
     }
     r.page.heading("Accuracy over each setting");
-    for n in &names {
+    for &p in &params {
+        let n = p.name();
         let s = |label: &str, get: fn(&TrialRow) -> Option<f64>, colour| Series {
             label: label.into(),
-            points: done.iter().filter_map(|t| Some((value(t, n), 100.0 * get(t)?))).collect(),
+            points: done.iter().filter_map(|t| Some((row_value(t, p), 100.0 * get(t)?))).collect(),
             colour,
         };
         let series = [s("top-1", |t| t.accuracy_top1, BLUE_), s("top-k", |t| t.accuracy_topk, ORANGE_)];
@@ -96,14 +80,14 @@ pub fn sweep_report(dir: &Path, r: &mut Report) -> Result<()> {
     let header: Vec<String> = ["trial", "state"]
         .iter()
         .map(|s| s.to_string())
-        .chain(names.iter().cloned())
+        .chain(params.iter().map(|p| p.name().to_string()))
         .chain(["top-1", "top-k", "ms/image", "evals/image", "s"].iter().map(|s| s.to_string()))
         .collect();
     let table: Vec<Vec<String>> = rows
         .iter()
         .map(|t| {
             let mut c = vec![t.trial.to_string(), t.state.clone()];
-            c.extend(names.iter().map(|n| short(value(t, n))));
+            c.extend(params.iter().map(|&p| fmt_value(p, row_value(t, p))));
             c.push(pct(t.accuracy_top1));
             c.push(pct(t.accuracy_topk));
             c.push(t.ms_per_image_mean.map_or("-".into(), |v| format!("{v:.1}")));

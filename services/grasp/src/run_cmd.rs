@@ -117,6 +117,8 @@ pub struct JobSetup {
     no_scorer_timeout: std::time::Duration,
     pub quiet: bool,
     cameras: Vec<u32>,
+    /// Frames in the source (listed once), for the progress bars.
+    pub frames: u64,
 }
 
 impl JobArgs {
@@ -142,6 +144,7 @@ impl JobArgs {
         let model_fingerprint = format!("{:016x}", grasp_core::rng::fnv1a64(&bytes));
         // The same bytes as the fingerprint: the model file is read once.
         let input = grasp_model::checkpoint::meta_of(&bytes, &model)?.spec.input;
+        let frames = grasp_data::frame_source::frames_in(&source).map_or(0, |f| f.len() as u64);
         Ok(JobSetup {
             cfg,
             config_path: self.cell.config.clone(),
@@ -154,16 +157,12 @@ impl JobArgs {
             no_scorer_timeout: std::time::Duration::from_secs_f64(self.no_scorer_timeout.max(0.1)),
             quiet: self.quiet,
             cameras: self.cameras.clone(),
+            frames,
         })
     }
 }
 
 impl JobSetup {
-    /// Frames in the source, for the progress bar.
-    pub fn frames(&self) -> u64 {
-        grasp_data::frame_source::frames_in(&self.source).map(|f| f.len() as u64).unwrap_or(0)
-    }
-
     /// A session with the cell (started for it when none is up, logging into `log`).
     pub fn open_session(&self, log: &Path) -> Result<Session> {
         let mut s = Session::open(&self.cfg, self.config_path.clone(), &self.model, log)?;
@@ -317,7 +316,7 @@ pub fn run(a: RunArgs) -> Result<()> {
         }
     };
     let mut session = setup.open_session(&out.join("cell.log"))?;
-    let outcome = session.run_job(&job, &RunBar::new(setup.frames().saturating_sub(job.skip_frames.len() as u64), setup.quiet));
+    let outcome = session.run_job(&job, &RunBar::new(setup.frames.saturating_sub(job.skip_frames.len() as u64), setup.quiet));
     session.close();
     // Every frame's outcome, the earlier attempts' ones (a resumed run) read from its files.
     let (summary, outcomes) = outcome?;

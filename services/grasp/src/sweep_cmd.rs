@@ -214,7 +214,7 @@ pub fn sweep(a: SweepArgs) -> Result<()> {
         grasp_store::write_trials(&out, &rows)?;
     }
     session.close();
-    let text = serde_json::to_string_pretty(&rows.iter().map(sweep_trials::row_json).collect::<Vec<_>>())? + "\n";
+    let text = serde_json::to_string_pretty(&rows)? + "\n";
     if let Some(p) = &a.json {
         std::fs::write(p, &text).with_context(|| format!("cannot write {}", p.display()))?;
     }

@@ -33,7 +33,7 @@ impl SweepPlan {
         serde_json::json!({
             "search": self.search.to_string(),
             "space": space,
-            "objective": match self.objective.metric { grasp_sweep::objective::Metric::Top1 => "top1", grasp_sweep::objective::Metric::Topk => "topk" },
+            "objective": self.objective.metric.to_string(),
             "budget_ms": self.objective.budget_ms,
             "dataset": self.dataset,
             "base_detector": self.base,
@@ -68,8 +68,7 @@ impl SweepPlan {
 
     /// A row's values of the varied settings, in the space's order.
     pub fn values_of(&self, r: &TrialRow) -> Vec<f64> {
-        let all = row_params(r);
-        self.space.dims.iter().map(|(p, _)| all[Param::ALL.iter().position(|q| q == p).expect("ALL has every param")]).collect()
+        self.space.dims.iter().map(|(p, _)| row_value(r, *p)).collect()
     }
 
     pub fn detector(&self, values: &[f64]) -> DetectorConfig {
@@ -103,11 +102,19 @@ impl SweepPlan {
     }
 }
 
-/// Every setting of a row, in [`Param::ALL`] order.
-fn row_params(r: &TrialRow) -> [f64; 7] {
+/// One setting's value in a row (its column of trials.parquet).
+pub fn row_value(r: &TrialRow, p: Param) -> f64 {
     // prob and init_threshold are f32 in the detector and widened exactly into the row, so a
     // resumed trial gets back the values it ran with.
-    [r.w, r.c1, r.c2, f64::from(r.swarm_size), f64::from(r.iterations), r.prob, r.init_threshold]
+    match p {
+        Param::W => r.w,
+        Param::C1 => r.c1,
+        Param::C2 => r.c2,
+        Param::SwarmSize => f64::from(r.swarm_size),
+        Param::Iterations => f64::from(r.iterations),
+        Param::Prob => r.prob,
+        Param::InitThreshold => r.init_threshold,
+    }
 }
 
 /// A finished trial's figures.
@@ -137,7 +144,7 @@ fn figures(setup: &JobSetup, s: &RunSummary, outcomes: Vec<FrameOutcome>, det: &
     let evaluations = outcomes.iter().map(|o| o.evaluations as u64).sum();
     let r = setup.report(s, outcomes, det)?;
     if r.images == 0 {
-        bail!("no image of the dataset was judged (no labels, or every frame failed)");
+        bail!("no image of {} was judged (no labels, or every frame failed)", setup.source.display());
     }
     Ok(TrialFigures {
         top1: r.accuracy_top1,
@@ -187,7 +194,7 @@ pub fn run_wave(
     let mut job = setup.job(stream, name, Path::new(&trials[0].out_dir), plan.base.clone(), 0.0);
     job.trials = trials;
     job.share_scores = share;
-    let bar = RunBar::new(setup.frames() * indices.len() as u64, setup.quiet);
+    let bar = RunBar::new(setup.frames * indices.len() as u64, setup.quiet);
     let results = session.run_runs(&job, &bar)?;
     for ((i, result), det) in indices.into_iter().zip(results).zip(job.trials.iter().map(|t| &t.detector)) {
         let outcome = result.and_then(|(summary, outcomes)| figures(setup, &summary, outcomes, det));
@@ -200,19 +207,10 @@ fn describe(plan: &SweepPlan, values: &[f64]) -> String {
     plan.space.dims.iter().zip(values).map(|((p, _), v)| format!("{}={}", p.name(), fmt_value(*p, *v))).collect::<Vec<_>>().join(" ")
 }
 
-fn fmt_value(p: Param, v: f64) -> String {
+/// A setting's value as tables show it: whole numbers for integer settings, else up to 4
+/// decimals without trailing zeros.
+pub fn fmt_value(p: Param, v: f64) -> String {
     if p.integer() { format!("{v:.0}") } else { format!("{v:.4}").trim_end_matches('0').trim_end_matches('.').to_string() }
-}
-
-/// A row as JSON (for --json).
-pub fn row_json(r: &TrialRow) -> serde_json::Value {
-    serde_json::json!({
-        "trial": r.trial, "state": r.state, "w": r.w, "c1": r.c1, "c2": r.c2, "swarm_size": r.swarm_size,
-        "iterations": r.iterations, "prob": r.prob, "init_threshold": r.init_threshold, "seed": r.seed,
-        "accuracy_top1": r.accuracy_top1, "accuracy_topk": r.accuracy_topk, "ms_per_image_mean": r.ms_per_image_mean,
-        "images_per_second": r.images_per_second, "evaluations_per_image_mean": r.evaluations_per_image_mean,
-        "objective": r.objective, "duration_s": r.duration_s, "run_dir": r.run_dir, "error": r.error,
-    })
 }
 
 /// The trials as a table, best objective first; columns for the varied settings only.

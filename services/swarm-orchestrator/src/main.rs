@@ -331,11 +331,11 @@ impl<T: Transport> Orchestrator<T> {
         f.searching = f.searching.saturating_sub(1);
         if f.searching == 0 {
             let f = a.frames.remove(&seq).expect("looked up above");
-            if a.share {
+            if let Some(content) = f.content {
                 let first = f.first_batches();
                 if !first.is_empty() {
-                    if self.carried.insert(f.content, first).is_none() {
-                        self.carried_order.push_back(f.content);
+                    if self.carried.insert(content, first).is_none() {
+                        self.carried_order.push_back(content);
                     }
                     while self.carried_order.len() > CARRIED_FRAMES {
                         let old = self.carried_order.pop_front().expect("longer than the bound");
@@ -435,11 +435,13 @@ impl<T: Transport> Orchestrator<T> {
                 if wanted == 0 {
                     return;
                 }
-                let model = a.runs.values().next().map_or("", |r| r.job.model_fingerprint.as_str());
-                let mut shared = SharedFrame::new(h.width, h.height, frame.to_vec(), wanted, model);
-                if a.share
-                    && let Some(c) = self.carried.get(&shared.content)
-                {
+                // Hashing the frame costs a pass over it: only jobs that share scores need it.
+                let content = a.share.then(|| {
+                    let model = a.runs.values().next().map_or("", |r| r.job.model_fingerprint.as_str());
+                    shared::content_key(frame, model)
+                });
+                let mut shared = SharedFrame::new(h.width, h.height, frame.to_vec(), wanted, content);
+                if let Some(c) = content.and_then(|c| self.carried.get(&c)) {
                     shared.remember(c);
                 }
                 a.frames.insert(h.seq, shared);
@@ -479,6 +481,10 @@ impl<T: Transport> Orchestrator<T> {
                 let k = batch_key(particles);
                 match frame.lookup(k, particles, run) {
                     Lookup::Scored(scores, busy_ns) => {
+                        // Held like a batch out for scoring until the scores are delivered
+                        // below, so a second entry of this swarm in the queue cannot take them
+                        // again for its next batch.
+                        slot.batch = Some(WAITING);
                         reuse.push((run, seq, scores, busy_ns));
                         continue;
                     }

@@ -7,6 +7,12 @@
 use grasp_core::Grasp;
 use std::collections::HashMap;
 
+/// A prepared frame's identity for the model that scores it: its bytes and the model's
+/// fingerprint, hashed.
+pub fn content_key(frame: &[u8], model: &str) -> u64 {
+    grasp_core::rng::fnv1a64(frame) ^ grasp_core::rng::fnv1a64(model.as_bytes()).rotate_left(1)
+}
+
 /// A batch's identity: its particles, bit for bit.
 pub fn batch_key(particles: &[Grasp]) -> u64 {
     let mut bytes = Vec::with_capacity(particles.len() * 40);
@@ -43,17 +49,16 @@ pub struct SharedFrame {
     pub width: u32,
     pub height: u32,
     pub frame: Vec<u8>,
-    /// The prepared frame's bytes and the model, hashed: what scores carried from another
-    /// job may be reused for.
-    pub content: u64,
+    /// The prepared frame's bytes and the model, hashed ([`content_key`]): what scores carried
+    /// from another job may be reused for. Only for jobs that share scores.
+    pub content: Option<u64>,
     /// Runs still searching this frame; at 0 the frame is forgotten.
     pub searching: usize,
     memo: HashMap<u64, Memo>,
 }
 
 impl SharedFrame {
-    pub fn new(width: u32, height: u32, frame: Vec<u8>, runs: usize, model: &str) -> Self {
-        let content = grasp_core::rng::fnv1a64(&frame) ^ grasp_core::rng::fnv1a64(model.as_bytes()).rotate_left(1);
+    pub fn new(width: u32, height: u32, frame: Vec<u8>, runs: usize, content: Option<u64>) -> Self {
         SharedFrame { width, height, frame, content, searching: runs, memo: HashMap::new() }
     }
 
@@ -132,7 +137,7 @@ mod tests {
 
     #[test]
     fn one_run_scores_the_others_wait_then_reuse() {
-        let mut f = SharedFrame::new(1, 1, vec![0; 3], 3, "m");
+        let mut f = SharedFrame::new(1, 1, vec![0; 3], 3, Some(content_key(&[0; 3], "m")));
         let b = batch(1.0);
         let k = batch_key(&b);
         assert!(matches!(f.lookup(k, &b, 10), Lookup::Score));
@@ -141,16 +146,16 @@ mod tests {
         assert!(matches!(f.lookup(k, &b, 12), Lookup::Scored(s, 7) if s == vec![0.5]));
         assert_ne!(batch_key(&batch(1.0)), batch_key(&batch(1.0000001)));
         // A later job on the same frame starts with the first batch already scored.
-        let mut later = SharedFrame::new(1, 1, vec![0; 3], 1, "m");
+        let mut later = SharedFrame::new(1, 1, vec![0; 3], 1, Some(content_key(&[0; 3], "m")));
         assert_eq!(later.content, f.content);
         later.remember(&f.first_batches());
         assert!(matches!(later.lookup(k, &b, 20), Lookup::Scored(s, 7) if s == vec![0.5]));
-        assert_ne!(SharedFrame::new(1, 1, vec![0; 3], 1, "other model").content, f.content);
+        assert_ne!(content_key(&[0; 3], "other model"), content_key(&[0; 3], "m"));
     }
 
     #[test]
     fn a_lost_batch_releases_its_waiters() {
-        let mut f = SharedFrame::new(1, 1, vec![0; 3], 2, "m");
+        let mut f = SharedFrame::new(1, 1, vec![0; 3], 2, None);
         let b = batch(3.0);
         let k = batch_key(&b);
         assert!(matches!(f.lookup(k, &b, 1), Lookup::Score));

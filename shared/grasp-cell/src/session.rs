@@ -9,6 +9,7 @@ use grasp_wire::cell::CellConfig;
 use grasp_wire::job::JobSpec;
 use grasp_wire::messages::{JobHeader, ResultHeader, result_kind};
 use grasp_wire::{Receiver, Sender, Transport, topics};
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant, SystemTime};
 
@@ -96,7 +97,7 @@ impl Session {
             let summary_path = out.join(grasp_store::SUMMARY_FILE);
             // A stale summary must never be mistaken for this run's.
             let _ = std::fs::remove_file(&summary_path);
-            runs.push(Followed { run: j.run, out, summary_path, outcomes: Vec::new(), ending: None, summary: None });
+            runs.push(Followed { run: j.run, out, summary_path, outcomes: BTreeMap::new(), ending: None, summary: None });
         }
         if self.jobs.send_bytes(&JobHeader { run: job.run }, &serde_json::to_vec(job)?)? < 3 {
             bail!("cell {:?}: the job did not reach every stage", self.cell_name);
@@ -112,7 +113,9 @@ impl Session {
                         result_kind::FRAME => {
                             let o: FrameOutcome = serde_json::from_slice(&p)?;
                             progress.frame(&o);
-                            r.outcomes.push(o);
+                            // A frame searched again after the orchestrator restarted (its
+                            // result had not reached the disk) arrives twice: the later counts.
+                            r.outcomes.insert(o.seq, o);
                         }
                         _ => r.summary = Some(serde_json::from_slice(&p)?),
                     }
@@ -169,7 +172,8 @@ struct Followed {
     run: u64,
     out: PathBuf,
     summary_path: PathBuf,
-    outcomes: Vec<FrameOutcome>,
+    /// By frame: one outcome each.
+    outcomes: BTreeMap<u64, FrameOutcome>,
     /// run.json seen, and when: the results still on their way get END_GRACE.
     ending: Option<(RunSummary, Instant)>,
     summary: Option<RunSummary>,
@@ -189,8 +193,7 @@ impl Followed {
     /// orchestrator writes it after sending every result).
     fn check_ending(&mut self) -> Result<()> {
         if let Some((s, since)) = &self.ending {
-            let distinct: std::collections::HashSet<u64> = self.outcomes.iter().map(|o| o.seq).collect();
-            if distinct.len() as u64 >= s.frames.saturating_sub(s.frames_resumed) || since.elapsed() > END_GRACE {
+            if self.outcomes.len() as u64 >= s.frames.saturating_sub(s.frames_resumed) || since.elapsed() > END_GRACE {
                 self.summary = Some(s.clone());
             }
         } else if self.summary_path.is_file() {
@@ -206,9 +209,7 @@ impl Followed {
         if let Some(e) = &summary.error {
             bail!("run {} failed: {e}", summary.name);
         }
-        // A frame searched again after the orchestrator restarted (its result had not reached
-        // the disk) arrives twice: the later outcome counts.
-        let mut by_seq: std::collections::BTreeMap<u64, FrameOutcome> = self.outcomes.into_iter().map(|o| (o.seq, o)).collect();
+        let mut by_seq = self.outcomes;
         // Frames finished by an earlier attempt (`--resume`, or an orchestrator that died after
         // writing a result it never sent) come from the run's files.
         if (by_seq.len() as u64) < summary.frames {

@@ -19,7 +19,7 @@ pub const FAILED: &str = "failed";
 pub const RUNNING: &str = "running";
 
 /// One trial: its settings, its figures once it finished, and where its run is.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct TrialRow {
     pub trial: u32,
     pub state: String,

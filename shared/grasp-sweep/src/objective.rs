@@ -7,6 +7,15 @@ pub enum Metric {
     Topk,
 }
 
+impl std::fmt::Display for Metric {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Metric::Top1 => "top1",
+            Metric::Topk => "topk",
+        })
+    }
+}
+
 impl std::str::FromStr for Metric {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
