@@ -235,3 +235,28 @@ fn a_scorer_with_a_bad_configuration_is_not_restarted_and_the_cell_says_why() {
     assert!(!err.contains("starting a new scorer"), "a bad configuration is not retried: {err}");
     assert!(pids_of("swarm-orchestrator", cell).is_empty() && pids_of("cnn-scorer", cell).is_empty(), "nothing of the cell is left running");
 }
+
+/// A process killed while it created a topic's service leaves it "hanging in creation" (its
+/// static config still in iceoryx2's locked, writable state), and every later open of the topic
+/// failed: a restarted orchestrator then exited at once, again and again. Such a service is
+/// simulated here with the files a killed camera-ingest left, put back in the locked state and
+/// aged past iceoryx2's creation timeout; a new member must still open the topic.
+#[test]
+fn a_service_left_half_created_by_a_killed_process_does_not_block_the_topic() {
+    use grasp_wire::{Transport, topics};
+    let cell = "e2e-halfmade";
+    let mut ingest = Command::new(bin("camera-ingest")).args(["--cell", cell]).spawn().unwrap();
+    wait_for(30, "camera-ingest to join", || Iceoryx::live_nodes(cell).unwrap().iter().any(|p| p.name == topics::INGEST_NODE));
+    kill(ingest.id() as i32, libc::SIGKILL);
+    ingest.wait().unwrap();
+    let services: Vec<String> = cell_files(cell).into_iter().filter(|f| f.ends_with(".service")).collect();
+    assert!(!services.is_empty(), "camera-ingest left no service files");
+    for f in &services {
+        std::fs::set_permissions(f, std::os::unix::fs::PermissionsExt::from_mode(0o600)).unwrap();
+        let file = std::fs::OpenOptions::new().write(true).open(f).unwrap();
+        file.set_modified(std::time::SystemTime::now() - std::time::Duration::from_secs(10)).unwrap();
+    }
+    let node = Iceoryx::join(cell, "newcomer").unwrap();
+    node.receiver::<grasp_wire::messages::JobHeader>(topics::JOBS, topics::JOBS_QOS).expect("the jobs topic opens despite the half-created service");
+    node.sender::<grasp_wire::messages::FrameHeader>(topics::FRAMES, topics::FRAMES_QOS).expect("so does the frames topic");
+}

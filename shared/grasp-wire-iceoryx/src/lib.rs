@@ -151,9 +151,29 @@ fn fold(id: u128) -> u64 {
     (id as u64) ^ ((id >> 64) as u64)
 }
 
-fn open_service(node: &Node<ipc::Service>, topic: &str, qos: Qos) -> Result<PubSubFactory<ipc::Service, [u8], ()>, WireError> {
+/// Opens (or creates) a topic's service. A process killed while creating one leaves it "hanging
+/// in creation" for good, and every later open fails: then the cell's unfinished services are
+/// removed ([`remove_unfinished_services`]) and the open is tried once more.
+fn open_service(node: &Node<ipc::Service>, config: &Config, topic: &str, qos: Qos) -> Result<PubSubFactory<ipc::Service, [u8], ()>, WireError> {
     let name: ServiceName = topic.try_into().map_err(|e| WireError::Topic { topic: topic.into(), message: format!("bad name: {e:?}") })?;
-    node.service_builder(&name)
+    let opened = build_service(node, &name, qos);
+    let opened = match opened {
+        Err(e) if format!("{e:?}").contains("HangsInCreation") => {
+            let removed = remove_unfinished_services(config);
+            tracing::warn!(topic, removed, "a service was left half-created by a process that died; its files were removed");
+            build_service(node, &name, qos)
+        }
+        other => other,
+    };
+    opened.map_err(|e| WireError::Topic { topic: topic.into(), message: format!("cannot open: {e:?}") })
+}
+
+fn build_service(
+    node: &Node<ipc::Service>,
+    name: &ServiceName,
+    qos: Qos,
+) -> Result<PubSubFactory<ipc::Service, [u8], ()>, iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError> {
+    node.service_builder(name)
         .publish_subscribe::<[u8]>()
         .enable_safe_overflow(false)
         .history_size(0)
@@ -162,7 +182,31 @@ fn open_service(node: &Node<ipc::Service>, topic: &str, qos: Qos) -> Result<PubS
         .max_subscribers(qos.max_receivers)
         .max_nodes(qos.max_senders + qos.max_receivers + 2)
         .open_or_create()
-        .map_err(|e| WireError::Topic { topic: topic.into(), message: format!("cannot open: {e:?}") })
+}
+
+/// Removes the files of this cell's services whose creation never finished: a finished
+/// service's static config is made read-only by iceoryx2, one still being written is not. Only
+/// files untouched for longer than iceoryx2's creation timeout (1 s) go, so a creation that is
+/// merely slow is left alone. Returns how many files went.
+fn remove_unfinished_services(config: &Config) -> usize {
+    let root = std::path::PathBuf::from(config.global.root_path().as_string().to_string());
+    let services = root.join(config.global.service.directory.as_string().to_string());
+    let prefix = config.global.prefix.as_string().to_string();
+    let mut removed = 0;
+    for e in std::fs::read_dir(&services).into_iter().flatten().flatten() {
+        let name = e.file_name().to_string_lossy().to_string();
+        let Some(stem) = name.strip_prefix(prefix.as_str()).and_then(|_| name.strip_suffix(".service")) else { continue };
+        let Ok(meta) = e.metadata() else { continue };
+        let writable = std::os::unix::fs::PermissionsExt::mode(&meta.permissions()) & 0o200 != 0;
+        let stale = meta.modified().ok().and_then(|m| m.elapsed().ok()).is_some_and(|age| age > std::time::Duration::from_secs(1));
+        if writable && stale {
+            // Its static config, dynamic config and data segments all start with the stem.
+            for dir in [root.as_path(), std::path::Path::new("/dev/shm")] {
+                removed += purge(dir, stem);
+            }
+        }
+    }
+    removed
 }
 
 pub struct IoxSender<H: WireHeader> {
@@ -228,7 +272,7 @@ impl Transport for Iceoryx {
     type Receiver<H: WireHeader> = IoxReceiver<H>;
 
     fn sender<H: WireHeader>(&self, topic: &str, qos: Qos) -> Result<IoxSender<H>, WireError> {
-        let service = open_service(&self.node, topic, qos)?;
+        let service = open_service(&self.node, &self.config, topic, qos)?;
         let publisher = service
             .publisher_builder()
             .initial_max_slice_len(qos.initial_bytes.max(1) + prefix_len::<H>())
@@ -240,7 +284,7 @@ impl Transport for Iceoryx {
     }
 
     fn receiver<H: WireHeader>(&self, topic: &str, qos: Qos) -> Result<IoxReceiver<H>, WireError> {
-        let service = open_service(&self.node, topic, qos)?;
+        let service = open_service(&self.node, &self.config, topic, qos)?;
         let subscriber = service
             .subscriber_builder()
             .buffer_size(qos.buffer)
