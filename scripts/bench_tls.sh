@@ -6,7 +6,9 @@
 # Known failure (2026-12-15, zenoh 1.10, rustls 0.23.49): the TLS cell does not finish the
 # sample. Once camera-ingest aborted inside rustls (an absurd allocation while cloning a
 # rustls::Error in PlaintextSink::write); once preprocess dropped prepared frames as "a sender
-# overran its credits" and the run stalled. This script reproduces it (issue 12).
+# overran its credits" and the run stalled. The cause is upstream: zenoh-link-tls reads and
+# writes one rustls stream from two tasks at once through an UnsafeCell, which rustls does not
+# support (eclipse-zenoh/zenoh#2557, open). This script reproduces it (issue 12).
 # usage: scripts/bench_tls.sh [DATASET]   (env: SCORERS=2)
 set -euo pipefail
 cd "$(dirname "$0")/.."

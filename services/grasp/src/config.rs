@@ -66,6 +66,10 @@ pub struct DetectorFlags {
     /// PSO social coefficient.
     #[arg(long)]
     pub c2: Option<f64>,
+    /// Re-rank the search's best N distinct candidates by the mean of their score and the
+    /// score of their patch turned by 180 degrees (N evaluations more per image; 0 = off).
+    #[arg(long, value_name = "N")]
+    pub rerank: Option<usize>,
 }
 
 impl Overrides {
@@ -93,7 +97,7 @@ impl DetectorFlags {
             ($from:expr; $($field:ident),*) => { $( if let Some(v) = $from.$field { p.$field = v; } )* };
         }
         set!(c; top_k, patience);
-        set!(self; swarm_size, max_iter, prob_threshold, w, c1, c2);
+        set!(self; swarm_size, max_iter, prob_threshold, w, c1, c2, rerank);
         p.validate().map_err(|e| anyhow::anyhow!("invalid PSO settings: {e}"))?;
         Ok(cfg)
     }

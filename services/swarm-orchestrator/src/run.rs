@@ -180,7 +180,11 @@ impl Run {
         slot.batch = None;
         slot.compute_ns += busy_ns;
         if let Some(w) = self.writer.as_mut() {
-            let phase = if rec.phase == Phase::Init { "init" } else { "search" };
+            let phase = match rec.phase {
+                Phase::Init => "init",
+                Phase::Search => "search",
+                Phase::Rerank => "rerank",
+            };
             let b = CandidateBatch {
                 frame: seq,
                 image: &slot.image,

@@ -5,6 +5,7 @@
 //! transport, so both give identical results for the same seed.
 
 use crate::geometry::{Grasp, Point, wrap_angle};
+use crate::rerank;
 use crate::rng::Rng;
 use std::f64::consts::{FRAC_PI_2, PI};
 
@@ -107,6 +108,10 @@ pub struct PsoConfig {
     /// `patience_delta` for this many search iterations (0 = never).
     pub patience: usize,
     pub patience_delta: f32,
+    /// Test-time re-ranking: once the search ends, its best `max(rerank, top_k)` distinct
+    /// candidates are scored again, cut turned by 180 degrees, and ranked by the mean of both
+    /// scores (see [`crate::rerank`]); 0 = off.
+    pub rerank: usize,
 }
 
 impl Default for PsoConfig {
@@ -132,6 +137,7 @@ impl Default for PsoConfig {
             // `--patience 2` is the fast setting.
             patience: 0,
             patience_delta: 0.005,
+            rerank: 0,
         }
     }
 }
@@ -183,6 +189,8 @@ pub struct Scored {
 pub enum Phase {
     Init,
     Search,
+    /// The final batch of turned views of the best candidates (`PsoConfig::rerank`).
+    Rerank,
 }
 
 /// One scored batch, for candidate logs (Parquet) and tracing.
@@ -220,6 +228,10 @@ enum State {
         iter: usize,
         best_at: (f32, usize),
     },
+    /// The turned views of `Swarm::candidates` are pending.
+    Rerank {
+        converged: bool,
+    },
     Done {
         converged: bool,
     },
@@ -238,6 +250,9 @@ pub struct Swarm {
     gbest: Option<Scored>,
     archive: Vec<Scored>,
     batches: usize,
+    /// The candidates being re-ranked, then (once their views are scored) the final ranking.
+    candidates: Vec<Scored>,
+    reranked: bool,
 }
 
 impl Swarm {
@@ -253,6 +268,8 @@ impl Swarm {
             gbest: None,
             archive: Vec::with_capacity(n * (cfg.max_iter + cfg.max_init)),
             batches: 0,
+            candidates: Vec::new(),
+            reranked: false,
             cfg,
             prior,
         };
@@ -278,7 +295,7 @@ impl Swarm {
     }
 
     pub fn evaluations(&self) -> usize {
-        self.archive.len()
+        self.archive.len() + if self.reranked { self.candidates.len() } else { 0 }
     }
 
     pub fn best(&self) -> Option<Scored> {
@@ -293,6 +310,14 @@ impl Swarm {
         }
         if scores.len() != self.pos.len() {
             return Err(format!("expected {} scores, got {}", self.pos.len(), scores.len()));
+        }
+        if let State::Rerank { converged } = self.state {
+            self.candidates = rerank::by_mean_of_views(&self.candidates, scores);
+            self.reranked = true;
+            let record = StepRecordOwned { iteration: self.batches, phase: Phase::Rerank, new_best: None };
+            self.batches += 1;
+            self.state = State::Done { converged };
+            return Ok(record);
         }
         let phase = if matches!(self.state, State::Init { .. }) { Phase::Init } else { Phase::Search };
         let mut new_best = None;
@@ -317,7 +342,7 @@ impl Swarm {
                 let tries = tries + 1;
                 if best > self.cfg.init_threshold || tries >= self.cfg.max_init {
                     if self.cfg.max_iter == 0 {
-                        State::Done { converged: best >= self.cfg.prob_threshold }
+                        self.finish(best >= self.cfg.prob_threshold)
                     } else {
                         self.step_particles();
                         State::Search { iter: 0, best_at: (best, 0) }
@@ -332,41 +357,45 @@ impl Swarm {
                 let best_at = if best > best_at.0 + self.cfg.patience_delta { (best, iter) } else { best_at };
                 let stalled = self.cfg.patience > 0 && iter - best_at.1 >= self.cfg.patience;
                 if best >= self.cfg.prob_threshold {
-                    State::Done { converged: true }
+                    self.finish(true)
                 } else if iter >= self.cfg.max_iter || stalled {
-                    State::Done { converged: false }
+                    self.finish(false)
                 } else {
                     self.step_particles();
                     State::Search { iter, best_at }
                 }
             }
-            done @ State::Done { .. } => done,
+            done @ (State::Done { .. } | State::Rerank { .. }) => done,
         };
         Ok(record)
     }
 
-    /// The final grasps: the global best, then (multigrasp) the next best distinct candidates.
-    pub fn result(&self) -> SwarmResult {
-        let mut ranked = self.archive.clone();
-        ranked.sort_by(|a, b| b.score.total_cmp(&a.score));
-        let gate = self.cfg.nms_angle_deg.to_radians();
-        let mut chosen: Vec<Scored> = Vec::with_capacity(self.cfg.top_k);
-        for c in ranked {
-            if chosen.len() >= self.cfg.top_k {
-                break;
-            }
-            let duplicate = chosen.iter().any(|s| {
-                (s.grasp.x - c.grasp.x).hypot(s.grasp.y - c.grasp.y) < self.cfg.nms_center_px
-                    && wrap_angle(s.grasp.theta - c.grasp.theta).abs() < gate
-            });
-            if !duplicate {
-                chosen.push(c);
-            }
+    /// The search has ended: re-rank its best candidates if configured, else be done.
+    fn finish(&mut self, converged: bool) -> State {
+        if self.cfg.rerank == 0 {
+            return State::Done { converged };
         }
+        self.candidates = self.distinct().best(&self.archive, self.cfg.rerank.max(self.cfg.top_k));
+        self.pos = self.candidates.iter().map(|c| rerank::turned(&c.grasp)).collect();
+        State::Rerank { converged }
+    }
+
+    fn distinct(&self) -> rerank::Distinct {
+        rerank::Distinct { center_px: self.cfg.nms_center_px, angle_rad: self.cfg.nms_angle_deg.to_radians() }
+    }
+
+    /// The final grasps: the global best, then (multigrasp) the next best distinct candidates;
+    /// by their re-ranked scores when the search re-ranked.
+    pub fn result(&self) -> SwarmResult {
+        let grasps = if self.reranked {
+            self.candidates.iter().take(self.cfg.top_k).copied().collect()
+        } else {
+            self.distinct().best(&self.archive, self.cfg.top_k)
+        };
         SwarmResult {
-            grasps: chosen,
+            grasps,
             iterations: self.batches,
-            evaluations: self.archive.len(),
+            evaluations: self.evaluations(),
             converged: matches!(self.state, State::Done { converged: true }),
         }
     }

@@ -177,3 +177,51 @@ fn nan_scores_never_win() {
     let res = run(&PsoConfig { max_iter: 2, max_init: 1, ..cfg() }, prior(), 0, &mut NanFirst, |_| {}).unwrap();
     assert!(res.grasps.iter().all(|s| !s.score.is_nan()));
 }
+
+/// Two broad hills; the left one is a fluke of the upright cut: its patch turned by 180
+/// degrees scores half as much, while the right one scores the same either way.
+struct FlukeOnTheLeft {
+    turned_views: usize,
+}
+
+impl BatchScorer for FlukeOnTheLeft {
+    fn score(&mut self, grasps: &[Grasp]) -> Result<Vec<f32>, ScoreError> {
+        let hill = |g: &Grasp, x: f64, height: f64| height * (-((g.x - x).powi(2) + (g.y - 112.0).powi(2)) / (2.0 * 25f64.powi(2))).exp();
+        Ok(grasps
+            .iter()
+            .map(|g| {
+                // Search angles are wrapped to [-pi/2, pi/2); a turned view lies beyond.
+                let turned = g.theta >= std::f64::consts::FRAC_PI_2;
+                self.turned_views += usize::from(turned);
+                hill(g, 70.0, if turned { 0.5 } else { 1.0 }).max(hill(g, 155.0, 0.9)) as f32
+            })
+            .collect())
+    }
+}
+
+#[test]
+fn reranking_by_turned_views_demotes_a_fluke_of_one_cut() {
+    // Candidates count as distinct by position only (the hills ignore the angle).
+    let plain = PsoConfig { nms_angle_deg: 180.0, ..cfg() };
+    let reranked = PsoConfig { rerank: 8, ..plain.clone() };
+    for seed in 0..3 {
+        let mut f = FlukeOnTheLeft { turned_views: 0 };
+        let without = run(&plain, prior(), seed, &mut f, |_| {}).unwrap();
+        assert_eq!(f.turned_views, 0, "no re-ranking, no turned views");
+        assert!(without.grasps[0].grasp.x < 112.0, "seed {seed}: the fluke wins a plain search: {:?}", without.grasps[0]);
+
+        let mut f = FlukeOnTheLeft { turned_views: 0 };
+        let mut phases = Vec::new();
+        let with = run(&reranked, prior(), seed, &mut f, |r| phases.push((r.phase, r.particles.len()))).unwrap();
+        let best = with.grasps[0];
+        assert!(best.grasp.x > 112.0, "seed {seed}: re-ranked, the steady hill wins: {best:?}");
+        assert!(best.grasp.theta < std::f64::consts::FRAC_PI_2, "the result is the searched grasp, not its turned view");
+        // The last batch is the re-ranking one: max(rerank, top_k) distinct candidates, one view each.
+        let (phase, n) = *phases.last().unwrap();
+        assert_eq!(phase, grasp_core::pso::Phase::Rerank);
+        assert_eq!((n, f.turned_views), (8, 8));
+        assert_eq!(with.evaluations, without.evaluations + 8);
+        assert_eq!(with.iterations, without.iterations + 1);
+        assert!(with.grasps.len() == reranked.top_k && with.grasps.windows(2).all(|w| w[0].score >= w[1].score));
+    }
+}

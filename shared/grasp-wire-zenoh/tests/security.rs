@@ -3,7 +3,7 @@
 //! authenticates as a user who is not a member of the cell can neither publish frames into it
 //! nor read its results, while members work as usual. Over mutual TLS (certificates made here
 //! with openssl), a member with a certificate of the cell's CA gets in; one without a
-//! certificate, or trusting another CA, does not.
+//! certificate, or trusting another CA, does not. Large messages both ways at once arrive whole.
 
 use grasp_wire::cell::{CellConfig, TransportKind, ZenohConfig};
 use grasp_wire::messages::ResultHeader;
@@ -188,38 +188,48 @@ fn make_ca(dir: &Path, ca: &str, names: &[&str]) {
     }
 }
 
-#[test]
-fn over_mutual_tls_only_members_with_a_certificate_of_the_cells_ca_get_in() {
-    let d = tempfile::tempdir().unwrap();
-    let dir = d.path();
-    make_ca(dir, "cell-ca", &["router", "member"]);
-    make_ca(dir, "other-ca", &["stranger"]);
-    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
-    let ep = format!("tls/localhost:{port}");
-    let tls = |cert: &str| ZenohConfig {
-        listen: vec![ep.clone()],
-        connect: vec![ep.clone()],
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+/// Certificates of a cell's CA at endpoint `ep`, for the member whose certificate is `cert`.
+fn mutual_tls(dir: &Path, ep: &str, cert: &str) -> ZenohConfig {
+    ZenohConfig {
+        listen: vec![ep.to_string()],
+        connect: vec![ep.to_string()],
         connect_timeout_ms: 2000,
         tls_ca_file: dir.join("cell-ca.pem"),
         tls_cert_file: dir.join(format!("{cert}.pem")),
         tls_key_file: dir.join(format!("{cert}.key")),
         tls_mtls: true,
         ..Default::default()
-    };
-    let cell = |zenoh| CellConfig { cell: "ztls".into(), transport: TransportKind::Zenoh, zenoh, ..Default::default() };
+    }
+}
+
+#[test]
+fn over_mutual_tls_only_members_with_a_certificate_of_the_cells_ca_get_in() {
+    let scheme = "tls";
+    let d = tempfile::tempdir().unwrap();
+    let dir = d.path();
+    make_ca(dir, "cell-ca", &["router", "member"]);
+    make_ca(dir, "other-ca", &["stranger"]);
+    let port = free_port();
+    let ep = format!("{scheme}/localhost:{port}");
+    let tls = |cert: &str| mutual_tls(dir, &ep, cert);
+    let cell = |zenoh| CellConfig { cell: format!("z{scheme}"), transport: TransportKind::Zenoh, zenoh, ..Default::default() };
     let _router = Router::start(&cell(tls("router"))).unwrap();
     let a = Zenoh::join(&cell(tls("member")), "orchestrator").expect("a member with a certificate of the cell's CA gets in");
     let b = Zenoh::join(&cell(tls("member")), "scorer").unwrap();
     let mut rx = b.receiver::<ResultHeader>("grasp/t", QOS).unwrap();
     let mut tx = a.sender::<ResultHeader>("grasp/t", QOS).unwrap();
     until("the receiver", &a, || tx.receivers() == 1);
-    assert_eq!(tx.send_bytes(&ResultHeader { seq: 42, ..Default::default() }, b"over tls").unwrap(), 1);
+    assert_eq!(tx.send_bytes(&ResultHeader { seq: 42, ..Default::default() }, scheme.as_bytes()).unwrap(), 1);
     let mut got = None;
-    until("the message over TLS", &b, || {
+    until("the message over an encrypted link", &b, || {
         got = rx.recv(|h, p| (h.seq, p.to_vec())).unwrap();
         got.is_some()
     });
-    assert_eq!(got, Some((42, b"over tls".to_vec())));
+    assert_eq!(got, Some((42, scheme.as_bytes().to_vec())));
     // No client certificate: refused by mTLS.
     let mut no_cert = tls("member");
     no_cert.tls_cert_file.clear();
@@ -229,9 +239,55 @@ fn over_mutual_tls_only_members_with_a_certificate_of_the_cells_ca_get_in() {
     let mut stranger = tls("stranger");
     stranger.tls_ca_file = dir.join("other-ca.pem");
     assert!(Zenoh::join(&cell(stranger), "x").is_err(), "a certificate of another CA got in");
-    // Plain TCP to a TLS router: refused.
+    // Plain TCP to the encrypted router's port: refused.
     let mut plain = tls("member");
     plain.connect = vec![format!("tcp/127.0.0.1:{port}")];
     plain.tls_ca_file.clear();
     assert!(Zenoh::join(&cell(plain), "x").is_err(), "plain TCP got in");
+}
+
+/// Large messages both ways at once through the router, as a loaded cell sends frames one way
+/// and results the other, under the credits: every message arrives whole and in order, and
+/// none is dropped. (Over `tls/`, zenoh 1.10 reads and writes one rustls stream from two tasks
+/// at once, eclipse-zenoh/zenoh#2557, which corrupts such traffic: README, "Encrypted cells".)
+#[test]
+fn large_messages_both_ways_at_once_arrive_whole_and_in_order() {
+    let ep = format!("tcp/127.0.0.1:{}", free_port());
+    let zenoh = ZenohConfig { listen: vec![ep.clone()], connect: vec![ep], connect_timeout_ms: 2000, ..Default::default() };
+    let cell = CellConfig { cell: "zload".into(), transport: TransportKind::Zenoh, zenoh, ..Default::default() };
+    let _router = Router::start(&cell).unwrap();
+    const N: u64 = 150;
+    const LEN: usize = 600_000;
+    let payload = |seq: u64| -> Vec<u8> { (0..LEN).map(|i| (seq as usize * 31 + i * 7) as u8).collect() };
+    let ends: Vec<std::thread::JoinHandle<u64>> = ["a", "b"]
+        .iter()
+        .map(|me| {
+            let cfg = cell.clone();
+            let (me, other) = (me.to_string(), if *me == "a" { "b" } else { "a" });
+            std::thread::spawn(move || {
+                let t = Zenoh::join(&cfg, &me).unwrap();
+                let mut rx = t.receiver::<ResultHeader>(&format!("grasp/load/{me}"), QOS).unwrap();
+                let mut tx = t.sender::<ResultHeader>(&format!("grasp/load/{other}"), QOS).unwrap();
+                until("the other end", &t, || tx.receivers() == 1);
+                let (mut sent, mut got) = (0u64, 0u64);
+                let start = Instant::now();
+                while sent < N || got < N {
+                    assert!(start.elapsed() < Duration::from_secs(60), "{me}: sent {sent}, got {got} of {N} after 60 s");
+                    if sent < N && tx.send_bytes(&ResultHeader { seq: sent, ..Default::default() }, &payload(sent)).unwrap() == 1 {
+                        sent += 1;
+                    }
+                    while let Some((seq, ok)) = rx.recv(|h, p| (h.seq, p == payload(h.seq).as_slice())).unwrap() {
+                        assert_eq!((seq, ok), (got, true), "{me}: message {got} arrived out of order or corrupted");
+                        got += 1;
+                    }
+                    t.wait(Duration::from_millis(1)).unwrap();
+                }
+                assert_eq!(rx.dropped(), 0, "{me}: messages dropped");
+                got
+            })
+        })
+        .collect();
+    for e in ends {
+        assert_eq!(e.join().expect("an end panicked"), N);
+    }
 }
