@@ -142,7 +142,7 @@ impl BatchScorer for Cheap {
 fn bench_pso(secs: f64) {
     let prior = SwarmPrior { center: Point::new(112.0, 112.0), radius: 50.0, size: 40.0, frame_width: 224.0, frame_height: 224.0 };
     for (swarm, iters) in [(48usize, 15usize), (24, 10), (96, 20)] {
-        let cfg = PsoConfig { swarm_size: swarm, max_iter: iters, max_init: 1, init_threshold: -1.0, ..PsoConfig::default() };
+        let cfg = PsoConfig { swarm_size: swarm, max_iter: iters, max_init: 1, init_threshold: -1.0, rerank: 0, ..PsoConfig::default() };
         let mut seed = 0;
         let mut batches = 0;
         let (_, t_all) = timed(secs, || {

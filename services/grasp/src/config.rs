@@ -66,8 +66,9 @@ pub struct DetectorFlags {
     /// PSO social coefficient.
     #[arg(long)]
     pub c2: Option<f64>,
-    /// Re-rank the search's best N distinct candidates by the mean of their score and the
-    /// score of their patch turned by 180 degrees (N evaluations more per image; 0 = off).
+    /// Re-rank the search's best max(N, top-k) distinct candidates by the mean of their score
+    /// and the score of their patch turned by 180 degrees (that many evaluations more per
+    /// image; 0 = off) [default: 5].
     #[arg(long, value_name = "N")]
     pub rerank: Option<usize>,
 }

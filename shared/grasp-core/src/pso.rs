@@ -137,7 +137,9 @@ impl Default for PsoConfig {
             // `--patience 2` is the fast setting.
             patience: 0,
             patience_delta: 0.005,
-            rerank: 0,
+            // The best 5 re-ranked: +2.1 / +2.5 points of category-wise CV top-1 (PSO seeds
+            // 1-3 / 4-6), +0.5 object-wise, for 5 evaluations more per image (MODEL_CARD.md).
+            rerank: 5,
         }
     }
 }

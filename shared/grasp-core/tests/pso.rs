@@ -33,9 +33,9 @@ fn prior() -> SwarmPrior {
     SwarmPrior { center: Point::new(112.0, 112.0), radius: 50.0, size: 40.0, frame_width: 224.0, frame_height: 224.0 }
 }
 
-/// The engine without early stops (the tests of patience set it themselves).
+/// The engine without early stops or re-ranking (the tests of those set them themselves).
 fn cfg() -> PsoConfig {
-    PsoConfig { swarm_size: 48, max_iter: 30, prob_threshold: 1.01, patience: 0, ..PsoConfig::default() }
+    PsoConfig { swarm_size: 48, max_iter: 30, prob_threshold: 1.01, patience: 0, rerank: 0, ..PsoConfig::default() }
 }
 
 #[test]

@@ -105,6 +105,13 @@ impl std::fmt::Debug for GraspNet {
     }
 }
 
+/// The fewest patches one forward pass takes. Below 16 rows libtorch's f32 CPU kernels take
+/// another path with another summation order (measured: a batch of 1-15 patches scored alone
+/// differs in the last bits from the same patches merged with others; 16 and more agree), so
+/// tiny passes (a lone re-ranking batch) are padded and a patch's score never depends on what
+/// shares its pass.
+const MIN_PASS: usize = 16;
+
 impl GraspNet {
     /// A freshly initialised network on `device`.
     pub fn new(spec: ModelSpec, device: Device) -> Self {
@@ -210,6 +217,16 @@ impl GraspNet {
         assert_eq!(patches.len(), n * PATCH_LEN, "patch buffer is not a whole number of patches");
         if n == 0 {
             return Vec::new();
+        }
+        if n < MIN_PASS {
+            // Zero patches fill the pass up; their scores are dropped.
+            let mut p = patches.to_vec();
+            p.resize(MIN_PASS * PATCH_LEN, 0.0);
+            let mut sz = sizes.to_vec();
+            sz.resize(sizes.len() / n * MIN_PASS, 0.0);
+            let mut scores = self.score_patches(&p, &sz);
+            scores.truncate(n);
+            return scores;
         }
         let dev = self.vs.device();
         let s = PATCH as i64;

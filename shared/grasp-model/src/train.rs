@@ -219,8 +219,9 @@ pub fn train(train: &mut [TrainImage], val: &[TrainImage], cfg: &TrainConfig, ps
 /// and mining those makes the net conservative.
 fn mine_hard_negatives(net: &GraspNet, images: &mut [TrainImage], cfg: &TrainConfig, pso: &PsoConfig, round: usize) -> usize {
     // Mining wants every high-scoring wrong rectangle the swarm visits, not just the best
-    // grasp: it always runs the whole budget, whatever early stop the detector uses.
-    let pso = &PsoConfig { patience: 0, ..pso.clone() };
+    // grasp: it always runs the whole budget, whatever early stop the detector uses, and
+    // skips re-ranking (its batch only re-scores rectangles the search already visited).
+    let pso = &PsoConfig { patience: 0, rerank: 0, ..pso.clone() };
     let mut added = 0;
     for img in images.iter_mut() {
         let mut found: Vec<(f32, grasp_core::Grasp)> = Vec::new();

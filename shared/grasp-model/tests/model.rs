@@ -179,6 +179,13 @@ fn a_patch_scores_the_same_alone_or_merged_with_other_frames_batches() {
     let merged = net.score_patches(&[a.clone(), b.clone()].concat(), &[sa.clone(), sb.clone()].concat());
     assert_eq!(merged[..48], alone_a[..], "frame A's scores changed when merged");
     assert_eq!(merged[48..], alone_b[..], "frame B's scores changed when merged");
+    // A tiny pass (a lone re-ranking batch) too: libtorch's f32 kernels change path below 16.
+    for n in [1, 5, 15] {
+        let (c, sc) = batch(&imgs[1], n);
+        let alone_c = net.score_patches(&c, &sc);
+        let merged = net.score_patches(&[c.clone(), a.clone()].concat(), &[sc.clone(), sa.clone()].concat());
+        assert_eq!(merged[..n], alone_c[..], "a pass of {n} patches scored differently alone");
+    }
 }
 
 #[test]
