@@ -80,12 +80,17 @@ cand = pq.read_table(cand_parts)
 res = pq.read_table(res_parts)
 meta = {k.decode(): v.decode() for k, v in pq.read_metadata(res_parts[0]).metadata.items() if not k.startswith(b"ARROW")}
 pf = pq.ParquetFile(cand_parts[0])
-best = duckdb.sql(f"select frame, max(score) from read_parquet('{run}/candidates*.parquet') group by frame order by frame").fetchall()
+# The detector re-ranks its best candidates by the mean of their score and their turned view's
+# (phase 'rerank', same rectangle, angle + pi): the top-1 result is the best such mean.
+best = duckdb.sql(f"""select r.frame, max((c.score + r.score) / 2), count(distinct r.particle)
+    from read_parquet('{run}/candidates*.parquet') r join read_parquet('{run}/candidates*.parquet') c
+    on r.frame = c.frame and r.phase = 'rerank' and c.phase <> 'rerank' and r.x = c.x and r.y = c.y and r.h = c.h and r.w = c.w
+    group by r.frame order by r.frame""").fetchall()
 top = duckdb.sql(f"select frame, score, x from read_parquet('{run}/results*.parquet') where rank = 0 order by frame").fetchall()
 print(json.dumps({
     "cand_rows": cand.num_rows, "cand_cols": cand.schema.names, "res_cols": res.schema.names,
     "compression": pf.metadata.row_group(0).column(0).compression, "meta": meta,
-    "best": [b[1] for b in best], "top": [t[1] for t in top], "top_x": [t[2] for t in top],
+    "best": [b[1] for b in best], "reranked": [b[2] for b in best], "top": [t[1] for t in top], "top_x": [t[2] for t in top],
     "best_flags": duckdb.sql(f"select count(*) from read_parquet('{run}/candidates*.parquet') where best_so_far").fetchall()[0][0],
 }))
 "#;
@@ -118,8 +123,13 @@ print(json.dumps({
     let head = Command::new("git").args(["rev-parse", "--short=12", "HEAD"]).current_dir(env!("CARGO_MANIFEST_DIR")).output().expect("git");
     assert!(head.status.success(), "this test needs the git checkout it was built from");
     assert_eq!(meta["grasp.revision"], String::from_utf8_lossy(&head.stdout).trim(), "revision in the Parquet footer");
-    // Each frame's best candidate is its top-1 result, and the report's top-1 is that grasp.
-    assert_eq!(doc["best"], doc["top"]);
+    // Each frame's best re-ranked candidate is its top-1 result (the mean is taken in f32 by
+    // the detector, in f64 by DuckDB), and the report's top-1 is that grasp.
+    let floats = |k: &str| doc[k].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect::<Vec<_>>();
+    let (best, top) = (floats("best"), floats("top"));
+    assert_eq!(best.len(), top.len(), "a frame without re-ranked candidates: {doc}");
+    assert!(best.iter().zip(&top).all(|(b, t)| (b - t).abs() < 1e-6), "best re-ranked {best:?} vs top-1 {top:?}");
+    assert!(floats("reranked").iter().all(|&n| n == 5.0), "5 candidates re-ranked per frame: {doc}");
     let xs: Vec<f64> = run["per_image"].as_array().unwrap().iter().map(|p| p["grasps"][0]["x"].as_f64().unwrap()).collect();
     assert_eq!(doc["top_x"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect::<Vec<_>>(), xs);
     assert!(doc["best_flags"].as_u64().unwrap() >= 4, "every frame has at least one best-so-far row");

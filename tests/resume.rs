@@ -82,11 +82,15 @@ fn a_run_whose_orchestrator_was_killed_resumes_to_the_same_grasps_with_every_fra
     );
     assert_eq!(cand, "[(True, 16)]");
     // The earlier attempt's candidates and the resumed ones agree with the results: each
-    // frame's best candidate is its top-1 grasp's score.
+    // frame's best re-ranked candidate (the mean of its score and its turned view's, phase
+    // 'rerank') is its top-1 grasp's score.
     let agree = duckdb(
         &python,
         &run_dir,
-        "select count(*) from (select frame, max(score) s from read_parquet('{run}/candidates*.parquet') group by frame) c join (select frame, score from read_parquet('{run}/results*.parquet') where rank = 0) r using (frame) where c.s = r.score",
+        "select count(*) from (select v.frame, max((c.score + v.score) / 2) s from read_parquet('{run}/candidates*.parquet') v \
+         join read_parquet('{run}/candidates*.parquet') c on v.frame = c.frame and v.phase = 'rerank' and c.phase <> 'rerank' \
+         and v.x = c.x and v.y = c.y and v.h = c.h and v.w = c.w group by v.frame) c \
+         join (select frame, score from read_parquet('{run}/results*.parquet') where rank = 0) r using (frame) where abs(c.s - r.score) < 1e-6",
     );
     assert_eq!(agree, "[(16,)]");
 }

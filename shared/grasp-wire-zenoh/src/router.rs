@@ -33,7 +33,13 @@ fn base(mode: &str, z: &ZenohConfig) -> Result<zenoh::Config, WireError> {
     set(&mut c, "mode", &format!("{mode:?}"))?;
     set(&mut c, "transport/link/tx/lease", &z.lease_ms.to_string())?;
     set(&mut c, "scouting/multicast/enabled", "false")?;
-    set(&mut c, "scouting/gossip/enabled", "false")?;
+    // With direct links the router tells each peer where the others listen (gossip, one hop).
+    let direct = !z.peer_listen.is_empty();
+    set(&mut c, "scouting/gossip/enabled", &direct.to_string())?;
+    if direct {
+        set(&mut c, "scouting/gossip/multihop", "false")?;
+        set(&mut c, "scouting/gossip/autoconnect", r#"{ router: [], peer: ["router", "peer"] }"#)?;
+    }
     if !z.tls_ca_file.as_os_str().is_empty() {
         set(&mut c, "transport/link/tls/root_ca_certificate", &path(&z.tls_ca_file, "tls_ca_file")?)?;
         set(&mut c, "transport/link/tls/enable_mtls", &z.tls_mtls.to_string())?;
@@ -47,13 +53,18 @@ fn base(mode: &str, z: &ZenohConfig) -> Result<zenoh::Config, WireError> {
     Ok(c)
 }
 
-/// A member's session settings: a client of the router, trying for `timeout_ms`, with the
-/// member's credentials when it has some.
+/// A member's session settings: a client of the router (or, with `peer_listen`, a peer that
+/// also links to the other members), trying for `timeout_ms`, with the member's credentials
+/// when it has some.
 pub(crate) fn client_config(z: &ZenohConfig, timeout_ms: u64) -> Result<zenoh::Config, WireError> {
-    let mut c = base("client", z)?;
+    let mode = if z.peer_listen.is_empty() { "client" } else { "peer" };
+    let mut c = base(mode, z)?;
     set(&mut c, "connect/endpoints", &json_list(&z.connect))?;
     set(&mut c, "connect/timeout_ms", &timeout_ms.to_string())?;
-    set(&mut c, "listen/endpoints", "[]")?;
+    // A peer would otherwise start without the router and retry in the background: a cell
+    // that is down must fail the join (and read as down to an observer), as for a client.
+    set(&mut c, "connect/exit_on_failure", "true")?;
+    set(&mut c, "listen/endpoints", &json_list(&z.peer_listen))?;
     if !z.user.is_empty() {
         let password = std::fs::read_to_string(&z.password_file)
             .map_err(|e| WireError::Transport(format!("[zenoh] password_file {}: {e}", z.password_file.display())))?;

@@ -63,6 +63,12 @@ pub struct ZenohConfig {
     pub tls_key_file: PathBuf,
     /// Mutual TLS: the router admits only members with a certificate the CA signed.
     pub tls_mtls: bool,
+    /// Direct links between members. Empty (the default): every message goes through the
+    /// router. Endpoints such as "tcp/127.0.0.1:0": members are zenoh peers that also listen
+    /// there and connect to each other as the router tells them about one another, so a frame
+    /// crosses one link instead of two. Not with `users_file` or TLS: direct links would
+    /// bypass the router's checks.
+    pub peer_listen: Vec<String>,
 }
 
 impl Default for ZenohConfig {
@@ -80,6 +86,7 @@ impl Default for ZenohConfig {
             tls_cert_file: PathBuf::new(),
             tls_key_file: PathBuf::new(),
             tls_mtls: false,
+            peer_listen: Vec::new(),
         }
     }
 }
@@ -214,6 +221,12 @@ impl CellConfig {
         }
         if self.zenoh.user.is_empty() != self.zenoh.password_file.as_os_str().is_empty() {
             return Err("[zenoh] user and password_file go together".into());
+        }
+        let z = &self.zenoh;
+        if !z.peer_listen.is_empty() && !(z.users_file.as_os_str().is_empty() && z.tls_ca_file.as_os_str().is_empty()) {
+            return Err(
+                "[zenoh] peer_listen: direct links between members bypass the router's user and TLS checks; use it without users_file and TLS".into(),
+            );
         }
         if self.scorers > 64 {
             return Err(format!("scorers = {}: must be 0..=64 (0 only for a head host that has none)", self.scorers));
