@@ -1,9 +1,25 @@
 // Embed libtorch's lib directory as an rpath so that binaries and tests find libtorch_cpu.so
-// at run time without LD_LIBRARY_PATH. torch-sys exports the directory it linked against.
+// at run time without LD_LIBRARY_PATH (torch-sys exports the directory it linked against), and
+// compile the one libtorch call tch does not wrap (csrc/conv_relu.cpp) against the same
+// libtorch's headers.
 fn main() {
     println!("cargo:rerun-if-env-changed=DEP_TCH_LIBTORCH_LIB");
-    if let Ok(lib) = std::env::var("DEP_TCH_LIBTORCH_LIB") {
-        let lib = std::fs::canonicalize(&lib).map(|p| p.display().to_string()).unwrap_or(lib);
-        println!("cargo:rustc-link-arg=-Wl,-rpath,{lib}");
-    }
+    println!("cargo:rerun-if-env-changed=LIBTORCH_CXX11_ABI");
+    println!("cargo:rerun-if-changed=csrc/conv_relu.cpp");
+    let lib = std::env::var("DEP_TCH_LIBTORCH_LIB").expect("torch-sys exports the libtorch it linked against (DEP_TCH_LIBTORCH_LIB)");
+    let lib = std::fs::canonicalize(&lib).unwrap_or_else(|e| panic!("libtorch lib directory {lib}: {e}"));
+    println!("cargo:rustc-link-arg=-Wl,-rpath,{}", lib.display());
+    let include = lib.parent().expect("libtorch/lib has a parent").join("include");
+    // The ABI torch-sys assumes for a LIBTORCH folder unless told otherwise (PyTorch's wheels).
+    let abi = std::env::var("LIBTORCH_CXX11_ABI").unwrap_or_else(|_| "1".into());
+    cc::Build::new()
+        .cpp(true)
+        .file("csrc/conv_relu.cpp")
+        .include(&include)
+        .flag("-std=c++20")
+        .flag(format!("-D_GLIBCXX_USE_CXX11_ABI={abi}"))
+        .flag("-DGLOG_USE_GLOG_EXPORT")
+        .flag_if_supported("-Wno-unused-parameter")
+        .warnings(false)
+        .compile("grasp_conv_relu");
 }

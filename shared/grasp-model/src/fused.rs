@@ -5,6 +5,7 @@
 //! passes over memory per layer; in bf16 on AMX the forward pass is ~1.7x faster (DESIGN.md).
 
 use crate::arch::{ModelSpec, conv_plan};
+use crate::conv_relu::conv2d_relu;
 use std::collections::HashMap;
 use tch::{Kind, Tensor, nn};
 
@@ -23,6 +24,9 @@ pub(crate) struct FusedNet {
     head_up: (Tensor, Tensor),
     head_down: (Tensor, Tensor),
     kind: Kind,
+    /// Whether each convolution runs with its ReLU fused ([`conv2d_relu`]): checked once when
+    /// the network is built, since a libtorch without oneDNN (or another device) cannot.
+    fused_relu: bool,
 }
 
 impl std::fmt::Debug for FusedNet {
@@ -66,7 +70,9 @@ impl FusedNet {
                 })
                 .collect();
             let lin = |n: &str| (get(format!("{n}.weight")).to_kind(kind), get(format!("{n}.bias")).to_kind(kind));
-            Some(FusedNet { layers, head_up: lin("head_up"), head_down: lin("head_down"), kind })
+            let mut net = FusedNet { layers, head_up: lin("head_up"), head_down: lin("head_down"), kind, fused_relu: false };
+            net.fused_relu = net.fused_relu_works();
+            Some(net)
         })
     }
 
@@ -74,11 +80,25 @@ impl FusedNet {
         self.kind
     }
 
+    /// The fused convolution gives conv1's exact output on a batch of random patches.
+    fn fused_relu_works(&self) -> bool {
+        let l = &self.layers[0];
+        let x = channels_last(&Tensor::rand([16, l.weight.size()[1], 24, 24], (Kind::Float, l.weight.device())).to_kind(self.kind));
+        let eager = x.conv2d(&l.weight, Some(&l.bias), [l.stride, l.stride], [l.padding, l.padding], [1, 1], 1).relu_();
+        match conv2d_relu(&x, &l.weight, &l.bias, l.stride, l.padding) {
+            Ok(fused) => fused.size() == eager.size() && fused.equal(&eager),
+            Err(_) => false,
+        }
+    }
+
     /// Logits [N, 2] for patches [N, 3, S, S] in [0, 1] (already in `kind`) and sizes [N, 2].
     pub(crate) fn forward(&self, patches: &Tensor, sizes: Option<&Tensor>) -> Tensor {
         let mut x = patches.shallow_clone();
         for l in &self.layers {
-            x = x.conv2d(&l.weight, Some(&l.bias), [l.stride, l.stride], [l.padding, l.padding], [1, 1], 1).relu_();
+            x = match self.fused_relu.then(|| conv2d_relu(&x, &l.weight, &l.bias, l.stride, l.padding)) {
+                Some(Ok(y)) => y,
+                _ => x.conv2d(&l.weight, Some(&l.bias), [l.stride, l.stride], [l.padding, l.padding], [1, 1], 1).relu_(),
+            };
         }
         let mut x = x.mean_dim(&[2i64, 3][..], false, self.kind);
         if let Some(s) = sizes {

@@ -4,6 +4,7 @@
 
 pub mod arch;
 pub mod checkpoint;
+mod conv_relu;
 pub mod cpu;
 pub mod data;
 mod fused;

@@ -223,7 +223,8 @@ impl CellConfig {
             return Err("[zenoh] user and password_file go together".into());
         }
         let z = &self.zenoh;
-        if !z.peer_listen.is_empty() && !(z.users_file.as_os_str().is_empty() && z.tls_ca_file.as_os_str().is_empty()) {
+        let secured = !z.users_file.as_os_str().is_empty() || !z.tls_ca_file.as_os_str().is_empty();
+        if !z.peer_listen.is_empty() && secured {
             return Err(
                 "[zenoh] peer_listen: direct links between members bypass the router's user and TLS checks; use it without users_file and TLS".into(),
             );
