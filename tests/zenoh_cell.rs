@@ -43,6 +43,26 @@ fn the_shipped_zenoh_local_config_equals_in_process_eval() {
     assert!(s["error"].is_null(), "{s}");
 }
 
+/// `[zenoh] peer_listen`: the members link to each other directly (zenoh peers found through
+/// the router's gossip); the grasps do not change.
+#[test]
+fn a_cell_with_direct_links_between_members_equals_in_process_eval() {
+    let d = tempfile::tempdir().unwrap();
+    let data = d.path().join("data");
+    synth(&data, 8, 4);
+    let eval = eval_report(&data, &[], &d.path().join("eval.json"));
+    let config = zenoh_config(d.path(), "ze2e-peers");
+    // [zenoh] is the shipped file's last table.
+    let mut text = std::fs::read_to_string(&config).unwrap();
+    text.push_str("peer_listen = [\"tcp/127.0.0.1:0\"]\n");
+    std::fs::write(&config, text).unwrap();
+    let (run_dir, out) = (d.path().join("run"), d.path().join("run.json"));
+    ok(&grasp(&run_args(config.to_str().unwrap(), data.to_str().unwrap(), "2", run_dir.to_str().unwrap(), out.to_str().unwrap())));
+    assert_same_detections(&eval, &json(&out));
+    let s = json(&run_dir.join("run.json"));
+    assert_eq!(s["scorers_seen"].as_array().unwrap().len(), 2, "{s}");
+}
+
 #[test]
 fn a_scorer_killed_mid_run_over_zenoh_loses_nothing() {
     let d = tempfile::tempdir().unwrap();

@@ -264,6 +264,22 @@ mod tests {
     }
 
     #[test]
+    fn direct_links_are_refused_where_the_router_checks_users_or_certificates() {
+        let direct = |z: ZenohConfig| CellConfig {
+            transport: TransportKind::Zenoh,
+            zenoh: ZenohConfig { peer_listen: vec!["tcp/127.0.0.1:0".into()], ..z },
+            ..Default::default()
+        };
+        assert!(direct(ZenohConfig::default()).validate().is_ok());
+        for z in
+            [ZenohConfig { users_file: "users".into(), ..Default::default() }, ZenohConfig { tls_ca_file: "ca.pem".into(), ..Default::default() }]
+        {
+            let e = direct(z).validate().unwrap_err();
+            assert!(e.contains("peer_listen"), "{e}");
+        }
+    }
+
+    #[test]
     fn shipped_zenoh_config_is_the_local_cell_over_zenoh() {
         let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/zenoh-local.toml");
         let cfg = CellConfig::load(&p).unwrap();
