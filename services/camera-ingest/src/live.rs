@@ -3,10 +3,11 @@
 //! dropped (reported in the END marker). Batch mode (`replay`) instead sends every frame,
 //! paced by back-pressure.
 
-use crate::{deliver, frame_message};
+use crate::deliver;
+use crate::message::FrameMessage;
 use grasp_data::frame_source::FrameItem;
 use grasp_wire::job::{JobSpec, frame_key};
-use grasp_wire::messages::{FrameHeader, frame_status};
+use grasp_wire::messages::FrameHeader;
 use grasp_wire::{Sender, Stop, Transport};
 use std::time::{Duration, Instant};
 
@@ -14,20 +15,20 @@ pub fn replay_live(t: &impl Transport, out: &mut impl Sender<FrameHeader>, job: 
     let period = Duration::from_secs_f64(1.0 / job.rate_hz.max(1e-3));
     let backgrounds = grasp_data::BackgroundCache::default();
     let start = Instant::now();
-    let mut held: Option<(FrameHeader, Vec<u8>, Instant)> = None;
+    let mut held: Option<(FrameMessage, Instant)> = None;
     let (mut next, mut sent, mut dropped) = (0usize, 0u64, 0u32);
     loop {
         if next < items.len() && Instant::now() >= start + period * next as u32 {
             let born = Instant::now();
-            let (h, p) = frame_message(job, frame_key(job.camera, next as u64), &items[next], &backgrounds);
-            if held.replace((h, p, born)).is_some() {
+            let frame = FrameMessage::load(job, frame_key(job.camera, next as u64), &items[next], &backgrounds);
+            if held.replace((frame, born)).is_some() {
                 dropped += 1;
             }
             next += 1;
         }
-        if let Some((h, p, born)) = &held {
-            let h = FrameHeader { age_ns: born.elapsed().as_nanos() as u64, ..*h };
-            if out.receivers() > 0 && out.send_bytes(&h, p).unwrap_or(0) > 0 {
+        if let Some((frame, born)) = &held {
+            let h = FrameHeader { age_ns: born.elapsed().as_nanos() as u64, ..frame.header };
+            if out.receivers() > 0 && frame.send(out, &h).unwrap_or(0) > 0 {
                 sent += 1;
                 held = None;
                 continue;
@@ -40,6 +41,5 @@ pub fn replay_live(t: &impl Transport, out: &mut impl Sender<FrameHeader>, job: 
         t.wait(due.saturating_duration_since(Instant::now()).clamp(Duration::from_micros(100), Duration::from_millis(2)))?;
     }
     tracing::info!(run = job.run, camera = job.camera, sent, dropped, "live replay done");
-    let end = FrameHeader { run: job.run, seq: sent, camera: job.camera, status: frame_status::END, dropped, ..Default::default() };
-    deliver(t, out, &end, &[], Instant::now())
+    deliver(t, out, &FrameMessage::end(job, sent, dropped), Instant::now())
 }

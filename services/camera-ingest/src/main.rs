@@ -4,14 +4,15 @@
 //! reports it and goes on.
 
 mod live;
+mod message;
 
 use clap::Parser;
-use grasp_data::frame_source::{FrameItem, frames_in};
+use grasp_data::frame_source::frames_in;
 use grasp_service::{Idle, ServiceArgs, ServiceError};
-use grasp_wire::codec::rects_to_bytes;
 use grasp_wire::job::{JobSpec, frame_key};
-use grasp_wire::messages::{FrameHeader, JobHeader, frame_status};
-use grasp_wire::{Receiver, Sender, Stop, Transport, sections, topics};
+use grasp_wire::messages::{FrameHeader, JobHeader};
+use grasp_wire::{Receiver, Sender, Stop, Transport, topics};
+use message::FrameMessage;
 use std::time::{Duration, Instant};
 
 #[derive(Parser)]
@@ -94,52 +95,24 @@ fn replay(t: &impl Transport, out: &mut impl Sender<FrameHeader>, job: &JobSpec)
             }
         }
         let born = Instant::now();
-        let (header, payload) = frame_message(job, frame_key(job.camera, seq as u64), item, &backgrounds);
-        deliver(t, out, &header, &payload, born)?;
+        let frame = FrameMessage::load(job, frame_key(job.camera, seq as u64), item, &backgrounds);
+        deliver(t, out, &frame, born)?;
     }
-    let end = FrameHeader { run: job.run, seq: items.len() as u64, camera: job.camera, status: frame_status::END, ..Default::default() };
-    deliver(t, out, &end, &[], Instant::now())
-}
-
-fn frame_message(job: &JobSpec, seq: u64, item: &FrameItem, backgrounds: &grasp_data::BackgroundCache) -> (FrameHeader, Vec<u8>) {
-    let path = item.path.display().to_string();
-    let mut h = FrameHeader { run: job.run, seq, camera: job.camera, ..Default::default() };
-    match item.load_rgbd(backgrounds, job.input.needs_depth()) {
-        Ok(s) => {
-            let bg = if job.detector.use_backgrounds { s.background.as_ref().map_or(&[][..], |b| &b.data[..]) } else { &[] };
-            let labels = rects_to_bytes(&s.positives);
-            let depth = s.depth.as_ref().map_or_else(Vec::new, grasp_wire::codec::depth_to_bytes);
-            let parts: [&[u8]; 7] = [&s.image.data, bg, &labels, item.id.as_bytes(), path.as_bytes(), b"", &depth];
-            h.status = frame_status::OK;
-            (h.width, h.height) = (s.image.width as u32, s.image.height as u32);
-            let buf;
-            (h.sections, buf) = sections::pack(&parts);
-            (h, buf)
-        }
-        Err(e) => {
-            tracing::warn!(run = job.run, file = path, "unreadable frame: {e}");
-            let err = e.to_string();
-            let parts: [&[u8]; 7] = [b"", b"", b"", item.id.as_bytes(), path.as_bytes(), err.as_bytes(), b""];
-            h.status = frame_status::UNREADABLE;
-            let buf;
-            (h.sections, buf) = sections::pack(&parts);
-            (h, buf)
-        }
-    }
+    deliver(t, out, &FrameMessage::end(job, items.len() as u64, 0), Instant::now())
 }
 
 /// Sends once preprocess is connected and has room: its full buffer is the back-pressure that
 /// paces the replay.
 /// The frame's age is what this process held it, from `born` (before it was read) to the send.
-fn deliver(t: &impl Transport, out: &mut impl Sender<FrameHeader>, h: &FrameHeader, payload: &[u8], born: Instant) -> Result<(), Stop> {
-    let mut h = *h;
+fn deliver(t: &impl Transport, out: &mut impl Sender<FrameHeader>, frame: &FrameMessage, born: Instant) -> Result<(), Stop> {
+    let mut h = frame.header;
     let mut warned = Instant::now();
     // Waiting on a full buffer is most of a replay: back off instead of polling hot.
     let mut idle = Idle::new(Duration::ZERO, Duration::from_micros(100), Duration::from_millis(5));
     loop {
         if out.receivers() > 0 {
             h.age_ns = born.elapsed().as_nanos() as u64;
-            match out.send_bytes(&h, payload) {
+            match frame.send(out, &h) {
                 Ok(n) if n > 0 => return Ok(()),
                 Ok(_) => {}
                 Err(e) => tracing::error!("sending frame {}: {e}", h.seq),

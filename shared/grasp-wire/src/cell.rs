@@ -114,7 +114,7 @@ pub struct SupervisorConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct OrchestratorConfig {
-    /// Swarms (frames) searched at once; 0 picks 2 per live scorer plus 2.
+    /// Swarms (frames) searched at once; 0 picks 4 per live scorer plus 4.
     pub frames_in_flight: usize,
     /// Candidate rows per Parquet row group (each group is flushed to disk when full).
     pub candidate_row_group: usize,
@@ -247,7 +247,11 @@ impl CellConfig {
     /// Swarms in flight for `scorers` live scorers.
     pub fn frames_in_flight(&self, scorers: usize) -> usize {
         match self.orchestrator.frames_in_flight {
-            0 => 2 * scorers.max(1) + 2,
+            // 4 per scorer + 4: each round trip (scores back, swarms stepped, next batches out)
+            // then overlaps other frames' forward passes. With 2 per scorer + 2 the scorers sat
+            // idle 13% of a run (perf); 4 + 4 gave +16-19% images/s with 1 scorer and +5-18%
+            // with 2 (`grasp run` on the sample, DESIGN.md "Queue depth").
+            0 => 4 * scorers.max(1) + 4,
             n => n,
         }
     }

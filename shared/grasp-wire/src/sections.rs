@@ -10,12 +10,13 @@ pub fn pack<const N: usize>(parts: &[&[u8]]) -> ([u32; N], Vec<u8>) {
 }
 
 /// Bytes of a payload laid out by `lens`.
-fn total(lens: &[u32]) -> usize {
+pub fn total(lens: &[u32]) -> usize {
     lens.iter().map(|&l| l as usize).sum()
 }
 
-/// Copies `parts` into `out` (which is `total` bytes long) in order.
-fn write(out: &mut [u8], parts: &[&[u8]]) {
+/// Copies `parts` into `out` (which is `total` bytes long) in order: a sender fills the
+/// transport's buffer with it directly, instead of packing a payload first.
+pub fn write(out: &mut [u8], parts: &[&[u8]]) {
     let mut at = 0;
     for p in parts {
         out[at..at + p.len()].copy_from_slice(p);
@@ -24,7 +25,7 @@ fn write(out: &mut [u8], parts: &[&[u8]]) {
 }
 
 /// The section lengths of `parts`, padded with zeros to `N`.
-fn lens<const N: usize>(parts: &[&[u8]]) -> [u32; N] {
+pub fn lens<const N: usize>(parts: &[&[u8]]) -> [u32; N] {
     let mut l = [0u32; N];
     for (d, p) in l.iter_mut().zip(parts) {
         *d = u32::try_from(p.len()).expect("section larger than 4 GiB");
