@@ -22,6 +22,16 @@ use zenoh::sample::SampleKind;
 /// How often a receiver repeats its grants while idle (a grant lost with a broken link).
 const REGRANT_EVERY: Duration = Duration::from_millis(500);
 
+/// Messages a sender may have in flight to one receiver: the topic's buffer plus one, because
+/// over a network a grant takes a round trip through the router before the sender sees it. With
+/// the buffer alone, the one-frame queues (FRAMES, PREPARED) left a zenoh cell waiting on grants:
+/// cores idle 21% of a run (perf), 0.59 of in-process throughput; with one more, 0.65 in two
+/// runs (0.65-0.76 with direct links), while the same deeper queue over shared memory cost
+/// iceoryx2 throughput (DESIGN.md, "zenoh on one host").
+fn credit_window(qos: Qos) -> usize {
+    qos.buffer.max(1) + 1
+}
+
 fn err(what: impl std::fmt::Display, e: impl std::fmt::Display) -> WireError {
     WireError::Transport(format!("{what}: {e}"))
 }
@@ -239,7 +249,7 @@ impl Transport for Zenoh {
 
     fn sender<H: WireHeader>(&self, topic: &str, qos: Qos) -> Result<ZenohSender<H>, WireError> {
         let id = self.port_id();
-        let credits = Arc::new(Mutex::new(SenderCredits::new(qos.buffer)));
+        let credits = Arc::new(Mutex::new(SenderCredits::new(credit_window(qos))));
         let c = credits.clone();
         let receivers = self
             .session
@@ -283,7 +293,7 @@ impl Transport for Zenoh {
         let overflowed = Arc::new(AtomicU64::new(0));
         // Credits bound the queue at `buffer` per sender; this cap only guards against a peer
         // that ignores them.
-        let cap = qos.buffer.max(1) * (qos.max_senders.max(1) + 1) + 16;
+        let cap = credit_window(qos) * (qos.max_senders.max(1) + 1) + 16;
         let (q, o, w, t) = (queue.clone(), overflowed.clone(), self.wake.clone(), topic.to_string());
         let data = self
             .session
@@ -312,7 +322,7 @@ impl Transport for Zenoh {
             session: self.session.clone(),
             queue,
             overflowed,
-            credits: ReceiverCredits::new(qos.buffer),
+            credits: ReceiverCredits::new(credit_window(qos)),
             cell: self.cell.clone(),
             topic: topic.into(),
             id,

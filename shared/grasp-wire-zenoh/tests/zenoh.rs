@@ -10,6 +10,9 @@ use grasp_wire_zenoh::{Router, Zenoh};
 use std::time::{Duration, Instant};
 
 const QOS: Qos = Qos { buffer: 3, max_senders: 1, max_receivers: 2, initial_bytes: 64 };
+/// Messages in flight per receiver: the buffer plus the one the zenoh backend adds for a
+/// grant's round trip through the router.
+const WINDOW: u64 = 4;
 
 /// A cell config on a free loopback port, and its router.
 fn cell(name: &str) -> (CellConfig, Router) {
@@ -49,22 +52,22 @@ fn messages_arrive_whole_in_order_and_credits_hold_a_sender_at_a_full_receiver()
     let mut rx = b.receiver::<WorkHeader>("t/one", QOS).unwrap();
     let mut tx = a.sender::<WorkHeader>("t/one", QOS).unwrap();
     until("the receiver to be seen", &a, || tx.receivers() == 1);
-    let big: Vec<u8> = (0..100_000u32).map(|i| (i % 251) as u8).collect();
-    for i in 0..3u64 {
+    let big: Vec<u8> = (0..120_000u32).map(|i| (i % 251) as u8).collect();
+    for i in 0..WINDOW {
         let h = WorkHeader { kind: 1, n: i as u32, run: 9, frame: i, batch: 100 + i, width: 0, height: 0 };
         assert_eq!(tx.send_bytes(&h, &big[..(i as usize + 1) * 30_000]).unwrap(), 1);
     }
-    // Three credits, three messages: the fourth is not sent, and nothing earlier is lost.
-    let h4 = WorkHeader { batch: 103, ..Default::default() };
+    // Four credits, four messages: the fifth is not sent, and nothing earlier is lost.
+    let h4 = WorkHeader { batch: 100 + WINDOW, ..Default::default() };
     assert_eq!(tx.send_bytes(&h4, b"late").unwrap(), 0);
-    for i in 0..3u64 {
+    for i in 0..WINDOW {
         let (h, p) = recv_one(&b, &mut rx);
         assert_eq!((h.batch, h.frame, h.run), (100 + i, i, 9));
         assert_eq!(p, big[..(i as usize + 1) * 30_000]);
     }
     // The receiver's grants come back: the retried message goes through.
     until("a credit grant", &a, || tx.send_bytes(&h4, b"late").unwrap() == 1);
-    assert_eq!(recv_one(&b, &mut rx).0.batch, 103);
+    assert_eq!(recv_one(&b, &mut rx).0.batch, 100 + WINDOW);
     assert_eq!(rx.dropped(), 0);
 }
 
@@ -77,19 +80,19 @@ fn a_sender_waits_for_every_receiver_and_a_receiver_that_leaves_stops_counting()
     let slow = c.receiver::<WorkHeader>("t/fan", QOS).unwrap();
     let mut tx = a.sender::<WorkHeader>("t/fan", QOS).unwrap();
     until("both receivers", &a, || tx.receivers() == 2);
-    for i in 0..3 {
+    for i in 0..WINDOW {
         assert_eq!(tx.send_bytes(&WorkHeader { batch: i, ..Default::default() }, b"x").unwrap(), 2);
     }
-    for _ in 0..3 {
+    for _ in 0..WINDOW {
         recv_one(&b, &mut fast);
     }
     // The fast one has room again, the slow one none: the sender holds.
-    assert_eq!(tx.send_bytes(&WorkHeader { batch: 3, ..Default::default() }, b"x").unwrap(), 0);
+    assert_eq!(tx.send_bytes(&WorkHeader { batch: WINDOW, ..Default::default() }, b"x").unwrap(), 0);
     drop(slow);
     until("the slow receiver to leave and the fast one's grant", &a, || {
-        tx.send_bytes(&WorkHeader { batch: 3, ..Default::default() }, b"x").unwrap() == 1
+        tx.send_bytes(&WorkHeader { batch: WINDOW, ..Default::default() }, b"x").unwrap() == 1
     });
-    assert_eq!(recv_one(&b, &mut fast).0.batch, 3);
+    assert_eq!(recv_one(&b, &mut fast).0.batch, WINDOW);
 }
 
 #[test]
