@@ -4,7 +4,7 @@
 //! paced by back-pressure.
 
 use crate::deliver;
-use crate::message::FrameMessage;
+use crate::message::{FrameMessage, SentBackgrounds};
 use grasp_data::frame_source::FrameItem;
 use grasp_wire::job::{JobSpec, frame_key};
 use grasp_wire::messages::FrameHeader;
@@ -14,6 +14,8 @@ use std::time::{Duration, Instant};
 pub fn replay_live(t: &impl Transport, out: &mut impl Sender<FrameHeader>, job: &JobSpec, items: &[FrameItem]) -> Result<(), Stop> {
     let period = Duration::from_secs_f64(1.0 / job.rate_hz.max(1e-3));
     let backgrounds = grasp_data::BackgroundCache::default();
+    // A replaced frame's background counts as sent only once some frame carried it.
+    let mut sent_backgrounds = SentBackgrounds::new();
     let start = Instant::now();
     let mut held: Option<(FrameMessage, Instant)> = None;
     let (mut next, mut sent, mut dropped) = (0usize, 0u64, 0u32);
@@ -27,8 +29,7 @@ pub fn replay_live(t: &impl Transport, out: &mut impl Sender<FrameHeader>, job: 
             next += 1;
         }
         if let Some((frame, born)) = &held {
-            let h = FrameHeader { age_ns: born.elapsed().as_nanos() as u64, ..frame.header };
-            if out.receivers() > 0 && frame.send(out, &h).unwrap_or(0) > 0 {
+            if out.receivers() > 0 && frame.send(out, born.elapsed().as_nanos() as u64, &mut sent_backgrounds).unwrap_or(0) > 0 {
                 sent += 1;
                 held = None;
                 continue;
@@ -41,5 +42,5 @@ pub fn replay_live(t: &impl Transport, out: &mut impl Sender<FrameHeader>, job: 
         t.wait(due.saturating_duration_since(Instant::now()).clamp(Duration::from_micros(100), Duration::from_millis(2)))?;
     }
     tracing::info!(run = job.run, camera = job.camera, sent, dropped, "live replay done");
-    deliver(t, out, &FrameMessage::end(job, sent, dropped), Instant::now())
+    deliver(t, out, &FrameMessage::end(job, sent, dropped), Instant::now(), &mut sent_backgrounds)
 }

@@ -12,7 +12,7 @@ use grasp_service::{Idle, ServiceArgs, ServiceError};
 use grasp_wire::job::{JobSpec, frame_key};
 use grasp_wire::messages::{FrameHeader, JobHeader};
 use grasp_wire::{Receiver, Sender, Stop, Transport, topics};
-use message::FrameMessage;
+use message::{FrameMessage, SentBackgrounds};
 use std::time::{Duration, Instant};
 
 #[derive(Parser)]
@@ -82,6 +82,7 @@ fn replay(t: &impl Transport, out: &mut impl Sender<FrameHeader>, job: &JobSpec)
     let period = (job.rate_hz > 0.0).then(|| Duration::from_secs_f64(1.0 / job.rate_hz));
     let start = Instant::now();
     let backgrounds = grasp_data::BackgroundCache::default();
+    let mut sent = SentBackgrounds::new();
     // A resumed run: frames already on disk are not sent again.
     let skip: std::collections::HashSet<u64> = job.skip_frames.iter().copied().collect();
     for (seq, item) in items.iter().enumerate() {
@@ -96,26 +97,31 @@ fn replay(t: &impl Transport, out: &mut impl Sender<FrameHeader>, job: &JobSpec)
         }
         let born = Instant::now();
         let frame = FrameMessage::load(job, frame_key(job.camera, seq as u64), item, &backgrounds);
-        deliver(t, out, &frame, born)?;
+        deliver(t, out, &frame, born, &mut sent)?;
     }
-    deliver(t, out, &FrameMessage::end(job, items.len() as u64, 0), Instant::now())
+    deliver(t, out, &FrameMessage::end(job, items.len() as u64, 0), Instant::now(), &mut sent)
 }
 
 /// Sends once preprocess is connected and has room: its full buffer is the back-pressure that
 /// paces the replay.
 /// The frame's age is what this process held it, from `born` (before it was read) to the send.
-fn deliver(t: &impl Transport, out: &mut impl Sender<FrameHeader>, frame: &FrameMessage, born: Instant) -> Result<(), Stop> {
-    let mut h = frame.header;
+fn deliver(
+    t: &impl Transport,
+    out: &mut impl Sender<FrameHeader>,
+    frame: &FrameMessage,
+    born: Instant,
+    sent: &mut SentBackgrounds,
+) -> Result<(), Stop> {
+    let seq = frame.header.seq;
     let mut warned = Instant::now();
     // Waiting on a full buffer is most of a replay: back off instead of polling hot.
     let mut idle = Idle::new(Duration::ZERO, Duration::from_micros(100), Duration::from_millis(5));
     loop {
         if out.receivers() > 0 {
-            h.age_ns = born.elapsed().as_nanos() as u64;
-            match frame.send(out, &h) {
+            match frame.send(out, born.elapsed().as_nanos() as u64, sent) {
                 Ok(n) if n > 0 => return Ok(()),
                 Ok(_) => {}
-                Err(e) => tracing::error!("sending frame {}: {e}", h.seq),
+                Err(e) => tracing::error!("sending frame {seq}: {e}"),
             }
         } else if warned.elapsed() > Duration::from_secs(5) {
             tracing::warn!("waiting for preprocess to connect");

@@ -12,6 +12,7 @@ use grasp_wire::job::JobSpec;
 use grasp_wire::messages::{FrameHeader, JobHeader, PreparedHeader, frame_status};
 use grasp_wire::{Receiver, Sender, Transport, sections, topics};
 use std::collections::HashMap;
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 #[derive(Parser)]
@@ -36,6 +37,7 @@ fn run(args: &Args) -> Result<(), ServiceError> {
     // A prepared frame the orchestrator had no room for yet: held (and no new frame taken)
     // until it goes, which passes the back-pressure on to ingest.
     let mut held: Option<(PreparedHeader, Vec<u8>, Instant)> = None;
+    let mut backgrounds = Backgrounds::new();
     let mut idle = Idle::new(Duration::from_micros(50), Duration::from_micros(200), Duration::from_millis(2));
     tracing::info!(cell = cfg.cell, "preprocess ready");
     loop {
@@ -72,7 +74,7 @@ fn run(args: &Args) -> Result<(), ServiceError> {
         }
         let prepared = frames.recv(|h, p| {
             let received = Instant::now();
-            (prepare_frame(h, p, &detectors), received)
+            (prepare_frame(h, p, &detectors, &mut backgrounds), received)
         })?;
         match prepared {
             Some(((h, p), received)) => {
@@ -88,12 +90,22 @@ fn run(args: &Args) -> Result<(), ServiceError> {
     }
 }
 
+/// Backgrounds received, by (run, camera, key): a camera sends each one with the first frame
+/// of a run that uses it (`FrameHeader::background_key`); kept until that camera's END.
+type Backgrounds = HashMap<(u64, u32, u64), Arc<RgbImage>>;
+
 /// The prepared message for one frame message (a failed frame keeps its source and error).
-fn prepare_frame(h: &FrameHeader, payload: &[u8], detectors: &HashMap<u64, (DetectorConfig, InputChannels)>) -> (PreparedHeader, Vec<u8>) {
+fn prepare_frame(
+    h: &FrameHeader,
+    payload: &[u8],
+    detectors: &HashMap<u64, (DetectorConfig, InputChannels)>,
+    backgrounds: &mut Backgrounds,
+) -> (PreparedHeader, Vec<u8>) {
     let t0 = Instant::now();
     let mut out =
         PreparedHeader { run: h.run, seq: h.seq, age_ns: h.age_ns, camera: h.camera, status: h.status, dropped: h.dropped, ..Default::default() };
     if h.status == frame_status::END {
+        backgrounds.retain(|&(run, camera, _), _| (run, camera) != (h.run, h.camera));
         return (out, Vec::new());
     }
     let sec = |i| sections::get(payload, &h.sections, i);
@@ -111,15 +123,28 @@ fn prepare_frame(h: &FrameHeader, payload: &[u8], detectors: &HashMap<u64, (Dete
         let err = sec(FrameHeader::ERROR).map(|b| String::from_utf8_lossy(b).to_string()).unwrap_or_else(|e| e);
         return fail(out, err);
     }
+    let (w, hgt) = (h.width as usize, h.height as usize);
+    // Kept before anything else can fail this frame: later frames count on it.
+    let key = (h.run, h.camera, h.background_key);
+    let background = match sec(FrameHeader::BACKGROUND) {
+        Ok(b) if !b.is_empty() => RgbImage::from_raw(w, hgt, b.to_vec()).map(Arc::new).inspect(|b| {
+            if h.background_key != 0 {
+                backgrounds.insert(key, b.clone());
+            }
+        }),
+        _ if h.background_key != 0 => match backgrounds.get(&key) {
+            Some(b) => Some(b.clone()),
+            None => return fail(out, format!("frame {} ({id}): its background (key {:x}) never reached preprocess", h.seq, h.background_key)),
+        },
+        _ => None,
+    };
     let Some((det, input)) = detectors.get(&h.run) else {
         return fail(out, format!("no job {} known to preprocess", h.run));
     };
-    let (w, hgt) = (h.width as usize, h.height as usize);
     let image = match sec(FrameHeader::IMAGE).ok().and_then(|b| RgbImage::from_raw(w, hgt, b.to_vec())) {
         Some(i) => i,
         None => return fail(out, format!("frame {} ({id}): image section is not {w}x{hgt} RGB", h.seq)),
     };
-    let background = sec(FrameHeader::BACKGROUND).ok().filter(|b| !b.is_empty()).and_then(|b| RgbImage::from_raw(w, hgt, b.to_vec()));
     let positives = bytes_to_rects(&labels);
     let center = match det.center_source(&positives) {
         Ok(c) => c,
@@ -132,7 +157,7 @@ fn prepare_frame(h: &FrameHeader, payload: &[u8], detectors: &HashMap<u64, (Dete
             None => return fail(out, format!("frame {} ({id}): depth section of {} bytes is not {w}x{hgt} f32", h.seq, b.len())),
         },
     };
-    let frame = match prepare_input(&image, depth.as_ref(), *input, background.as_ref(), center) {
+    let frame = match prepare_input(&image, depth.as_ref(), *input, background.as_deref(), center) {
         Ok(f) => f,
         Err(e) => return fail(out, format!("{id}: {e}")),
     };

@@ -23,7 +23,7 @@ pub mod frame_status {
 }
 
 /// camera-ingest -> preprocess. Sections: [`FrameHeader::IMAGE`] (RGB8 rows), `BACKGROUND` (RGB8, same
-/// size, may be empty), `LABELS` (positive rectangles, 8 f64 each), `SOURCE_ID`, `SOURCE_PATH`,
+/// size; empty when the frame has none or preprocess already has it, see `background_key`), `LABELS` (positive rectangles, 8 f64 each), `SOURCE_ID`, `SOURCE_PATH`,
 /// `ERROR` (UTF-8), `DEPTH` (f32 LE metres, same size; empty unless the job's model reads depth).
 #[derive(Debug, Clone, Copy, Default)]
 #[repr(C)]
@@ -42,6 +42,11 @@ pub struct FrameHeader {
     pub sections: [u32; 7],
     /// END only: frames this camera dropped in live mode (a newer frame replaced them).
     pub dropped: u32,
+    /// The frame's background, by a key unique within its (run, camera); 0: none. A Cornell
+    /// folder has a few backgrounds for many images, so its bytes (0.9 MB of a 3 MB frame) travel
+    /// only with the first frame of the run that uses it, and preprocess keeps them until the
+    /// camera's END.
+    pub background_key: u64,
 }
 
 impl FrameHeader {
@@ -155,14 +160,14 @@ pub struct ResultHeader {
 
 // Sizes with no implicit padding: the sum of the fields, a multiple of their alignment.
 const _: () = assert!(size_of::<JobHeader>() == 8);
-const _: () = assert!(size_of::<FrameHeader>() == 3 * 8 + 4 * 4 + 7 * 4 + 4);
+const _: () = assert!(size_of::<FrameHeader>() == 3 * 8 + 4 * 4 + 7 * 4 + 4 + 8);
 const _: () = assert!(size_of::<PreparedHeader>() == 3 * 8 + 4 * 4 + 2 * 8 + 8 + 6 * 8 + 8 + 5 * 4 + 4);
 const _: () = assert!(size_of::<WorkHeader>() == 4 + 4 + 3 * 8 + 4 + 4);
 const _: () = assert!(size_of::<ScoresHeader>() == 4 + 4 + 5 * 8);
 const _: () = assert!(size_of::<ResultHeader>() == 4 + 4 + 2 * 8);
 
 crate::wire_header!(JobHeader, "grasp.JobHeader.v1");
-crate::wire_header!(FrameHeader, "grasp.FrameHeader.v3");
+crate::wire_header!(FrameHeader, "grasp.FrameHeader.v4");
 crate::wire_header!(PreparedHeader, "grasp.PreparedHeader.v3");
 crate::wire_header!(WorkHeader, "grasp.WorkHeader.v1");
 crate::wire_header!(ScoresHeader, "grasp.ScoresHeader.v1");
