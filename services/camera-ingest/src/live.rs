@@ -28,12 +28,13 @@ pub fn replay_live(t: &impl Transport, out: &mut impl Sender<FrameHeader>, job: 
             }
             next += 1;
         }
-        if let Some((frame, born)) = &held {
-            if out.receivers() > 0 && frame.send(out, born.elapsed().as_nanos() as u64, &mut sent_backgrounds).unwrap_or(0) > 0 {
-                sent += 1;
-                held = None;
-                continue;
-            }
+        if let Some((frame, born)) = &held
+            && out.receivers() > 0
+            && frame.send(out, born.elapsed().as_nanos() as u64, &mut sent_backgrounds).unwrap_or(0) > 0
+        {
+            sent += 1;
+            held = None;
+            continue;
         }
         if next >= items.len() && held.is_none() {
             break;
