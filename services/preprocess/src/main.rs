@@ -173,3 +173,56 @@ fn prepare_frame(
     out.prep_ns = t0.elapsed().as_nanos() as u64;
     (out, buf)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const W: usize = 64;
+    const H: usize = 48;
+
+    /// An OK frame of camera 2 in run 7, with the background's bytes or only its key.
+    fn frame(seq: u64, with_background: bool) -> (FrameHeader, Vec<u8>) {
+        let image = RgbImage::filled(W, H, [200, 200, 200]);
+        let bg = RgbImage::filled(W, H, [90, 90, 90]);
+        let parts: [&[u8]; 7] = [&image.data, if with_background { &bg.data } else { b"" }, b"", b"pcd0001", b"", b"", b""];
+        let mut h = FrameHeader {
+            run: 7,
+            seq,
+            camera: 2,
+            status: frame_status::OK,
+            width: W as u32,
+            height: H as u32,
+            background_key: 0x51,
+            ..Default::default()
+        };
+        let payload;
+        (h.sections, payload) = sections::pack(&parts);
+        (h, payload)
+    }
+
+    fn error_of(out: &(PreparedHeader, Vec<u8>)) -> String {
+        String::from_utf8_lossy(sections::get(&out.1, &out.0.sections, PreparedHeader::ERROR).unwrap()).to_string()
+    }
+
+    #[test]
+    fn a_background_is_kept_for_the_cameras_later_frames_until_its_end() {
+        let detectors: HashMap<u64, (DetectorConfig, InputChannels)> = [(7, (DetectorConfig::default(), InputChannels::Rgb))].into();
+        let mut backgrounds = Backgrounds::new();
+        let (h, p) = frame(0, true);
+        prepare_frame(&h, &p, &detectors, &mut backgrounds);
+        assert_eq!(backgrounds.len(), 1, "the first frame's background is kept");
+        let (h, p) = frame(1, false);
+        let out = prepare_frame(&h, &p, &detectors, &mut backgrounds);
+        assert!(!error_of(&out).contains("background"), "a later frame finds it: {}", error_of(&out));
+        // Camera 2's END ends run 7's backgrounds of that camera.
+        let end = FrameHeader { run: 7, camera: 2, status: frame_status::END, ..Default::default() };
+        prepare_frame(&end, &[], &detectors, &mut backgrounds);
+        assert!(backgrounds.is_empty());
+        let (h, p) = frame(2, false);
+        let out = prepare_frame(&h, &p, &detectors, &mut backgrounds);
+        assert_eq!(out.0.status, frame_status::UNREADABLE);
+        let e = error_of(&out);
+        assert!(e.contains("frame 2 (pcd0001)") && e.contains("background") && e.contains("never reached preprocess"), "{e}");
+    }
+}
