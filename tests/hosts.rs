@@ -146,7 +146,7 @@ fn a_cell_across_hosts_equals_eval_and_survives_a_scorer_host_cut_off_mid_run() 
 
 /// Frames per camera in the run's results, read back by DuckDB.
 fn frames_per_camera(run_dir: &Path) -> String {
-    let python = std::env::var("GRASP_PYTHON").expect("GRASP_PYTHON is not set: run the suite through scripts/test.sh (it installs duckdb)");
+    let python = python();
     let q = format!(
         "import duckdb; print(duckdb.sql(\"select camera, count(distinct frame) from read_parquet('{}/results*.parquet') group by camera order by camera\").fetchall())",
         run_dir.display()

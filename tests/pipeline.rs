@@ -63,8 +63,7 @@ fn run_with_one_and_three_scorers_equals_in_process_eval() {
 /// pyarrow and DuckDB (from PyPI, set up by scripts/setup.sh) read the run's files.
 #[test]
 fn parquet_runs_read_back_with_pyarrow_and_duckdb() {
-    let python =
-        std::env::var("GRASP_PYTHON").expect("GRASP_PYTHON is not set: run the suite through scripts/test.sh (it installs pyarrow and duckdb)");
+    let python = python();
     let d = tempfile::tempdir().unwrap();
     let data = d.path().join("data");
     synth(&data, 4, 2);
@@ -80,12 +79,7 @@ cand = pq.read_table(cand_parts)
 res = pq.read_table(res_parts)
 meta = {k.decode(): v.decode() for k, v in pq.read_metadata(res_parts[0]).metadata.items() if not k.startswith(b"ARROW")}
 pf = pq.ParquetFile(cand_parts[0])
-# The detector re-ranks its best candidates by the mean of their score and their turned view's
-# (phase 'rerank', same rectangle, angle + pi): the top-1 result is the best such mean.
-best = duckdb.sql(f"""select r.frame, max((c.score + r.score) / 2), count(distinct r.particle)
-    from read_parquet('{run}/candidates*.parquet') r join read_parquet('{run}/candidates*.parquet') c
-    on r.frame = c.frame and r.phase = 'rerank' and c.phase <> 'rerank' and r.x = c.x and r.y = c.y and r.h = c.h and r.w = c.w
-    group by r.frame order by r.frame""").fetchall()
+best = duckdb.sql(sys.argv[2].replace("{run}", run) + " order by frame").fetchall()
 top = duckdb.sql(f"select frame, score, x from read_parquet('{run}/results*.parquet') where rank = 0 order by frame").fetchall()
 print(json.dumps({
     "cand_rows": cand.num_rows, "cand_cols": cand.schema.names, "res_cols": res.schema.names,
@@ -94,7 +88,7 @@ print(json.dumps({
     "best_flags": duckdb.sql(f"select count(*) from read_parquet('{run}/candidates*.parquet') where best_so_far").fetchall()[0][0],
 }))
 "#;
-    let out = Command::new(&python).arg("-c").arg(script).arg(&run_dir).output().expect("run python");
+    let out = Command::new(&python).arg("-c").arg(script).arg(&run_dir).arg(RERANKED_BEST_SQL).output().expect("run python");
     let doc: serde_json::Value = serde_json::from_str(&ok(&out)).unwrap();
     assert_eq!(doc["cand_rows"], s["candidate_rows"]);
     for c in ["run_id", "frame", "image", "camera", "iteration", "particle", "x", "y", "theta", "h", "w", "score", "best_so_far"] {

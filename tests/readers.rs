@@ -3,7 +3,7 @@
 
 mod common;
 
-use common::{grasp, json, ok, synth};
+use common::{grasp, json, ok, python, synth};
 use std::process::Command;
 
 /// The commands between the README's readers markers, in order.
@@ -20,8 +20,7 @@ fn floats(s: &str) -> Vec<f64> {
 
 #[test]
 fn the_readme_one_liners_read_runs_and_sweeps() {
-    let python = std::env::var("GRASP_PYTHON")
-        .expect("GRASP_PYTHON is not set: run the suite through scripts/test.sh (it installs pyarrow, duckdb and polars)");
+    let python = python();
     let d = tempfile::tempdir().unwrap();
     let data = d.path().join("data");
     synth(&data, 5, 2);

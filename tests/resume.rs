@@ -26,8 +26,7 @@ fn result_parts(run_dir: &Path) -> usize {
 
 #[test]
 fn a_run_whose_orchestrator_was_killed_resumes_to_the_same_grasps_with_every_frame_once() {
-    let python =
-        std::env::var("GRASP_PYTHON").expect("GRASP_PYTHON is not set: run the suite through scripts/test.sh (it installs pyarrow and duckdb)");
+    let python = python();
     let d = tempfile::tempdir().unwrap();
     let data = d.path().join("data");
     synth(&data, 16, 4);
@@ -82,15 +81,14 @@ fn a_run_whose_orchestrator_was_killed_resumes_to_the_same_grasps_with_every_fra
     );
     assert_eq!(cand, "[(True, 16)]");
     // The earlier attempt's candidates and the resumed ones agree with the results: each
-    // frame's best re-ranked candidate (the mean of its score and its turned view's, phase
-    // 'rerank') is its top-1 grasp's score.
+    // frame's best re-ranked candidate is its top-1 grasp's score.
     let agree = duckdb(
         &python,
         &run_dir,
-        "select count(*) from (select v.frame, max((c.score + v.score) / 2) s from read_parquet('{run}/candidates*.parquet') v \
-         join read_parquet('{run}/candidates*.parquet') c on v.frame = c.frame and v.phase = 'rerank' and c.phase <> 'rerank' \
-         and v.x = c.x and v.y = c.y and v.h = c.h and v.w = c.w group by v.frame) c \
-         join (select frame, score from read_parquet('{run}/results*.parquet') where rank = 0) r using (frame) where abs(c.s - r.score) < 1e-6",
+        &format!(
+            "select count(*) from ({RERANKED_BEST_SQL}) c join (select frame, score from read_parquet('{{run}}/results*.parquet') \
+             where rank = 0) r using (frame) where abs(c.s - r.score) < 1e-6"
+        ),
     );
     assert_eq!(agree, "[(16,)]");
 }
@@ -100,8 +98,7 @@ fn a_run_whose_orchestrator_was_killed_resumes_to_the_same_grasps_with_every_fra
 /// ends on its own with every frame once and eval's grasps.
 #[test]
 fn a_restarted_orchestrator_resumes_its_job_and_the_run_ends_as_if_nothing_happened() {
-    let python =
-        std::env::var("GRASP_PYTHON").expect("GRASP_PYTHON is not set: run the suite through scripts/test.sh (it installs pyarrow and duckdb)");
+    let python = python();
     let d = tempfile::tempdir().unwrap();
     let data = d.path().join("data");
     synth(&data, 24, 4);

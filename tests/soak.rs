@@ -42,7 +42,7 @@ fn sample_rss(stop: Arc<AtomicBool>, out: Arc<Mutex<Vec<Sample>>>) {
 
 #[test]
 fn a_soak_with_scorers_killed_every_two_seconds_loses_no_frame_and_grows_no_memory() {
-    let python = std::env::var("GRASP_PYTHON").expect("GRASP_PYTHON is not set: run the suite through scripts/test.sh (it installs duckdb)");
+    let python = python();
     let target: usize = std::env::var("GRASP_SOAK_FRAMES").ok().and_then(|v| v.parse().ok()).unwrap_or(600);
     let d = tempfile::tempdir().unwrap();
     let data = d.path().join("data");

@@ -4,19 +4,14 @@
 
 mod common;
 
-use common::{bin, grasp, json, kill, ok, pids_of, shared_datasets, synth, wait_for};
+use common::{bin, grasp, json, kill, ok, pids_of, python, shared_datasets, synth, wait_for};
 use std::path::Path;
 use std::process::Command;
 
-fn python() -> String {
-    std::env::var("GRASP_PYTHON").expect("GRASP_PYTHON is not set: run the suite through scripts/test.sh (it installs pyarrow and duckdb)")
-}
-
-/// trials.parquet as pyarrow reads it, one JSON object per row.
-/// trials.parquet read while the sweep may be replacing it. The file is replaced whole (rename),
-/// but `pq.read_table(path)` opens a path twice (footer, then data), and a rename in between
-/// pairs one file's footer with the next one's bytes; so the bytes are read once and parsed
-/// from memory.
+/// trials.parquet as pyarrow reads it, one JSON object per row, while the sweep may be
+/// replacing it. The file is replaced whole (rename), but `pq.read_table(path)` opens a path
+/// twice (footer, then data), and a rename in between pairs one file's footer with the next
+/// one's bytes; so the bytes are read once and parsed from memory.
 fn trials(dir: &Path) -> Vec<serde_json::Value> {
     let q = "import pyarrow as pa, pyarrow.parquet as pq, json, sys; \
              data = open(sys.argv[1] + '/trials.parquet', 'rb').read(); \

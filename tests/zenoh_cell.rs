@@ -25,19 +25,23 @@ fn run_args<'a>(config: &'a str, data: &'a str, scorers: &'a str, run_dir: &'a s
     vec!["run", "--config", config, "--dataset", data, "--scorers", scorers, "--out", run_dir, "--json", out, "--quiet"]
 }
 
-#[test]
-fn the_shipped_zenoh_local_config_equals_in_process_eval() {
+/// `grasp run --scorers 2` over the config `config` writes (or names) in a fresh directory, on
+/// 8 synthetic frames: its grasps must equal `grasp eval`'s. Returns the run's run.json.
+fn two_scorer_run_equals_eval(config: impl FnOnce(&Path) -> PathBuf) -> serde_json::Value {
     let d = tempfile::tempdir().unwrap();
     let data = d.path().join("data");
     synth(&data, 8, 4);
     let eval = eval_report(&data, &[], &d.path().join("eval.json"));
-    let config = repo().join("configs/zenoh-local.toml");
+    let config = config(d.path());
     let (run_dir, out) = (d.path().join("run"), d.path().join("run.json"));
-    let o = grasp(&run_args(config.to_str().unwrap(), data.to_str().unwrap(), "2", run_dir.to_str().unwrap(), out.to_str().unwrap()));
-    ok(&o);
-    let run = json(&out);
-    assert_same_detections(&eval, &run);
-    let s = json(&run_dir.join("run.json"));
+    ok(&grasp(&run_args(config.to_str().unwrap(), data.to_str().unwrap(), "2", run_dir.to_str().unwrap(), out.to_str().unwrap())));
+    assert_same_detections(&eval, &json(&out));
+    json(&run_dir.join("run.json"))
+}
+
+#[test]
+fn the_shipped_zenoh_local_config_equals_in_process_eval() {
+    let s = two_scorer_run_equals_eval(|_| repo().join("configs/zenoh-local.toml"));
     assert_eq!(s["frames"], 8);
     assert_eq!(s["scorers_seen"].as_array().unwrap().len(), 2, "{s}");
     assert!(s["error"].is_null(), "{s}");
@@ -47,19 +51,14 @@ fn the_shipped_zenoh_local_config_equals_in_process_eval() {
 /// the router's gossip); the grasps do not change.
 #[test]
 fn a_cell_with_direct_links_between_members_equals_in_process_eval() {
-    let d = tempfile::tempdir().unwrap();
-    let data = d.path().join("data");
-    synth(&data, 8, 4);
-    let eval = eval_report(&data, &[], &d.path().join("eval.json"));
-    let config = zenoh_config(d.path(), "ze2e-peers");
-    // [zenoh] is the shipped file's last table.
-    let mut text = std::fs::read_to_string(&config).unwrap();
-    text.push_str("peer_listen = [\"tcp/127.0.0.1:0\"]\n");
-    std::fs::write(&config, text).unwrap();
-    let (run_dir, out) = (d.path().join("run"), d.path().join("run.json"));
-    ok(&grasp(&run_args(config.to_str().unwrap(), data.to_str().unwrap(), "2", run_dir.to_str().unwrap(), out.to_str().unwrap())));
-    assert_same_detections(&eval, &json(&out));
-    let s = json(&run_dir.join("run.json"));
+    let s = two_scorer_run_equals_eval(|dir| {
+        let config = zenoh_config(dir, "ze2e-peers");
+        // [zenoh] is the shipped file's last table.
+        let mut text = std::fs::read_to_string(&config).unwrap();
+        text.push_str("peer_listen = [\"tcp/127.0.0.1:0\"]\n");
+        std::fs::write(&config, text).unwrap();
+        config
+    });
     assert_eq!(s["scorers_seen"].as_array().unwrap().len(), 2, "{s}");
 }
 

@@ -7,6 +7,20 @@ pub mod hosts;
 use std::path::PathBuf;
 use std::process::{Command, Output};
 
+/// The Python that scripts/setup.sh set up with pyarrow, DuckDB and polars (`GRASP_PYTHON`).
+pub fn python() -> String {
+    std::env::var("GRASP_PYTHON").expect("GRASP_PYTHON is not set: run the suite through scripts/test.sh (it installs pyarrow, duckdb and polars)")
+}
+
+/// DuckDB: each frame's best re-ranked candidate of the run in `{run}` (substituted by the
+/// caller): the detector re-ranks its best candidates by the mean of their search score and
+/// their turned view's (phase 'rerank', same rectangle, angle + pi), so the top-1 result is the
+/// best such mean. Columns: frame, s (that mean), n (candidates re-ranked).
+pub const RERANKED_BEST_SQL: &str = "select v.frame, max((c.score + v.score) / 2) s, count(distinct v.particle) n \
+     from read_parquet('{run}/candidates*.parquet') v join read_parquet('{run}/candidates*.parquet') c \
+     on v.frame = c.frame and v.phase = 'rerank' and c.phase <> 'rerank' \
+     and v.x = c.x and v.y = c.y and v.h = c.h and v.w = c.w group by v.frame";
+
 /// A binary of the workspace, built by the same `cargo test` run (target/<profile>/NAME).
 pub fn bin(name: &str) -> PathBuf {
     let exe = std::env::current_exe().expect("test executable path");

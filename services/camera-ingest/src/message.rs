@@ -22,6 +22,7 @@ fn background_key(b: &Arc<grasp_core::RgbImage>) -> u64 {
     Arc::as_ptr(b) as usize as u64 | 1
 }
 
+#[derive(Default)]
 pub struct FrameMessage {
     pub header: FrameHeader,
     image: Vec<u8>,
@@ -39,13 +40,9 @@ impl FrameMessage {
     pub fn load(job: &JobSpec, seq: u64, item: &FrameItem, backgrounds: &BackgroundCache) -> FrameMessage {
         let mut m = FrameMessage {
             header: FrameHeader { run: job.run, seq, camera: job.camera, ..Default::default() },
-            image: Vec::new(),
-            background: None,
-            labels: Vec::new(),
             id: item.id.clone(),
             path: item.path.display().to_string(),
-            error: String::new(),
-            depth: Vec::new(),
+            ..Default::default()
         };
         match item.load_rgbd(backgrounds, job.input.needs_depth()) {
             Ok(s) => {
@@ -63,23 +60,13 @@ impl FrameMessage {
                 m.error = e.to_string();
             }
         }
-        m.header.sections = sections::lens(&m.parts(true));
         m
     }
 
     /// The END marker of `job` after `frames` frames, with the frames a live replay dropped.
     pub fn end(job: &JobSpec, frames: u64, dropped: u32) -> FrameMessage {
         let header = FrameHeader { run: job.run, seq: frames, camera: job.camera, status: frame_status::END, dropped, ..Default::default() };
-        FrameMessage {
-            header,
-            image: Vec::new(),
-            background: None,
-            labels: Vec::new(),
-            id: String::new(),
-            path: String::new(),
-            error: String::new(),
-            depth: Vec::new(),
-        }
+        FrameMessage { header, ..Default::default() }
     }
 
     /// The sections in [`FrameHeader`]'s order, with or without the background's bytes.
@@ -91,6 +78,8 @@ impl FrameMessage {
     /// Sends the frame with its age so far, filling the transport's buffer in place, and its
     /// background's bytes only if `sent` does not have them yet; the number of receivers
     /// reached (0: none had room, try again).
+    /// The header's section lengths are set here, per send, since the background's depend on
+    /// `sent`.
     pub fn send(&self, out: &mut impl Sender<FrameHeader>, age_ns: u64, sent: &mut SentBackgrounds) -> Result<usize, WireError> {
         let key = self.header.background_key;
         let with_background = key != 0 && !sent.contains(&key);
@@ -142,11 +131,8 @@ mod tests {
             },
             image: vec![seq as u8; 4 * 3 * 3],
             background: Some(background.clone()),
-            labels: Vec::new(),
             id: format!("f{seq}"),
-            path: String::new(),
-            error: String::new(),
-            depth: Vec::new(),
+            ..Default::default()
         }
     }
 

@@ -254,7 +254,6 @@ pub struct Swarm {
     batches: usize,
     /// The candidates being re-ranked, then (once their views are scored) the final ranking.
     candidates: Vec<Scored>,
-    reranked: bool,
 }
 
 impl Swarm {
@@ -271,7 +270,6 @@ impl Swarm {
             archive: Vec::with_capacity(n * (cfg.max_iter + cfg.max_init)),
             batches: 0,
             candidates: Vec::new(),
-            reranked: false,
             cfg,
             prior,
         };
@@ -297,7 +295,13 @@ impl Swarm {
     }
 
     pub fn evaluations(&self) -> usize {
-        self.archive.len() + if self.reranked { self.candidates.len() } else { 0 }
+        self.archive.len() + if self.reranked() { self.candidates.len() } else { 0 }
+    }
+
+    /// Whether `candidates` holds the final ranking: every search ends through the re-ranking
+    /// batch when it is configured.
+    fn reranked(&self) -> bool {
+        self.cfg.rerank > 0 && self.is_done()
     }
 
     pub fn best(&self) -> Option<Scored> {
@@ -315,7 +319,6 @@ impl Swarm {
         }
         if let State::Rerank { converged } = self.state {
             self.candidates = rerank::by_mean_of_views(&self.candidates, scores);
-            self.reranked = true;
             let record = StepRecordOwned { iteration: self.batches, phase: Phase::Rerank, new_best: None };
             self.batches += 1;
             self.state = State::Done { converged };
@@ -389,7 +392,7 @@ impl Swarm {
     /// The final grasps: the global best, then (multigrasp) the next best distinct candidates;
     /// by their re-ranked scores when the search re-ranked.
     pub fn result(&self) -> SwarmResult {
-        let grasps = if self.reranked {
+        let grasps = if self.reranked() {
             self.candidates.iter().take(self.cfg.top_k).copied().collect()
         } else {
             self.distinct().best(&self.archive, self.cfg.top_k)

@@ -86,7 +86,7 @@ impl FusedNet {
         let x = channels_last(&Tensor::rand([16, l.weight.size()[1], 24, 24], (Kind::Float, l.weight.device())).to_kind(self.kind));
         let eager = x.conv2d(&l.weight, Some(&l.bias), [l.stride, l.stride], [l.padding, l.padding], [1, 1], 1).relu_();
         match conv2d_relu(&x, &l.weight, &l.bias, l.stride, l.padding) {
-            Ok(fused) => fused.size() == eager.size() && fused.equal(&eager),
+            Ok(fused) => fused.equal(&eager),
             Err(_) => false,
         }
     }

@@ -208,28 +208,27 @@ fn mutual_tls(dir: &Path, ep: &str, cert: &str) -> ZenohConfig {
 
 #[test]
 fn over_mutual_tls_only_members_with_a_certificate_of_the_cells_ca_get_in() {
-    let scheme = "tls";
     let d = tempfile::tempdir().unwrap();
     let dir = d.path();
     make_ca(dir, "cell-ca", &["router", "member"]);
     make_ca(dir, "other-ca", &["stranger"]);
     let port = free_port();
-    let ep = format!("{scheme}/localhost:{port}");
+    let ep = format!("tls/localhost:{port}");
     let tls = |cert: &str| mutual_tls(dir, &ep, cert);
-    let cell = |zenoh| CellConfig { cell: format!("z{scheme}"), transport: TransportKind::Zenoh, zenoh, ..Default::default() };
+    let cell = |zenoh| CellConfig { cell: "ztls".into(), transport: TransportKind::Zenoh, zenoh, ..Default::default() };
     let _router = Router::start(&cell(tls("router"))).unwrap();
     let a = Zenoh::join(&cell(tls("member")), "orchestrator").expect("a member with a certificate of the cell's CA gets in");
     let b = Zenoh::join(&cell(tls("member")), "scorer").unwrap();
     let mut rx = b.receiver::<ResultHeader>("grasp/t", QOS).unwrap();
     let mut tx = a.sender::<ResultHeader>("grasp/t", QOS).unwrap();
     until("the receiver", &a, || tx.receivers() == 1);
-    assert_eq!(tx.send_bytes(&ResultHeader { seq: 42, ..Default::default() }, scheme.as_bytes()).unwrap(), 1);
+    assert_eq!(tx.send_bytes(&ResultHeader { seq: 42, ..Default::default() }, b"over tls").unwrap(), 1);
     let mut got = None;
-    until("the message over an encrypted link", &b, || {
+    until("the message over TLS", &b, || {
         got = rx.recv(|h, p| (h.seq, p.to_vec())).unwrap();
         got.is_some()
     });
-    assert_eq!(got, Some((42, scheme.as_bytes().to_vec())));
+    assert_eq!(got, Some((42, b"over tls".to_vec())));
     // No client certificate: refused by mTLS.
     let mut no_cert = tls("member");
     no_cert.tls_cert_file.clear();

@@ -250,7 +250,7 @@ impl CellConfig {
             // 4 per scorer + 4: each round trip (scores back, swarms stepped, next batches out)
             // then overlaps other frames' forward passes. With 2 per scorer + 2 the scorers sat
             // idle 13% of a run (perf); 4 + 4 gave +16-19% images/s with 1 scorer and +5-18%
-            // with 2 (`grasp run` on the sample, DESIGN.md "Queue depth").
+            // with 2 (`grasp run` on the sample, DESIGN.md "Frames in flight").
             0 => 4 * scorers.max(1) + 4,
             n => n,
         }
