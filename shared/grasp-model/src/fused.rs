@@ -3,6 +3,15 @@
 //! x -> 2x - 1 folded into conv1 (exact there: conv1 has no padding, so every tap sees a real
 //! pixel). Same function as the training network in eval mode, up to rounding, with two fewer
 //! passes over memory per layer; in bf16 on AMX the forward pass is ~1.7x faster (DESIGN.md).
+//!
+//! A convolution whose output is a single pixel (conv6-8 of `final-s2`: 2x2 -> 1x1, then
+//! 1x1 -> 1x1) is a matrix product of the taps that see real pixels; the rest see zero
+//! padding. It runs as one: oneDNN's convolution on a 1x1 map took a quarter of the bf16
+//! forward pass for a tenth of its FLOPs (DESIGN.md, Speed). These products and the head
+//! run in f32 at either precision: libtorch's bf16 matrix product gives a row a result that
+//! depends on the other rows of its pass (measured: a 130 -> 256 layer, 7 of 60 random
+//! sub-batches differed in the last bit), and a patch's score must not depend on what
+//! shares its pass. f32 products agree from 16 rows on, and they cost little here.
 
 use crate::arch::{ModelSpec, conv_plan};
 use crate::conv_relu::conv2d_relu;
@@ -17,6 +26,22 @@ struct Layer {
     bias: Tensor,
     stride: i64,
     padding: i64,
+    /// The layer as an f32 matrix product: its input flattened in channels-last order and
+    /// the weights [out, h * w * in] of the taps that fall on it.
+    single_pixel: bool,
+}
+
+/// Output side of a 3x3 convolution.
+fn conv_out(side: i64, stride: i64, padding: i64) -> i64 {
+    (side + 2 * padding - 3) / stride + 1
+}
+
+/// For a layer with a one-pixel output: the weights of the taps that see the `side`x`side`
+/// input (padded rows and columns `padding..padding + side`), laid out [out, h, w, in] to
+/// match a channels-last input flattened per patch.
+fn as_matrix(w: &Tensor, side: i64, padding: i64) -> Tensor {
+    let o = w.size()[0];
+    w.narrow(2, padding, side).narrow(3, padding, side).permute([0, 2, 3, 1]).contiguous().view([o, -1])
 }
 
 pub(crate) struct FusedNet {
@@ -51,9 +76,14 @@ impl FusedNet {
         let vars: HashMap<String, Tensor> = vs.variables();
         let get = |n: String| vars.get(&n).unwrap_or_else(|| panic!("the network has no variable {n}")).to_kind(Kind::Double);
         tch::no_grad(|| {
+            let mut side = spec.input_size;
             let layers = plan
                 .iter()
                 .map(|l| {
+                    let input_side = side;
+                    side = conv_out(side, l.stride, l.padding);
+                    // Only where every tap that sees input lies inside the 3x3 kernel.
+                    let single_pixel = side == 1 && input_side + l.padding <= 3;
                     let name = l.name();
                     let w = get(format!("{name}_conv.weight"));
                     let (g, beta) = (get(format!("{name}_bn.weight")), get(format!("{name}_bn.bias")));
@@ -66,10 +96,15 @@ impl FusedNet {
                         bias -= weight.sum_dim_intlist(&[1i64, 2, 3][..], false, Kind::Double);
                         weight *= 2.0;
                     }
-                    Layer { weight: channels_last(&weight.to_kind(kind)), bias: bias.to_kind(kind), stride: l.stride, padding: l.padding }
+                    let weight = match single_pixel {
+                        true => as_matrix(&weight, input_side, l.padding).to_kind(Kind::Float),
+                        false => channels_last(&weight.to_kind(kind)),
+                    };
+                    let bias = bias.to_kind(if single_pixel { Kind::Float } else { kind });
+                    Layer { weight, bias, stride: l.stride, padding: l.padding, single_pixel }
                 })
                 .collect();
-            let lin = |n: &str| (get(format!("{n}.weight")).to_kind(kind), get(format!("{n}.bias")).to_kind(kind));
+            let lin = |n: &str| (get(format!("{n}.weight")).to_kind(Kind::Float), get(format!("{n}.bias")).to_kind(Kind::Float));
             let mut net = FusedNet { layers, head_up: lin("head_up"), head_down: lin("head_down"), kind, fused_relu: false };
             net.fused_relu = net.fused_relu_works();
             Some(net)
@@ -91,18 +126,25 @@ impl FusedNet {
         }
     }
 
-    /// Logits [N, 2] for patches [N, 3, S, S] in [0, 1] (already in `kind`) and sizes [N, 2].
+    /// Logits [N, 2] (f32) for patches [N, 3, S, S] in [0, 1] (already in `kind`) and sizes [N, 2].
     pub(crate) fn forward(&self, patches: &Tensor, sizes: Option<&Tensor>) -> Tensor {
         let mut x = patches.shallow_clone();
         for l in &self.layers {
-            x = match self.fused_relu.then(|| conv2d_relu(&x, &l.weight, &l.bias, l.stride, l.padding)) {
-                Some(Ok(y)) => y,
-                _ => x.conv2d(&l.weight, Some(&l.bias), [l.stride, l.stride], [l.padding, l.padding], [1, 1], 1).relu_(),
+            x = if l.single_pixel {
+                // [n, c, h, w] with channels-last strides flattens to [n, h * w * c] without a copy.
+                let flat = if x.dim() == 4 { x.permute([0, 2, 3, 1]).reshape([x.size()[0], -1]).to_kind(Kind::Float) } else { x };
+                flat.linear(&l.weight, Some(&l.bias)).relu_()
+            } else {
+                match self.fused_relu.then(|| conv2d_relu(&x, &l.weight, &l.bias, l.stride, l.padding)) {
+                    Some(Ok(y)) => y,
+                    _ => x.conv2d(&l.weight, Some(&l.bias), [l.stride, l.stride], [l.padding, l.padding], [1, 1], 1).relu_(),
+                }
             };
         }
-        let mut x = x.mean_dim(&[2i64, 3][..], false, self.kind);
+        // Global average pooling; a network that ends in single-pixel layers is pooled already.
+        let mut x = if x.dim() == 4 { x.mean_dim(&[2i64, 3][..], false, self.kind).to_kind(Kind::Float) } else { x };
         if let Some(s) = sizes {
-            x = Tensor::cat(&[x, s.to_kind(self.kind)], 1);
+            x = Tensor::cat(&[x, s.to_kind(Kind::Float)], 1);
         }
         x.linear(&self.head_up.0, Some(&self.head_up.1)).relu_().linear(&self.head_down.0, Some(&self.head_down.1))
     }

@@ -1,12 +1,13 @@
 //! GraspingNet: learning on synthetic data, checkpoint round trips and rejection of bad files.
 
+use grasp_core::patch::PATCH_LEN;
 use grasp_core::preprocess::CenterSource;
 use grasp_core::rng::Rng;
 use grasp_data::Dataset;
 use grasp_data::synthetic::{SyntheticSpec, generate};
 use grasp_model::data::{SamplingConfig, TrainImage, validation_set};
 use grasp_model::train::{TrainConfig, balanced_accuracy, score_set, train};
-use grasp_model::{Architecture, CheckpointError, GraspNet, ModelSpec};
+use grasp_model::{Architecture, CheckpointError, GraspNet, ModelSpec, Precision};
 
 fn images(dir: &std::path::Path, n: usize, objects: usize, seed: u64) -> Vec<TrainImage> {
     generate(dir, &SyntheticSpec { images: n, objects, seed, first_number: 100 }).unwrap();
@@ -150,11 +151,11 @@ fn hard_negative_mining_adds_only_clear_negatives_and_trains_on() {
 
 /// The pipeline's scorer may merge the batches of several frames into one forward pass; the
 /// swarm's results stay identical to the in-process detector only if a patch's score does not
-/// depend on what else shares its pass.
+/// depend on what else shares its pass, at either precision.
 #[test]
 fn a_patch_scores_the_same_alone_or_merged_with_other_frames_batches() {
     let model = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/graspnet-default.gnet");
-    let net = GraspNet::load(&model).unwrap();
+    let mut net = GraspNet::load(&model).unwrap();
     let d = tempfile::tempdir().unwrap();
     let imgs = images(d.path(), 2, 2, 5);
     let mut rng = Rng::new(9);
@@ -174,17 +175,35 @@ fn a_patch_scores_the_same_alone_or_merged_with_other_frames_batches() {
     };
     let (a, sa) = batch(&imgs[0], 48);
     let (b, sb) = batch(&imgs[1], 37);
-    let alone_a = net.score_patches(&a, &sa);
-    let alone_b = net.score_patches(&b, &sb);
-    let merged = net.score_patches(&[a.clone(), b.clone()].concat(), &[sa.clone(), sb.clone()].concat());
-    assert_eq!(merged[..48], alone_a[..], "frame A's scores changed when merged");
-    assert_eq!(merged[48..], alone_b[..], "frame B's scores changed when merged");
-    // A tiny pass (a lone re-ranking batch) too: libtorch's f32 kernels change path below 16.
-    for n in [1, 5, 15] {
-        let (c, sc) = batch(&imgs[1], n);
-        let alone_c = net.score_patches(&c, &sc);
-        let merged = net.score_patches(&[c.clone(), a.clone()].concat(), &[sc.clone(), sa.clone()].concat());
-        assert_eq!(merged[..n], alone_c[..], "a pass of {n} patches scored differently alone");
+    let small: Vec<_> = [1, 5, 15].into_iter().map(|n| batch(&imgs[1], n)).collect();
+    // A pool to cut random sub-batches from: a bf16 matrix product once gave 7 in 60 of
+    // them a last bit of their own.
+    let (pool, spool) = batch(&imgs[0], 400);
+    let windows: Vec<(usize, usize)> = (0..24)
+        .map(|_| {
+            let n = 16 + rng.below(300);
+            (rng.below(400 - n + 1), n)
+        })
+        .collect();
+    for precision in [Precision::F32, Precision::Bf16] {
+        net.set_precision(precision);
+        let alone_a = net.score_patches(&a, &sa);
+        let alone_b = net.score_patches(&b, &sb);
+        let merged = net.score_patches(&[a.clone(), b.clone()].concat(), &[sa.clone(), sb.clone()].concat());
+        assert_eq!(merged[..48], alone_a[..], "{precision}: frame A's scores changed when merged");
+        assert_eq!(merged[48..], alone_b[..], "{precision}: frame B's scores changed when merged");
+        // A tiny pass (a lone re-ranking batch) too: libtorch's f32 kernels change path below 16.
+        for (c, sc) in &small {
+            let n = sc.len() / 2;
+            let alone_c = net.score_patches(c, sc);
+            let merged = net.score_patches(&[c.clone(), a.clone()].concat(), &[sc.clone(), sa.clone()].concat());
+            assert_eq!(merged[..n], alone_c[..], "{precision}: a pass of {n} patches scored differently alone");
+        }
+        let all = net.score_patches(&pool, &spool);
+        for &(start, n) in &windows {
+            let part = net.score_patches(&pool[start * PATCH_LEN..(start + n) * PATCH_LEN], &spool[start * 2..(start + n) * 2]);
+            assert_eq!(part[..], all[start..start + n], "{precision}: patches {start}..{} scored alone differ from the whole pool", start + n);
+        }
     }
 }
 
