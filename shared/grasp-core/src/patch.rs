@@ -36,6 +36,12 @@ pub fn cut_patch(frame: &RgbImage, g: &Grasp, out: &mut [f32]) {
     let (lo, hi) = (offset(0), offset(PATCH - 1));
     let corners = [(lo, lo), (lo, hi), (hi, lo), (hi, hi)].map(|(a, b)| (g.x + a * ex + b * px, g.y + a * ey + b * py));
     let inside = corners.iter().all(|&(x, y)| x >= 0.0 && y >= 0.0 && x.floor() + 1.0 < frame.width as f64 && y.floor() + 1.0 < frame.height as f64);
+    // The along-axis half of each sample's position, once per patch rather than per row:
+    // `g.x + a * ex + b * px` evaluates as `(g.x + a * ex) + b * px`, so the sums are the same.
+    let along: [(f64, f64); PATCH] = std::array::from_fn(|u| {
+        let a = offset(u);
+        (g.x + a * ex, g.y + a * ey)
+    });
     for v in 0..PATCH {
         let b = offset(v);
         let row = &mut out[v * PATCH * 3..(v + 1) * PATCH * 3];
@@ -43,9 +49,9 @@ pub fn cut_patch(frame: &RgbImage, g: &Grasp, out: &mut [f32]) {
             row.fill(0.0);
             continue;
         }
-        for u in 0..PATCH {
-            let a = offset(u);
-            let (x, y) = (g.x + a * ex + b * px, g.y + a * ey + b * py);
+        let (bx, by) = (b * px, b * py);
+        for (u, &(ax, ay)) in along.iter().enumerate() {
+            let (x, y) = (ax + bx, ay + by);
             let rgb = if inside { bilinear_inside(frame, x, y) } else { frame.bilinear(x, y) };
             let o = &mut row[u * 3..u * 3 + 3];
             for c in 0..3 {
