@@ -114,7 +114,8 @@ pub struct SupervisorConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct OrchestratorConfig {
-    /// Swarms (frames) searched at once; 0 picks 4 per live scorer plus 4.
+    /// Swarms (frames) searched at once; 0 picks 16 per live scorer plus 8, at most
+    /// `[scorer] cache_frames`.
     pub frames_in_flight: usize,
     /// Candidate rows per Parquet row group (each group is flushed to disk when full).
     pub candidate_row_group: usize,
@@ -247,11 +248,13 @@ impl CellConfig {
     /// Swarms in flight for `scorers` live scorers.
     pub fn frames_in_flight(&self, scorers: usize) -> usize {
         match self.orchestrator.frames_in_flight {
-            // 4 per scorer + 4: each round trip (scores back, swarms stepped, next batches out)
-            // then overlaps other frames' forward passes. With 2 per scorer + 2 the scorers sat
-            // idle 13% of a run (perf); 4 + 4 gave +16-19% images/s with 1 scorer and +5-18%
-            // with 2 (`grasp run` on the sample, DESIGN.md "Frames in flight").
-            0 => 4 * scorers.max(1) + 4,
+            // 16 per scorer + 8: each round trip (scores back, swarms stepped, next batches
+            // out) then hides behind other frames' forward passes, and each scorer's merged
+            // passes stay full. With the faster forward pass, 4 + 4 left 1 scorer at 33-35
+            // images/s against 38-40 with 24, and 2 scorers at 48-51 against 53-58 with 36-66
+            // (scripts/frames_in_flight.sh, DESIGN.md "Frames in flight"). At most as many as
+            // a scorer caches, so a scorer that gets batches of every frame keeps them all.
+            0 => (16 * scorers.max(1) + 8).min(self.scorer.cache_frames.max(1)),
             n => n,
         }
     }
