@@ -3,11 +3,13 @@
 
 use grasp_core::RgbImage;
 use std::collections::VecDeque;
+use std::sync::Arc;
 
 pub struct FrameCache {
     cap: usize,
-    /// (run, frame) -> image, most recently used last.
-    frames: VecDeque<((u64, u64), RgbImage)>,
+    /// (run, frame) -> image, most recently used last. Shared with the worker passes that
+    /// cut from it, so dropping a frame here never pulls it from under a pass.
+    frames: VecDeque<((u64, u64), Arc<RgbImage>)>,
 }
 
 impl FrameCache {
@@ -20,7 +22,7 @@ impl FrameCache {
         if self.frames.len() >= self.cap {
             self.frames.pop_front();
         }
-        self.frames.push_back((key, img));
+        self.frames.push_back((key, Arc::new(img)));
     }
 
     pub fn remove(&mut self, key: (u64, u64)) {
@@ -31,7 +33,7 @@ impl FrameCache {
         self.frames.iter().any(|(k, _)| *k == key)
     }
 
-    pub fn get(&self, key: (u64, u64)) -> Option<&RgbImage> {
+    pub fn get(&self, key: (u64, u64)) -> Option<&Arc<RgbImage>> {
         self.frames.iter().find(|(k, _)| *k == key).map(|(_, i)| i)
     }
 

@@ -4,6 +4,7 @@
 //! patch's score does not depend on its neighbours in the pass (tested in grasp-model).
 
 mod cache;
+mod workers;
 
 use cache::FrameCache;
 use clap::Parser;
@@ -14,7 +15,9 @@ use grasp_wire::codec::{get_grasps_exact, put_f32s};
 use grasp_wire::messages::{ScoresHeader, WorkHeader, score_status, work_kind};
 use grasp_wire::{Receiver, Sender, Transport, topics};
 use std::path::PathBuf;
+use std::sync::Arc;
 use std::time::{Duration, Instant};
+use workers::{Batch, Done, Workers};
 
 #[derive(Parser)]
 #[command(name = "cnn-scorer", about = "Scores particle batches for a grasp cell (started by `grasp up`; start more to scale)")]
@@ -56,6 +59,13 @@ fn run(args: &Args) -> Result<(), ServiceError> {
         0 => (std::thread::available_parallelism().map_or(1, |n| n.get()) / cfg.scorers).max(1),
         n => n,
     };
+    // More than one core: a worker per core, one torch thread each (see workers.rs); one
+    // core: passes on this thread.
+    let mut workers = match threads {
+        1 => None,
+        n if net.device() == tch::Device::Cpu => Some(Workers::start(&net, n).map_err(ServiceError::Failed)?),
+        _ => None,
+    };
     tch::set_num_threads(threads as i32);
     let _ = rayon::ThreadPoolBuilder::new().num_threads(threads).build_global();
     let id = args.id.clone().unwrap_or_else(|| std::process::id().to_string());
@@ -79,14 +89,42 @@ fn run(args: &Args) -> Result<(), ServiceError> {
                 break;
             }
         }
-        if !pending.is_empty() {
-            score(&net, &mut cache, &mut pending, &mut buffers, cutting, &mut replies, fingerprint);
+        match workers.as_mut() {
+            Some(w) => {
+                if !pending.is_empty() && w.has_idle() {
+                    let batches = with_frames(&mut cache, &mut pending, &mut replies, fingerprint);
+                    if !batches.is_empty() {
+                        w.submit(batches);
+                    }
+                }
+                while let Some(d) = w.next_done(Duration::ZERO) {
+                    answer(d, &mut replies, fingerprint);
+                }
+            }
+            None if !pending.is_empty() => score(&net, &mut cache, &mut pending, &mut buffers, cutting, &mut replies, fingerprint),
+            None => {}
         }
         if replies.is_empty() {
-            if idle.pause(&t).is_err() {
-                return Ok(());
+            match workers.as_mut().filter(|w| w.any_busy() && !w.has_idle()) {
+                // Every worker computes: new work could only queue, so wait for a pass to end
+                // (new batches merge meanwhile), checking for a stop first.
+                Some(w) => {
+                    if t.wait(Duration::ZERO).is_err() {
+                        return Ok(());
+                    }
+                    if let Some(d) = w.next_done(Duration::from_micros(cfg.scorer.idle_sleep_max_us)) {
+                        answer(d, &mut replies, fingerprint);
+                    }
+                }
+                None => {
+                    if idle.pause(&t).is_err() {
+                        return Ok(());
+                    }
+                }
             }
-            continue;
+            if replies.is_empty() {
+                continue;
+            }
         }
         idle.worked();
         for (h, s) in replies.drain(..) {
@@ -157,7 +195,7 @@ fn score(
     let total: usize = pending.iter().map(|b| b.grasps.len()).sum();
     let batches: Vec<(&RgbImage, &[Grasp])> = pending
         .iter()
-        .map(|b| (cache.get((b.header.run, b.header.frame)).expect("pending batches without a cached frame were answered above"), &b.grasps[..]))
+        .map(|b| (&**cache.get((b.header.run, b.header.frame)).expect("pending batches without a cached frame were answered above"), &b.grasps[..]))
         .collect();
     let all = net.score_frames(&batches, cutting, buffers);
     let busy = t0.elapsed().as_nanos() as u64;
@@ -176,6 +214,37 @@ fn score(
         replies.push((h, all[from..from + n].to_vec()));
         from += n;
     }
+}
+
+/// The pending batches with their frames, for a worker; a batch whose frame was evicted
+/// meanwhile is answered UNKNOWN_FRAME (the orchestrator sends the frame again).
+fn with_frames(cache: &mut FrameCache, pending: &mut Vec<Pending>, replies: &mut Vec<(ScoresHeader, Vec<f32>)>, model: u64) -> Vec<Batch> {
+    pending
+        .drain(..)
+        .filter_map(|b| match cache.get((b.header.run, b.header.frame)) {
+            Some(frame) => Some(Batch { header: b.header, grasps: b.grasps, frame: Arc::clone(frame) }),
+            None => {
+                replies.push((reply_to(&b.header, score_status::UNKNOWN_FRAME, 0, 0, model), Vec::new()));
+                None
+            }
+        })
+        .collect()
+}
+
+/// The replies of a pass a worker finished.
+fn answer(d: Done, replies: &mut Vec<(ScoresHeader, Vec<f32>)>, model: u64) {
+    let total: usize = d.batches.iter().map(|b| b.grasps.len()).sum();
+    let mut from = 0;
+    for b in &d.batches {
+        let n = b.grasps.len();
+        let busy = d.busy_ns * n as u64 / total.max(1) as u64;
+        replies.push((reply_to(&b.header, score_status::OK, n, busy, model), d.scores[from..from + n].to_vec()));
+        from += n;
+    }
+}
+
+fn reply_to(h: &WorkHeader, status: u32, n: usize, busy_ns: u64, model: u64) -> ScoresHeader {
+    ScoresHeader { status, n: n as u32, run: h.run, frame: h.frame, batch: h.batch, model, busy_ns }
 }
 
 fn send_reply(t: &impl Transport, out: &mut impl Sender<ScoresHeader>, h: &ScoresHeader, s: &[f32]) -> Result<(), grasp_wire::Stop> {

@@ -1,0 +1,150 @@
+//! Forward passes on worker threads, for a scorer that has more than one core to itself (one
+//! scorer on a 2-core host): each worker owns a copy of the network and one torch thread, and
+//! takes the next merged pass while the others compute theirs. One pass spread over two torch
+//! threads used the cores worse: a lone scorer ran as fast with one thread as with two
+//! (DESIGN.md, "Scorer workers"). The main thread keeps the transport and the frame cache.
+
+use grasp_core::{Grasp, RgbImage};
+use grasp_model::{Cutting, GraspNet, ScoreBuffers};
+use grasp_wire::messages::WorkHeader;
+use std::sync::mpsc::{self, RecvTimeoutError, TryRecvError};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+/// One batch of a pass, with the frame it is cut from (shared with the cache, which may drop
+/// the frame meanwhile).
+pub struct Batch {
+    pub header: WorkHeader,
+    pub grasps: Vec<Grasp>,
+    pub frame: Arc<RgbImage>,
+}
+
+/// A finished pass: its batches in order and their scores end to end.
+pub struct Done {
+    pub batches: Vec<Batch>,
+    pub scores: Vec<f32>,
+    pub busy_ns: u64,
+}
+
+pub struct Workers {
+    jobs: mpsc::Sender<Vec<Batch>>,
+    done: mpsc::Receiver<Done>,
+    count: usize,
+    busy: usize,
+}
+
+impl Workers {
+    /// `count` workers, each with its own copy of `net`.
+    pub fn start(net: &GraspNet, count: usize) -> Result<Workers, String> {
+        let (jobs, job_rx) = mpsc::channel::<Vec<Batch>>();
+        let job_rx = Arc::new(Mutex::new(job_rx));
+        let (done_tx, done) = mpsc::channel();
+        for i in 0..count {
+            let net = net.try_clone().map_err(|e| format!("cannot copy the network for a worker: {e}"))?;
+            let (job_rx, done_tx) = (Arc::clone(&job_rx), done_tx.clone());
+            std::thread::Builder::new()
+                .name(format!("score-{i}"))
+                .spawn(move || work(net, &job_rx, &done_tx))
+                .map_err(|e| format!("cannot start a scorer worker: {e}"))?;
+        }
+        Ok(Workers { jobs, done, count, busy: 0 })
+    }
+
+    /// Whether a worker waits for a pass.
+    pub fn has_idle(&self) -> bool {
+        self.busy < self.count
+    }
+
+    pub fn any_busy(&self) -> bool {
+        self.busy > 0
+    }
+
+    pub fn submit(&mut self, batches: Vec<Batch>) {
+        self.busy += 1;
+        self.jobs.send(batches).expect("workers live as long as the scorer (a panic aborts it)");
+    }
+
+    /// A finished pass, waiting at most `timeout` for one (none when no worker is busy).
+    pub fn next_done(&mut self, timeout: Duration) -> Option<Done> {
+        if self.busy == 0 {
+            return None;
+        }
+        let d = match timeout.is_zero() {
+            true => self.done.try_recv().map_err(|e| matches!(e, TryRecvError::Disconnected)),
+            false => self.done.recv_timeout(timeout).map_err(|e| matches!(e, RecvTimeoutError::Disconnected)),
+        };
+        match d {
+            Ok(d) => {
+                self.busy -= 1;
+                Some(d)
+            }
+            Err(disconnected) => {
+                assert!(!disconnected, "every scorer worker is gone");
+                None
+            }
+        }
+    }
+}
+
+fn work(net: GraspNet, jobs: &Mutex<mpsc::Receiver<Vec<Batch>>>, done: &mpsc::Sender<Done>) {
+    // Per thread: this worker's passes use one core.
+    tch::set_num_threads(1);
+    let mut buffers = ScoreBuffers::default();
+    loop {
+        let Ok(batches) = jobs.lock().unwrap_or_else(|e| e.into_inner()).recv() else { return };
+        let t0 = Instant::now();
+        let pass = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            let frames: Vec<(&RgbImage, &[Grasp])> = batches.iter().map(|b| (&*b.frame, &b.grasps[..])).collect();
+            net.score_frames(&frames, Cutting::Serial, &mut buffers)
+        }));
+        let Ok(scores) = pass else {
+            // As a panic on the main thread would: the scorer ends and its supervisor restarts
+            // it; the orchestrator sends the unanswered batches elsewhere.
+            tracing::error!("a forward pass panicked; the scorer stops");
+            std::process::abort();
+        };
+        if done.send(Done { batches, scores, busy_ns: t0.elapsed().as_nanos() as u64 }).is_err() {
+            return;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use grasp_model::ModelSpec;
+
+    #[test]
+    fn passes_on_workers_score_as_a_pass_on_this_thread() {
+        let net = GraspNet::new(ModelSpec { width: 0.25, hidden: 16, ..ModelSpec::default() }, tch::Device::Cpu);
+        let mut rng = grasp_core::rng::Rng::new(4);
+        let mut img = RgbImage::new(224, 224);
+        for v in img.data.iter_mut() {
+            *v = rng.below(256) as u8;
+        }
+        let frame = Arc::new(img);
+        let grasps: Vec<Grasp> = (0..64)
+            .map(|_| Grasp::new(rng.range(40.0, 180.0), rng.range(40.0, 180.0), rng.range(-1.5, 1.5), rng.range(8.0, 30.0), rng.range(20.0, 70.0)))
+            .collect();
+        let mut workers = Workers::start(&net, 2).unwrap();
+        // Four passes of two batches each, more than there are workers: they queue.
+        for pass in 0..4u64 {
+            let batch = |k: u64| Batch {
+                header: WorkHeader { batch: k, ..WorkHeader::default() },
+                grasps: grasps[k as usize * 8..(k as usize + 1) * 8].to_vec(),
+                frame: Arc::clone(&frame),
+            };
+            workers.submit(vec![batch(2 * pass), batch(2 * pass + 1)]);
+        }
+        let mut buffers = ScoreBuffers::default();
+        for _ in 0..4 {
+            let d = workers.next_done(Duration::from_secs(120)).expect("every pass finishes");
+            let first = d.batches[0].header.batch as usize;
+            let here = net.score_frames(&[(&frame, &grasps[first * 8..(first + 2) * 8])], Cutting::Serial, &mut buffers);
+            assert_eq!(d.scores, here, "pass starting at batch {first}");
+            assert_eq!(d.batches.len(), 2);
+        }
+        assert!(!workers.any_busy());
+        assert!(workers.next_done(Duration::ZERO).is_none(), "no pass is left");
+    }
+}
