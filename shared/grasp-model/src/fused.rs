@@ -7,11 +7,12 @@
 //! A convolution whose output is a single pixel (conv6-8 of `final-s2`: 2x2 -> 1x1, then
 //! 1x1 -> 1x1) is a matrix product of the taps that see real pixels; the rest see zero
 //! padding. It runs as one: oneDNN's convolution on a 1x1 map took a quarter of the bf16
-//! forward pass for a tenth of its FLOPs (DESIGN.md, Speed). These products and the head
-//! run in f32 at either precision: libtorch's bf16 matrix product gives a row a result that
-//! depends on the other rows of its pass (measured: a 130 -> 256 layer, 7 of 60 random
-//! sub-batches differed in the last bit), and a patch's score must not depend on what
-//! shares its pass. f32 products agree from 16 rows on, and they cost little here.
+//! forward pass for a tenth of its FLOPs (DESIGN.md, Speed). That is done in bf16 only, and
+//! there these products and the head run in f32: libtorch's bf16 matrix product gives a row
+//! a result that depends on the other rows of its pass (measured: a 130 -> 256 layer, 7 of 60
+//! random sub-batches differed in the last bit), and a patch's score must not depend on what
+//! shares its pass. f32 products agree from 16 rows on, and they cost little here. An f32
+//! network keeps its convolutions and so its exact values (training mines with it).
 
 use crate::arch::{ModelSpec, conv_plan};
 use crate::conv_relu::conv2d_relu;
@@ -82,8 +83,11 @@ impl FusedNet {
                 .map(|l| {
                     let input_side = side;
                     side = conv_out(side, l.stride, l.padding);
-                    // Only where every tap that sees input lies inside the 3x3 kernel.
-                    let single_pixel = side == 1 && input_side + l.padding <= 3;
+                    // Only where every tap that sees input lies inside the 3x3 kernel, and only
+                    // in bf16: in f32 the products gained ~4% (Python, 384 patches), too little
+                    // to give up f32's values, which stay bit for bit those of the build
+                    // before (an AVX2 machine's detections, training's hard-negative mining).
+                    let single_pixel = kind == Kind::BFloat16 && side == 1 && input_side + l.padding <= 3;
                     let name = l.name();
                     let w = get(format!("{name}_conv.weight"));
                     let (g, beta) = (get(format!("{name}_bn.weight")), get(format!("{name}_bn.bias")));
@@ -207,6 +211,22 @@ mod tests {
     }
 
     #[test]
+    fn a_one_pixel_convolution_equals_its_matrix_product() {
+        use super::{as_matrix, channels_last, conv_out};
+        tch::manual_seed(5);
+        for (side, stride, padding) in [(2, 2, 1), (1, 2, 1), (1, 1, 1)] {
+            assert_eq!(conv_out(side, stride, padding), 1);
+            let x = channels_last(&Tensor::randn([7, 6, side, side], (Kind::Double, tch::Device::Cpu)));
+            let w = Tensor::randn([5, 6, 3, 3], (Kind::Double, tch::Device::Cpu));
+            let conv = x.conv2d::<Tensor>(&w, None, [stride, stride], [padding, padding], [1, 1], 1).view([7, 5]);
+            let flat = x.permute([0, 2, 3, 1]).reshape([7, -1]);
+            let product = flat.matmul(&as_matrix(&w, side, padding).tr());
+            let diff = (conv - product).abs().max().double_value(&[]);
+            assert!(diff < 1e-12, "side {side}: {diff}");
+        }
+    }
+
+    #[test]
     fn bf16_folded_scores_stay_close_to_f32() {
         let mut rng = grasp_core::rng::Rng::new(9);
         let n = 16;
@@ -215,6 +235,7 @@ mod tests {
         let mut net = scrambled(Architecture::FinalS2, true);
         let f32s = net.score_patches(&patches, &sizes);
         net.set_precision(Precision::Bf16);
+        assert!(net.fused.as_ref().unwrap().layers.iter().any(|l| l.single_pixel), "bf16 runs conv6-8 as products");
         let bf16s = net.score_patches(&patches, &sizes);
         for (a, b) in f32s.iter().zip(&bf16s) {
             assert!((a - b).abs() < 0.05, "bf16 {b} vs f32 {a}");
