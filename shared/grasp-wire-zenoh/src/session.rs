@@ -22,14 +22,19 @@ use zenoh::sample::SampleKind;
 /// How often a receiver repeats its grants while idle (a grant lost with a broken link).
 const REGRANT_EVERY: Duration = Duration::from_millis(500);
 
-/// Messages a sender may have in flight to one receiver: the topic's buffer plus one, because
+/// Messages a sender may have in flight to one receiver: the topic's buffer plus three, because
 /// over a network a grant takes a round trip through the router before the sender sees it. With
 /// the buffer alone, the one-frame queues (FRAMES, PREPARED) left a zenoh cell waiting on grants:
 /// cores idle 21% of a run (perf), 0.59 of in-process throughput; with one more, 0.65 in two
-/// runs (0.65-0.76 with direct links), while the same deeper queue over shared memory cost
-/// iceoryx2 throughput (DESIGN.md, "zenoh on one host").
+/// runs (0.65-0.76 with direct links). Once the detector and the orchestrator's queue got
+/// deeper, three more gave 42.0 / 42.9 images/s against 40.9 / 38.6 with one (2 scorers,
+/// through the router; direct links 45.5 / 47.3 against 43.5 / 44.5). The same deeper queue
+/// over shared memory cost iceoryx2 throughput, so it is zenoh's only (DESIGN.md, "zenoh on
+/// one host").
+const EXTRA_CREDIT: usize = 3;
+
 fn credit_window(qos: Qos) -> usize {
-    qos.buffer.max(1) + 1
+    qos.buffer.max(1) + EXTRA_CREDIT
 }
 
 fn err(what: impl std::fmt::Display, e: impl std::fmt::Display) -> WireError {

@@ -10,9 +10,9 @@ use grasp_wire_zenoh::{Router, Zenoh};
 use std::time::{Duration, Instant};
 
 const QOS: Qos = Qos { buffer: 3, max_senders: 1, max_receivers: 2, initial_bytes: 64 };
-/// Messages in flight per receiver: the buffer plus the one the zenoh backend adds for a
+/// Messages in flight per receiver: the buffer plus the three the zenoh backend adds for a
 /// grant's round trip through the router.
-const WINDOW: u64 = 4;
+const WINDOW: u64 = 6;
 
 /// A cell config on a free loopback port, and its router.
 fn cell(name: &str) -> (CellConfig, Router) {
@@ -52,12 +52,12 @@ fn messages_arrive_whole_in_order_and_credits_hold_a_sender_at_a_full_receiver()
     let mut rx = b.receiver::<WorkHeader>("t/one", QOS).unwrap();
     let mut tx = a.sender::<WorkHeader>("t/one", QOS).unwrap();
     until("the receiver to be seen", &a, || tx.receivers() == 1);
-    let big: Vec<u8> = (0..120_000u32).map(|i| (i % 251) as u8).collect();
+    let big: Vec<u8> = (0..WINDOW as u32 * 30_000).map(|i| (i % 251) as u8).collect();
     for i in 0..WINDOW {
         let h = WorkHeader { kind: 1, n: i as u32, run: 9, frame: i, batch: 100 + i, width: 0, height: 0 };
         assert_eq!(tx.send_bytes(&h, &big[..(i as usize + 1) * 30_000]).unwrap(), 1);
     }
-    // Four credits, four messages: the fifth is not sent, and nothing earlier is lost.
+    // WINDOW credits, WINDOW messages: the next is not sent, and nothing earlier is lost.
     let h4 = WorkHeader { batch: 100 + WINDOW, ..Default::default() };
     assert_eq!(tx.send_bytes(&h4, b"late").unwrap(), 0);
     for i in 0..WINDOW {
