@@ -16,7 +16,7 @@ use grasp_wire::messages::{ScoresHeader, WorkHeader, score_status, work_kind};
 use grasp_wire::{Receiver, Sender, Transport, topics};
 use std::path::PathBuf;
 use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 use workers::{Batch, Done, Workers};
 
 #[derive(Parser)]
@@ -30,7 +30,8 @@ struct Args {
     /// Checkpoint (overrides the cell config's `model`).
     #[arg(long, value_name = "FILE")]
     model: Option<PathBuf>,
-    /// Torch threads (overrides `[scorer] threads`; 0 divides the cores among the cell's scorers).
+    /// Cores to use (overrides `[scorer] threads`; 0 divides the cores among the cell's
+    /// scorers). More than one on a CPU: a worker per core, one torch thread each.
     #[arg(long)]
     threads: Option<usize>,
 }
@@ -139,7 +140,7 @@ fn run(args: &Args) -> Result<(), ServiceError> {
 /// next forward pass (or are answered UNKNOWN_FRAME).
 fn take(h: &WorkHeader, p: &[u8], cache: &mut FrameCache, pending: &mut Vec<Pending>, replies: &mut Vec<(ScoresHeader, Vec<f32>)>, model: u64) {
     let key = (h.run, h.frame);
-    let reply = |status| ScoresHeader { status, n: 0, run: h.run, frame: h.frame, batch: h.batch, model, busy_ns: 0 };
+    let reply = |status| reply_to(h, status, 0, 0, model);
     match h.kind {
         work_kind::FRAME => match RgbImage::from_raw(h.width as usize, h.height as usize, p.to_vec()) {
             Some(img) => cache.insert(key, img),
@@ -163,7 +164,7 @@ fn take(h: &WorkHeader, p: &[u8], cache: &mut FrameCache, pending: &mut Vec<Pend
     }
 }
 
-/// One forward pass over every pending batch.
+/// One forward pass over every pending batch, on this thread.
 fn score(
     net: &GraspNet,
     cache: &mut FrameCache,
@@ -173,51 +174,15 @@ fn score(
     replies: &mut Vec<(ScoresHeader, Vec<f32>)>,
     model: u64,
 ) {
-    let t0 = Instant::now();
-    // A frame evicted from the cache after its batch was queued (more frames in flight than
-    // `cache_frames`): answer UNKNOWN_FRAME, the orchestrator sends the frame again.
-    pending.retain(|b| {
-        let cached = cache.contains((b.header.run, b.header.frame));
-        if !cached {
-            let h = ScoresHeader {
-                status: score_status::UNKNOWN_FRAME,
-                n: 0,
-                run: b.header.run,
-                frame: b.header.frame,
-                batch: b.header.batch,
-                model,
-                busy_ns: 0,
-            };
-            replies.push((h, Vec::new()));
-        }
-        cached
-    });
-    let total: usize = pending.iter().map(|b| b.grasps.len()).sum();
-    let batches: Vec<(&RgbImage, &[Grasp])> = pending
-        .iter()
-        .map(|b| (&**cache.get((b.header.run, b.header.frame)).expect("pending batches without a cached frame were answered above"), &b.grasps[..]))
-        .collect();
-    let all = net.score_frames(&batches, cutting, buffers);
-    let busy = t0.elapsed().as_nanos() as u64;
-    let mut from = 0;
-    for b in pending.drain(..) {
-        let n = b.grasps.len();
-        let h = ScoresHeader {
-            status: score_status::OK,
-            n: n as u32,
-            run: b.header.run,
-            frame: b.header.frame,
-            batch: b.header.batch,
-            model,
-            busy_ns: busy * n as u64 / total.max(1) as u64,
-        };
-        replies.push((h, all[from..from + n].to_vec()));
-        from += n;
+    let batches = with_frames(cache, pending, replies, model);
+    if !batches.is_empty() {
+        answer(workers::pass(net, batches, cutting, buffers), replies, model);
     }
 }
 
-/// The pending batches with their frames, for a worker; a batch whose frame was evicted
-/// meanwhile is answered UNKNOWN_FRAME (the orchestrator sends the frame again).
+/// The pending batches with their frames. A frame evicted from the cache after its batch was
+/// queued (more frames in flight than `cache_frames`) is answered UNKNOWN_FRAME, and the
+/// orchestrator sends the frame again.
 fn with_frames(cache: &mut FrameCache, pending: &mut Vec<Pending>, replies: &mut Vec<(ScoresHeader, Vec<f32>)>, model: u64) -> Vec<Batch> {
     pending
         .drain(..)
@@ -231,7 +196,7 @@ fn with_frames(cache: &mut FrameCache, pending: &mut Vec<Pending>, replies: &mut
         .collect()
 }
 
-/// The replies of a pass a worker finished.
+/// The replies of a finished pass.
 fn answer(d: Done, replies: &mut Vec<(ScoresHeader, Vec<f32>)>, model: u64) {
     let total: usize = d.batches.iter().map(|b| b.grasps.len()).sum();
     let mut from = 0;

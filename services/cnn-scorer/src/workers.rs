@@ -86,24 +86,28 @@ impl Workers {
     }
 }
 
+/// One merged forward pass over `batches`.
+pub fn pass(net: &GraspNet, batches: Vec<Batch>, cutting: Cutting, buffers: &mut ScoreBuffers) -> Done {
+    let t0 = Instant::now();
+    let frames: Vec<(&RgbImage, &[Grasp])> = batches.iter().map(|b| (&*b.frame, &b.grasps[..])).collect();
+    let scores = net.score_frames(&frames, cutting, buffers);
+    drop(frames);
+    Done { batches, scores, busy_ns: t0.elapsed().as_nanos() as u64 }
+}
+
 fn work(net: GraspNet, jobs: &Mutex<mpsc::Receiver<Vec<Batch>>>, done: &mpsc::Sender<Done>) {
     // Per thread: this worker's passes use one core.
     tch::set_num_threads(1);
     let mut buffers = ScoreBuffers::default();
     loop {
         let Ok(batches) = jobs.lock().unwrap_or_else(|e| e.into_inner()).recv() else { return };
-        let t0 = Instant::now();
-        let pass = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-            let frames: Vec<(&RgbImage, &[Grasp])> = batches.iter().map(|b| (&*b.frame, &b.grasps[..])).collect();
-            net.score_frames(&frames, Cutting::Serial, &mut buffers)
-        }));
-        let Ok(scores) = pass else {
+        let Ok(d) = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| pass(&net, batches, Cutting::Serial, &mut buffers))) else {
             // As a panic on the main thread would: the scorer ends and its supervisor restarts
             // it; the orchestrator sends the unanswered batches elsewhere.
             tracing::error!("a forward pass panicked; the scorer stops");
             std::process::abort();
         };
-        if done.send(Done { batches, scores, busy_ns: t0.elapsed().as_nanos() as u64 }).is_err() {
+        if done.send(d).is_err() {
             return;
         }
     }

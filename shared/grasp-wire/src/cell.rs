@@ -135,7 +135,8 @@ pub struct OrchestratorConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ScorerConfig {
-    /// Torch (and patch-cutting) threads per scorer; 0 divides the cores among the scorers.
+    /// Cores per scorer; 0 divides the cores among the scorers. A CPU scorer with more than
+    /// one runs a worker per core, each with its own network copy and one torch thread.
     pub threads: usize,
     /// Batches (of any frames) merged into one forward pass at most.
     pub max_merged_batches: usize,
