@@ -11,6 +11,7 @@ mod credit;
 mod keys;
 mod router;
 mod session;
+mod tls;
 
 pub use router::Router;
 pub use session::{Zenoh, ZenohReceiver, ZenohSender};

@@ -3,12 +3,15 @@
 //! Scouting is off everywhere: members reach the cell only through the configured endpoints,
 //! never by multicast, so parallel cells and tests stay apart.
 
+use crate::tls::{Forwarder, Terminator, tls_address};
 use grasp_wire::WireError;
 use grasp_wire::cell::{CellConfig, ZenohConfig};
 use zenoh::Wait;
 
 pub struct Router {
     _session: zenoh::Session,
+    /// TLS for the `tls/` endpoints (dropped after the session).
+    _tls: Vec<Terminator>,
 }
 
 fn json_list(items: &[String]) -> String {
@@ -40,26 +43,30 @@ fn base(mode: &str, z: &ZenohConfig) -> Result<zenoh::Config, WireError> {
         set(&mut c, "scouting/gossip/multihop", "false")?;
         set(&mut c, "scouting/gossip/autoconnect", r#"{ router: [], peer: ["router", "peer"] }"#)?;
     }
-    if !z.tls_ca_file.as_os_str().is_empty() {
-        set(&mut c, "transport/link/tls/root_ca_certificate", &path(&z.tls_ca_file, "tls_ca_file")?)?;
-        set(&mut c, "transport/link/tls/enable_mtls", &z.tls_mtls.to_string())?;
-        if !z.tls_cert_file.as_os_str().is_empty() {
-            let (cert, key) = (path(&z.tls_cert_file, "tls_cert_file")?, path(&z.tls_key_file, "tls_key_file")?);
-            let side = if mode == "router" { "listen" } else { "connect" };
-            set(&mut c, &format!("transport/link/tls/{side}_certificate"), &cert)?;
-            set(&mut c, &format!("transport/link/tls/{side}_private_key"), &key)?;
-        }
-    }
     Ok(c)
 }
 
 /// A member's session settings: a client of the router (or, with `peer_listen`, a peer that
 /// also links to the other members), trying for `timeout_ms`, with the member's credentials
 /// when it has some.
-pub(crate) fn client_config(z: &ZenohConfig, timeout_ms: u64) -> Result<zenoh::Config, WireError> {
+/// A `tls/` endpoint goes through a [`Forwarder`] of ours (returned: it lives as long as the
+/// session), which zenoh reaches over loopback TCP.
+pub(crate) fn client_config(z: &ZenohConfig, timeout_ms: u64) -> Result<(zenoh::Config, Vec<Forwarder>), WireError> {
     let mode = if z.peer_listen.is_empty() { "client" } else { "peer" };
     let mut c = base(mode, z)?;
-    set(&mut c, "connect/endpoints", &json_list(&z.connect))?;
+    let mut tls = Vec::new();
+    let mut connect = Vec::new();
+    for ep in &z.connect {
+        match tls_address(ep) {
+            Some(address) => {
+                let f = Forwarder::start(z, address)?;
+                connect.push(format!("tcp/{}", f.local));
+                tls.push(f);
+            }
+            None => connect.push(ep.clone()),
+        }
+    }
+    set(&mut c, "connect/endpoints", &json_list(&connect))?;
     set(&mut c, "connect/timeout_ms", &timeout_ms.to_string())?;
     // A peer would otherwise start without the router and retry in the background: a cell
     // that is down must fail the join (and read as down to an observer), as for a client.
@@ -71,7 +78,7 @@ pub(crate) fn client_config(z: &ZenohConfig, timeout_ms: u64) -> Result<zenoh::C
         set(&mut c, "transport/auth/usrpwd/user", &format!("{:?}", z.user))?;
         set(&mut c, "transport/auth/usrpwd/password", &format!("{:?}", password.trim()))?;
     }
-    Ok(c)
+    Ok((c, tls))
 }
 
 /// Access control: members may do anything under `grasp/<cell>/`, nobody anything else.
@@ -102,7 +109,20 @@ impl Router {
         let z = &cfg.zenoh;
         let mut c = base("router", z)?;
         let list = json_list(&z.listen);
-        set(&mut c, "listen/endpoints", &list)?;
+        // A `tls/` endpoint is ours to terminate; the router behind it listens on loopback.
+        let mut tls = Vec::new();
+        let mut listen = Vec::new();
+        for ep in &z.listen {
+            match tls_address(ep) {
+                Some(address) => {
+                    let t = Terminator::start(z, address)?;
+                    listen.push(format!("tcp/{}", t.inner));
+                    tls.push(t);
+                }
+                None => listen.push(ep.clone()),
+            }
+        }
+        set(&mut c, "listen/endpoints", &json_list(&listen))?;
         set(&mut c, "connect/endpoints", "[]")?;
         if !z.users_file.as_os_str().is_empty() {
             set(&mut c, "transport/auth/usrpwd/dictionary_file", &path(&z.users_file, "users_file")?)?;
@@ -110,6 +130,6 @@ impl Router {
             set(&mut c, "access_control", &access_control(&cfg.cell, &members))?;
         }
         let session = zenoh::open(c).wait().map_err(|e| WireError::Transport(format!("cannot start the cell's zenoh router on {list}: {e}")))?;
-        Ok(Router { _session: session })
+        Ok(Router { _session: session, _tls: tls })
     }
 }

@@ -3,6 +3,7 @@
 use crate::credit::{ReceiverCredits, SenderCredits};
 use crate::keys;
 use crate::router::client_config;
+use crate::tls::Forwarder;
 use grasp_wire::cell::CellConfig;
 use grasp_wire::envelope;
 use grasp_wire::signals;
@@ -72,6 +73,8 @@ pub struct Zenoh {
     _peer_watch: Subscriber<()>,
     wake: Arc<Wake>,
     seen: AtomicU64,
+    /// TLS for `tls/` endpoints (dropped after the session).
+    _tls: Vec<Forwarder>,
 }
 
 fn new_incarnation() -> u64 {
@@ -85,10 +88,14 @@ impl Zenoh {
     /// up to `[zenoh] connect_timeout_ms`, and announces itself.
     pub fn join(cfg: &CellConfig, name: &str) -> Result<Self, WireError> {
         grasp_wire::cell::validate_cell_name(&cfg.cell).map_err(WireError::Transport)?;
-        let session = zenoh::open(client_config(&cfg.zenoh, cfg.zenoh.connect_timeout_ms)?)
-            .wait()
-            .map_err(|e| err(format!("cannot reach cell {:?}'s router at {:?}", cfg.cell, cfg.zenoh.connect), e))?;
-        Self::on(session, cfg, Some(name))
+        let (config, tls) = client_config(&cfg.zenoh, cfg.zenoh.connect_timeout_ms)?;
+        let session = zenoh::open(config).wait().map_err(|e| {
+            // zenoh sees only a closed link when our TLS handshake fails: name the reason.
+            let tls_error = tls.iter().find_map(|f| f.last_error.lock().unwrap_or_else(|p| p.into_inner()).clone());
+            let why = tls_error.map_or(String::new(), |t| format!(" (TLS: {t})"));
+            err(format!("cannot reach cell {:?}'s router at {:?}{why}", cfg.cell, cfg.zenoh.connect), e)
+        })?;
+        Self::on(session, cfg, Some(name), tls)
     }
 
     /// Watches the cell's members without being one: `None` at once when no router answers
@@ -96,15 +103,15 @@ impl Zenoh {
     /// bad endpoint) is an error naming it, never taken for a cell that is down.
     pub fn observe(cfg: &CellConfig) -> Result<Option<Self>, WireError> {
         grasp_wire::cell::validate_cell_name(&cfg.cell).map_err(WireError::Transport)?;
-        let config = client_config(&cfg.zenoh, 0)?;
+        let (config, tls) = client_config(&cfg.zenoh, 0)?;
         match zenoh::open(config).wait() {
-            Ok(session) => Self::on(session, cfg, None).map(Some),
+            Ok(session) => Self::on(session, cfg, None, tls).map(Some),
             Err(_) => Ok(None),
         }
     }
 
     /// The cell over a session connected to its router; a member when `name` is given.
-    fn on(session: zenoh::Session, cfg: &CellConfig, name: Option<&str>) -> Result<Self, WireError> {
+    fn on(session: zenoh::Session, cfg: &CellConfig, name: Option<&str>, tls: Vec<Forwarder>) -> Result<Self, WireError> {
         signals::handle_termination_signals();
         let cell = cfg.cell.clone();
         let incarnation = new_incarnation();
@@ -152,7 +159,7 @@ impl Zenoh {
             ),
             None => None,
         };
-        Ok(Zenoh { session, cell, incarnation, _token: token, peers, _peer_watch: peer_watch, wake, seen: AtomicU64::new(0) })
+        Ok(Zenoh { session, cell, incarnation, _token: token, peers, _peer_watch: peer_watch, wake, seen: AtomicU64::new(0), _tls: tls })
     }
 
     pub fn incarnation(&self) -> u64 {

@@ -247,21 +247,20 @@ fn over_mutual_tls_only_members_with_a_certificate_of_the_cells_ca_get_in() {
 
 /// Large messages both ways at once through the router, as a loaded cell sends frames one way
 /// and results the other, under the credits: every message arrives whole and in order, and
-/// none is dropped. (Over `tls/`, zenoh 1.10 reads and writes one rustls stream from two tasks
-/// at once, eclipse-zenoh/zenoh#2557, which corrupts such traffic: README, "Encrypted cells".)
-#[test]
-fn large_messages_both_ways_at_once_arrive_whole_and_in_order() {
-    let ep = format!("tcp/127.0.0.1:{}", free_port());
-    let zenoh = ZenohConfig { listen: vec![ep.clone()], connect: vec![ep], connect_timeout_ms: 2000, ..Default::default() };
-    let cell = CellConfig { cell: "zload".into(), transport: TransportKind::Zenoh, zenoh, ..Default::default() };
-    let _router = Router::start(&cell).unwrap();
+/// none is dropped. Over plain TCP and over TLS (ours: zenoh 1.10's own `tls/` link reads and
+/// writes one rustls stream from two tasks at once, eclipse-zenoh/zenoh#2557, which corrupted
+/// this traffic).
+fn large_messages_both_ways(name: &str, router: ZenohConfig, member: ZenohConfig) {
+    let cell = |zenoh| CellConfig { cell: name.into(), transport: TransportKind::Zenoh, zenoh, ..Default::default() };
+    let _router = Router::start(&cell(router)).unwrap();
+    let member = cell(member);
     const N: u64 = 150;
     const LEN: usize = 600_000;
     let payload = |seq: u64| -> Vec<u8> { (0..LEN).map(|i| (seq as usize * 31 + i * 7) as u8).collect() };
     let ends: Vec<std::thread::JoinHandle<u64>> = ["a", "b"]
         .iter()
         .map(|me| {
-            let cfg = cell.clone();
+            let cfg = member.clone();
             let (me, other) = (me.to_string(), if *me == "a" { "b" } else { "a" });
             std::thread::spawn(move || {
                 let t = Zenoh::join(&cfg, &me).unwrap();
@@ -289,4 +288,19 @@ fn large_messages_both_ways_at_once_arrive_whole_and_in_order() {
     for e in ends {
         assert_eq!(e.join().expect("an end panicked"), N);
     }
+}
+
+#[test]
+fn large_messages_both_ways_at_once_arrive_whole_and_in_order() {
+    let ep = format!("tcp/127.0.0.1:{}", free_port());
+    let zenoh = ZenohConfig { listen: vec![ep.clone()], connect: vec![ep], connect_timeout_ms: 2000, ..Default::default() };
+    large_messages_both_ways("zload", zenoh.clone(), zenoh);
+}
+
+#[test]
+fn large_messages_both_ways_at_once_arrive_whole_and_in_order_over_mutual_tls() {
+    let d = tempfile::tempdir().unwrap();
+    make_ca(d.path(), "cell-ca", &["router", "member"]);
+    let ep = format!("tls/localhost:{}", free_port());
+    large_messages_both_ways("zloadtls", mutual_tls(d.path(), &ep, "router"), mutual_tls(d.path(), &ep, "member"));
 }
