@@ -131,7 +131,7 @@ impl Terminator {
         let acceptor = TlsAcceptor::from(server_config(z)?);
         let outer = StdListener::bind(resolve(address)?).map_err(|e| WireError::Transport(format!("cannot listen on tls/{address}: {e}")))?;
         // The router's own port: free now, taken by the router right after.
-        let inner = StdListener::bind("127.0.0.1:0").and_then(|l| l.local_addr()).map_err(|e| tls_err(e))?;
+        let inner = StdListener::bind("127.0.0.1:0").and_then(|l| l.local_addr()).map_err(tls_err)?;
         outer.set_nonblocking(true).map_err(tls_err)?;
         let runtime = runtime()?;
         let listener = runtime.block_on(async { TcpListener::from_std(outer) }).map_err(tls_err)?;
