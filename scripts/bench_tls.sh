@@ -3,12 +3,9 @@
 # `grasp bench pipeline` (each config in turn, in-process eval first as the reference): the
 # cost of encrypting a cell's traffic. Certificates are made here with openssl (EC P-256, one
 # CA, one certificate for the router and every member, CN/SAN localhost) and removed after.
-# Known failure (2026-12-15, zenoh 1.10, rustls 0.23.49): the TLS cell does not finish the
-# sample. Once camera-ingest aborted inside rustls (an absurd allocation while cloning a
-# rustls::Error in PlaintextSink::write); once preprocess dropped prepared frames as "a sender
-# overran its credits" and the run stalled. The cause is upstream: zenoh-link-tls reads and
-# writes one rustls stream from two tasks at once through an UnsafeCell, which rustls does not
-# support (eclipse-zenoh/zenoh#2557, open). This script reproduces it (issue 12).
+# TLS is grasp's own (grasp-wire-zenoh/src/tls.rs: a terminator before the router, a forwarder
+# per member), with zenoh on loopback TCP behind it: zenoh 1.10's TLS link reads and writes one
+# rustls stream from two tasks at once (eclipse-zenoh/zenoh#2557) and failed this bench.
 # usage: scripts/bench_tls.sh [DATASET]   (env: SCORERS=2)
 set -euo pipefail
 cd "$(dirname "$0")/.."
