@@ -5,7 +5,9 @@
 //! - messages are zenoh puts of [`grasp_wire::envelope`] bytes on `grasp/<cell>/data/<topic>`;
 //! - members hold a liveliness token `grasp/<cell>/peer/<incarnation>/<name>`, and receivers one
 //!   per topic (`grasp/<cell>/rx/<topic>/<receiver>`), so senders know who listens;
-//! - flow control is by credits the receiver grants each sender (`credit` module).
+//! - flow control is by credits the receiver grants each sender (`credit` module);
+//! - `tls/` endpoints are encrypted by this crate (`tls` module), with zenoh on loopback TCP
+//!   behind them: zenoh's own TLS link races on its stream under load.
 
 mod credit;
 mod keys;

@@ -3,7 +3,8 @@
 //! authenticates as a user who is not a member of the cell can neither publish frames into it
 //! nor read its results, while members work as usual. Over mutual TLS (certificates made here
 //! with openssl), a member with a certificate of the cell's CA gets in; one without a
-//! certificate, or trusting another CA, does not. Large messages both ways at once arrive whole.
+//! certificate, or trusting another CA, does not, and over TLS a member still needs its
+//! password. Large messages both ways at once arrive whole, over TCP and over mutual TLS.
 
 use grasp_wire::cell::{CellConfig, TransportKind, ZenohConfig};
 use grasp_wire::messages::ResultHeader;
@@ -243,6 +244,27 @@ fn over_mutual_tls_only_members_with_a_certificate_of_the_cells_ca_get_in() {
     plain.connect = vec![format!("tcp/127.0.0.1:{port}")];
     plain.tls_ca_file.clear();
     assert!(Zenoh::join(&cell(plain), "x").is_err(), "plain TCP got in");
+}
+
+/// Mutual TLS and user/password together, as a cell across hosts runs: a member needs both
+/// its certificate and its password.
+#[test]
+fn over_mutual_tls_a_member_still_needs_its_password() {
+    let d = tempfile::tempdir().unwrap();
+    let dir = d.path();
+    make_ca(dir, "cell-ca", &["router", "member"]);
+    std::fs::write(dir.join("users"), "member:s3cret-m\n").unwrap();
+    std::fs::write(dir.join("member.pwd"), "s3cret-m\n").unwrap();
+    let ep = format!("tls/localhost:{}", free_port());
+    let cell = |zenoh| CellConfig { cell: "ztlspwd".into(), transport: TransportKind::Zenoh, zenoh, ..Default::default() };
+    let router = ZenohConfig { users_file: dir.join("users"), members: vec!["member".into()], ..mutual_tls(dir, &ep, "router") };
+    let _router = Router::start(&cell(router)).unwrap();
+    let member = cell(ZenohConfig { user: "member".into(), password_file: dir.join("member.pwd"), ..mutual_tls(dir, &ep, "member") });
+    Zenoh::join(&member, "orchestrator").expect("certificate and password: in");
+    for (user, password) in [("", ""), ("member", "wrong")] {
+        let c = as_user(&member, dir, user, password);
+        assert!(Zenoh::join(&c, "intruder").is_err(), "a certificate with user {user:?} / password {password:?} got in");
+    }
 }
 
 /// Large messages both ways at once through the router, as a loaded cell sends frames one way
