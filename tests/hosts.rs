@@ -2,7 +2,7 @@
 //! two scorer hosts, tests/common/hosts.rs); each runs `grasp up --role ...` for its part, and
 //! `grasp run` on the head submits the job. The run equals `grasp eval` bit for bit; a scorer
 //! host unplugged mid-run loses its batches to the other host and the results do not change;
-//! plugged back in, it gets work again.
+//! plugged back in, it gets work again. Over mutual TLS the run equals eval too.
 
 mod common;
 
@@ -141,6 +141,36 @@ fn a_cell_across_hosts_equals_eval_and_survives_a_scorer_host_cut_off_mid_run() 
     assert_same_detections(&eval, &json(&out));
     let s = json(&run_dir.join("run.json"));
     assert!(s["batches_by_scorer"].as_object().unwrap().contains_key(&lost), "scorer {lost} got no work after its link came back: {s}");
+    drop((sa, sb, head));
+}
+
+/// The same cell over mutual TLS (grasp's own, in front of zenoh's TCP; the router's
+/// certificate names the head's address): the grasps equal eval's on both scorer hosts.
+#[test]
+fn a_cell_across_hosts_over_mutual_tls_equals_eval() {
+    let d = tempfile::tempdir().unwrap();
+    let data = d.path().join("data");
+    synth(&data, 12, 3);
+    let eval = eval_report(&data, &[], &d.path().join("eval.json"));
+    let hosts = Hosts::new(&["head", "sa", "sb"]);
+    let head_ip = hosts.addr("head");
+    let tls = cell_certificates(d.path(), &format!("IP:{head_ip}"));
+    let config = cell_config(d.path(), "tlshosts", &head_ip);
+    // [zenoh] is the shipped file's last table.
+    let text = std::fs::read_to_string(&config).unwrap().replace(&format!("tcp/{head_ip}:"), &format!("tls/{head_ip}:"));
+    assert!(text.contains("tls/"), "the cell config has no endpoint to encrypt");
+    std::fs::write(&config, text + &tls).unwrap();
+    let mut head = Launcher::start(&hosts, "head", &config, "head", 0, d.path().join("head.log"));
+    head.wait_up();
+    let mut sa = Launcher::start(&hosts, "sa", &config, "scorers", 1, d.path().join("sa.log"));
+    let mut sb = Launcher::start(&hosts, "sb", &config, "scorers", 1, d.path().join("sb.log"));
+    sa.wait_up();
+    sb.wait_up();
+    let (run_dir, out) = (d.path().join("run"), d.path().join("run.json"));
+    ok(&run_on_head(&hosts, &config, &data, &run_dir, &out).output().unwrap());
+    assert_same_detections(&eval, &json(&out));
+    let s = json(&run_dir.join("run.json"));
+    assert_eq!(s["batches_by_scorer"].as_object().unwrap().len(), 2, "both scorer hosts scored batches over TLS: {s}");
     drop((sa, sb, head));
 }
 

@@ -63,33 +63,16 @@ fn a_cell_with_direct_links_between_members_equals_in_process_eval() {
     assert_eq!(s["scorers_seen"].as_array().unwrap().len(), 2, "{s}");
 }
 
-/// Runs openssl in `dir`; a machine without it fails the test, saying so.
-fn openssl(dir: &Path, args: &[&str]) {
-    let out = Command::new("openssl")
-        .args(args)
-        .current_dir(dir)
-        .output()
-        .unwrap_or_else(|e| panic!("cannot run openssl (this test makes its certificates with it): {e}"));
-    assert!(out.status.success(), "openssl {}: {}", args.join(" "), String::from_utf8_lossy(&out.stderr));
-}
-
 /// A whole cell over mutual TLS (our TLS in front of zenoh's TCP, one certificate of the cell's
 /// CA for the router and every member): the grasps do not change. zenoh's own TLS link failed
 /// such a cell under load.
 #[test]
 fn a_cell_over_mutual_tls_equals_in_process_eval() {
     let s = two_scorer_run_equals_eval(|dir| {
-        let key = ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes"];
-        openssl(dir, &[&["req", "-x509"], &key[..], &["-keyout", "ca.key", "-out", "ca.pem", "-days", "2", "-subj", "/CN=test-ca"]].concat());
-        std::fs::write(dir.join("san.ext"), "subjectAltName=DNS:localhost\nbasicConstraints=CA:FALSE\n").unwrap();
-        openssl(dir, &[&["req"], &key[..], &["-keyout", "cell.key", "-out", "cell.csr", "-subj", "/CN=localhost"]].concat());
-        let sign = ["x509", "-req", "-in", "cell.csr", "-CA", "ca.pem", "-CAkey", "ca.key", "-CAcreateserial", "-out", "cell.pem"];
-        openssl(dir, &[&sign[..], &["-days", "2", "-extfile", "san.ext"]].concat());
+        let tls = cell_certificates(dir, "DNS:localhost");
         let config = zenoh_config(dir, "ze2e-tls");
-        let text = std::fs::read_to_string(&config).unwrap().replace("tcp/127.0.0.1:", "tls/localhost:");
-        let d = dir.display();
         // [zenoh] is the shipped file's last table.
-        let tls = format!("tls_ca_file = \"{d}/ca.pem\"\ntls_cert_file = \"{d}/cell.pem\"\ntls_key_file = \"{d}/cell.key\"\ntls_mtls = true\n");
+        let text = std::fs::read_to_string(&config).unwrap().replace("tcp/127.0.0.1:", "tls/localhost:");
         std::fs::write(&config, text + &tls).unwrap();
         config
     });

@@ -164,6 +164,30 @@ pub fn zenoh_local_config(path: &std::path::Path, replace: &[(&str, String)]) ->
     path.to_path_buf()
 }
 
+/// Runs openssl in `dir`; a machine without it fails the test, saying so.
+fn openssl(dir: &std::path::Path, args: &[&str]) {
+    let out = std::process::Command::new("openssl")
+        .args(args)
+        .current_dir(dir)
+        .output()
+        .unwrap_or_else(|e| panic!("cannot run openssl (TLS tests make their certificates with it): {e}"));
+    assert!(out.status.success(), "openssl {}: {}", args.join(" "), String::from_utf8_lossy(&out.stderr));
+}
+
+/// A cell's CA and one certificate it signs for the router and every member (EC P-256, named
+/// `san`, e.g. "DNS:localhost" or "IP:10.0.0.1"), and the `[zenoh]` lines that use them over
+/// mutual TLS (to append to a config whose last table is `[zenoh]`).
+pub fn cell_certificates(dir: &std::path::Path, san: &str) -> String {
+    let key = ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes"];
+    openssl(dir, &[&["req", "-x509"], &key[..], &["-keyout", "ca.key", "-out", "ca.pem", "-days", "2", "-subj", "/CN=test-ca"]].concat());
+    std::fs::write(dir.join("san.ext"), format!("subjectAltName={san}\nbasicConstraints=CA:FALSE\n")).unwrap();
+    openssl(dir, &[&["req"], &key[..], &["-keyout", "cell.key", "-out", "cell.csr", "-subj", "/CN=grasp-cell"]].concat());
+    let sign = ["x509", "-req", "-in", "cell.csr", "-CA", "ca.pem", "-CAkey", "ca.key", "-CAcreateserial", "-out", "cell.pem"];
+    openssl(dir, &[&sign[..], &["-days", "2", "-extfile", "san.ext"]].concat());
+    let d = dir.display();
+    format!("tls_ca_file = \"{d}/ca.pem\"\ntls_cert_file = \"{d}/cell.pem\"\ntls_key_file = \"{d}/cell.key\"\ntls_mtls = true\n")
+}
+
 /// A child process that is killed (SIGINT, then waited for) when the test ends, passing or
 /// not: a panicking test must not leave its cell running.
 pub struct KillOnDrop(pub std::process::Child);
