@@ -84,6 +84,18 @@ fn run_on_head(hosts: &Hosts, config: &Path, data: &Path, run_dir: &Path, out: &
     c
 }
 
+/// `grasp up` on hosts head, sa and sb (one scorer each), each logging to `<host>.log` in
+/// `logs`, once all three are up.
+fn head_and_two_scorer_hosts(hosts: &Hosts, config: &Path, logs: &Path) -> (Launcher, Launcher, Launcher) {
+    let mut head = Launcher::start(hosts, "head", config, "head", 0, logs.join("head.log"));
+    head.wait_up();
+    let mut sa = Launcher::start(hosts, "sa", config, "scorers", 1, logs.join("sa.log"));
+    let mut sb = Launcher::start(hosts, "sb", config, "scorers", 1, logs.join("sb.log"));
+    sa.wait_up();
+    sb.wait_up();
+    (head, sa, sb)
+}
+
 #[test]
 fn a_cell_across_hosts_equals_eval_and_survives_a_scorer_host_cut_off_mid_run() {
     let d = tempfile::tempdir().unwrap();
@@ -92,12 +104,7 @@ fn a_cell_across_hosts_equals_eval_and_survives_a_scorer_host_cut_off_mid_run() 
     let eval = eval_report(&data, &[], &d.path().join("eval.json"));
     let hosts = Hosts::new(&["head", "sa", "sb"]);
     let config = cell_config(d.path(), "hosts", &hosts.addr("head"));
-    let mut head = Launcher::start(&hosts, "head", &config, "head", 0, d.path().join("head.log"));
-    head.wait_up();
-    let mut sa = Launcher::start(&hosts, "sa", &config, "scorers", 1, d.path().join("sa.log"));
-    let mut sb = Launcher::start(&hosts, "sb", &config, "scorers", 1, d.path().join("sb.log"));
-    sa.wait_up();
-    sb.wait_up();
+    let (head, sa, sb) = head_and_two_scorer_hosts(&hosts, &config, d.path());
 
     // 1. Both scorer hosts work, and the grasps equal eval's.
     let (run_dir, out) = (d.path().join("run1"), d.path().join("run1.json"));
@@ -154,18 +161,9 @@ fn a_cell_across_hosts_over_mutual_tls_equals_eval() {
     let eval = eval_report(&data, &[], &d.path().join("eval.json"));
     let hosts = Hosts::new(&["head", "sa", "sb"]);
     let head_ip = hosts.addr("head");
-    let tls = cell_certificates(d.path(), &format!("IP:{head_ip}"));
     let config = cell_config(d.path(), "tlshosts", &head_ip);
-    // [zenoh] is the shipped file's last table.
-    let text = std::fs::read_to_string(&config).unwrap().replace(&format!("tcp/{head_ip}:"), &format!("tls/{head_ip}:"));
-    assert!(text.contains("tls/"), "the cell config has no endpoint to encrypt");
-    std::fs::write(&config, text + &tls).unwrap();
-    let mut head = Launcher::start(&hosts, "head", &config, "head", 0, d.path().join("head.log"));
-    head.wait_up();
-    let mut sa = Launcher::start(&hosts, "sa", &config, "scorers", 1, d.path().join("sa.log"));
-    let mut sb = Launcher::start(&hosts, "sb", &config, "scorers", 1, d.path().join("sb.log"));
-    sa.wait_up();
-    sb.wait_up();
+    over_mutual_tls(&config, &head_ip, &head_ip, &format!("IP:{head_ip}"));
+    let (head, sa, sb) = head_and_two_scorer_hosts(&hosts, &config, d.path());
     let (run_dir, out) = (d.path().join("run"), d.path().join("run.json"));
     ok(&run_on_head(&hosts, &config, &data, &run_dir, &out).output().unwrap());
     assert_same_detections(&eval, &json(&out));

@@ -69,11 +69,8 @@ fn a_cell_with_direct_links_between_members_equals_in_process_eval() {
 #[test]
 fn a_cell_over_mutual_tls_equals_in_process_eval() {
     let s = two_scorer_run_equals_eval(|dir| {
-        let tls = cell_certificates(dir, "DNS:localhost");
         let config = zenoh_config(dir, "ze2e-tls");
-        // [zenoh] is the shipped file's last table.
-        let text = std::fs::read_to_string(&config).unwrap().replace("tcp/127.0.0.1:", "tls/localhost:");
-        std::fs::write(&config, text + &tls).unwrap();
+        over_mutual_tls(&config, "127.0.0.1", "localhost", "DNS:localhost");
         config
     });
     assert_eq!(s["scorers_seen"].as_array().unwrap().len(), 2, "{s}");

@@ -174,18 +174,24 @@ fn openssl(dir: &std::path::Path, args: &[&str]) {
     assert!(out.status.success(), "openssl {}: {}", args.join(" "), String::from_utf8_lossy(&out.stderr));
 }
 
-/// A cell's CA and one certificate it signs for the router and every member (EC P-256, named
-/// `san`, e.g. "DNS:localhost" or "IP:10.0.0.1"), and the `[zenoh]` lines that use them over
-/// mutual TLS (to append to a config whose last table is `[zenoh]`).
-pub fn cell_certificates(dir: &std::path::Path, san: &str) -> String {
+/// `config` (a cell config whose last table is `[zenoh]`, written from the shipped zenoh one)
+/// over mutual TLS: a CA and one certificate it signs for the router and every member, made
+/// beside `config` (EC P-256, subjectAltName `san`, e.g. "DNS:localhost" or "IP:10.0.0.1"),
+/// and every `tcp/{from}:` endpoint turned into `tls/{to}:`.
+pub fn over_mutual_tls(config: &std::path::Path, from: &str, to: &str, san: &str) {
+    let dir = config.parent().expect("the config sits in a directory");
     let key = ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes"];
     openssl(dir, &[&["req", "-x509"], &key[..], &["-keyout", "ca.key", "-out", "ca.pem", "-days", "2", "-subj", "/CN=test-ca"]].concat());
     std::fs::write(dir.join("san.ext"), format!("subjectAltName={san}\nbasicConstraints=CA:FALSE\n")).unwrap();
     openssl(dir, &[&["req"], &key[..], &["-keyout", "cell.key", "-out", "cell.csr", "-subj", "/CN=grasp-cell"]].concat());
     let sign = ["x509", "-req", "-in", "cell.csr", "-CA", "ca.pem", "-CAkey", "ca.key", "-CAcreateserial", "-out", "cell.pem"];
     openssl(dir, &[&sign[..], &["-days", "2", "-extfile", "san.ext"]].concat());
+    let text = std::fs::read_to_string(config).unwrap();
+    let (tcp, tls) = (format!("tcp/{from}:"), format!("tls/{to}:"));
+    assert!(text.contains(&tcp), "{} has no {tcp} endpoint to encrypt", config.display());
     let d = dir.display();
-    format!("tls_ca_file = \"{d}/ca.pem\"\ntls_cert_file = \"{d}/cell.pem\"\ntls_key_file = \"{d}/cell.key\"\ntls_mtls = true\n")
+    let files = format!("tls_ca_file = \"{d}/ca.pem\"\ntls_cert_file = \"{d}/cell.pem\"\ntls_key_file = \"{d}/cell.key\"\ntls_mtls = true\n");
+    std::fs::write(config, text.replace(&tcp, &tls) + &files).unwrap();
 }
 
 /// A child process that is killed (SIGINT, then waited for) when the test ends, passing or

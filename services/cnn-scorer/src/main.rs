@@ -61,14 +61,15 @@ fn run(args: &Args) -> Result<(), ServiceError> {
         n => n,
     };
     // More than one core: a worker per core, one torch thread each (see workers.rs); one
-    // core: passes on this thread.
+    // core (or CUDA): passes on this thread, with the torch threads and cutting pool it has.
     let mut workers = match threads {
-        1 => None,
-        n if net.device() == tch::Device::Cpu => Some(Workers::start(&net, n).map_err(ServiceError::Failed)?),
-        _ => None,
+        n if n > 1 && net.device() == tch::Device::Cpu => Some(Workers::start(&net, n).map_err(ServiceError::Failed)?),
+        _ => {
+            tch::set_num_threads(threads as i32);
+            let _ = rayon::ThreadPoolBuilder::new().num_threads(threads).build_global();
+            None
+        }
     };
-    tch::set_num_threads(threads as i32);
-    let _ = rayon::ThreadPoolBuilder::new().num_threads(threads).build_global();
     let id = args.id.clone().unwrap_or_else(|| std::process::id().to_string());
     let t = grasp_transport::join(&cfg, &format!("{}{id}", topics::SCORER_NODE_PREFIX))?;
     let mut work = t.receiver::<WorkHeader>(&topics::work(&id), topics::WORK_QOS)?;
@@ -106,7 +107,7 @@ fn run(args: &Args) -> Result<(), ServiceError> {
             None => {}
         }
         if replies.is_empty() {
-            match workers.as_mut().filter(|w| w.any_busy() && !w.has_idle()) {
+            match workers.as_mut().filter(|w| !w.has_idle()) {
                 // Every worker computes: new work could only queue, so wait for a pass to end
                 // (new batches merge meanwhile), checking for a stop first.
                 Some(w) => {

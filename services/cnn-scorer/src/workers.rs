@@ -55,10 +55,6 @@ impl Workers {
         self.busy < self.count
     }
 
-    pub fn any_busy(&self) -> bool {
-        self.busy > 0
-    }
-
     pub fn submit(&mut self, batches: Vec<Batch>) {
         self.busy += 1;
         self.jobs.send(batches).expect("workers live as long as the scorer (a panic aborts it)");
@@ -148,7 +144,7 @@ mod tests {
             assert_eq!(d.scores, here, "pass starting at batch {first}");
             assert_eq!(d.batches.len(), 2);
         }
-        assert!(!workers.any_busy());
+        assert_eq!(workers.busy, 0);
         assert!(workers.next_done(Duration::ZERO).is_none(), "no pass is left");
     }
 }

@@ -9,8 +9,8 @@
 //! padding. It runs as one: oneDNN's convolution on a 1x1 map took a quarter of the bf16
 //! forward pass for a tenth of its FLOPs (DESIGN.md, Speed). That is done in bf16 only, and
 //! there these products and the head run in f32: libtorch's bf16 matrix product gives a row
-//! a result that depends on the other rows of its pass (measured: a 130 -> 256 layer, 7 of 60
-//! random sub-batches differed in the last bit), and a patch's score must not depend on what
+//! a result that depends on the other rows of its pass (scripts/forward_layers.py: a 130 -> 256
+//! layer, 6 of 60 random sub-batches differed in the last bit), and a patch's score must not depend on what
 //! shares its pass. f32 products agree from 16 rows on, and they cost little here. An f32
 //! network keeps its convolutions and so its exact values (training mines with it).
 
@@ -84,7 +84,7 @@ impl FusedNet {
                     let input_side = side;
                     side = conv_out(side, l.stride, l.padding);
                     // Only where every tap that sees input lies inside the 3x3 kernel, and only
-                    // in bf16: in f32 the products gained ~4% (Python, 384 patches), too little
+                    // in bf16: in f32 the products gained 2-8% (scripts/forward_layers.py), too little
                     // to give up f32's values, which stay bit for bit those of the build
                     // before (an AVX2 machine's detections, training's hard-negative mining).
                     let single_pixel = kind == Kind::BFloat16 && side == 1 && input_side + l.padding <= 3;

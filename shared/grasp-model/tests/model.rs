@@ -176,8 +176,8 @@ fn a_patch_scores_the_same_alone_or_merged_with_other_frames_batches() {
     let (a, sa) = batch(&imgs[0], 48);
     let (b, sb) = batch(&imgs[1], 37);
     let small: Vec<_> = [1, 5, 15].into_iter().map(|n| batch(&imgs[1], n)).collect();
-    // A pool to cut random sub-batches from: a bf16 matrix product once gave 7 in 60 of
-    // them a last bit of their own.
+    // A pool to cut random sub-batches from: a bf16 matrix product gives some of them a last
+    // bit of their own (scripts/forward_layers.py).
     let (pool, spool) = batch(&imgs[0], 400);
     let windows: Vec<(usize, usize)> = (0..24)
         .map(|_| {

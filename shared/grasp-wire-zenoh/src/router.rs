@@ -46,6 +46,26 @@ fn base(mode: &str, z: &ZenohConfig) -> Result<zenoh::Config, WireError> {
     Ok(c)
 }
 
+/// `endpoints` as zenoh sees them: each `tls/` one replaced by the loopback TCP address of the
+/// TLS end `start` made for it (returned too: it must live as long as the session).
+fn through_tls<T>(
+    endpoints: &[String],
+    start: impl Fn(&str) -> Result<(std::net::SocketAddr, T), WireError>,
+) -> Result<(Vec<String>, Vec<T>), WireError> {
+    let (mut zenoh, mut ends) = (Vec::new(), Vec::new());
+    for ep in endpoints {
+        match tls_address(ep) {
+            Some(address) => {
+                let (local, end) = start(address)?;
+                zenoh.push(format!("tcp/{local}"));
+                ends.push(end);
+            }
+            None => zenoh.push(ep.clone()),
+        }
+    }
+    Ok((zenoh, ends))
+}
+
 /// A member's session settings: a client of the router (or, with `peer_listen`, a peer that
 /// also links to the other members), trying for `timeout_ms`, with the member's credentials
 /// when it has some.
@@ -54,18 +74,7 @@ fn base(mode: &str, z: &ZenohConfig) -> Result<zenoh::Config, WireError> {
 pub(crate) fn client_config(z: &ZenohConfig, timeout_ms: u64) -> Result<(zenoh::Config, Vec<Forwarder>), WireError> {
     let mode = if z.peer_listen.is_empty() { "client" } else { "peer" };
     let mut c = base(mode, z)?;
-    let mut tls = Vec::new();
-    let mut connect = Vec::new();
-    for ep in &z.connect {
-        match tls_address(ep) {
-            Some(address) => {
-                let f = Forwarder::start(z, address)?;
-                connect.push(format!("tcp/{}", f.local));
-                tls.push(f);
-            }
-            None => connect.push(ep.clone()),
-        }
-    }
+    let (connect, tls) = through_tls(&z.connect, |address| Forwarder::start(z, address).map(|f| (f.local, f)))?;
     set(&mut c, "connect/endpoints", &json_list(&connect))?;
     set(&mut c, "connect/timeout_ms", &timeout_ms.to_string())?;
     // A peer would otherwise start without the router and retry in the background: a cell
@@ -110,18 +119,7 @@ impl Router {
         let mut c = base("router", z)?;
         let list = json_list(&z.listen);
         // A `tls/` endpoint is ours to terminate; the router behind it listens on loopback.
-        let mut tls = Vec::new();
-        let mut listen = Vec::new();
-        for ep in &z.listen {
-            match tls_address(ep) {
-                Some(address) => {
-                    let t = Terminator::start(z, address)?;
-                    listen.push(format!("tcp/{}", t.inner));
-                    tls.push(t);
-                }
-                None => listen.push(ep.clone()),
-            }
-        }
+        let (listen, tls) = through_tls(&z.listen, |address| Terminator::start(z, address).map(|t| (t.inner, t)))?;
         set(&mut c, "listen/endpoints", &json_list(&listen))?;
         set(&mut c, "connect/endpoints", "[]")?;
         if !z.users_file.as_os_str().is_empty() {

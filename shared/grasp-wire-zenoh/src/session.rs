@@ -29,7 +29,9 @@ const REGRANT_EVERY: Duration = Duration::from_millis(500);
 /// cores idle 21% of a run (perf), 0.59 of in-process throughput; with one more, 0.65 in two
 /// runs (0.65-0.76 with direct links). Once the detector and the orchestrator's queue got
 /// deeper, three more gave 42.0 / 42.9 images/s against 40.9 / 38.6 with one (2 scorers,
-/// through the router; direct links 45.5 / 47.3 against 43.5 / 44.5). The same deeper queue
+/// through the router; direct links 45.5 / 47.3 against 43.5 / 44.5: `grasp bench pipeline
+/// --scorers 2 --config configs/zenoh-local.toml,ZPEER.toml`, each value twice, alternating;
+/// ZPEER as in DESIGN.md). The same deeper queue
 /// over shared memory cost iceoryx2 throughput, so it is zenoh's only (DESIGN.md, "zenoh on
 /// one host").
 const EXTRA_CREDIT: usize = 3;

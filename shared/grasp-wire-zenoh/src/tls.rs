@@ -99,16 +99,32 @@ fn client_config(z: &ZenohConfig) -> Result<Arc<rustls::ClientConfig>, WireError
     Ok(Arc::new(config))
 }
 
-/// A runtime of its own, one thread: encryption is the only work, and zenoh's runtime is not
-/// ours to share.
-fn runtime() -> Result<tokio::runtime::Runtime, WireError> {
-    tokio::runtime::Builder::new_multi_thread()
+/// Runs `handle` for every connection to `listener` on a runtime of its own, one thread:
+/// encryption is the only work, and zenoh's runtime is not ours to share. The runtime (and
+/// with it the loop) lives as long as the returned value.
+fn serve<F>(listener: StdListener, handle: impl Fn(TcpStream, SocketAddr) -> F + Send + 'static) -> Result<tokio::runtime::Runtime, WireError>
+where
+    F: std::future::Future<Output = ()> + Send + 'static,
+{
+    let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(1)
         .thread_name("grasp-tls")
         .enable_io()
         .enable_time()
         .build()
-        .map_err(|e| tls_err(format!("cannot start its runtime: {e}")))
+        .map_err(|e| tls_err(format!("cannot start its runtime: {e}")))?;
+    listener.set_nonblocking(true).map_err(tls_err)?;
+    let listener = runtime.block_on(async { TcpListener::from_std(listener) }).map_err(tls_err)?;
+    runtime.spawn(async move {
+        loop {
+            match listener.accept().await {
+                Ok((tcp, peer)) => drop(tokio::spawn(handle(tcp, peer))),
+                // Out of descriptors or the like: try again shortly rather than spin.
+                Err(_) => tokio::time::sleep(std::time::Duration::from_millis(10)).await,
+            }
+        }
+    });
+    Ok(runtime)
 }
 
 fn resolve(address: &str) -> Result<SocketAddr, WireError> {
@@ -132,31 +148,19 @@ impl Terminator {
         let outer = StdListener::bind(resolve(address)?).map_err(|e| WireError::Transport(format!("cannot listen on tls/{address}: {e}")))?;
         // The router's own port: free now, taken by the router right after.
         let inner = StdListener::bind("127.0.0.1:0").and_then(|l| l.local_addr()).map_err(tls_err)?;
-        outer.set_nonblocking(true).map_err(tls_err)?;
-        let runtime = runtime()?;
-        let listener = runtime.block_on(async { TcpListener::from_std(outer) }).map_err(tls_err)?;
-        runtime.spawn(async move {
-            loop {
-                let Ok((tcp, peer)) = listener.accept().await else {
-                    // Out of descriptors or the like: try again shortly rather than spin.
-                    tokio::time::sleep(std::time::Duration::from_millis(10)).await;
-                    continue;
+        let runtime = serve(outer, move |tcp, peer| {
+            let acceptor = acceptor.clone();
+            async move {
+                let mut tls = match acceptor.accept(tcp).await {
+                    Ok(s) => s,
+                    Err(e) => return tracing::warn!(%peer, "TLS handshake refused: {e}"),
                 };
-                let acceptor = acceptor.clone();
-                tokio::spawn(async move {
-                    let mut tls = match acceptor.accept(tcp).await {
-                        Ok(s) => s,
-                        Err(e) => return tracing::warn!(%peer, "TLS handshake refused: {e}"),
-                    };
-                    match TcpStream::connect(inner).await {
-                        Ok(mut router) => {
-                            let _ = tokio::io::copy_bidirectional(&mut tls, &mut router).await;
-                        }
-                        Err(e) => tracing::warn!(%peer, "cannot reach the cell's router at {inner}: {e}"),
-                    }
-                });
+                match TcpStream::connect(inner).await {
+                    Ok(mut router) => drop(tokio::io::copy_bidirectional(&mut tls, &mut router).await),
+                    Err(e) => tracing::warn!(%peer, "cannot reach the cell's router at {inner}: {e}"),
+                }
             }
-        });
+        })?;
         Ok(Terminator { _runtime: runtime, inner })
     }
 }
@@ -175,37 +179,27 @@ impl Forwarder {
         let connector = TlsConnector::from(client_config(z)?);
         let host = address.rsplit_once(':').map_or(address, |(h, _)| h).trim_start_matches('[').trim_end_matches(']');
         let name = ServerName::try_from(host.to_string()).map_err(|e| WireError::Transport(format!("tls/{address}: {e}")))?;
-        let local_listener = StdListener::bind("127.0.0.1:0").map_err(tls_err)?;
-        let local = local_listener.local_addr().map_err(tls_err)?;
-        local_listener.set_nonblocking(true).map_err(tls_err)?;
-        let runtime = runtime()?;
-        let listener = runtime.block_on(async { TcpListener::from_std(local_listener) }).map_err(tls_err)?;
+        let listener = StdListener::bind("127.0.0.1:0").map_err(tls_err)?;
+        let local = listener.local_addr().map_err(tls_err)?;
         let last_error = Arc::new(Mutex::new(None));
         let (errors, remote) = (Arc::clone(&last_error), address.to_string());
-        runtime.spawn(async move {
-            loop {
-                let Ok((mut member, _)) = listener.accept().await else {
-                    tokio::time::sleep(std::time::Duration::from_millis(10)).await;
-                    continue;
+        let runtime = serve(listener, move |mut member, _| {
+            let (connector, name, remote, errors) = (connector.clone(), name.clone(), remote.clone(), Arc::clone(&errors));
+            async move {
+                let fail = |e: String| {
+                    tracing::warn!("tls/{remote}: {e}");
+                    *errors.lock().unwrap_or_else(|p| p.into_inner()) = Some(e);
                 };
-                let (connector, name, remote, errors) = (connector.clone(), name.clone(), remote.clone(), Arc::clone(&errors));
-                tokio::spawn(async move {
-                    let fail = |e: String| {
-                        tracing::warn!("tls/{remote}: {e}");
-                        *errors.lock().unwrap_or_else(|p| p.into_inner()) = Some(e);
-                    };
-                    let tcp = match TcpStream::connect(&remote).await {
-                        Ok(t) => t,
-                        Err(e) => return fail(format!("cannot connect: {e}")),
-                    };
-                    let mut tls = match connector.connect(name, tcp).await {
-                        Ok(s) => s,
-                        Err(e) => return fail(format!("handshake failed: {e}")),
-                    };
-                    let _ = tokio::io::copy_bidirectional(&mut member, &mut tls).await;
-                });
+                let tcp = match TcpStream::connect(&remote).await {
+                    Ok(t) => t,
+                    Err(e) => return fail(format!("cannot connect: {e}")),
+                };
+                match connector.connect(name, tcp).await {
+                    Ok(mut tls) => drop(tokio::io::copy_bidirectional(&mut member, &mut tls).await),
+                    Err(e) => fail(format!("handshake failed: {e}")),
+                }
             }
-        });
+        })?;
         Ok(Forwarder { _runtime: runtime, local, last_error })
     }
 }

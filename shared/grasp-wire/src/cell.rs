@@ -253,7 +253,7 @@ impl CellConfig {
             // out) then hides behind other frames' forward passes, and each scorer's merged
             // passes stay full. With the faster forward pass, 4 + 4 left 1 scorer at 33-35
             // images/s against 38-40 with 24, and 2 scorers at 48-51 against 53-58 with 36-66
-            // (scripts/frames_in_flight.sh, DESIGN.md "Frames in flight"). At most as many as
+            // (scripts/config_vs.sh, DESIGN.md "Frames in flight"). At most as many as
             // a scorer caches, so a scorer that gets batches of every frame keeps them all.
             0 => (16 * scorers.max(1) + 8).min(self.scorer.cache_frames.max(1)),
             n => n,

@@ -1,0 +1,33 @@
+#!/usr/bin/env bash
+# `grasp run` on the Cornell sample with one cell setting changed per variant, alternating the
+# variants within each round, so the figures of one invocation compare like with like on a
+# noisy machine. Each variant is KEY=VALUE: every `KEY = ...` line of configs/local.toml gets
+# VALUE (so `frames_in_flight=0` is the shipped default rule, `threads=1` one scorer core).
+# Usage: scripts/config_vs.sh SCORERS ROUNDS KEY=VALUE...
+#   e.g. scripts/config_vs.sh 2 2 frames_in_flight=12 frames_in_flight=0 frames_in_flight=66
+#        scripts/config_vs.sh 1 3 threads=0 threads=1
+set -euo pipefail
+cd "$(dirname "$0")/.."
+source scripts/env.sh
+n=${1:?usage: scripts/config_vs.sh SCORERS ROUNDS KEY=VALUE...}
+rounds=${2:?rounds}
+shift 2
+T=$(mktemp -d)
+trap 'rm -rf "$T"' EXIT
+echo "cpu: $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | sed 's/^ //'), $n scorer(s)"
+i=0
+for v in "$@"; do
+  key=${v%%=*} value=${v#*=}
+  grep -q "^$key = " configs/local.toml || { echo "configs/local.toml has no '$key = ...' line" >&2; exit 2; }
+  sed -e "s|^$key = .*|$key = $value|" -e "s/^cell = \"local\"/cell = \"vs$i\"/" configs/local.toml > "$T/v$i.toml"
+  i=$((i + 1))
+done
+for r in $(seq "$rounds"); do
+  i=0
+  for v in "$@"; do
+    rm -rf "$T/run"
+    "$GRASP_BIN" run --config "$T/v$i.toml" --scorers "$n" --out "$T/run" --json "$T/r.json" --quiet > /dev/null 2>&1
+    python3 -c "import json; r = json.load(open('$T/r.json')); print(f\"{'$v':<22} round {$r}: {r['images_per_second']:6.2f} images/s  top-1 {100*r['accuracy_top1']:.1f}%\")"
+    i=$((i + 1))
+  done
+done
