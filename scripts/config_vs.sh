@@ -1,11 +1,13 @@
 #!/usr/bin/env bash
-# `grasp run` on the Cornell sample with one cell setting changed per variant, alternating the
+# `grasp run` on the Cornell sample with cell settings changed per variant, alternating the
 # variants within each round, so the figures of one invocation compare like with like on a
-# noisy machine. Each variant is KEY=VALUE: every `KEY = ...` line of configs/local.toml gets
-# VALUE (so `frames_in_flight=0` is the shipped default rule, `threads=1` one scorer core).
-# Usage: scripts/config_vs.sh SCORERS ROUNDS KEY=VALUE...
+# noisy machine. Each variant is KEY=VALUE[,KEY=VALUE...]: every `KEY = ...` line of the base
+# config gets VALUE (so `frames_in_flight=0` is the shipped default rule, `threads=1` one
+# scorer core). The base is configs/local.toml, or $BASE.
+# Usage: [BASE=CONFIG] scripts/config_vs.sh SCORERS ROUNDS VARIANT...
 #   e.g. scripts/config_vs.sh 2 2 frames_in_flight=12 frames_in_flight=0 frames_in_flight=66
 #        scripts/config_vs.sh 1 3 threads=0 threads=1
+#        BASE=configs/zenoh-local.toml scripts/config_vs.sh 2 2 frames_in_flight=0 frames_in_flight=96,cache_frames=128
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/env.sh
@@ -15,11 +17,17 @@ shift 2
 T=$(mktemp -d)
 trap 'rm -rf "$T"' EXIT
 echo "cpu: $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | sed 's/^ //'), $n scorer(s)"
+base=${BASE:-configs/local.toml}
+echo "base: $base"
 i=0
 for v in "$@"; do
-  key=${v%%=*} value=${v#*=}
-  grep -q "^$key = " configs/local.toml || { echo "configs/local.toml has no '$key = ...' line" >&2; exit 2; }
-  sed -e "s|^$key = .*|$key = $value|" -e "s/^cell = \"local\"/cell = \"vs$i\"/" configs/local.toml > "$T/v$i.toml"
+  sed -e "s/^cell = .*/cell = \"vs$i\"/" "$base" > "$T/v$i.toml"
+  IFS=, read -ra settings <<< "$v"
+  for kv in "${settings[@]}"; do
+    key=${kv%%=*} value=${kv#*=}
+    grep -q "^$key = " "$base" || { echo "$base has no '$key = ...' line" >&2; exit 2; }
+    sed -i -e "s|^$key = .*|$key = $value|" "$T/v$i.toml"
+  done
   i=$((i + 1))
 done
 for r in $(seq "$rounds"); do
@@ -27,7 +35,7 @@ for r in $(seq "$rounds"); do
   for v in "$@"; do
     rm -rf "$T/run"
     "$GRASP_BIN" run --config "$T/v$i.toml" --scorers "$n" --out "$T/run" --json "$T/r.json" --quiet > /dev/null 2>&1
-    python3 -c "import json; r = json.load(open('$T/r.json')); print(f\"{'$v':<22} round {$r}: {r['images_per_second']:6.2f} images/s  top-1 {100*r['accuracy_top1']:.1f}%\")"
+    python3 -c "import json; r = json.load(open('$T/r.json')); print(f\"{'$v':<36} round {$r}: {r['images_per_second']:6.2f} images/s  top-1 {100*r['accuracy_top1']:.1f}%\")"
     i=$((i + 1))
   done
 done

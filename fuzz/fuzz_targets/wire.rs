@@ -1,6 +1,7 @@
 //! Every decoder of what a peer sends: section tables against payloads, the numeric codecs
 //! (grasps, scores, rectangles, images, depth), and the JSON payloads (jobs, frame outcomes, run
-//! summaries), and the envelope every backend wraps a message in. Input: a 4-byte section count
+//! summaries), the envelope every backend wraps a message in, and the bundles a network backend
+//! sends several messages in. Input: a 4-byte section count
 //! and lengths, then the payload.
 #![no_main]
 use grasp_wire::codec;
@@ -20,8 +21,25 @@ fn envelopes(data: &[u8]) {
     }
 }
 
+/// A received zenoh payload as a bundle: split whole or refused, every range inside it.
+fn bundle(data: &[u8]) {
+    use grasp_wire::bundle;
+    if let Ok(ranges) = bundle::split(data) {
+        assert!(ranges.len() <= data.len() / bundle::RECORD_PREFIX);
+        for r in ranges {
+            envelopes(&data[r]);
+        }
+    }
+    if let Some(head) = data.first_chunk::<{ bundle::RECORD_PREFIX }>()
+        && let Some(r) = bundle::single(*head, data.len())
+    {
+        assert_eq!(bundle::split(data), Ok(vec![r]));
+    }
+}
+
 libfuzzer_sys::fuzz_target!(|data: &[u8]| {
     envelopes(data);
+    bundle(data);
     if data.len() < 8 {
         return;
     }

@@ -129,10 +129,15 @@ fn run(args: &Args) -> Result<(), ServiceError> {
             }
         }
         idle.worked();
+        // A pass's replies travel together over a network (one bundle), sent before anything
+        // waits on the orchestrator's next batches.
         for (h, s) in replies.drain(..) {
             if send_reply(&t, &mut scores, &h, &s).is_err() {
                 return Ok(());
             }
+        }
+        if let Err(e) = scores.flush() {
+            tracing::error!("sending scores: {e}");
         }
     }
 }
@@ -219,7 +224,7 @@ fn send_reply(t: &impl Transport, out: &mut impl Sender<ScoresHeader>, h: &Score
             // The orchestrator is gone (or restarting): it resends what it still needs.
             return Ok(());
         }
-        match out.send(h, s.len() * 4, |buf| put_f32s(buf, s)) {
+        match out.send_coalesced(h, s.len() * 4, |buf| put_f32s(buf, s)) {
             Ok(n) if n > 0 => return Ok(()),
             Ok(_) => t.wait(Duration::from_micros(50))?,
             Err(e) => {

@@ -512,7 +512,7 @@ impl<T: Transport> Orchestrator<T> {
             }
             let batch = self.next_batch;
             let h = WorkHeader { kind: work_kind::BATCH, n: particles.len() as u32, run: stream, frame: seq, batch, width: 0, height: 0 };
-            if !link.send(&h, particles.len() * GRASP_BYTES, |b| put_grasps(b, particles))? {
+            if !link.send_batch(&h, particles.len() * GRASP_BYTES, |b| put_grasps(b, particles))? {
                 retry.push_back((run, seq));
                 continue;
             }
@@ -522,6 +522,8 @@ impl<T: Transport> Orchestrator<T> {
             self.inflight.insert(batch, InFlight { run, seq, scorer: id, sent: Instant::now(), key });
             sent = true;
         }
+        // The batches of this pass leave now, one bundle per scorer over a network.
+        self.scorers.flush()?;
         retry.extend(self.ready.drain(..));
         self.ready = retry;
         for (run, seq, scores, busy_ns) in reuse {

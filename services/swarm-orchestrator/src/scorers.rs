@@ -29,6 +29,11 @@ impl<T: Transport> ScorerLink<T> {
         Ok(self.work.send(h, len, fill)? > 0)
     }
 
+    /// Sends a batch, possibly bundled with the next ones until [`Scorers::flush`].
+    pub fn send_batch(&mut self, h: &WorkHeader, len: usize, fill: impl FnOnce(&mut [u8])) -> Result<bool, WireError> {
+        Ok(self.work.send_coalesced(h, len, fill)? > 0)
+    }
+
     pub fn forget(&mut self, run: u64, frame: u64) {
         if self.cached.remove(&(run, frame)) {
             let h = WorkHeader { kind: work_kind::FORGET, run, frame, ..Default::default() };
@@ -75,6 +80,11 @@ impl<T: Transport> Scorers<T> {
             }
         }
         Ok(change)
+    }
+
+    /// Sends the batches every link holds back.
+    pub fn flush(&mut self) -> Result<(), WireError> {
+        self.links.values_mut().try_for_each(|l| l.work.flush())
     }
 
     pub fn usable(&self) -> usize {

@@ -65,6 +65,9 @@ impl CellView {
     }
 }
 
+/// A sender of either backend; a process has a handful (one per topic), so the zenoh variant's
+/// larger size (its held bundle) does not matter.
+#[allow(clippy::large_enum_variant)]
 pub enum AnySender<H: WireHeader> {
     Iceoryx(<Iceoryx as Transport>::Sender<H>),
     Zenoh(<Zenoh as Transport>::Sender<H>),
@@ -80,6 +83,20 @@ impl<H: WireHeader> Sender<H> for AnySender<H> {
         match self {
             AnySender::Iceoryx(s) => s.send(header, len, fill),
             AnySender::Zenoh(s) => s.send(header, len, fill),
+        }
+    }
+
+    fn send_coalesced(&mut self, header: &H, len: usize, fill: impl FnOnce(&mut [u8])) -> Result<usize, WireError> {
+        match self {
+            AnySender::Iceoryx(s) => s.send_coalesced(header, len, fill),
+            AnySender::Zenoh(s) => s.send_coalesced(header, len, fill),
+        }
+    }
+
+    fn flush(&mut self) -> Result<(), WireError> {
+        match self {
+            AnySender::Iceoryx(s) => s.flush(),
+            AnySender::Zenoh(s) => s.flush(),
         }
     }
 

@@ -4,12 +4,14 @@ use crate::credit::{ReceiverCredits, SenderCredits};
 use crate::keys;
 use crate::router::client_config;
 use crate::tls::Forwarder;
+use grasp_wire::bundle::{self, BundleWriter};
 use grasp_wire::cell::CellConfig;
 use grasp_wire::envelope;
 use grasp_wire::signals;
 use grasp_wire::transport::{Peer, Qos, Receiver, Sender, Stop, Transport, WireError, WireHeader};
 use std::collections::{BTreeMap, VecDeque};
 use std::marker::PhantomData;
+use std::ops::Range;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
@@ -35,6 +37,14 @@ const REGRANT_EVERY: Duration = Duration::from_millis(500);
 /// over shared memory cost iceoryx2 throughput, so it is zenoh's only (DESIGN.md, "zenoh on
 /// one host").
 const EXTRA_CREDIT: usize = 3;
+
+/// Messages up to this size may wait in a bundle ([`Sender::send_coalesced`]): batches (48
+/// particles) and scores; frames go at once.
+const COALESCE_MAX: usize = 16 * 1024;
+
+/// A bundle is sent once it holds this much: below zenoh's 64 KB batch, so it is never
+/// fragmented on the link.
+const BUNDLE_MAX: usize = 48 * 1024;
 
 fn credit_window(qos: Qos) -> usize {
     qos.buffer.max(1) + EXTRA_CREDIT
@@ -75,6 +85,8 @@ pub struct Zenoh {
     _peer_watch: Subscriber<()>,
     wake: Arc<Wake>,
     seen: AtomicU64,
+    /// `[zenoh] coalesce`, for the senders.
+    coalesce: bool,
     /// TLS for `tls/` endpoints (dropped after the session).
     _tls: Vec<Forwarder>,
 }
@@ -105,7 +117,10 @@ impl Zenoh {
     /// bad endpoint) is an error naming it, never taken for a cell that is down.
     pub fn observe(cfg: &CellConfig) -> Result<Option<Self>, WireError> {
         grasp_wire::cell::validate_cell_name(&cfg.cell).map_err(WireError::Transport)?;
-        let (config, tls) = client_config(&cfg.zenoh, 0)?;
+        // A client of the router even in a cell of direct links: it only watches, and as a
+        // peer it saw none of the members' tokens (a running cell read as down).
+        let watcher = grasp_wire::cell::ZenohConfig { peer_listen: Vec::new(), ..cfg.zenoh.clone() };
+        let (config, tls) = client_config(&watcher, 0)?;
         match zenoh::open(config).wait() {
             Ok(session) => Self::on(session, cfg, None, tls).map(Some),
             Err(_) => Ok(None),
@@ -161,7 +176,18 @@ impl Zenoh {
             ),
             None => None,
         };
-        Ok(Zenoh { session, cell, incarnation, _token: token, peers, _peer_watch: peer_watch, wake, seen: AtomicU64::new(0), _tls: tls })
+        Ok(Zenoh {
+            session,
+            cell,
+            incarnation,
+            _token: token,
+            peers,
+            _peer_watch: peer_watch,
+            wake,
+            seen: AtomicU64::new(0),
+            coalesce: cfg.zenoh.coalesce,
+            _tls: tls,
+        })
     }
 
     pub fn incarnation(&self) -> u64 {
@@ -175,6 +201,10 @@ impl Zenoh {
 
 pub struct ZenohSender<H: WireHeader> {
     publisher: Publisher<'static>,
+    /// Messages of `send_coalesced` not yet sent, in order.
+    held: BundleWriter,
+    /// `[zenoh] coalesce`: false sends every message at once.
+    coalesce: bool,
     credits: Arc<Mutex<SenderCredits>>,
     id: u64,
     topic: String,
@@ -183,10 +213,13 @@ pub struct ZenohSender<H: WireHeader> {
     _header: PhantomData<H>,
 }
 
+/// A received message: where it lies in the zenoh payload that carried it (one bundle).
+type Received = (ZBytes, Range<usize>);
+
 pub struct ZenohReceiver<H: WireHeader> {
     session: zenoh::Session,
-    queue: Arc<Mutex<VecDeque<ZBytes>>>,
-    overflowed: Arc<AtomicU64>,
+    queue: Arc<Mutex<VecDeque<Received>>>,
+    refused: Arc<AtomicU64>,
     credits: ReceiverCredits,
     cell: String,
     topic: String,
@@ -198,15 +231,46 @@ pub struct ZenohReceiver<H: WireHeader> {
     _header: PhantomData<H>,
 }
 
+impl<H: WireHeader> ZenohSender<H> {
+    /// Takes a credit of every receiver and adds the message to `held`; 0 (nothing taken or
+    /// held) when a receiver has none left or nobody listens.
+    fn hold(&mut self, header: &H, len: usize, fill: impl FnOnce(&mut [u8])) -> usize {
+        let Some(n) = self.credits.lock().expect("credits lock").take() else { return 0 };
+        if n > 0 {
+            let id = self.id;
+            self.held.push(envelope::prefix_len::<H>() + len, |out| envelope::write(out, id, header, fill));
+        }
+        n
+    }
+}
+
 impl<H: WireHeader> Sender<H> for ZenohSender<H> {
     fn send(&mut self, header: &H, len: usize, fill: impl FnOnce(&mut [u8])) -> Result<usize, WireError> {
-        let Some(n) = self.credits.lock().expect("credits lock").take() else { return Ok(0) };
-        if n == 0 {
-            return Ok(0);
-        }
-        let bytes = envelope::encode(self.id, header, len, fill);
-        self.publisher.put(bytes).wait().map_err(|e| topic_err(&self.topic, "send failed", e))?;
+        // What is held goes first, in its own put: order is kept and a large message is not
+        // copied into a bundle.
+        self.flush()?;
+        let n = self.hold(header, len, fill);
+        self.flush()?;
         Ok(n)
+    }
+
+    fn send_coalesced(&mut self, header: &H, len: usize, fill: impl FnOnce(&mut [u8])) -> Result<usize, WireError> {
+        if !self.coalesce || len > COALESCE_MAX {
+            return self.send(header, len, fill);
+        }
+        let n = self.hold(header, len, fill);
+        if n == 0 || self.held.len() >= BUNDLE_MAX {
+            // Out of credit: what is held must reach the receiver, or its grants never come.
+            self.flush()?;
+        }
+        Ok(n)
+    }
+
+    fn flush(&mut self) -> Result<(), WireError> {
+        if self.held.is_empty() {
+            return Ok(());
+        }
+        self.publisher.put(self.held.take()).wait().map_err(|e| topic_err(&self.topic, "send failed", e))
     }
 
     fn receivers(&self) -> usize {
@@ -236,8 +300,9 @@ impl<H: WireHeader> Receiver<H> for ZenohReceiver<H> {
                 }
                 return Ok(None);
             };
+            let (z, range) = z;
             let bytes = z.to_bytes();
-            match envelope::parse::<H>(&bytes) {
+            match envelope::parse::<H>(&bytes[range]) {
                 Ok((tx, h, payload)) => {
                     if let Some(total) = self.credits.consumed(tx) {
                         self.grant(tx, total);
@@ -253,8 +318,26 @@ impl<H: WireHeader> Receiver<H> for ZenohReceiver<H> {
     }
 
     fn dropped(&self) -> u64 {
-        self.dropped + self.overflowed.load(Ordering::Relaxed)
+        self.dropped + self.refused.load(Ordering::Relaxed)
     }
+}
+
+impl<H: WireHeader> Drop for ZenohSender<H> {
+    fn drop(&mut self) {
+        // Best effort, like any message sent just before a sender goes.
+        let _ = self.flush();
+    }
+}
+
+/// Where the messages of one received bundle lie; `None` when it is not one. A lone (often
+/// large) message is found from its first four bytes, without reading it all first.
+fn messages_of(payload: &ZBytes) -> Option<Vec<Range<usize>>> {
+    let mut head = [0u8; bundle::RECORD_PREFIX];
+    std::io::Read::read_exact(&mut payload.reader(), &mut head).ok()?;
+    if let Some(one) = bundle::single(head, payload.len()) {
+        return Some(vec![one]);
+    }
+    bundle::split(&payload.to_bytes()).ok()
 }
 
 impl Transport for Zenoh {
@@ -298,28 +381,43 @@ impl Transport for Zenoh {
             .express(true)
             .wait()
             .map_err(|e| topic_err(topic, "cannot create sender", e))?;
-        Ok(ZenohSender { publisher, credits, id, topic: topic.into(), _receivers: receivers, _grants: grants, _header: PhantomData })
+        Ok(ZenohSender {
+            publisher,
+            held: BundleWriter::default(),
+            coalesce: self.coalesce,
+            credits,
+            id,
+            topic: topic.into(),
+            _receivers: receivers,
+            _grants: grants,
+            _header: PhantomData,
+        })
     }
 
     fn receiver<H: WireHeader>(&self, topic: &str, qos: Qos) -> Result<ZenohReceiver<H>, WireError> {
         let id = self.port_id();
-        let queue: Arc<Mutex<VecDeque<ZBytes>>> = Arc::default();
-        let overflowed = Arc::new(AtomicU64::new(0));
+        let queue: Arc<Mutex<VecDeque<Received>>> = Arc::default();
+        let refused = Arc::new(AtomicU64::new(0));
         // Credits bound the queue at `buffer` per sender; this cap only guards against a peer
         // that ignores them.
         let cap = credit_window(qos) * (qos.max_senders.max(1) + 1) + 16;
-        let (q, o, w, t) = (queue.clone(), overflowed.clone(), self.wake.clone(), topic.to_string());
+        let (q, o, w, t) = (queue.clone(), refused.clone(), self.wake.clone(), topic.to_string());
         let data = self
             .session
             .declare_subscriber(keys::data(&self.cell, topic))
             .callback(move |s| {
-                let mut q = q.lock().expect("queue lock");
-                if q.len() >= cap {
+                let Some(messages) = messages_of(s.payload()) else {
                     o.fetch_add(1, Ordering::Relaxed);
-                    tracing::warn!(topic = t, "a sender overran its credits; message dropped");
+                    tracing::warn!(topic = t, "dropped a malformed bundle");
+                    return;
+                };
+                let mut q = q.lock().expect("queue lock");
+                if q.len() + messages.len() > cap {
+                    o.fetch_add(messages.len() as u64, Ordering::Relaxed);
+                    tracing::warn!(topic = t, "a sender overran its credits; messages dropped");
                     return;
                 }
-                q.push_back(s.payload().clone());
+                q.extend(messages.into_iter().map(|r| (s.payload().clone(), r)));
                 drop(q);
                 w.notify();
             })
@@ -335,7 +433,7 @@ impl Transport for Zenoh {
         Ok(ZenohReceiver {
             session: self.session.clone(),
             queue,
-            overflowed,
+            refused,
             credits: ReceiverCredits::new(credit_window(qos)),
             cell: self.cell.clone(),
             topic: topic.into(),

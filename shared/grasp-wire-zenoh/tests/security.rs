@@ -106,7 +106,11 @@ fn an_authenticated_non_member_can_neither_publish_frames_nor_read_results() {
     let member_seen: Arc<Mutex<usize>> = Arc::default();
     let m = member_seen.clone();
     let _member_spy = member_spy.declare_subscriber("grasp/zsecure/data/results").callback(move |_| *m.lock().unwrap() += 1).wait().unwrap();
-    let forged = grasp_wire::envelope::encode(7, &ResultHeader { seq: 666, ..Default::default() }, 4, |b| b.copy_from_slice(b"evil"));
+    // A well-formed message, bundled as members send them: only the access control keeps it out.
+    let message = grasp_wire::envelope::encode(7, &ResultHeader { seq: 666, ..Default::default() }, 4, |b| b.copy_from_slice(b"evil"));
+    let mut bundle = grasp_wire::bundle::BundleWriter::default();
+    bundle.push(message.len(), |b| b.copy_from_slice(&message));
+    let forged = bundle.take();
     for _ in 0..5 {
         intruder.put("grasp/zsecure/data/test-frames", forged.clone()).wait().unwrap();
     }

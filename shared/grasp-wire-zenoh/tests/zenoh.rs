@@ -1,13 +1,18 @@
 //! The zenoh backend with a real router and real sessions over loopback TCP (in this process):
 //! messages arrive whole and in order, credits stop a sender at a full receiver and let it go
 //! on once the receiver reads, peers come and go by their liveliness, cells stay apart, and a
-//! message of another layout is counted and dropped.
+//! message of another layout is counted and dropped. Coalesced messages travel in bundles,
+//! keep their order, and never wait on credit their own sender holds; a malformed bundle is
+//! counted and dropped.
 
 use grasp_wire::cell::{CellConfig, TransportKind, ZenohConfig};
 use grasp_wire::messages::{ScoresHeader, WorkHeader};
 use grasp_wire::{Qos, Receiver, Sender, Transport};
 use grasp_wire_zenoh::{Router, Zenoh};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
+use zenoh::Wait;
 
 const QOS: Qos = Qos { buffer: 3, max_senders: 1, max_receivers: 2, initial_bytes: 64 };
 /// Messages in flight per receiver: the buffer plus the three the zenoh backend adds for a
@@ -16,9 +21,15 @@ const WINDOW: u64 = 6;
 
 /// A cell config on a free loopback port, and its router.
 fn cell(name: &str) -> (CellConfig, Router) {
+    cell_with(name, |_| {})
+}
+
+/// The same, with `[zenoh]` settings changed first.
+fn cell_with(name: &str, change: impl FnOnce(&mut ZenohConfig)) -> (CellConfig, Router) {
     let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
     let ep = format!("tcp/127.0.0.1:{port}");
-    let zenoh = ZenohConfig { listen: vec![ep.clone()], connect: vec![ep], connect_timeout_ms: 5000, ..Default::default() };
+    let mut zenoh = ZenohConfig { listen: vec![ep.clone()], connect: vec![ep], connect_timeout_ms: 5000, ..Default::default() };
+    change(&mut zenoh);
     let cfg = CellConfig { cell: name.into(), transport: TransportKind::Zenoh, zenoh, ..Default::default() };
     let router = Router::start(&cfg).unwrap();
     (cfg, router)
@@ -153,4 +164,131 @@ fn no_router_means_the_cell_is_down_and_joining_names_the_endpoint() {
     bad.zenoh.password_file = "/nonexistent/cell-password".into();
     let e = Zenoh::observe(&bad).err().expect("an unreadable password file").to_string();
     assert!(e.contains("password_file") && e.contains("/nonexistent/cell-password"), "{e}");
+}
+
+/// A plain zenoh client of the cell's router (no grasp wire): sees and sends raw puts.
+fn raw_session(cfg: &CellConfig) -> zenoh::Session {
+    let mut zc = zenoh::Config::default();
+    zc.insert_json5("mode", "\"client\"").unwrap();
+    zc.insert_json5("connect/endpoints", &format!("{:?}", cfg.zenoh.connect)).unwrap();
+    zc.insert_json5("scouting/multicast/enabled", "false").unwrap();
+    zenoh::open(zc).wait().unwrap()
+}
+
+fn batch(i: u64) -> WorkHeader {
+    WorkHeader { kind: 2, n: i as u32, batch: i, ..Default::default() }
+}
+
+#[test]
+fn coalesced_messages_travel_together_in_order_with_those_sent_at_once() {
+    let (cfg, _router) = cell("zbundle");
+    let a = Zenoh::join(&cfg, "sender").unwrap();
+    let b = Zenoh::join(&cfg, "receiver").unwrap();
+    let qos = Qos { buffer: 16, ..QOS };
+    let mut rx = b.receiver::<WorkHeader>("t/co", qos).unwrap();
+    let mut tx = a.sender::<WorkHeader>("t/co", qos).unwrap();
+    // Counts the zenoh puts on the topic's key (one per bundle), once the router routes to it:
+    // a probe from another session came through.
+    let (watcher, prober) = (raw_session(&cfg), raw_session(&cfg));
+    let (puts, probes) = (Arc::new(AtomicUsize::new(0)), Arc::new(AtomicUsize::new(0)));
+    let (p, q) = (puts.clone(), probes.clone());
+    let _w = watcher
+        .declare_subscriber("grasp/zbundle/data/t/**")
+        .callback(move |s| match s.key_expr().as_str().ends_with("/co") {
+            true => _ = p.fetch_add(1, Ordering::SeqCst),
+            false => _ = q.fetch_add(1, Ordering::SeqCst),
+        })
+        .wait()
+        .unwrap();
+    until("the watcher's subscription to reach the router", &a, || {
+        prober.put("grasp/zbundle/data/t/probe", vec![0u8]).wait().unwrap();
+        probes.load(Ordering::SeqCst) > 0
+    });
+    until("the receiver to be seen", &a, || tx.receivers() == 1);
+    let frame = vec![7u8; 200_000];
+    for i in 0..3 {
+        assert_eq!(tx.send_coalesced(&batch(i), 8, |p| p.fill(i as u8)).unwrap(), 1);
+    }
+    // A large message sent at once goes after what was held, which goes first.
+    assert_eq!(tx.send_bytes(&batch(3), &frame).unwrap(), 1);
+    for i in 4..6 {
+        assert_eq!(tx.send_coalesced(&batch(i), 8, |p| p.fill(i as u8)).unwrap(), 1);
+    }
+    tx.flush().unwrap();
+    tx.flush().unwrap();
+    for i in 0..6 {
+        let (h, p) = recv_one(&b, &mut rx);
+        assert_eq!(h.batch, i, "order kept");
+        if i == 3 {
+            assert_eq!(p, frame);
+        } else {
+            assert_eq!(p, vec![i as u8; 8]);
+        }
+    }
+    until("the watcher to count three puts", &b, || puts.load(Ordering::SeqCst) >= 3);
+    assert_eq!(puts.load(Ordering::SeqCst), 3, "two bundles and the large message alone");
+    assert_eq!(rx.dropped(), 0);
+}
+
+#[test]
+fn a_sender_out_of_credit_sends_what_it_holds() {
+    let (cfg, _router) = cell("zheld");
+    let a = Zenoh::join(&cfg, "sender").unwrap();
+    let b = Zenoh::join(&cfg, "receiver").unwrap();
+    let mut rx = b.receiver::<WorkHeader>("t/held", QOS).unwrap();
+    let mut tx = a.sender::<WorkHeader>("t/held", QOS).unwrap();
+    until("the receiver to be seen", &a, || tx.receivers() == 1);
+    for i in 0..WINDOW {
+        assert_eq!(tx.send_coalesced(&batch(i), 4, |_| {}).unwrap(), 1);
+    }
+    // No flush: running out of credit sends the held messages, so the receiver can read them
+    // and grant more. Had they stayed held, no grant would ever come.
+    assert_eq!(tx.send_coalesced(&batch(WINDOW), 4, |_| {}).unwrap(), 0);
+    for i in 0..WINDOW {
+        assert_eq!(recv_one(&b, &mut rx).0.batch, i);
+    }
+    until("a credit grant", &a, || tx.send_coalesced(&batch(WINDOW), 4, |_| {}).unwrap() == 1);
+    tx.flush().unwrap();
+    assert_eq!(recv_one(&b, &mut rx).0.batch, WINDOW);
+}
+
+#[test]
+fn a_malformed_bundle_is_counted_and_dropped() {
+    let (cfg, _router) = cell("zbadbundle");
+    let a = Zenoh::join(&cfg, "sender").unwrap();
+    let b = Zenoh::join(&cfg, "receiver").unwrap();
+    let mut rx = b.receiver::<WorkHeader>("t/bad", QOS).unwrap();
+    let mut tx = a.sender::<WorkHeader>("t/bad", QOS).unwrap();
+    until("the receiver to be seen", &a, || tx.receivers() == 1);
+    let raw = raw_session(&cfg);
+    // Too short for a record's length; a record longer than the put; a good record followed by
+    // a cut-off one (refused whole).
+    let good = grasp_wire::envelope::encode(1, &batch(9), 2, |p| p.copy_from_slice(b"ok"));
+    let mut w = grasp_wire::bundle::BundleWriter::default();
+    w.push(good.len(), |p| p.copy_from_slice(&good));
+    let mut half = w.take();
+    half.extend_from_slice(&[200, 0, 0, 0, 1]);
+    for bad in [vec![1u8, 2], vec![0xff, 0xff, 0xff, 0x7f, 0], half] {
+        raw.put("grasp/zbadbundle/data/t/bad", bad).wait().unwrap();
+    }
+    assert_eq!(tx.send_bytes(&batch(1), b"fine").unwrap(), 1);
+    let (h, p) = recv_one(&b, &mut rx);
+    assert_eq!((h.batch, p), (1, b"fine".to_vec()), "the good message still arrives");
+    // The raw session's puts and the member's take different links: they may come after it.
+    until("the three bad bundles to be counted", &b, || rx.dropped() == 3);
+    assert!(rx.recv(|h, _| h.batch).unwrap().is_none(), "nothing of the bad bundles was taken for a message");
+}
+
+#[test]
+fn an_observer_sees_the_members_of_a_cell_of_direct_links() {
+    let (cfg, _router) = cell_with("zdirect", |z| z.peer_listen = vec!["tcp/127.0.0.1:0".into()]);
+    let me = Zenoh::join(&cfg, "swarm-orchestrator").unwrap();
+    let _other = Zenoh::join(&cfg, "cnn-scorer/1").unwrap();
+    until("both members", &me, || me.peers().unwrap().len() == 2);
+    // `grasp run` looks before it submits: a running cell must not read as down (it would
+    // start a second one on the same port).
+    let view = Zenoh::observe(&cfg).unwrap().expect("the router is up");
+    let mut names: Vec<String> = view.peers().unwrap().into_iter().map(|p| p.name).collect();
+    names.sort();
+    assert_eq!(names, ["cnn-scorer/1", "swarm-orchestrator"]);
 }

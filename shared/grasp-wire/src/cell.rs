@@ -69,6 +69,10 @@ pub struct ZenohConfig {
     /// crosses one link instead of two. Not with `users_file` or TLS: direct links would
     /// bypass the router's checks.
     pub peer_listen: Vec<String>,
+    /// Small messages a service sends in one go (a scorer's answers to a merged pass, the
+    /// orchestrator's batches of one loop) travel as one zenoh put ([`crate::bundle`]): fewer
+    /// sends and wake-ups per image. false: each its own put.
+    pub coalesce: bool,
 }
 
 impl Default for ZenohConfig {
@@ -87,6 +91,7 @@ impl Default for ZenohConfig {
             tls_key_file: PathBuf::new(),
             tls_mtls: false,
             peer_listen: Vec::new(),
+            coalesce: true,
         }
     }
 }

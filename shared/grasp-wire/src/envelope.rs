@@ -19,9 +19,14 @@ pub fn write_prefix<H: WireHeader>(out: &mut [u8], sender: u64, h: &H) {
 /// A whole message as one buffer (for backends that send owned bytes).
 pub fn encode<H: WireHeader>(sender: u64, h: &H, len: usize, fill: impl FnOnce(&mut [u8])) -> Vec<u8> {
     let mut out = vec![0u8; prefix_len::<H>() + len];
-    write_prefix(&mut out, sender, h);
-    fill(&mut out[prefix_len::<H>()..]);
+    write(&mut out, sender, h, fill);
     out
+}
+
+/// Writes a whole message into `out`, which is [`prefix_len`] + `len` bytes long.
+pub fn write<H: WireHeader>(out: &mut [u8], sender: u64, h: &H, fill: impl FnOnce(&mut [u8])) {
+    write_prefix(out, sender, h);
+    fill(&mut out[prefix_len::<H>()..]);
 }
 
 /// Why a received buffer was not a message of the expected type.

@@ -7,6 +7,7 @@
 //! shared memory, over zenoh the same bytes cross the network. The backends live in their own
 //! crates beside this one; services only see [`Transport`].
 
+pub mod bundle;
 pub mod cell;
 pub mod codec;
 pub mod envelope;

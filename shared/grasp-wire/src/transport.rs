@@ -82,6 +82,21 @@ pub trait Sender<H: WireHeader> {
         self.send(header, bytes.len(), |out| out.copy_from_slice(bytes))
     }
 
+    /// Like [`Sender::send`], but a network backend may hold a small message back to travel
+    /// with the next ones in one network send ([`crate::bundle`]), until [`Sender::flush`],
+    /// the next `send`, or a full bundle. Credit is taken at once, and a sender out of credit
+    /// sends what it holds before it reports 0, so what it holds never waits on credit it took
+    /// itself. Order is kept. Shared memory sends at once.
+    fn send_coalesced(&mut self, header: &H, len: usize, fill: impl FnOnce(&mut [u8])) -> Result<usize, WireError> {
+        self.send(header, len, fill)
+    }
+
+    /// Sends what [`Sender::send_coalesced`] holds back. Call it before waiting on anything
+    /// the held messages' receivers would answer.
+    fn flush(&mut self) -> Result<(), WireError> {
+        Ok(())
+    }
+
     /// Receivers connected now.
     fn receivers(&self) -> usize;
 }
