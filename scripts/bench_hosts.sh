@@ -42,9 +42,11 @@ for i in "${!hosts[@]}"; do
   ip -n "bsw$tag" link set "$h${tag}b" master br0 up
 done
 head="$sub.1"
-# One torch thread per scorer: these "hosts" share this machine's cores.
-sed -e "s/127.0.0.1:7447/$head:7447/" -e 's/cell = "zlocal"/cell = "benchhosts"/' -e 's/^threads = 0/threads = 1/' configs/zenoh-local.toml > "$work/cell.toml"
-grep -q '^threads = 1' "$work/cell.toml"
+# One torch thread per scorer: these "hosts" share this machine's cores; and no shared memory:
+# real hosts have none (these share /dev/shm).
+sed -e "s/127.0.0.1:7447/$head:7447/" -e 's/cell = "zlocal"/cell = "benchhosts"/' -e 's/^threads = 0/threads = 1/' \
+  -e 's/^shared_memory = true/shared_memory = false/' configs/zenoh-local.toml > "$work/cell.toml"
+grep -q '^threads = 1' "$work/cell.toml" && grep -q '^shared_memory = false' "$work/cell.toml"
 on() { local h=$1; shift; ip netns exec "b$h$tag" "$@"; }
 cpu=$(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | sed 's/^ //')
 echo "CPU: $cpu, $(nproc) cores; dataset $DATA"

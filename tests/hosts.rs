@@ -68,6 +68,8 @@ fn cell_config(dir: &Path, cell: &str, head: &str) -> PathBuf {
             ("lease_ms = 10000", "lease_ms = 2000".into()),
             // One torch thread per scorer: these hosts share the test machine's cores.
             ("threads = 0", "threads = 1".into()),
+            // Real hosts share no memory: these must not either (they share /dev/shm).
+            ("shared_memory = true", "shared_memory = false".into()),
         ],
     )
 }

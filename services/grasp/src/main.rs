@@ -190,7 +190,10 @@ enum Cmd {
 }
 
 fn main() {
-    if let Err(e) = real_main() {
+    let result = real_main();
+    // Every cell session, view and router of the command is dropped by now.
+    grasp_transport::before_exit();
+    if let Err(e) = result {
         eprintln!("error: {e:#}");
         std::process::exit(1);
     }

@@ -49,6 +49,8 @@ pub fn main<A: clap::Parser>(service: &str, body: impl FnOnce(&A) -> Result<(), 
 /// Runs a service's body: a clean stop exits 0, an error is logged and printed with the
 /// service's name and exits 1 (2 for bad configuration).
 pub fn exit_with(service: &str, result: Result<(), ServiceError>) -> ! {
+    // The body returned, so its transport is dropped.
+    grasp_transport::before_exit();
     match result {
         Ok(()) => {
             tracing::info!("{service} stopped");

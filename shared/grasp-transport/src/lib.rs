@@ -27,6 +27,13 @@ pub fn join(cfg: &CellConfig, name: &str) -> Result<AnyTransport, WireError> {
     })
 }
 
+/// What a process that joined or watched a cell must do last, once every transport, view and
+/// router it had is dropped: stop zenoh's runtime threads, so that exiting never races them
+/// (grasp_wire_zenoh::stop_runtime). iceoryx2 needs nothing.
+pub fn before_exit() {
+    grasp_wire_zenoh::stop_runtime();
+}
+
 /// Removes what crashed members of the cell left behind (iceoryx2's shared memory; a zenoh
 /// cell keeps nothing outside its processes). Returns how many things were removed.
 pub fn clean_stale(cfg: &CellConfig) -> Result<usize, WireError> {

@@ -7,13 +7,17 @@
 //!   per topic (`grasp/<cell>/rx/<topic>/<receiver>`), so senders know who listens;
 //! - flow control is by credits the receiver grants each sender (`credit` module);
 //! - `tls/` endpoints are encrypted by this crate (`tls` module), with zenoh on loopback TCP
-//!   behind them: zenoh's own TLS link races on its stream under load.
+//!   behind them: zenoh's own TLS link races on its stream under load;
+//! - processes that share /dev/shm exchange large messages through zenoh's shared memory,
+//!   and stop zenoh's runtime before they exit ([`stop_runtime`]).
 
 mod credit;
 mod keys;
 mod router;
+mod runtime;
 mod session;
 mod tls;
 
 pub use router::Router;
+pub use runtime::stop_runtime;
 pub use session::{Zenoh, ZenohReceiver, ZenohSender};

@@ -36,6 +36,7 @@ fn base(mode: &str, z: &ZenohConfig) -> Result<zenoh::Config, WireError> {
     set(&mut c, "mode", &format!("{mode:?}"))?;
     set(&mut c, "transport/link/tx/lease", &z.lease_ms.to_string())?;
     set(&mut c, "scouting/multicast/enabled", "false")?;
+    set(&mut c, "transport/shared_memory/enabled", &z.shared_memory.to_string())?;
     // With direct links the router tells each peer where the others listen (gossip, one hop).
     let direct = !z.peer_listen.is_empty();
     set(&mut c, "scouting/gossip/enabled", &direct.to_string())?;

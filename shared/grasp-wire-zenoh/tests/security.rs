@@ -5,6 +5,10 @@
 //! with openssl), a member with a certificate of the cell's CA gets in; one without a
 //! certificate, or trusting another CA, does not, and over TLS a member still needs its
 //! password. Large messages both ways at once arrive whole, over TCP and over mutual TLS.
+//!
+//! These sessions live in the test process, so zenoh's shared memory stays off: a test harness
+//! cannot stop zenoh's runtime before it exits (`grasp_wire_zenoh::stop_runtime`). The cells of
+//! real processes use it (tests/zenoh_cell.rs).
 
 use grasp_wire::cell::{CellConfig, TransportKind, ZenohConfig};
 use grasp_wire::messages::ResultHeader;
@@ -29,6 +33,7 @@ fn secured_cell(dir: &Path) -> (CellConfig, Router) {
         user: "member".into(),
         password_file: dir.join("member.pwd"),
         users_file: dir.join("users"),
+        shared_memory: false,
         ..Default::default()
     };
     let cfg = CellConfig { cell: "zsecure".into(), transport: TransportKind::Zenoh, zenoh, ..Default::default() };
@@ -88,6 +93,7 @@ fn an_authenticated_non_member_can_neither_publish_frames_nor_read_results() {
         zc.insert_json5("mode", "\"client\"").unwrap();
         zc.insert_json5("connect/endpoints", &format!("{:?}", cfg.zenoh.connect)).unwrap();
         zc.insert_json5("scouting/multicast/enabled", "false").unwrap();
+        zc.insert_json5("transport/shared_memory/enabled", "false").unwrap();
         zc.insert_json5("transport/auth/usrpwd/user", &format!("{user:?}")).unwrap();
         zc.insert_json5("transport/auth/usrpwd/password", &format!("{password:?}")).unwrap();
         zenoh::open(zc).wait().expect("a known user may connect")
@@ -207,6 +213,7 @@ fn mutual_tls(dir: &Path, ep: &str, cert: &str) -> ZenohConfig {
         tls_cert_file: dir.join(format!("{cert}.pem")),
         tls_key_file: dir.join(format!("{cert}.key")),
         tls_mtls: true,
+        shared_memory: false,
         ..Default::default()
     }
 }
@@ -319,7 +326,7 @@ fn large_messages_both_ways(name: &str, router: ZenohConfig, member: ZenohConfig
 #[test]
 fn large_messages_both_ways_at_once_arrive_whole_and_in_order() {
     let ep = format!("tcp/127.0.0.1:{}", free_port());
-    let zenoh = ZenohConfig { listen: vec![ep.clone()], connect: vec![ep], connect_timeout_ms: 2000, ..Default::default() };
+    let zenoh = ZenohConfig { listen: vec![ep.clone()], connect: vec![ep], connect_timeout_ms: 2000, shared_memory: false, ..Default::default() };
     large_messages_both_ways("zload", zenoh.clone(), zenoh);
 }
 

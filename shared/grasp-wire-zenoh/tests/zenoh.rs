@@ -4,6 +4,10 @@
 //! message of another layout is counted and dropped. Coalesced messages travel in bundles,
 //! keep their order, and never wait on credit their own sender holds; a malformed bundle is
 //! counted and dropped.
+//!
+//! These sessions live in the test process, so zenoh's shared memory stays off: a test harness
+//! cannot stop zenoh's runtime before it exits (`grasp_wire_zenoh::stop_runtime`). The cells of
+//! real processes use it (tests/zenoh_cell.rs).
 
 use grasp_wire::cell::{CellConfig, TransportKind, ZenohConfig};
 use grasp_wire::messages::{ScoresHeader, WorkHeader};
@@ -28,7 +32,7 @@ fn cell(name: &str) -> (CellConfig, Router) {
 fn cell_with(name: &str, change: impl FnOnce(&mut ZenohConfig)) -> (CellConfig, Router) {
     let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
     let ep = format!("tcp/127.0.0.1:{port}");
-    let mut zenoh = ZenohConfig { listen: vec![ep.clone()], connect: vec![ep], connect_timeout_ms: 5000, ..Default::default() };
+    let mut zenoh = ZenohConfig { listen: vec![ep.clone()], connect: vec![ep], connect_timeout_ms: 5000, shared_memory: false, ..Default::default() };
     change(&mut zenoh);
     let cfg = CellConfig { cell: name.into(), transport: TransportKind::Zenoh, zenoh, ..Default::default() };
     let router = Router::start(&cfg).unwrap();
@@ -153,7 +157,8 @@ fn a_message_of_another_layout_is_counted_and_dropped() {
 fn no_router_means_the_cell_is_down_and_joining_names_the_endpoint() {
     let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
     let ep = format!("tcp/127.0.0.1:{port}");
-    let zenoh = ZenohConfig { listen: vec![ep.clone()], connect: vec![ep.clone()], connect_timeout_ms: 200, ..Default::default() };
+    let zenoh =
+        ZenohConfig { listen: vec![ep.clone()], connect: vec![ep.clone()], connect_timeout_ms: 200, shared_memory: false, ..Default::default() };
     let cfg = CellConfig { cell: "zdown".into(), transport: TransportKind::Zenoh, zenoh, ..Default::default() };
     assert!(matches!(Zenoh::observe(&cfg), Ok(None)), "no router: the cell is down");
     let e = Zenoh::join(&cfg, "x").err().expect("no router").to_string();
@@ -172,6 +177,7 @@ fn raw_session(cfg: &CellConfig) -> zenoh::Session {
     zc.insert_json5("mode", "\"client\"").unwrap();
     zc.insert_json5("connect/endpoints", &format!("{:?}", cfg.zenoh.connect)).unwrap();
     zc.insert_json5("scouting/multicast/enabled", "false").unwrap();
+    zc.insert_json5("transport/shared_memory/enabled", "false").unwrap();
     zenoh::open(zc).wait().unwrap()
 }
 

@@ -73,6 +73,10 @@ pub struct ZenohConfig {
     /// orchestrator's batches of one loop) travel as one zenoh put ([`crate::bundle`]): fewer
     /// sends and wake-ups per image. false: each its own put.
     pub coalesce: bool,
+    /// zenoh shared memory between processes that share /dev/shm (one host): large messages
+    /// (3 KB and more) travel as references instead of bytes; across hosts zenoh falls back to
+    /// the network.
+    pub shared_memory: bool,
 }
 
 impl Default for ZenohConfig {
@@ -92,6 +96,7 @@ impl Default for ZenohConfig {
             tls_mtls: false,
             peer_listen: Vec::new(),
             coalesce: true,
+            shared_memory: true,
         }
     }
 }
