@@ -163,8 +163,8 @@ enum Cmd {
         #[arg(long, default_value_t = 1)]
         seed: u64,
     },
-    /// Start a local cell (camera-ingest, preprocess, swarm-orchestrator, N cnn-scorers over
-    /// iceoryx2) and supervise it until Ctrl-C / SIGTERM.
+    /// Start a cell, or this host's part of one (camera-ingest, preprocess, swarm-orchestrator, N
+    /// cnn-scorers, over the config's transport) and supervise it until Ctrl-C / SIGTERM.
     Up(run_cmd::UpCmd),
     /// Run one batch job through a cell (starting one if none is up): every frame's candidates
     /// and results land in a Parquet run directory; prints the `grasp eval` summary.
