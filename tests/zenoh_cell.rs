@@ -54,10 +54,9 @@ fn the_shipped_zenoh_local_config_equals_in_process_eval() {
 fn a_cell_with_direct_links_between_members_equals_in_process_eval() {
     let s = two_scorer_run_equals_eval(|dir| {
         let config = zenoh_config(dir, "ze2e-peers");
-        // [zenoh] is the shipped file's last table.
-        let mut text = std::fs::read_to_string(&config).unwrap();
-        text.push_str("peer_listen = [\"tcp/127.0.0.1:0\"]\n");
-        std::fs::write(&config, text).unwrap();
+        let text = std::fs::read_to_string(&config).unwrap();
+        assert!(text.contains("peer_listen = []"), "configs/zenoh-local.toml no longer has its peer_listen line");
+        std::fs::write(&config, text.replace("peer_listen = []", "peer_listen = [\"tcp/127.0.0.1:0\"]")).unwrap();
         config
     });
     assert_eq!(s["scorers_seen"].as_array().unwrap().len(), 2, "{s}");

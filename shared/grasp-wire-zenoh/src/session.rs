@@ -329,15 +329,23 @@ impl<H: WireHeader> Drop for ZenohSender<H> {
     }
 }
 
-/// Where the messages of one received bundle lie; `None` when it is not one. A lone (often
-/// large) message is found from its first four bytes, without reading it all first.
-fn messages_of(payload: &ZBytes) -> Option<Vec<Range<usize>>> {
+/// The messages of one received bundle, each as its bytes and where it lies in them; `None`
+/// when it is not a bundle. A lone (often large) message is found from its first four bytes
+/// and kept as zenoh gave it. A bundle of several is made contiguous once, here, so that
+/// reading each of its messages later borrows the bytes instead of gathering them again.
+fn messages_of(payload: &ZBytes) -> Option<Vec<Received>> {
     let mut head = [0u8; bundle::RECORD_PREFIX];
     std::io::Read::read_exact(&mut payload.reader(), &mut head).ok()?;
     if let Some(one) = bundle::single(head, payload.len()) {
-        return Some(vec![one]);
+        return Some(vec![(payload.clone(), one)]);
     }
-    bundle::split(&payload.to_bytes()).ok()
+    let bytes = payload.to_bytes();
+    let ranges = bundle::split(&bytes).ok()?;
+    let whole = match bytes {
+        std::borrow::Cow::Borrowed(_) => payload.clone(),
+        std::borrow::Cow::Owned(gathered) => ZBytes::from(gathered),
+    };
+    Some(ranges.into_iter().map(|r| (whole.clone(), r)).collect())
 }
 
 impl Transport for Zenoh {
@@ -417,7 +425,7 @@ impl Transport for Zenoh {
                     tracing::warn!(topic = t, "a sender overran its credits; messages dropped");
                     return;
                 }
-                q.extend(messages.into_iter().map(|r| (s.payload().clone(), r)));
+                q.extend(messages);
                 drop(q);
                 w.notify();
             })

@@ -147,7 +147,9 @@ impl Terminator {
         let acceptor = TlsAcceptor::from(server_config(z)?);
         let outer = StdListener::bind(resolve(address)?).map_err(|e| WireError::Transport(format!("cannot listen on tls/{address}: {e}")))?;
         // The router's own port: free now, taken by the router right after.
-        let inner = StdListener::bind("127.0.0.1:0").and_then(|l| l.local_addr()).map_err(tls_err)?;
+        let inner = StdListener::bind("127.0.0.1:0")
+            .and_then(|l| l.local_addr())
+            .map_err(|e| tls_err(format!("no loopback port for the router behind tls/{address}: {e}")))?;
         let runtime = serve(outer, move |tcp, peer| {
             let acceptor = acceptor.clone();
             async move {
@@ -179,8 +181,9 @@ impl Forwarder {
         let connector = TlsConnector::from(client_config(z)?);
         let host = address.rsplit_once(':').map_or(address, |(h, _)| h).trim_start_matches('[').trim_end_matches(']');
         let name = ServerName::try_from(host.to_string()).map_err(|e| WireError::Transport(format!("tls/{address}: {e}")))?;
-        let listener = StdListener::bind("127.0.0.1:0").map_err(tls_err)?;
-        let local = listener.local_addr().map_err(tls_err)?;
+        let loopback = |e: std::io::Error| tls_err(format!("no loopback port for the member's way to tls/{address}: {e}"));
+        let listener = StdListener::bind("127.0.0.1:0").map_err(loopback)?;
+        let local = listener.local_addr().map_err(loopback)?;
         let last_error = Arc::new(Mutex::new(None));
         let (errors, remote) = (Arc::clone(&last_error), address.to_string());
         let runtime = serve(listener, move |mut member, _| {

@@ -12,7 +12,7 @@
 use grasp_wire::cell::{CellConfig, TransportKind, ZenohConfig};
 use grasp_wire::messages::{ScoresHeader, WorkHeader};
 use grasp_wire::{Qos, Receiver, Sender, Transport};
-use grasp_wire_zenoh::{Router, Zenoh};
+use grasp_wire_zenoh::{Router, Zenoh, ZenohReceiver, ZenohSender};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
@@ -59,14 +59,31 @@ fn recv_one<H: grasp_wire::WireHeader + Copy>(t: &Zenoh, rx: &mut impl Receiver<
     }
 }
 
-#[test]
-fn messages_arrive_whole_in_order_and_credits_hold_a_sender_at_a_full_receiver() {
-    let (cfg, _router) = cell("zorder");
+/// A cell with two members: `a` sends WorkHeader messages on `topic`, `b` receives them, and
+/// `a` already sees `b`'s receiver. Bind every field you destructure (`_name` for unused
+/// ones): a field left to `..` would drop with the temporary, router and member included.
+struct Pair {
+    cfg: CellConfig,
+    _router: Router,
+    a: Zenoh,
+    b: Zenoh,
+    rx: ZenohReceiver<WorkHeader>,
+    tx: ZenohSender<WorkHeader>,
+}
+
+fn pair(cell_name: &str, topic: &str, qos: Qos) -> Pair {
+    let (cfg, router) = cell(cell_name);
     let a = Zenoh::join(&cfg, "sender").unwrap();
     let b = Zenoh::join(&cfg, "receiver").unwrap();
-    let mut rx = b.receiver::<WorkHeader>("t/one", QOS).unwrap();
-    let mut tx = a.sender::<WorkHeader>("t/one", QOS).unwrap();
+    let rx = b.receiver::<WorkHeader>(topic, qos).unwrap();
+    let tx = a.sender::<WorkHeader>(topic, qos).unwrap();
     until("the receiver to be seen", &a, || tx.receivers() == 1);
+    Pair { cfg, _router: router, a, b, rx, tx }
+}
+
+#[test]
+fn messages_arrive_whole_in_order_and_credits_hold_a_sender_at_a_full_receiver() {
+    let Pair { cfg: _cfg, _router, a, b, mut rx, mut tx } = pair("zorder", "t/one", QOS);
     let big: Vec<u8> = (0..WINDOW as u32 * 30_000).map(|i| (i % 251) as u8).collect();
     for i in 0..WINDOW {
         let h = WorkHeader { kind: 1, n: i as u32, run: 9, frame: i, batch: 100 + i, width: 0, height: 0 };
@@ -187,12 +204,7 @@ fn batch(i: u64) -> WorkHeader {
 
 #[test]
 fn coalesced_messages_travel_together_in_order_with_those_sent_at_once() {
-    let (cfg, _router) = cell("zbundle");
-    let a = Zenoh::join(&cfg, "sender").unwrap();
-    let b = Zenoh::join(&cfg, "receiver").unwrap();
-    let qos = Qos { buffer: 16, ..QOS };
-    let mut rx = b.receiver::<WorkHeader>("t/co", qos).unwrap();
-    let mut tx = a.sender::<WorkHeader>("t/co", qos).unwrap();
+    let Pair { cfg, _router, a, b, mut rx, mut tx } = pair("zbundle", "t/co", Qos { buffer: 16, ..QOS });
     // Counts the zenoh puts on the topic's key (one per bundle), once the router routes to it:
     // a probe from another session came through.
     let (watcher, prober) = (raw_session(&cfg), raw_session(&cfg));
@@ -210,7 +222,6 @@ fn coalesced_messages_travel_together_in_order_with_those_sent_at_once() {
         prober.put("grasp/zbundle/data/t/probe", vec![0u8]).wait().unwrap();
         probes.load(Ordering::SeqCst) > 0
     });
-    until("the receiver to be seen", &a, || tx.receivers() == 1);
     let frame = vec![7u8; 200_000];
     for i in 0..3 {
         assert_eq!(tx.send_coalesced(&batch(i), 8, |p| p.fill(i as u8)).unwrap(), 1);
@@ -238,12 +249,7 @@ fn coalesced_messages_travel_together_in_order_with_those_sent_at_once() {
 
 #[test]
 fn a_sender_out_of_credit_sends_what_it_holds() {
-    let (cfg, _router) = cell("zheld");
-    let a = Zenoh::join(&cfg, "sender").unwrap();
-    let b = Zenoh::join(&cfg, "receiver").unwrap();
-    let mut rx = b.receiver::<WorkHeader>("t/held", QOS).unwrap();
-    let mut tx = a.sender::<WorkHeader>("t/held", QOS).unwrap();
-    until("the receiver to be seen", &a, || tx.receivers() == 1);
+    let Pair { cfg: _cfg, _router, a, b, mut rx, mut tx } = pair("zheld", "t/held", QOS);
     for i in 0..WINDOW {
         assert_eq!(tx.send_coalesced(&batch(i), 4, |_| {}).unwrap(), 1);
     }
@@ -260,12 +266,7 @@ fn a_sender_out_of_credit_sends_what_it_holds() {
 
 #[test]
 fn a_malformed_bundle_is_counted_and_dropped() {
-    let (cfg, _router) = cell("zbadbundle");
-    let a = Zenoh::join(&cfg, "sender").unwrap();
-    let b = Zenoh::join(&cfg, "receiver").unwrap();
-    let mut rx = b.receiver::<WorkHeader>("t/bad", QOS).unwrap();
-    let mut tx = a.sender::<WorkHeader>("t/bad", QOS).unwrap();
-    until("the receiver to be seen", &a, || tx.receivers() == 1);
+    let Pair { cfg, _router, a: _a, b, mut rx, mut tx } = pair("zbadbundle", "t/bad", QOS);
     let raw = raw_session(&cfg);
     // Too short for a record's length; a record longer than the put; a good record followed by
     // a cut-off one (refused whole).

@@ -23,7 +23,6 @@ pub enum BadBundle {
 #[derive(Debug, Default)]
 pub struct BundleWriter {
     bytes: Vec<u8>,
-    count: usize,
 }
 
 impl BundleWriter {
@@ -34,7 +33,6 @@ impl BundleWriter {
         self.bytes.resize(start + RECORD_PREFIX + len, 0);
         self.bytes[start..start + RECORD_PREFIX].copy_from_slice(&len32.to_le_bytes());
         write(&mut self.bytes[start + RECORD_PREFIX..]);
-        self.count += 1;
     }
 
     /// Bytes held, records included.
@@ -42,18 +40,13 @@ impl BundleWriter {
         self.bytes.len()
     }
 
-    /// Messages held.
-    pub fn count(&self) -> usize {
-        self.count
-    }
-
+    /// Nothing held (every message, even an empty one, holds its record's length).
     pub fn is_empty(&self) -> bool {
-        self.count == 0
+        self.bytes.is_empty()
     }
 
     /// The bundle of everything held, leaving the writer empty.
     pub fn take(&mut self) -> Vec<u8> {
-        self.count = 0;
         std::mem::take(&mut self.bytes)
     }
 }
@@ -98,7 +91,7 @@ mod tests {
         w.push(3, |b| b.copy_from_slice(b"abc"));
         w.push(0, |_| {});
         w.push(2, |b| b.copy_from_slice(b"de"));
-        assert_eq!((w.count(), w.len()), (3, 12 + 5));
+        assert_eq!(w.len(), 12 + 5);
         let bytes = w.take();
         assert!(w.is_empty());
         assert_eq!(w.len(), 0);
