@@ -204,6 +204,9 @@ fn a_cell_that_may_not_restart_stops_loudly_when_a_scorer_dies() {
     std::fs::write(&cfg, format!("cell = \"{cell}\"\n[supervisor]\nrestart = \"never\"\n")).unwrap();
     let child = Command::new(bin("grasp")).args(["up", "--config", cfg.to_str().unwrap()]).stderr(std::process::Stdio::piped()).spawn().unwrap();
     wait_for(120, "the cell", || orchestrator_live(cell));
+    // The launcher may still be starting the scorer when the orchestrator is up (a loaded CI
+    // run found none here).
+    wait_for(60, "the cell's scorer", || !pids_of("cnn-scorer", cell).is_empty());
     let scorer = pids_of("cnn-scorer", cell);
     assert_eq!(scorer.len(), 1);
     kill(scorer[0], libc::SIGKILL);
