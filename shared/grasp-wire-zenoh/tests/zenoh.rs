@@ -32,7 +32,14 @@ fn cell(name: &str) -> (CellConfig, Router) {
 fn cell_with(name: &str, change: impl FnOnce(&mut ZenohConfig)) -> (CellConfig, Router) {
     let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
     let ep = format!("tcp/127.0.0.1:{port}");
-    let mut zenoh = ZenohConfig { listen: vec![ep.clone()], connect: vec![ep], connect_timeout_ms: 5000, shared_memory: false, coalesce: true, ..Default::default() };
+    let mut zenoh = ZenohConfig {
+        listen: vec![ep.clone()],
+        connect: vec![ep],
+        connect_timeout_ms: 5000,
+        shared_memory: false,
+        coalesce: true,
+        ..Default::default()
+    };
     change(&mut zenoh);
     let cfg = CellConfig { cell: name.into(), transport: TransportKind::Zenoh, zenoh, ..Default::default() };
     let router = Router::start(&cfg).unwrap();
