@@ -204,6 +204,9 @@ fn real_main() -> Result<()> {
     if matches!(cli.cmd, Cmd::Up(_) | Cmd::Run(_) | Cmd::Sweep(_)) {
         // These start cells: Ctrl-C must reach their clean-up, not kill them mid-start.
         grasp_wire::signals::handle_termination_signals();
+        // A cell's zenoh router runs in this process: its warnings (a link closed, a peer
+        // refused) belong in this command's log, beside its services' own.
+        grasp_service::init_logging_at("warn");
     }
     match cli.cmd {
         Cmd::Detect { images, out, json, scorer, overrides, quiet } => {

@@ -35,7 +35,12 @@ impl ServiceArgs {
 
 /// Logs to stderr as `<time> <level> <service>: message`; `RUST_LOG` filters (default info).
 pub fn init_logging() {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    init_logging_at("info");
+}
+
+/// [`init_logging`] with another level for when `RUST_LOG` is unset.
+pub fn init_logging_at(default: &str) {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default));
     let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_target(true).with_ansi(false).try_init();
 }
 

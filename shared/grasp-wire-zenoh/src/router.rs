@@ -30,11 +30,27 @@ fn path(p: &std::path::Path, key: &str) -> Result<String, WireError> {
     Ok(format!("{:?}", p.display().to_string()))
 }
 
+const BLOCK_WAIT_KEY: &str = "transport/link/tx/queue/congestion_control/block/wait_before_close";
+
+/// How long (microseconds) a blocking put may wait for room in a link's queue before zenoh
+/// closes that link: a quarter of the lease, not zenoh's 5 s. While a put waits on a dead
+/// link (a scorer host's cable pulled), zenoh 1.10 holds that link's queue lock, and tearing
+/// the link down when its lease expires takes the same lock on the process's only TX thread.
+/// With the 5 s wait, a router stopped sending keep-alives on every link for about 3 s, more
+/// than a lease: every member dropped out, and the orchestrator lost the healthy scorer host
+/// too (`RX task failed ... expired` at once in every member's log; hosts test `cut_off`
+/// failed 2 of 7 runs with bundles on). A quarter lease keeps any such stall well inside the
+/// lease of the healthy links (keep-alives go every quarter lease).
+fn block_wait_us(lease_ms: u64) -> u64 {
+    lease_ms.saturating_mul(1000) / 4
+}
+
 /// Settings every session of a cell shares.
 fn base(mode: &str, z: &ZenohConfig) -> Result<zenoh::Config, WireError> {
     let mut c = zenoh::Config::default();
     set(&mut c, "mode", &format!("{mode:?}"))?;
     set(&mut c, "transport/link/tx/lease", &z.lease_ms.to_string())?;
+    set(&mut c, BLOCK_WAIT_KEY, &block_wait_us(z.lease_ms).to_string())?;
     set(&mut c, "scouting/multicast/enabled", "false")?;
     set(&mut c, "transport/shared_memory/enabled", &z.shared_memory.to_string())?;
     // With direct links the router tells each peer where the others listen (gossip, one hop).

@@ -71,10 +71,8 @@ pub struct ZenohConfig {
     pub peer_listen: Vec<String>,
     /// Small messages a service sends in one go (a scorer's answers to a merged pass, the
     /// orchestrator's batches of one loop) travel as one zenoh put ([`crate::bundle`]): fewer
-    /// sends and wake-ups per image. Off by default: across namespace hosts, a cell with it on
-    /// sometimes lost its healthy scorer host too when the other's link was cut (tests/hosts.rs,
-    /// 1-3 of 4 runs; 0 of 4 with it off), and with shared memory on one host it gains only
-    /// 1.00-1.03x (DESIGN.md, "zenoh on one host").
+    /// sends and wake-ups per image: 1.07-1.08x over TCP, 1.00-1.03x with shared memory on one
+    /// host (DESIGN.md, "zenoh on one host").
     pub coalesce: bool,
     /// zenoh shared memory between processes that share /dev/shm (one host): large messages
     /// (3 KB and more) travel as references instead of bytes; across hosts zenoh falls back to
@@ -98,7 +96,7 @@ impl Default for ZenohConfig {
             tls_key_file: PathBuf::new(),
             tls_mtls: false,
             peer_listen: Vec::new(),
-            coalesce: false,
+            coalesce: true,
             shared_memory: true,
         }
     }
