@@ -153,7 +153,10 @@ impl Session {
                             );
                         }
                     }
-                    if self.t.wait(Duration::from_millis(2)).is_err() {
+                    // Over a backend whose wait ends when a result arrives, polling often
+                    // would only wake this process on a scorer's core.
+                    let poll = if self.t.wakes_on_arrival() { Duration::from_millis(20) } else { Duration::from_millis(2) };
+                    if self.t.wait(poll).is_err() {
                         bail!("interrupted; the run's files so far are in {}", dirs);
                     }
                 }

@@ -162,4 +162,11 @@ impl Transport for AnyTransport {
             AnyTransport::Zenoh(t) => t.wait(d),
         }
     }
+
+    fn wakes_on_arrival(&self) -> bool {
+        match self {
+            AnyTransport::Iceoryx(t) => t.wakes_on_arrival(),
+            AnyTransport::Zenoh(t) => t.wakes_on_arrival(),
+        }
+    }
 }

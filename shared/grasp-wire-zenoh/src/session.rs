@@ -479,4 +479,8 @@ impl Transport for Zenoh {
             g = self.wake.cv.wait_timeout(g, (deadline - now).min(SLICE)).expect("wake lock").0;
         }
     }
+
+    fn wakes_on_arrival(&self) -> bool {
+        true
+    }
 }

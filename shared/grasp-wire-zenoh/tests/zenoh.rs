@@ -306,3 +306,23 @@ fn an_observer_sees_the_members_of_a_cell_of_direct_links() {
     names.sort();
     assert_eq!(names, ["cnn-scorer/1", "swarm-orchestrator"]);
 }
+
+/// A member's wait ends when a message arrives, not at its timeout: services idle in one long
+/// wait instead of polling (`grasp_service::Idle`), and still answer at once.
+#[test]
+fn a_wait_ends_when_a_message_arrives() {
+    let Pair { cfg: _cfg, _router, a: _a, b, mut rx, mut tx } = pair("zwake", "t/wake", QOS);
+    assert!(b.wakes_on_arrival());
+    // Whatever woke `b` while the pair was made (members joining) is behind it now.
+    b.wait(Duration::ZERO).unwrap();
+    let waiting = Instant::now();
+    std::thread::scope(|s| {
+        s.spawn(|| assert_eq!(tx.send_bytes(&batch(7), b"wake up").unwrap(), 1));
+        // Also right when the message came before the wait: that wait returns at once.
+        while rx.recv(|h, p| assert_eq!((h.batch, p), (7, &b"wake up"[..]))).unwrap().is_none() {
+            assert!(waiting.elapsed() < Duration::from_secs(5), "no message within 5 s");
+            b.wait(Duration::from_secs(30)).unwrap();
+        }
+    });
+    assert!(waiting.elapsed() < Duration::from_secs(5), "the wait ran to its timeout: {:?}", waiting.elapsed());
+}

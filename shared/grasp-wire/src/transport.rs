@@ -126,4 +126,10 @@ pub trait Transport {
     /// Sleeps for up to `d` (less when a message arrives, on backends that can tell) unless a
     /// termination signal arrived.
     fn wait(&self, d: Duration) -> Result<(), Stop>;
+
+    /// Whether [`Transport::wait`] ends when a message (or a credit grant) arrives. Then a
+    /// service waiting for messages need not poll in short sleeps to answer soon.
+    fn wakes_on_arrival(&self) -> bool {
+        false
+    }
 }
