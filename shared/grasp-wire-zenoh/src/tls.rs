@@ -118,13 +118,25 @@ where
     runtime.spawn(async move {
         loop {
             match listener.accept().await {
-                Ok((tcp, peer)) => drop(tokio::spawn(handle(tcp, peer))),
+                Ok((tcp, peer)) => {
+                    no_delay(&tcp);
+                    drop(tokio::spawn(handle(tcp, peer)))
+                }
                 // Out of descriptors or the like: try again shortly rather than spin.
                 Err(_) => tokio::time::sleep(std::time::Duration::from_millis(10)).await,
             }
         }
     });
     Ok(runtime)
+}
+
+/// Every socket of ours sends at once, as zenoh's own do: with Nagle's algorithm on, each small
+/// message (a batch, its scores, a credit grant) waited for the ACK of the one before, and a
+/// cell over TLS idled 41% of a job on one host (27 images/s against 50 over TCP).
+fn no_delay(tcp: &TcpStream) {
+    if let Err(e) = tcp.set_nodelay(true) {
+        tracing::warn!("cannot turn Nagle's algorithm off on a TLS link: {e}");
+    }
 }
 
 fn resolve(address: &str) -> Result<SocketAddr, WireError> {
@@ -158,7 +170,10 @@ impl Terminator {
                     Err(e) => return tracing::warn!(%peer, "TLS handshake refused: {e}"),
                 };
                 match TcpStream::connect(inner).await {
-                    Ok(mut router) => drop(tokio::io::copy_bidirectional(&mut tls, &mut router).await),
+                    Ok(mut router) => {
+                        no_delay(&router);
+                        drop(tokio::io::copy_bidirectional(&mut tls, &mut router).await)
+                    }
                     Err(e) => tracing::warn!(%peer, "cannot reach the cell's router at {inner}: {e}"),
                 }
             }
@@ -194,7 +209,10 @@ impl Forwarder {
                     *errors.lock().unwrap_or_else(|p| p.into_inner()) = Some(e);
                 };
                 let tcp = match TcpStream::connect(&remote).await {
-                    Ok(t) => t,
+                    Ok(t) => {
+                        no_delay(&t);
+                        t
+                    }
                     Err(e) => return fail(format!("cannot connect: {e}")),
                 };
                 match connector.connect(name, tcp).await {
