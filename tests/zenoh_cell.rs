@@ -13,13 +13,13 @@ fn repo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
 }
 
-/// The shipped zenoh config under another cell name, on a free port (tests run in parallel).
-fn zenoh_config(dir: &Path, cell: &str) -> PathBuf {
+/// The shipped zenoh config under another cell name, on a free port (tests run in parallel),
+/// with `more` lines replaced too.
+fn zenoh_config(dir: &Path, cell: &str, more: &[(&str, String)]) -> PathBuf {
     let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
-    zenoh_local_config(
-        &dir.join(format!("{cell}.toml")),
-        &[("127.0.0.1:7447", format!("127.0.0.1:{port}")), ("cell = \"zlocal\"", format!("cell = \"{cell}\""))],
-    )
+    let mut replace = vec![("127.0.0.1:7447", format!("127.0.0.1:{port}")), ("cell = \"zlocal\"", format!("cell = \"{cell}\""))];
+    replace.extend_from_slice(more);
+    zenoh_local_config(&dir.join(format!("{cell}.toml")), &replace)
 }
 
 fn run_args<'a>(config: &'a str, data: &'a str, scorers: &'a str, run_dir: &'a str, out: &'a str) -> Vec<&'a str> {
@@ -52,13 +52,7 @@ fn the_shipped_zenoh_local_config_equals_in_process_eval() {
 /// the router's gossip); the grasps do not change.
 #[test]
 fn a_cell_with_direct_links_between_members_equals_in_process_eval() {
-    let s = two_scorer_run_equals_eval(|dir| {
-        let config = zenoh_config(dir, "ze2e-peers");
-        let text = std::fs::read_to_string(&config).unwrap();
-        assert!(text.contains("peer_listen = []"), "configs/zenoh-local.toml no longer has its peer_listen line");
-        std::fs::write(&config, text.replace("peer_listen = []", "peer_listen = [\"tcp/127.0.0.1:0\"]")).unwrap();
-        config
-    });
+    let s = two_scorer_run_equals_eval(|dir| zenoh_config(dir, "ze2e-peers", &[("peer_listen = []", "peer_listen = [\"tcp/127.0.0.1:0\"]".into())]));
     assert_eq!(s["scorers_seen"].as_array().unwrap().len(), 2, "{s}");
 }
 
@@ -68,7 +62,7 @@ fn a_cell_with_direct_links_between_members_equals_in_process_eval() {
 #[test]
 fn a_cell_over_mutual_tls_equals_in_process_eval() {
     let s = two_scorer_run_equals_eval(|dir| {
-        let config = zenoh_config(dir, "ze2e-tls");
+        let config = zenoh_config(dir, "ze2e-tls", &[]);
         over_mutual_tls(&config, "127.0.0.1", "localhost", "DNS:localhost");
         config
     });
@@ -82,7 +76,7 @@ fn a_scorer_killed_mid_run_over_zenoh_loses_nothing() {
     synth(&data, 24, 4);
     let eval = eval_report(&data, &[], &d.path().join("eval.json"));
     let cell = "ze2e-kill";
-    let config = zenoh_config(d.path(), cell);
+    let config = zenoh_config(d.path(), cell, &[]);
     let (run_dir, out) = (d.path().join("run"), d.path().join("run.json"));
     let mut child = Command::new(bin("grasp"))
         .args(run_args(config.to_str().unwrap(), data.to_str().unwrap(), "3", run_dir.to_str().unwrap(), out.to_str().unwrap()))

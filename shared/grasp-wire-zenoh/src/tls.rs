@@ -132,10 +132,11 @@ where
 
 /// Every socket of ours sends at once, as zenoh's own do: with Nagle's algorithm on, each small
 /// message (a batch, its scores, a credit grant) waited for the ACK of the one before, and a
-/// cell over TLS idled 41% of a job on one host (27 images/s against 50 over TCP).
+/// cell over TLS idled 41% of a job on one host (DESIGN.md, "Encrypted cells").
 fn no_delay(tcp: &TcpStream) {
     if let Err(e) = tcp.set_nodelay(true) {
-        tracing::warn!("cannot turn Nagle's algorithm off on a TLS link: {e}");
+        let peer = tcp.peer_addr().map_or_else(|_| "?".to_string(), |a| a.to_string());
+        tracing::warn!("cannot turn Nagle's algorithm off on the TLS link to {peer}: {e}");
     }
 }
 

@@ -10,6 +10,8 @@
 //! cannot stop zenoh's runtime before it exits (`grasp_wire_zenoh::stop_runtime`). The cells of
 //! real processes use it (tests/zenoh_cell.rs).
 
+mod support;
+
 use grasp_wire::cell::{CellConfig, TransportKind, ZenohConfig};
 use grasp_wire::messages::ResultHeader;
 use grasp_wire::{Qos, Receiver, Sender, Transport, topics};
@@ -17,6 +19,7 @@ use grasp_wire_zenoh::{Router, Zenoh};
 use std::path::Path;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
+use support::{raw_client, until};
 use zenoh::Wait;
 
 const QOS: Qos = Qos { buffer: 8, max_senders: 2, max_receivers: 2, initial_bytes: 64 };
@@ -55,14 +58,6 @@ fn as_user(cfg: &CellConfig, dir: &Path, user: &str, password: &str) -> CellConf
     c
 }
 
-fn until(what: &str, t: &Zenoh, mut f: impl FnMut() -> bool) {
-    let start = Instant::now();
-    while !f() {
-        assert!(start.elapsed() < Duration::from_secs(10), "timed out waiting for {what}");
-        t.wait(Duration::from_millis(5)).unwrap();
-    }
-}
-
 #[test]
 fn peers_without_valid_credentials_are_turned_away() {
     let d = tempfile::tempdir().unwrap();
@@ -88,17 +83,8 @@ fn an_authenticated_non_member_can_neither_publish_frames_nor_read_results() {
 
     // A guest: valid credentials, not a member. Raw zenoh, so no part of ours is in its way;
     // one session forges, another spies (a session would see its own puts).
-    let raw = |user: &str, password: &str| {
-        let mut zc = zenoh::Config::default();
-        zc.insert_json5("mode", "\"client\"").unwrap();
-        zc.insert_json5("connect/endpoints", &format!("{:?}", cfg.zenoh.connect)).unwrap();
-        zc.insert_json5("scouting/multicast/enabled", "false").unwrap();
-        zc.insert_json5("transport/shared_memory/enabled", "false").unwrap();
-        zc.insert_json5("transport/auth/usrpwd/user", &format!("{user:?}")).unwrap();
-        zc.insert_json5("transport/auth/usrpwd/password", &format!("{password:?}")).unwrap();
-        zenoh::open(zc).wait().expect("a known user may connect")
-    };
-    let (intruder, spy) = (raw("guest", "s3cret-g"), raw("guest", "s3cret-g"));
+    let guest = Some(("guest", "s3cret-g"));
+    let (intruder, spy) = (raw_client(&cfg, guest), raw_client(&cfg, guest));
     let seen: Arc<Mutex<Vec<Vec<u8>>>> = Arc::default();
     let s = seen.clone();
     let _spy = spy
@@ -108,7 +94,7 @@ fn an_authenticated_non_member_can_neither_publish_frames_nor_read_results() {
         .unwrap();
     // The control: the same raw subscription as a member does see the results, so what keeps
     // the guest out below is the access control, not the subscription.
-    let member_spy = raw("member", "s3cret-m");
+    let member_spy = raw_client(&cfg, Some(("member", "s3cret-m")));
     let member_seen: Arc<Mutex<usize>> = Arc::default();
     let m = member_seen.clone();
     let _member_spy = member_spy.declare_subscriber("grasp/zsecure/data/results").callback(move |_| *m.lock().unwrap() += 1).wait().unwrap();

@@ -9,6 +9,8 @@
 //! cannot stop zenoh's runtime before it exits (`grasp_wire_zenoh::stop_runtime`). The cells of
 //! real processes use it (tests/zenoh_cell.rs).
 
+mod support;
+
 use grasp_wire::cell::{CellConfig, TransportKind, ZenohConfig};
 use grasp_wire::messages::{ScoresHeader, WorkHeader};
 use grasp_wire::{Qos, Receiver, Sender, Transport};
@@ -16,6 +18,7 @@ use grasp_wire_zenoh::{Router, Zenoh, ZenohReceiver, ZenohSender};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
+use support::{raw_client, until};
 use zenoh::Wait;
 
 const QOS: Qos = Qos { buffer: 3, max_senders: 1, max_receivers: 2, initial_bytes: 64 };
@@ -37,6 +40,7 @@ fn cell_with(name: &str, change: impl FnOnce(&mut ZenohConfig)) -> (CellConfig, 
         connect: vec![ep],
         connect_timeout_ms: 5000,
         shared_memory: false,
+        // The bundle tests need it on whatever the default is.
         coalesce: true,
         ..Default::default()
     };
@@ -44,15 +48,6 @@ fn cell_with(name: &str, change: impl FnOnce(&mut ZenohConfig)) -> (CellConfig, 
     let cfg = CellConfig { cell: name.into(), transport: TransportKind::Zenoh, zenoh, ..Default::default() };
     let router = Router::start(&cfg).unwrap();
     (cfg, router)
-}
-
-/// Polls `f` until it holds; what the test waits for is named in the panic.
-fn until(what: &str, t: &Zenoh, mut f: impl FnMut() -> bool) {
-    let start = Instant::now();
-    while !f() {
-        assert!(start.elapsed() < Duration::from_secs(10), "timed out waiting for {what}");
-        t.wait(Duration::from_millis(5)).unwrap();
-    }
 }
 
 fn recv_one<H: grasp_wire::WireHeader + Copy>(t: &Zenoh, rx: &mut impl Receiver<H>) -> (H, Vec<u8>) {
@@ -195,16 +190,6 @@ fn no_router_means_the_cell_is_down_and_joining_names_the_endpoint() {
     assert!(e.contains("password_file") && e.contains("/nonexistent/cell-password"), "{e}");
 }
 
-/// A plain zenoh client of the cell's router (no grasp wire): sees and sends raw puts.
-fn raw_session(cfg: &CellConfig) -> zenoh::Session {
-    let mut zc = zenoh::Config::default();
-    zc.insert_json5("mode", "\"client\"").unwrap();
-    zc.insert_json5("connect/endpoints", &format!("{:?}", cfg.zenoh.connect)).unwrap();
-    zc.insert_json5("scouting/multicast/enabled", "false").unwrap();
-    zc.insert_json5("transport/shared_memory/enabled", "false").unwrap();
-    zenoh::open(zc).wait().unwrap()
-}
-
 fn batch(i: u64) -> WorkHeader {
     WorkHeader { kind: 2, n: i as u32, batch: i, ..Default::default() }
 }
@@ -214,7 +199,7 @@ fn coalesced_messages_travel_together_in_order_with_those_sent_at_once() {
     let Pair { cfg, _router, a, b, mut rx, mut tx } = pair("zbundle", "t/co", Qos { buffer: 16, ..QOS });
     // Counts the zenoh puts on the topic's key (one per bundle), once the router routes to it:
     // a probe from another session came through.
-    let (watcher, prober) = (raw_session(&cfg), raw_session(&cfg));
+    let (watcher, prober) = (raw_client(&cfg, None), raw_client(&cfg, None));
     let (puts, probes) = (Arc::new(AtomicUsize::new(0)), Arc::new(AtomicUsize::new(0)));
     let (p, q) = (puts.clone(), probes.clone());
     let _w = watcher
@@ -274,7 +259,7 @@ fn a_sender_out_of_credit_sends_what_it_holds() {
 #[test]
 fn a_malformed_bundle_is_counted_and_dropped() {
     let Pair { cfg, _router, a: _a, b, mut rx, mut tx } = pair("zbadbundle", "t/bad", QOS);
-    let raw = raw_session(&cfg);
+    let raw = raw_client(&cfg, None);
     // Too short for a record's length; a record longer than the put; a good record followed by
     // a cut-off one (refused whole).
     let good = grasp_wire::envelope::encode(1, &batch(9), 2, |p| p.copy_from_slice(b"ok"));
