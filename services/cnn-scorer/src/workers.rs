@@ -27,8 +27,10 @@ pub struct Done {
 }
 
 pub struct Workers {
-    jobs: mpsc::Sender<Vec<Batch>>,
+    /// None once dropping: a closed channel tells each worker to end.
+    jobs: Option<mpsc::Sender<Vec<Batch>>>,
     done: mpsc::Receiver<Done>,
+    threads: Vec<std::thread::JoinHandle<()>>,
     count: usize,
     busy: usize,
 }
@@ -39,15 +41,17 @@ impl Workers {
         let (jobs, job_rx) = mpsc::channel::<Vec<Batch>>();
         let job_rx = Arc::new(Mutex::new(job_rx));
         let (done_tx, done) = mpsc::channel();
+        let mut threads = Vec::with_capacity(count);
         for i in 0..count {
             let net = net.try_clone().map_err(|e| format!("cannot copy the network for a worker: {e}"))?;
             let (job_rx, done_tx) = (Arc::clone(&job_rx), done_tx.clone());
-            std::thread::Builder::new()
+            let thread = std::thread::Builder::new()
                 .name(format!("score-{i}"))
                 .spawn(move || work(net, &job_rx, &done_tx))
                 .map_err(|e| format!("cannot start a scorer worker: {e}"))?;
+            threads.push(thread);
         }
-        Ok(Workers { jobs, done, count, busy: 0 })
+        Ok(Workers { jobs: Some(jobs), done, threads, count, busy: 0 })
     }
 
     /// Whether a worker waits for a pass.
@@ -57,7 +61,8 @@ impl Workers {
 
     pub fn submit(&mut self, batches: Vec<Batch>) {
         self.busy += 1;
-        self.jobs.send(batches).expect("workers live as long as the scorer (a panic aborts it)");
+        let jobs = self.jobs.as_ref().expect("the job channel closes only when the workers are dropped");
+        jobs.send(batches).expect("workers live as long as the scorer (a panic aborts it)");
     }
 
     /// A finished pass, waiting at most `timeout` for one (none when no worker is busy).
@@ -78,6 +83,19 @@ impl Workers {
                 assert!(!disconnected, "every scorer worker is gone");
                 None
             }
+        }
+    }
+}
+
+/// Waits for the passes in flight before the scorer exits: a worker still inside libtorch
+/// while `exit` ran libtorch's global destructors crashed the scorer (SIGSEGV in
+/// `dnnl_primitive_execute`, seen in core dumps of `tests/sweep.rs`'s killed sweep).
+impl Drop for Workers {
+    fn drop(&mut self) {
+        drop(self.jobs.take());
+        for thread in self.threads.drain(..) {
+            // A worker that panicked has already aborted the process (see `work`).
+            let _ = thread.join();
         }
     }
 }
@@ -146,5 +164,24 @@ mod tests {
         }
         assert_eq!(workers.busy, 0);
         assert!(workers.next_done(Duration::ZERO).is_none(), "no pass is left");
+    }
+
+    #[test]
+    fn dropping_the_workers_waits_for_their_passes() {
+        let net = GraspNet::new(ModelSpec { width: 0.25, hidden: 16, ..ModelSpec::default() }, tch::Device::Cpu);
+        let frame = Arc::new(RgbImage::new(224, 224));
+        let grasps = vec![Grasp::new(112.0, 112.0, 0.0, 20.0, 40.0); 32];
+        let mut workers = Workers::start(&net, 2).unwrap();
+        for k in 0..6 {
+            workers.submit(vec![Batch {
+                header: WorkHeader { batch: k, ..WorkHeader::default() },
+                grasps: grasps.clone(),
+                frame: Arc::clone(&frame),
+            }]);
+        }
+        // A worker holds its pass's frame until the pass is done (and the queue holds the
+        // frames of passes not yet taken): once the workers are dropped, only this one is left.
+        drop(workers);
+        assert_eq!(Arc::strong_count(&frame), 1, "a pass still runs after the workers were dropped");
     }
 }
