@@ -40,6 +40,8 @@ mod tests {
     use super::*;
     use tch::{Device, Kind};
 
+    /// In bf16 where this CPU lets oneDNN take it; elsewhere the bf16 call must be refused
+    /// with libtorch's reason (the network then runs eager, `fused.rs`), never crash.
     #[test]
     fn fused_conv_relu_equals_conv_then_relu_in_f32_and_bf16() {
         tch::manual_seed(3);
@@ -49,7 +51,13 @@ mod tests {
                 let w = (Tensor::randn([16, 8, 3, 3], (Kind::Float, Device::Cpu)) * 0.2).to_kind(kind);
                 let b = Tensor::randn([16], (Kind::Float, Device::Cpu)).to_kind(kind);
                 let eager = x.conv2d(&w, Some(&b), [stride, stride], [padding, padding], [1, 1], 1).relu();
-                let fused = conv2d_relu(&x, &w, &b, stride, padding).expect("libtorch has oneDNN on x86-64");
+                let fused = conv2d_relu(&x, &w, &b, stride, padding);
+                if kind == Kind::BFloat16 && !crate::cpu::onednn_takes_bf16() {
+                    let e = fused.expect_err("oneDNN has no bf16 convolution on this CPU");
+                    assert!(e.contains("bf16"), "refused for another reason: {e}");
+                    continue;
+                }
+                let fused = fused.expect("libtorch has oneDNN on x86-64");
                 assert_eq!(fused.size(), eager.size());
                 let diff = (fused.to_kind(Kind::Float) - eager.to_kind(Kind::Float)).abs().max().double_value(&[]);
                 assert_eq!(diff, 0.0, "{kind:?}, {n} patches, stride {stride}");

@@ -22,8 +22,6 @@ pub fn native_bf16() -> Option<&'static str> {
         let l7 = std::arch::x86_64::__cpuid_count(7, 0);
         let l7s1 = std::arch::x86_64::__cpuid_count(7, 1);
         // The kernel must also let processes use the units: it lists the flag only then.
-        let flags = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
-        let listed = |f: &str| flags.lines().filter(|l| l.starts_with("flags")).any(|l| l.split_whitespace().any(|w| w == f));
         if l7.edx & (1 << 22) != 0 && listed("amx_bf16") {
             return Some("amx-bf16");
         }
@@ -36,4 +34,18 @@ pub fn native_bf16() -> Option<&'static str> {
     {
         None
     }
+}
+
+/// Whether libtorch's oneDNN convolutions take bf16 tensors here: they need AVX-512 BW, VL and
+/// DQ, or AVX-NE-CONVERT (libtorch's `mkldnn_bf16_device_check`), and refuse otherwise, so
+/// the fused convolution (`conv_relu.rs`) falls back to eager libtorch. The AVX2-only EPYC
+/// has none of them; bf16 there is emulated and never chosen by `auto`.
+pub fn onednn_takes_bf16() -> bool {
+    listed("avx_ne_convert") || ["avx512bw", "avx512vl", "avx512dq"].iter().all(|f| listed(f))
+}
+
+/// Whether the kernel lists `flag` for this CPU in /proc/cpuinfo.
+fn listed(flag: &str) -> bool {
+    let info = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+    info.lines().filter(|l| l.starts_with("flags")).any(|l| l.split_whitespace().any(|w| w == flag))
 }
