@@ -31,6 +31,10 @@ pub(crate) fn tls_address(endpoint: &str) -> Option<&str> {
     endpoint.strip_prefix("tls/")
 }
 
+/// Bytes each direction of a tunnel reads before it writes (tokio's default is 8 KiB): a
+/// frame crosses as TLS records of 16 KiB, rustls's largest, not 8 KiB ones.
+const COPY_BUFFER: usize = 64 * 1024;
+
 /// *ring*, which zenoh already builds. rustls 0.23.48 deprecated it for lacking post-quantum
 /// key exchange in favour of aws-lc-rs, a large C build on every machine; kept deliberately.
 #[allow(deprecated)]
@@ -173,7 +177,7 @@ impl Terminator {
                 match TcpStream::connect(inner).await {
                     Ok(mut router) => {
                         no_delay(&router);
-                        drop(tokio::io::copy_bidirectional(&mut tls, &mut router).await)
+                        drop(tokio::io::copy_bidirectional_with_sizes(&mut tls, &mut router, COPY_BUFFER, COPY_BUFFER).await)
                     }
                     Err(e) => tracing::warn!(%peer, "cannot reach the cell's router at {inner}: {e}"),
                 }
@@ -217,7 +221,7 @@ impl Forwarder {
                     Err(e) => return fail(format!("cannot connect: {e}")),
                 };
                 match connector.connect(name, tcp).await {
-                    Ok(mut tls) => drop(tokio::io::copy_bidirectional(&mut member, &mut tls).await),
+                    Ok(mut tls) => drop(tokio::io::copy_bidirectional_with_sizes(&mut member, &mut tls, COPY_BUFFER, COPY_BUFFER).await),
                     Err(e) => fail(format!("handshake failed: {e}")),
                 }
             }
