@@ -345,7 +345,13 @@ impl Cell {
         for p in &mut self.procs {
             loop {
                 match p.child.try_wait() {
-                    Ok(Some(_)) | Err(_) => break,
+                    Ok(Some(status)) => {
+                        if let Some(what) = unclean_stop(status) {
+                            eprintln!("cell {}: {} (pid {}) {what}", self.cfg.cell, p.role, p.child.id());
+                        }
+                        break;
+                    }
+                    Err(_) => break,
                     Ok(None) if Instant::now() >= deadline => {
                         eprintln!("cell {}: {} (pid {}) ignored SIGTERM; killing it", self.cfg.cell, p.role, p.child.id());
                         let _ = p.child.kill();
@@ -362,6 +368,21 @@ impl Cell {
         if let Err(e) = grasp_transport::clean_stale(&self.cfg) {
             eprintln!("cell {}: cleaning up: {e}", self.cfg.cell);
         }
+    }
+}
+
+/// How a child's end after our SIGTERM was not the clean exit it should be: a crash while it
+/// stopped (a scorer's libtorch workers once segfaulted there) would otherwise go unseen,
+/// since the cell is going down anyway.
+fn unclean_stop(status: std::process::ExitStatus) -> Option<String> {
+    use std::os::unix::process::ExitStatusExt;
+    match (status.code(), status.signal()) {
+        (Some(0), _) => None,
+        // Ended by the SIGTERM itself, before its handler was installed.
+        (_, Some(libc::SIGTERM)) => None,
+        (_, Some(sig)) => Some(format!("died of signal {sig} while stopping{}", if status.core_dumped() { " (core dumped)" } else { "" })),
+        (Some(code), _) => Some(format!("exited with code {code} while stopping")),
+        (None, None) => None,
     }
 }
 
@@ -394,4 +415,22 @@ pub fn cell_config(path: Option<&Path>, cell: Option<&str>, scorers: Option<usiz
     }
     cfg.validate().map_err(|e| anyhow::anyhow!(e))?;
     Ok(cfg)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::unclean_stop;
+    use std::os::unix::process::ExitStatusExt;
+    use std::process::ExitStatus;
+
+    #[test]
+    fn only_a_crash_or_a_failure_while_stopping_is_reported() {
+        // Raw wait statuses: exit code in bits 8-15, a terminating signal in bits 0-6, 0x80 if
+        // it dumped core.
+        assert_eq!(unclean_stop(ExitStatus::from_raw(0)), None);
+        assert_eq!(unclean_stop(ExitStatus::from_raw(libc::SIGTERM)), None);
+        assert_eq!(unclean_stop(ExitStatus::from_raw(libc::SIGSEGV | 0x80)).as_deref(), Some("died of signal 11 while stopping (core dumped)"));
+        assert_eq!(unclean_stop(ExitStatus::from_raw(libc::SIGABRT)).as_deref(), Some("died of signal 6 while stopping"));
+        assert_eq!(unclean_stop(ExitStatus::from_raw(3 << 8)).as_deref(), Some("exited with code 3 while stopping"));
+    }
 }
