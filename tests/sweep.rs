@@ -11,13 +11,16 @@ use std::process::Command;
 /// trials.parquet as pyarrow reads it, one JSON object per row, while the sweep may be
 /// replacing it. The file is replaced whole (rename), but `pq.read_table(path)` opens a path
 /// twice (footer, then data), and a rename in between pairs one file's footer with the next
-/// one's bytes; so the bytes are read once and parsed from memory. With pyarrow's thread pools
-/// off: its threaded read of a buffer sometimes aborts at interpreter exit (apache/arrow#34314;
-/// scripts/pyarrow_exit_check.sh counts it).
+/// one's bytes; so the bytes are read once and parsed from memory. pyarrow sometimes aborts at
+/// interpreter exit, after printing the rows, when a thread pool is torn down with a worker
+/// alive (apache/arrow#34314; scripts/pyarrow_exit_check.sh counts it). Its pools off made that
+/// rare, not impossible (one abort in 19 runs of this file), so the script ends with
+/// `os._exit`, which runs no C++ destructors at all: an error before it still fails the read.
 fn trials(dir: &Path) -> Vec<serde_json::Value> {
-    let q = "import pyarrow as pa, pyarrow.parquet as pq, json, sys; \
+    let q = "import pyarrow as pa, pyarrow.parquet as pq, json, os, sys; \
              data = open(sys.argv[1] + '/trials.parquet', 'rb').read(); \
-             print(json.dumps(pq.read_table(pa.BufferReader(data), use_threads=False, pre_buffer=False).to_pylist()))";
+             print(json.dumps(pq.read_table(pa.BufferReader(data), use_threads=False, pre_buffer=False).to_pylist())); \
+             sys.stdout.flush(); os._exit(0)";
     let out = ok(&Command::new(python()).arg("-c").arg(q).arg(dir).output().unwrap());
     serde_json::from_str::<serde_json::Value>(&out).unwrap().as_array().unwrap().clone()
 }
