@@ -181,8 +181,7 @@ fn frames_per_camera(run_dir: &Path) -> String {
         "import duckdb; print(duckdb.sql(\"select camera, count(distinct frame) from read_parquet('{}/results*.parquet') group by camera order by camera\").fetchall())",
         run_dir.display()
     );
-    let out = Command::new(python).args(["-c", &q]).output().unwrap();
-    ok(&out).trim().to_string()
+    python_script(&python, &q, &[]).trim().to_string()
 }
 
 #[test]

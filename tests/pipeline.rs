@@ -88,8 +88,8 @@ print(json.dumps({
     "best_flags": duckdb.sql(f"select count(*) from read_parquet('{run}/candidates*.parquet') where best_so_far").fetchall()[0][0],
 }))
 "#;
-    let out = Command::new(&python).arg("-c").arg(script).arg(&run_dir).arg(RERANKED_BEST_SQL).output().expect("run python");
-    let doc: serde_json::Value = serde_json::from_str(&ok(&out)).unwrap();
+    let out = python_script(&python, script, &[run_dir.as_os_str(), std::ffi::OsStr::new(RERANKED_BEST_SQL)]);
+    let doc: serde_json::Value = serde_json::from_str(&out).unwrap();
     assert_eq!(doc["cand_rows"], s["candidate_rows"]);
     for c in ["run_id", "frame", "image", "camera", "iteration", "particle", "x", "y", "theta", "h", "w", "score", "best_so_far"] {
         assert!(doc["cand_cols"].as_array().unwrap().iter().any(|n| n == c), "candidates lack {c}");

@@ -17,7 +17,7 @@ const NO_RESTART: &str = "[supervisor]\nrestart = \"never\"\n";
 
 fn duckdb(python: &str, run_dir: &Path, query: &str) -> String {
     let script = format!("import duckdb, sys; run = sys.argv[1]; print(duckdb.sql(f\"{query}\").fetchall())");
-    ok(&Command::new(python).arg("-c").arg(script).arg(run_dir).output().expect("run python")).trim().to_string()
+    python_script(python, &script, &[run_dir.as_os_str()]).trim().to_string()
 }
 
 fn result_parts(run_dir: &Path) -> usize {

@@ -118,7 +118,7 @@ fn a_soak_with_scorers_killed_every_two_seconds_loses_no_frame_and_grows_no_memo
 
     // Every frame of every run exactly once, over all runs' files.
     let q = "import duckdb, sys; print(duckdb.sql(f\"select count(*), count(distinct (run_id, frame)), count(distinct run_id) from read_parquet('{sys.argv[1]}/*/results*.parquet') where rank = 0\").fetchall())";
-    let counted = ok(&Command::new(&python).arg("-c").arg(q).arg(d.path().join("runs")).output().unwrap());
+    let counted = python_script(&python, q, &[d.path().join("runs").as_os_str()]);
     assert_eq!(counted.trim(), format!("[({frames}, {frames}, {runs})]"));
 
     // Memory: per role, the largest RSS of the last third of the soak against the first third.

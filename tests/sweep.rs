@@ -4,30 +4,27 @@
 
 mod common;
 
-use common::{bin, grasp, json, kill, ok, pids_of, python, shared_datasets, synth, wait_for};
+use common::{bin, grasp, json, kill, ok, pids_of, python, python_script, shared_datasets, synth, wait_for};
 use std::path::Path;
 use std::process::Command;
 
 /// trials.parquet as pyarrow reads it, one JSON object per row, while the sweep may be
 /// replacing it. The file is replaced whole (rename), but `pq.read_table(path)` opens a path
 /// twice (footer, then data), and a rename in between pairs one file's footer with the next
-/// one's bytes; so the bytes are read once and parsed from memory. pyarrow sometimes aborts at
-/// interpreter exit, after printing the rows, when a thread pool is torn down with a worker
-/// alive (apache/arrow#34314; scripts/pyarrow_exit_check.sh counts it). Its pools off made that
-/// rare, not impossible (one abort in 19 runs of this file), so the script ends with
-/// `os._exit`, which runs no C++ destructors at all: an error before it still fails the read.
+/// one's bytes; so the bytes are read once and parsed from memory. With pyarrow's thread pools
+/// off, as README advises: its threaded read of a buffer aborted at exit far more often (the
+/// exit itself is guarded in `python_script`).
 fn trials(dir: &Path) -> Vec<serde_json::Value> {
-    let q = "import pyarrow as pa, pyarrow.parquet as pq, json, os, sys; \
+    let q = "import pyarrow as pa, pyarrow.parquet as pq, json, sys; \
              data = open(sys.argv[1] + '/trials.parquet', 'rb').read(); \
-             print(json.dumps(pq.read_table(pa.BufferReader(data), use_threads=False, pre_buffer=False).to_pylist())); \
-             sys.stdout.flush(); os._exit(0)";
-    let out = ok(&Command::new(python()).arg("-c").arg(q).arg(dir).output().unwrap());
+             print(json.dumps(pq.read_table(pa.BufferReader(data), use_threads=False, pre_buffer=False).to_pylist()))";
+    let out = python_script(&python(), q, &[dir.as_os_str()]);
     serde_json::from_str::<serde_json::Value>(&out).unwrap().as_array().unwrap().clone()
 }
 
 fn duckdb(query: &str, dir: &Path) -> String {
     let script = format!("import duckdb, sys; d = sys.argv[1]; print(duckdb.sql(f\"{query}\").fetchall())");
-    ok(&Command::new(python()).arg("-c").arg(script).arg(dir).output().unwrap()).trim().to_string()
+    python_script(&python(), &script, &[dir.as_os_str()]).trim().to_string()
 }
 
 fn complete(rows: &[serde_json::Value]) -> usize {

@@ -12,6 +12,18 @@ pub fn python() -> String {
     std::env::var("GRASP_PYTHON").expect("GRASP_PYTHON is not set: run the suite through scripts/test.sh (it installs pyarrow, duckdb and polars)")
 }
 
+/// Runs one of the tests' own Python scripts (pyarrow, DuckDB, polars) with `python`
+/// (`python()`, asked for first so that a missing reader fails a test before its long part)
+/// and `args`; its stdout, or a failed test showing its output. The script ends in
+/// `os._exit(0)` after flushing: pyarrow sometimes aborts at interpreter exit, after printing
+/// its answer, when a C++ thread pool is torn down with a worker alive (apache/arrow#34314,
+/// `scripts/pyarrow_exit_check.sh`; it failed `tests/sweep.rs` in CI), and `_exit` runs no C++
+/// destructors. An error in the script still fails it, with its traceback.
+pub fn python_script(python: &str, script: &str, args: &[&std::ffi::OsStr]) -> String {
+    let script = format!("{script}\nimport os as _os, sys as _sys\n_sys.stdout.flush()\n_os._exit(0)\n");
+    ok(&Command::new(python).arg("-c").arg(script).args(args).output().unwrap_or_else(|e| panic!("cannot run {python}: {e}")))
+}
+
 /// DuckDB: each frame's best re-ranked candidate of the run in `{run}` (substituted by the
 /// caller): the detector re-ranks its best candidates by the mean of their search score and
 /// their turned view's (phase 'rerank', same rectangle, angle + pi), so the top-1 result is the

@@ -30,8 +30,8 @@ pub struct Workers {
     /// None once dropping: a closed channel tells each worker to end.
     jobs: Option<mpsc::Sender<Vec<Batch>>>,
     done: mpsc::Receiver<Done>,
+    /// One per worker; drained only when dropping.
     threads: Vec<std::thread::JoinHandle<()>>,
-    count: usize,
     busy: usize,
 }
 
@@ -51,12 +51,12 @@ impl Workers {
                 .map_err(|e| format!("cannot start a scorer worker: {e}"))?;
             threads.push(thread);
         }
-        Ok(Workers { jobs: Some(jobs), done, threads, count, busy: 0 })
+        Ok(Workers { jobs: Some(jobs), done, threads, busy: 0 })
     }
 
     /// Whether a worker waits for a pass.
     pub fn has_idle(&self) -> bool {
-        self.busy < self.count
+        self.busy < self.threads.len()
     }
 
     pub fn submit(&mut self, batches: Vec<Batch>) {

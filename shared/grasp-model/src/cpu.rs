@@ -44,8 +44,14 @@ pub fn onednn_takes_bf16() -> bool {
     listed("avx_ne_convert") || ["avx512bw", "avx512vl", "avx512dq"].iter().all(|f| listed(f))
 }
 
-/// Whether the kernel lists `flag` for this CPU in /proc/cpuinfo.
+/// Whether the kernel lists `flag` for this CPU in /proc/cpuinfo (read once: the flags do not
+/// change while a process runs).
 fn listed(flag: &str) -> bool {
-    let info = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
-    info.lines().filter(|l| l.starts_with("flags")).any(|l| l.split_whitespace().any(|w| w == flag))
+    static FLAGS: std::sync::OnceLock<std::collections::HashSet<String>> = std::sync::OnceLock::new();
+    FLAGS
+        .get_or_init(|| {
+            let info = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+            info.lines().filter(|l| l.starts_with("flags")).flat_map(str::split_whitespace).map(str::to_string).collect()
+        })
+        .contains(flag)
 }
