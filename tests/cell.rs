@@ -114,12 +114,17 @@ fn a_cell_starts_after_a_crash_takes_jobs_and_new_scorers_and_stops_cleanly() {
 #[test]
 fn a_launcher_killed_with_sigkill_takes_its_cell_with_it() {
     let cell = "e2e-orphan";
-    let mut launcher = up(cell);
-    wait_for(120, "the cell", || orchestrator_live(cell));
-    let services: Vec<i32> = ["camera-ingest", "preprocess", "swarm-orchestrator", "cnn-scorer"].iter().flat_map(|b| pids_of(b, cell)).collect();
+    // Killed when the test ends, passing or not: a failed assertion before the SIGKILL below
+    // left this cell running and failed the next runs of the test.
+    let mut launcher = KillOnDrop(up(cell));
+    // The orchestrator can be live before the launcher has started every other service (a
+    // clean-clone CI run saw three).
+    let running = || ["camera-ingest", "preprocess", "swarm-orchestrator", "cnn-scorer"].iter().flat_map(|b| pids_of(b, cell)).collect::<Vec<i32>>();
+    wait_for(120, "the cell and its four services", || orchestrator_live(cell) && running().len() >= 4);
+    let services = running();
     assert_eq!(services.len(), 4, "four services in the cell");
-    kill(launcher.id() as i32, libc::SIGKILL);
-    launcher.wait().unwrap();
+    kill(launcher.0.id() as i32, libc::SIGKILL);
+    launcher.0.wait().unwrap();
     // Without PR_SET_PDEATHSIG they lived on as an orphan cell that the next `grasp run`
     // silently joined.
     wait_for(30, "the orphaned services to exit", || services.iter().all(|&p| is_zombie(p) || !std::path::Path::new(&format!("/proc/{p}")).exists()));
