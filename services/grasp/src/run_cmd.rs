@@ -268,7 +268,9 @@ pub fn up(cmd: UpCmd) -> Result<()> {
 }
 
 /// The job of the run in `dir`, to resume it: the same run id, name, dataset, model and
-/// detector, with the frames already in its results skipped.
+/// detector, with the frames whose rows are all on disk skipped. The run is checked first
+/// ([`grasp_store::check_run`]): frames with incomplete rows (a write that failed, a disk that
+/// filled up) are searched again, and the orchestrator removes their leftover rows.
 fn resumed_job(dir: &Path, earlier: JobSpec, setup_fingerprint: &str) -> Result<JobSpec> {
     let mut job = earlier;
     if job.model_fingerprint != setup_fingerprint {
@@ -280,7 +282,16 @@ fn resumed_job(dir: &Path, earlier: JobSpec, setup_fingerprint: &str) -> Result<
         );
     }
     job.resume = true;
-    job.skip_frames = grasp_store::frames_in_results(dir)?.into_iter().collect();
+    let check = grasp_store::check_run(dir, job.log_candidates)?;
+    if !check.incomplete.is_empty() || !check.duplicated.is_empty() {
+        eprintln!(
+            "{}: {} frame(s) have results without all their candidates, or candidates without results, and {} have rows twice: their incomplete rows are removed and they are searched again",
+            dir.display(),
+            check.incomplete.len(),
+            check.duplicated.len()
+        );
+    }
+    job.skip_frames = check.complete.into_iter().collect();
     job.out_dir = dir.display().to_string();
     Ok(job)
 }

@@ -17,6 +17,7 @@ mod restart;
 mod run;
 mod scorers;
 mod shared;
+mod store_retry;
 
 use clap::Parser;
 use grasp_service::{Idle, ServiceArgs, ServiceError};
@@ -88,6 +89,8 @@ struct Orchestrator<T: Transport> {
     jobs: VecDeque<JobSpec>,
     active: Option<Active>,
     flush: Flush,
+    /// How long a run's failing writes are retried before it gives up.
+    store_retry: Duration,
     results: T::Sender<ResultHeader>,
     /// Per-camera result topics, opened as cameras show up.
     camera_results: BTreeMap<u32, T::Sender<ResultHeader>>,
@@ -121,6 +124,7 @@ fn run(args: &Args) -> Result<(), ServiceError> {
             result_group: cfg.orchestrator.result_row_group,
             every: Duration::from_millis(cfg.orchestrator.flush_ms),
         },
+        store_retry: Duration::from_millis(cfg.orchestrator.store_retry_ms),
         results,
         camera_results: BTreeMap::new(),
         outbox: VecDeque::new(),
@@ -197,11 +201,12 @@ fn run(args: &Args) -> Result<(), ServiceError> {
             last_refresh = Instant::now();
         }
         worked |= o.receive_scores()?;
+        worked |= o.retry_stores();
         // Take new frames while there is room; none once the job's END arrived (the next
-        // job's frames wait until this one is closed).
+        // job's frames wait until this one is closed), and none while a run's writes fail.
         let room = cfg.frames_in_flight(o.scorers.usable());
         while let Some(a) = o.active.as_ref() {
-            if a.ended || a.frames.len() >= room {
+            if a.ended || a.frames.len() >= room || a.runs.values().any(Run::is_store_stalled) {
                 break;
             }
             match prepared.recv(|h, p| o.take_prepared(h, p))? {
@@ -239,7 +244,7 @@ impl<T: Transport> Orchestrator<T> {
             return false;
         }
         let Some(a) = self.active.as_mut() else { return false };
-        let done: Vec<u64> = a.runs.iter().filter(|(_, r)| r.is_complete()).map(|(&id, _)| id).collect();
+        let done: Vec<u64> = a.runs.iter_mut().filter_map(|(&id, r)| r.ready_to_close().then_some(id)).collect();
         for id in &done {
             let summary = a.runs.remove(id).expect("listed above").close();
             let h = ResultHeader { kind: result_kind::DONE, run: summary.run, seq: summary.frames, ..Default::default() };
@@ -251,6 +256,28 @@ impl<T: Transport> Orchestrator<T> {
             restart::clear(&self.cell);
         }
         !done.is_empty()
+    }
+
+    /// Retries the writes of the runs whose writes failed (see `store_retry`); a run that gave
+    /// up releases the frames it had in flight.
+    fn retry_stores(&mut self) -> bool {
+        let Some(a) = self.active.as_mut() else { return false };
+        let mut released = Vec::new();
+        let mut changed = false;
+        for r in a.runs.values_mut() {
+            match r.retry_store(self.store_retry) {
+                store_retry::Retry::Healthy | store_retry::Retry::Waiting => {}
+                store_retry::Retry::Recovered => changed = true,
+                store_retry::Retry::GaveUp(seqs) => {
+                    released.extend(seqs);
+                    changed = true;
+                }
+            }
+        }
+        for seq in released {
+            self.frame_done(seq);
+        }
+        changed
     }
 
     fn refresh(&mut self, t: &T) -> Result<(), WireError> {

@@ -1,7 +1,7 @@
 //! Surviving its own death. While a job runs, it is recorded beside the cell
 //! (`$TMPDIR/grasp-cell-<cell>/active-job.json`); an orchestrator that its launcher restarted
 //! (`--resume-active-job`) continues that job: every run resumes from its directory, frames
-//! already in a run's results are not searched again, and the cameras replay the rest.
+//! whose rows are all on disk are not searched again, and the cameras replay the rest.
 //!
 //! The resumed job gets a new job id. Frames of the old job may still be in the pipeline
 //! (camera-ingest finishing its replay, preprocess's queue); under the new id they are told
@@ -45,7 +45,7 @@ pub fn resumed(cell: &str) -> Result<Option<JobSpec>, String> {
     let runs = job.runs();
     let mut skip: Option<std::collections::BTreeSet<u64>> = None;
     for r in &runs {
-        let done = grasp_store::frames_in_results(std::path::Path::new(&r.out_dir)).map_err(|e| e.to_string())?;
+        let done = grasp_store::check_run(std::path::Path::new(&r.out_dir), r.log_candidates).map_err(|e| e.to_string())?.complete;
         skip = Some(match skip {
             None => done,
             Some(s) => s.intersection(&done).copied().collect(),

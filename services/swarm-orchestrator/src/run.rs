@@ -1,6 +1,7 @@
 //! One run in the orchestrator: its job, its Parquet writer, the swarms in flight and the
 //! counters its summary reports.
 
+use crate::store_retry::{Retry, StoreStall};
 use grasp_core::detect::{Detected, Detection};
 use grasp_core::metric::{Labels, judge};
 use grasp_core::outcome::{FailedFrame, FrameOutcome, RunSummary};
@@ -11,7 +12,7 @@ use grasp_core::{Grasp, Point, Rectangle};
 use grasp_store::{CandidateBatch, Flush, RunMeta, RunWriter};
 use grasp_wire::job::JobSpec;
 use std::collections::BTreeMap;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 /// One frame's swarm.
 pub struct Slot {
@@ -65,6 +66,11 @@ pub struct Run {
     pub unscorable: Option<String>,
     /// Particles scored for another run of the job and handed to this one.
     pub evaluations_shared: u64,
+    /// Set while the run's writes fail: it takes no new frames meanwhile.
+    store: Option<StoreStall>,
+    /// Set when the writes failed past the retry window and the run ended: the frames it had
+    /// in flight then, never finished.
+    abandoned: Option<u64>,
 }
 
 impl Run {
@@ -109,7 +115,10 @@ impl Run {
                 (None, Some(e.to_string()))
             }
         };
-        let resumed = writer.as_ref().map_or(0, |w| w.done().len() as u64);
+        let resumed = writer.as_ref().map_or(0, |w| w.on_disk().len() as u64);
+        if let Some(w) = writer.as_ref().filter(|w| !w.repaired().is_empty()) {
+            tracing::warn!(run = job.run, frames = w.repaired().len(), "frames with incomplete rows on disk were removed and are searched again");
+        }
         tracing::info!(run = job.run, name = job.name, out = job.out_dir, resumed, "run started");
         Run {
             job,
@@ -129,17 +138,92 @@ impl Run {
             batches_by_scorer: Default::default(),
             unscorable: None,
             evaluations_shared: 0,
+            store: None,
+            abandoned: None,
         }
     }
 
     /// Whether frame `seq` is still to be searched: not in flight, not finished (in this
     /// attempt or, for a resumed run, an earlier one).
     pub fn wants(&self, seq: u64) -> bool {
-        !self.slots.contains_key(&seq) && !self.writer.as_ref().is_some_and(|w| w.done().contains(&seq))
+        self.abandoned.is_none() && !self.slots.contains_key(&seq) && !self.writer.as_ref().is_some_and(|w| w.is_finished(seq))
     }
 
     pub fn is_complete(&self) -> bool {
-        self.total == Some(self.finished) && self.slots.is_empty()
+        self.abandoned.is_some() || (self.total == Some(self.finished) && self.slots.is_empty())
+    }
+
+    /// Whether the run's writes are failing: it takes no new frames until they succeed.
+    pub fn is_store_stalled(&self) -> bool {
+        self.store.is_some()
+    }
+
+    /// A complete run may close once its rows are on disk: the last rows are written here, and
+    /// a failure stalls the run (retried by [`Run::retry_store`]) instead of closing it.
+    pub fn ready_to_close(&mut self) -> bool {
+        if self.abandoned.is_some() {
+            return true;
+        }
+        if !self.is_complete() || self.store.is_some() {
+            return false;
+        }
+        match self.writer.as_mut().map(|w| w.flush()) {
+            Some(Err(e)) => {
+                self.store_failed(e.to_string());
+                false
+            }
+            _ => true,
+        }
+    }
+
+    /// A write failed: the rows stay with the writer, and the run stalls (or stays stalled).
+    fn store_failed(&mut self, error: String) {
+        let held = self.writer.as_ref().map_or(0, |w| w.unwritten().len());
+        match self.store.as_mut() {
+            Some(s) => s.failed_again(error),
+            None => {
+                tracing::error!(run = self.job.run, held, "{error}: taking no new frames and retrying the write");
+                self.store = Some(StoreStall::new(error));
+            }
+        }
+    }
+
+    /// Retries a stalled run's write when due. Past `window` of failures it gives up: the
+    /// frames still in flight are dropped (returned, for the orchestrator to release) and the
+    /// run ends with the error.
+    pub fn retry_store(&mut self, window: Duration) -> Retry {
+        let Some(stall) = self.store.as_ref() else { return Retry::Healthy };
+        if !stall.due() {
+            return Retry::Waiting;
+        }
+        let Some(w) = self.writer.as_mut() else { return Retry::Healthy };
+        match w.flush() {
+            Ok(()) => {
+                let s = self.store.take().expect("stalled above");
+                tracing::warn!(run = self.job.run, tries = s.tries, after_s = s.stalled_for().as_secs_f64(), "writes succeed again; taking frames");
+                Retry::Recovered
+            }
+            Err(e) => {
+                self.store_failed(e.to_string());
+                let s = self.store.as_ref().expect("stalled above");
+                if s.stalled_for() < window {
+                    return Retry::Waiting;
+                }
+                let dropped: Vec<u64> = std::mem::take(&mut self.slots).into_keys().collect();
+                let unwritten = w_unwritten(self.writer.as_ref()) + dropped.len() as u64;
+                let msg = format!(
+                    "{}; writes failed for {:.0} s ({} tries), so the run stopped with {unwritten} frame(s) searched but not on disk; once the disk has room, `grasp run --resume {}` searches every frame whose rows are not on disk",
+                    s.error,
+                    s.stalled_for().as_secs_f64(),
+                    s.tries,
+                    self.job.out_dir
+                );
+                tracing::error!(run = self.job.run, "{msg}");
+                self.error = Some(msg);
+                self.abandoned = Some(dropped.len() as u64);
+                Retry::GaveUp(dropped)
+            }
+        }
     }
 
     pub fn mark_first_frame(&mut self) {
@@ -255,15 +339,26 @@ impl Run {
         if let Some(w) = self.writer.as_mut()
             && let Err(e) = w.add_result(o)
         {
-            self.error.get_or_insert(e.to_string());
+            self.store_failed(e.to_string());
         }
     }
 
-    /// Closes the files and writes run.json.
+    /// Closes the files and writes run.json: what is on disk, and what is not.
     pub fn close(mut self) -> RunSummary {
-        let candidate_rows = self.writer.as_ref().map_or(0, |w| w.candidate_rows());
+        let mut candidate_rows = self.writer.as_ref().map_or(0, |w| w.candidate_rows());
         let mut candidates_bytes = 0;
-        if let Some(w) = self.writer.take() {
+        let mut on_disk = self.writer.as_ref().map(|w| w.on_disk().clone());
+        if self.abandoned.is_some() {
+            // The failed writes may have left a pair of parts on disk after all (the directory's
+            // fsync failed after the rename): count what the files hold.
+            let dir = std::path::Path::new(&self.job.out_dir);
+            if let Ok(c) = grasp_store::check_run(dir, self.job.log_candidates) {
+                on_disk = Some(c.complete);
+                candidate_rows = grasp_store::count_table(dir, grasp_store::CANDIDATES).map_or(candidate_rows, |(rows, _, _)| rows);
+            }
+        } else if let Some(w) = self.writer.take() {
+            candidate_rows = w.candidate_rows();
+            on_disk = Some(w.on_disk().clone());
             match w.finish() {
                 Ok(b) => candidates_bytes = b,
                 Err(e) => {
@@ -271,7 +366,14 @@ impl Run {
                 }
             }
         }
-        let frames = self.total.unwrap_or(self.finished) + self.resumed;
+        // A run that gave up counts the frames it had in flight; those it never took are
+        // counted once the cameras' END said how many there are.
+        let searched = self.total.unwrap_or(0).max(self.finished + self.abandoned.unwrap_or(0));
+        let frames = searched + self.resumed;
+        let written = on_disk.as_ref().map_or(0, |d| d.len() as u64);
+        let stored_ok = self.abandoned.is_none() && self.error.is_none();
+        let failed_on_disk = self.failed.iter().filter(|f| on_disk.as_ref().is_some_and(|d| d.contains(&f.seq))).count() as u64;
+        let frames_ok = if stored_ok { frames - self.failed.len() as u64 } else { written.saturating_sub(failed_on_disk) };
         let s = RunSummary {
             run: self.job.run,
             name: self.job.name.clone(),
@@ -280,12 +382,14 @@ impl Run {
             frames,
             frames_resumed: self.resumed,
             frames_dropped: self.dropped,
-            frames_ok: frames - self.failed.len() as u64,
+            frames_ok,
             frames_failed: self.failed,
+            frames_written: written,
+            frames_unwritten: frames.saturating_sub(written),
             wall_s: self.first_frame.map_or(0.0, |t| t.elapsed().as_secs_f64()),
             candidate_rows,
             candidates_bytes,
-            bytes_per_candidate: (candidate_rows > 0).then(|| candidates_bytes as f64 / candidate_rows as f64),
+            bytes_per_candidate: (candidate_rows > 0 && candidates_bytes > 0).then(|| candidates_bytes as f64 / candidate_rows as f64),
             scorers_seen: self.scorers_seen,
             scorers_lost: self.scorers_lost,
             batches_resent: self.resent,
@@ -300,9 +404,13 @@ impl Run {
         if let Err(e) = grasp_store::write_summary(std::path::Path::new(&self.job.out_dir), &s) {
             tracing::error!(run = s.run, "{e}");
         }
-        tracing::info!(run = s.run, frames = s.frames, failed = s.frames_failed.len(), wall_s = s.wall_s, "run finished");
+        tracing::info!(run = s.run, frames = s.frames, written = s.frames_written, failed = s.frames_failed.len(), wall_s = s.wall_s, "run finished");
         s
     }
+}
+
+fn w_unwritten(w: Option<&RunWriter>) -> u64 {
+    w.map_or(0, |w| w.unwritten().len() as u64)
 }
 
 /// The job, as `RUN_DIR/job.json`: what `grasp run --resume RUN_DIR` continues.

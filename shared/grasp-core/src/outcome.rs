@@ -68,6 +68,14 @@ pub struct RunSummary {
     pub frames_resumed: u64,
     pub frames_ok: u64,
     pub frames_failed: Vec<FailedFrame>,
+    /// Frames whose rows (results and every candidate) are on disk, earlier attempts' too.
+    /// Less than `frames` only when writing failed (`error` says why): `grasp run --resume`
+    /// searches the rest again.
+    #[serde(default)]
+    pub frames_written: u64,
+    /// `frames` less `frames_written`.
+    #[serde(default)]
+    pub frames_unwritten: u64,
     /// Frames the cameras dropped in live mode (never searched, not in `frames`).
     #[serde(default)]
     pub frames_dropped: u64,

@@ -6,12 +6,15 @@
 //! queries across runs (w, c1, c2, swarm size), as columns. Plain Parquet: DuckDB, polars and
 //! pyarrow read it without code of ours.
 
+pub mod check;
+pub mod faults;
 pub mod parts;
 pub mod reader;
 pub mod schema;
 pub mod trials;
 pub mod writer;
 
+pub use check::{RunCheck, check_run, repair_run};
 pub use reader::{
     ResultRow, ScoredBatch, count_rows, count_table, frames_in_results, read_batch_bests, read_kv_metadata, read_outcomes, read_results,
 };

@@ -3,14 +3,17 @@
 //! has its footer), fsynced, renamed into place and the directory fsynced: a part that can be
 //! seen under its real name is complete and durable, whatever process dies when. Readers take
 //! the glob `RUN_DIR/results*.parquet`, during a run, after a crash and after it ends.
+//!
+//! A write that fails (a full disk, an I/O error) removes its temporary file, so the space it
+//! took is free again and nothing half-written is left behind.
 
+use crate::faults::{Faults, FaultyFile, FileOp};
 use crate::writer::{StoreError, io_err};
-use arrow_array::{ArrayRef, RecordBatch};
+use arrow_array::RecordBatch;
 use parquet::arrow::ArrowWriter;
 use parquet::file::properties::WriterProperties;
 use std::fs::File;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 
 /// `table-NNNNN.parquet`.
 pub fn part_name(table: &str, n: u32) -> String {
@@ -52,31 +55,58 @@ pub fn stale_temporaries(dir: &Path) -> Result<Vec<PathBuf>, StoreError> {
 
 /// Makes a rename or removal in `dir` durable.
 pub fn sync_dir(dir: &Path) -> Result<(), StoreError> {
-    File::open(dir).and_then(|d| d.sync_all()).map_err(|e| io_err(dir, e))
+    sync_dir_with(dir, &mut crate::faults::NoFaults)
 }
 
-/// Writes `cols` as part `n` of `table` (one or more row groups, per `props`) and returns its
+fn sync_dir_with(dir: &Path, faults: &mut dyn Faults) -> Result<(), StoreError> {
+    faults.check(FileOp::SyncDir, dir).and_then(|()| File::open(dir)?.sync_all()).map_err(|e| io_err(dir, e))
+}
+
+/// Writes `batch` as part `n` of `table` (one or more row groups, per `props`) and returns its
 /// size in bytes.
-pub fn write_part(
+pub fn write_part(dir: &Path, table: &str, n: u32, batch: &RecordBatch, props: WriterProperties, faults: &mut dyn Faults) -> Result<u64, StoreError> {
+    write_parquet(dir, &part_name(table, n), batch, Some(props), faults)
+}
+
+/// Writes `batch` as `dir/name` crash-safe: a temporary file, fsynced, renamed into place, the
+/// directory fsynced. On any failure the temporary file is removed and `dir/name` is as it was,
+/// or (the directory's fsync failed) already the new file but perhaps not yet durable.
+pub fn write_parquet(
     dir: &Path,
-    table: &str,
-    n: u32,
-    schema: Arc<arrow_schema::Schema>,
-    cols: Vec<ArrayRef>,
-    props: WriterProperties,
+    name: &str,
+    batch: &RecordBatch,
+    props: Option<WriterProperties>,
+    faults: &mut dyn Faults,
 ) -> Result<u64, StoreError> {
-    let path = dir.join(part_name(table, n));
-    let tmp = dir.join(format!(".{}.tmp", part_name(table, n)));
-    let batch = RecordBatch::try_new(schema.clone(), cols).map_err(|e| io_err(&path, e))?;
-    let f = File::create(&tmp).map_err(|e| io_err(&tmp, e))?;
-    let mut w = ArrowWriter::try_new(f, schema, Some(props)).map_err(|e| io_err(&tmp, e))?;
-    w.write(&batch).map_err(|e| io_err(&tmp, e))?;
-    let f = w.into_inner().map_err(|e| io_err(&tmp, e))?;
-    f.sync_all().map_err(|e| io_err(&tmp, e))?;
-    let bytes = f.metadata().map_err(|e| io_err(&tmp, e))?.len();
-    std::fs::rename(&tmp, &path).map_err(|e| io_err(&path, e))?;
-    sync_dir(dir)?;
+    let path = dir.join(name);
+    let tmp = dir.join(format!(".{name}.tmp"));
+    let written = write_temporary(&tmp, batch, props, faults);
+    let bytes = match written {
+        Ok(bytes) => bytes,
+        Err(e) => {
+            // Best effort: the error that matters is the write's.
+            let _ = std::fs::remove_file(&tmp);
+            return Err(e);
+        }
+    };
+    if let Err(e) = faults.check(FileOp::Rename, &path).and_then(|()| std::fs::rename(&tmp, &path)) {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(io_err(&path, e));
+    }
+    sync_dir_with(dir, faults)?;
     Ok(bytes)
+}
+
+fn write_temporary(tmp: &Path, batch: &RecordBatch, props: Option<WriterProperties>, faults: &mut dyn Faults) -> Result<u64, StoreError> {
+    let e = |x: &dyn std::fmt::Display| io_err(tmp, x);
+    faults.check(FileOp::Create, tmp).map_err(|x| e(&x))?;
+    let f = File::create(tmp).map_err(|x| e(&x))?;
+    let mut w = ArrowWriter::try_new(FaultyFile::new(f, tmp, faults), batch.schema(), props).map_err(|x| e(&x))?;
+    w.write(batch).map_err(|x| e(&x))?;
+    let f = w.into_inner().map_err(|x| e(&x))?;
+    let (f, faults) = f.into_parts();
+    faults.check(FileOp::SyncFile, tmp).and_then(|()| f.sync_all()).map_err(|x| e(&x))?;
+    Ok(f.metadata().map_err(|x| e(&x))?.len())
 }
 
 #[cfg(test)]

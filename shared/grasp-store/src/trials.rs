@@ -2,11 +2,11 @@
 //! temporary name, fsynced, renamed) each time a trial starts or ends, so a reader or a killed
 //! sweep only ever sees a complete file. It is also what a resumed sweep continues from.
 
-use crate::parts::sync_dir;
+use crate::faults::NoFaults;
+use crate::parts::write_parquet;
 use crate::writer::{StoreError, io_err};
 use arrow_array::{Array, ArrayRef, Float64Array, RecordBatch, StringArray, UInt32Array, UInt64Array};
 use arrow_schema::{DataType, Field, Schema};
-use parquet::arrow::ArrowWriter;
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use std::path::Path;
 use std::sync::Arc;
@@ -71,7 +71,6 @@ fn schema() -> Arc<Schema> {
 /// Replaces `dir/trials.parquet` with `rows`.
 pub fn write_trials(dir: &Path, rows: &[TrialRow]) -> Result<(), StoreError> {
     let path = dir.join(TRIALS_FILE);
-    let tmp = dir.join(format!(".{TRIALS_FILE}.tmp"));
     let f64s = |g: fn(&TrialRow) -> f64| Arc::new(Float64Array::from_iter_values(rows.iter().map(g))) as ArrayRef;
     let opt = |g: fn(&TrialRow) -> Option<f64>| Arc::new(rows.iter().map(g).collect::<Float64Array>()) as ArrayRef;
     let u32s = |g: fn(&TrialRow) -> u32| Arc::new(UInt32Array::from_iter_values(rows.iter().map(g))) as ArrayRef;
@@ -97,13 +96,7 @@ pub fn write_trials(dir: &Path, rows: &[TrialRow]) -> Result<(), StoreError> {
         Arc::new(rows.iter().map(|r| r.error.as_deref()).collect::<StringArray>()),
     ];
     let batch = RecordBatch::try_new(schema(), cols).map_err(|e| io_err(&path, e))?;
-    let f = std::fs::File::create(&tmp).map_err(|e| io_err(&tmp, e))?;
-    let mut w = ArrowWriter::try_new(f, schema(), None).map_err(|e| io_err(&tmp, e))?;
-    w.write(&batch).map_err(|e| io_err(&tmp, e))?;
-    let f = w.into_inner().map_err(|e| io_err(&tmp, e))?;
-    f.sync_all().map_err(|e| io_err(&tmp, e))?;
-    std::fs::rename(&tmp, &path).map_err(|e| io_err(&path, e))?;
-    sync_dir(dir)
+    write_parquet(dir, TRIALS_FILE, &batch, None, &mut NoFaults).map(|_| ())
 }
 
 /// The rows of `dir/trials.parquet` (none when the sweep has not started).

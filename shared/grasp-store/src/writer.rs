@@ -4,11 +4,18 @@
 //! full or `flush_every` has passed. So every frame in a results part has all its candidates in
 //! the candidates part of the same number, a crash loses only frames that were in flight or
 //! finished since the last flush, and [`RunWriter::resume`] knows exactly which frames are done:
-//! those in the results parts (a candidates part whose results part never landed is removed).
+//! those in the results parts whose candidates are all in the part of the same number
+//! ([`crate::check`] verifies this, and repairs a run where it does not hold).
+//!
+//! A part write that fails (a full disk, an I/O error) keeps every buffered row: the writer
+//! retries the same part number with the same rows and any that arrived since, so a results
+//! part on disk never lacks a frame's candidates and no later part claims rows an earlier,
+//! failed one may have left behind.
 
+use crate::faults::{Faults, NoFaults};
 use crate::parts::{list_parts, stale_temporaries, sync_dir, write_part};
 use crate::schema;
-use arrow_array::{ArrayRef, BooleanArray, Float32Array, Float64Array, StringArray, UInt32Array, UInt64Array};
+use arrow_array::{ArrayRef, BooleanArray, Float32Array, Float64Array, RecordBatch, StringArray, UInt32Array, UInt64Array};
 use grasp_core::Grasp;
 use grasp_core::outcome::FrameOutcome;
 use parquet::basic::{Compression, ZstdLevel};
@@ -111,12 +118,21 @@ pub struct RunWriter {
     searching: HashMap<u64, CandidateRows>,
     cand: CandidateRows,
     res: ResultRows,
+    /// The number the next pair of parts gets; a failed write retries the same number.
     next_part: u32,
     last_flush: Instant,
+    /// Candidate rows and bytes of this attempt's parts on disk.
     candidate_rows: u64,
     candidate_bytes: u64,
-    /// Frames whose results are on disk (from earlier attempts and this one).
-    done: BTreeSet<u64>,
+    /// Frames whose rows are on disk (from earlier attempts and this one).
+    on_disk: BTreeSet<u64>,
+    /// Finished frames whose rows are buffered, not yet on disk.
+    held: BTreeSet<u64>,
+    /// The last part write failed: writes wait for an explicit [`RunWriter::flush`].
+    failing: bool,
+    /// Frames with rows on disk that [`RunWriter::resume`] found incomplete and removed.
+    repaired: BTreeSet<u64>,
+    faults: Box<dyn Faults>,
 }
 
 fn properties(meta: &RunMeta, group: usize) -> WriterProperties {
@@ -144,21 +160,22 @@ impl RunWriter {
     }
 
     /// Opens the run in `dir` to continue it: new parts are numbered after the existing ones,
-    /// and a candidates part without its results part (the process died between the two) is
-    /// removed, so that the frames of [`RunWriter::done`] are exactly those on disk.
+    /// and whatever the run's check ([`crate::check::check_run`]) finds incomplete is removed
+    /// (a candidates part without its results part, results without all their candidates,
+    /// candidates of frames without results, a frame's second copy), so that the frames of
+    /// [`RunWriter::on_disk`] are exactly those whose rows are all on disk.
     pub fn resume(dir: &Path, meta: RunMeta, flush: Flush, log_candidates: bool) -> Result<Self, StoreError> {
-        let results = list_parts(dir, crate::RESULTS)?;
-        let have: BTreeSet<u32> = results.iter().map(|(n, _)| *n).collect();
-        let mut orphans = stale_temporaries(dir)?;
-        orphans.extend(list_parts(dir, crate::CANDIDATES)?.into_iter().filter(|(n, _)| !have.contains(n)).map(|(_, p)| p));
-        orphans.push(dir.join(crate::SUMMARY_FILE));
-        remove_all(dir, &orphans)?;
-        let done = crate::reader::frames_in_results(dir)?;
-        let next = results.last().map_or(0, |(n, _)| n + 1);
-        Ok(Self::new(dir, meta, flush, log_candidates, next, done))
+        remove_all(dir, &stale_temporaries(dir)?)?;
+        let check = crate::check::check_run(dir, log_candidates)?;
+        crate::check::repair_run(dir, &check)?;
+        remove_all(dir, &[dir.join(crate::SUMMARY_FILE)])?;
+        let next = list_parts(dir, crate::RESULTS)?.last().map_or(0, |(n, _)| n + 1);
+        let mut w = Self::new(dir, meta, flush, log_candidates, next, check.complete);
+        w.repaired = check.incomplete;
+        Ok(w)
     }
 
-    fn new(dir: &Path, meta: RunMeta, flush: Flush, log_candidates: bool, next_part: u32, done: BTreeSet<u64>) -> Self {
+    fn new(dir: &Path, meta: RunMeta, flush: Flush, log_candidates: bool, next_part: u32, on_disk: BTreeSet<u64>) -> Self {
         RunWriter {
             dir: dir.to_path_buf(),
             meta,
@@ -171,19 +188,50 @@ impl RunWriter {
             last_flush: Instant::now(),
             candidate_rows: 0,
             candidate_bytes: 0,
-            done,
+            on_disk,
+            held: BTreeSet::new(),
+            failing: false,
+            repaired: BTreeSet::new(),
+            faults: Box::new(NoFaults),
         }
     }
 
-    /// Frames whose results are on disk.
-    pub fn done(&self) -> &BTreeSet<u64> {
-        &self.done
+    /// Makes the file operations of later part writes ask `faults` first (tests).
+    pub fn inject_faults(&mut self, faults: Box<dyn Faults>) {
+        self.faults = faults;
+    }
+
+    /// Frames whose rows are all on disk (earlier attempts' and this one's).
+    pub fn on_disk(&self) -> &BTreeSet<u64> {
+        &self.on_disk
+    }
+
+    /// Whether frame `seq` has finished, in this attempt or an earlier one: its rows are on
+    /// disk or buffered for the next part.
+    pub fn is_finished(&self, seq: u64) -> bool {
+        self.on_disk.contains(&seq) || self.held.contains(&seq)
+    }
+
+    /// Finished frames whose rows are not on disk yet.
+    pub fn unwritten(&self) -> &BTreeSet<u64> {
+        &self.held
+    }
+
+    /// Whether the last part write failed (and its rows wait for [`RunWriter::flush`]).
+    pub fn is_failing(&self) -> bool {
+        self.failing
+    }
+
+    /// Frames a resume found with incomplete rows on disk and removed, to be searched again.
+    pub fn repaired(&self) -> &BTreeSet<u64> {
+        &self.repaired
     }
 
     pub fn dir(&self) -> &Path {
         &self.dir
     }
 
+    /// Candidate rows this attempt has on disk.
     pub fn candidate_rows(&self) -> u64 {
         self.candidate_rows
     }
@@ -214,10 +262,10 @@ impl RunWriter {
     }
 
     /// Records a frame's result; its held candidates join the candidates buffer. Writes both
-    /// tables' parts when a group is full or the flush interval has passed.
+    /// tables' parts when a group is full or the flush interval has passed, unless the last
+    /// write failed: then only [`RunWriter::flush`] writes. An error leaves every row buffered.
     pub fn add_result(&mut self, o: &FrameOutcome) -> Result<(), StoreError> {
         if let Some(c) = self.searching.remove(&o.seq) {
-            self.candidate_rows += c.frame.len() as u64;
             self.cand.append(c);
         }
         let r = &mut self.res;
@@ -249,105 +297,132 @@ impl RunWriter {
             r.best_angle.push(v.and_then(|v| v.best_angle_err_deg));
             r.error.push(o.error.clone());
         }
-        self.done.insert(o.seq);
+        self.held.insert(o.seq);
         let f = &self.flush;
-        if self.res.frame.len() >= f.result_group || self.cand.frame.len() >= f.candidate_group || self.last_flush.elapsed() >= f.every {
-            self.write_parts()?;
+        let due = self.res.frame.len() >= f.result_group || self.cand.frame.len() >= f.candidate_group || self.last_flush.elapsed() >= f.every;
+        if due && !self.failing {
+            self.flush()?;
         }
         Ok(())
     }
 
     /// Writes the buffered rows as the next pair of parts: candidates first, so a results part
-    /// on disk always has its candidates part.
-    fn write_parts(&mut self) -> Result<(), StoreError> {
+    /// on disk always has its candidates part. On success the rows leave the buffers and their
+    /// frames count as on disk; on failure they stay, and the next call writes the same part
+    /// number again with them (and any rows added since), replacing whatever the failed
+    /// attempt left under that number.
+    pub fn flush(&mut self) -> Result<(), StoreError> {
         self.last_flush = Instant::now();
         if self.res.frame.is_empty() {
+            self.failing = false;
             return Ok(());
         }
         let n = self.next_part;
-        self.write_candidates(n)?;
-        self.write_results(n)?;
-        self.next_part += 1;
-        Ok(())
+        match self.write_pair(n) {
+            Ok(bytes) => {
+                self.candidate_bytes += bytes;
+                self.candidate_rows += self.cand.frame.len() as u64;
+                self.cand = CandidateRows::default();
+                self.res = ResultRows::default();
+                self.on_disk.append(&mut self.held);
+                self.next_part += 1;
+                self.failing = false;
+                Ok(())
+            }
+            Err(e) => {
+                self.failing = true;
+                Err(e)
+            }
+        }
     }
 
-    fn write_candidates(&mut self, part: u32) -> Result<(), StoreError> {
-        let c = std::mem::take(&mut self.cand);
-        if c.frame.is_empty() {
-            return Ok(());
+    /// Part `n` of both tables; the candidates part's bytes.
+    fn write_pair(&mut self, n: u32) -> Result<u64, StoreError> {
+        let mut bytes = 0;
+        if !self.cand.frame.is_empty() {
+            let batch = self.candidates_batch(n)?;
+            let props = properties(&self.meta, self.flush.candidate_group);
+            bytes = write_part(&self.dir, crate::CANDIDATES, n, &batch, props, self.faults.as_mut())?;
         }
+        let batch = self.results_batch(n)?;
+        let props = properties(&self.meta, self.flush.result_group);
+        write_part(&self.dir, crate::RESULTS, n, &batch, props, self.faults.as_mut())?;
+        Ok(bytes)
+    }
+
+    /// The buffered candidates as one batch (copied: the rows stay buffered until the pair
+    /// is on disk).
+    fn candidates_batch(&self, part: u32) -> Result<RecordBatch, StoreError> {
+        let c = &self.cand;
         let n = c.frame.len();
-        let [gx, gy, gt, gh, gw] = c.g;
+        let f32s = |v: &Vec<f32>| Arc::new(Float32Array::from(v.clone())) as ArrayRef;
         let cols: Vec<ArrayRef> = vec![
             Arc::new(UInt64Array::from(vec![self.meta.run; n])),
-            Arc::new(UInt64Array::from(c.frame)),
+            Arc::new(UInt64Array::from(c.frame.clone())),
             Arc::new(StringArray::from_iter_values(c.image.iter().map(|&i| c.images[i as usize].as_str()))),
-            Arc::new(UInt32Array::from(c.camera)),
-            Arc::new(UInt32Array::from(c.iteration)),
-            Arc::new(StringArray::from(c.phase)),
-            Arc::new(UInt32Array::from(c.particle)),
-            Arc::new(Float32Array::from(gx)),
-            Arc::new(Float32Array::from(gy)),
-            Arc::new(Float32Array::from(gt)),
-            Arc::new(Float32Array::from(gh)),
-            Arc::new(Float32Array::from(gw)),
-            Arc::new(Float32Array::from(c.score)),
-            Arc::new(BooleanArray::from(c.best)),
+            Arc::new(UInt32Array::from(c.camera.clone())),
+            Arc::new(UInt32Array::from(c.iteration.clone())),
+            Arc::new(StringArray::from(c.phase.clone())),
+            Arc::new(UInt32Array::from(c.particle.clone())),
+            f32s(&c.g[0]),
+            f32s(&c.g[1]),
+            f32s(&c.g[2]),
+            f32s(&c.g[3]),
+            f32s(&c.g[4]),
+            f32s(&c.score),
+            Arc::new(BooleanArray::from(c.best.clone())),
         ];
-        let props = properties(&self.meta, self.flush.candidate_group);
-        self.candidate_bytes += write_part(&self.dir, crate::CANDIDATES, part, schema::candidates(), cols, props)?;
-        Ok(())
+        let path = self.dir.join(crate::parts::part_name(crate::CANDIDATES, part));
+        RecordBatch::try_new(schema::candidates(), cols).map_err(|e| io_err(&path, e))
     }
 
-    fn write_results(&mut self, part: u32) -> Result<(), StoreError> {
-        let r = std::mem::take(&mut self.res);
-        if r.frame.is_empty() {
-            return Ok(());
-        }
+    /// The buffered results as one batch (copied, like the candidates).
+    fn results_batch(&self, part: u32) -> Result<RecordBatch, StoreError> {
+        let r = &self.res;
         let n = r.frame.len();
-        let [gx, gy, gt, gh, gw] = r.g;
-        let [t1, tk, t1_20, tk_20] = r.verdict;
         let m = &self.meta;
+        let f64s = |v: &Vec<Option<f64>>| Arc::new(Float64Array::from(v.clone())) as ArrayRef;
+        let flags = |v: &Vec<Option<bool>>| Arc::new(BooleanArray::from(v.clone())) as ArrayRef;
         let cols: Vec<ArrayRef> = vec![
             Arc::new(UInt64Array::from(vec![m.run; n])),
-            Arc::new(UInt64Array::from(r.frame)),
-            Arc::new(StringArray::from(r.image)),
-            Arc::new(StringArray::from(r.path)),
-            Arc::new(UInt32Array::from(r.camera)),
-            Arc::new(UInt32Array::from(r.rank)),
-            Arc::new(Float64Array::from(gx)),
-            Arc::new(Float64Array::from(gy)),
-            Arc::new(Float64Array::from(gt)),
-            Arc::new(Float64Array::from(gh)),
-            Arc::new(Float64Array::from(gw)),
-            Arc::new(Float32Array::from(r.score)),
-            Arc::new(UInt32Array::from(r.iterations)),
-            Arc::new(UInt32Array::from(r.evaluations)),
-            Arc::new(BooleanArray::from(r.converged)),
-            Arc::new(Float64Array::from(r.latency_ms)),
-            Arc::new(Float64Array::from(r.compute_ms)),
-            Arc::new(BooleanArray::from(t1)),
-            Arc::new(BooleanArray::from(tk)),
-            Arc::new(BooleanArray::from(t1_20)),
-            Arc::new(BooleanArray::from(tk_20)),
-            Arc::new(Float64Array::from(r.best_iou)),
-            Arc::new(Float64Array::from(r.iou)),
-            Arc::new(Float64Array::from(r.best_angle)),
-            Arc::new(StringArray::from(r.error)),
+            Arc::new(UInt64Array::from(r.frame.clone())),
+            Arc::new(StringArray::from(r.image.clone())),
+            Arc::new(StringArray::from(r.path.clone())),
+            Arc::new(UInt32Array::from(r.camera.clone())),
+            Arc::new(UInt32Array::from(r.rank.clone())),
+            f64s(&r.g[0]),
+            f64s(&r.g[1]),
+            f64s(&r.g[2]),
+            f64s(&r.g[3]),
+            f64s(&r.g[4]),
+            Arc::new(Float32Array::from(r.score.clone())),
+            Arc::new(UInt32Array::from(r.iterations.clone())),
+            Arc::new(UInt32Array::from(r.evaluations.clone())),
+            Arc::new(BooleanArray::from(r.converged.clone())),
+            Arc::new(Float64Array::from(r.latency_ms.clone())),
+            Arc::new(Float64Array::from(r.compute_ms.clone())),
+            flags(&r.verdict[0]),
+            flags(&r.verdict[1]),
+            flags(&r.verdict[2]),
+            flags(&r.verdict[3]),
+            f64s(&r.best_iou),
+            f64s(&r.iou),
+            f64s(&r.best_angle),
+            Arc::new(StringArray::from(r.error.clone())),
             Arc::new(Float64Array::from(vec![m.w; n])),
             Arc::new(Float64Array::from(vec![m.c1; n])),
             Arc::new(Float64Array::from(vec![m.c2; n])),
             Arc::new(UInt32Array::from(vec![m.swarm_size; n])),
         ];
-        write_part(&self.dir, crate::RESULTS, part, schema::results(), cols, properties(m, self.flush.result_group))?;
-        Ok(())
+        let path = self.dir.join(crate::parts::part_name(crate::RESULTS, part));
+        RecordBatch::try_new(schema::results(), cols).map_err(|e| io_err(&path, e))
     }
 
     /// Writes what is buffered. Returns the bytes of this attempt's candidates parts. The
     /// summary is written separately ([`write_summary`]) since it reports these bytes.
     /// Candidates of frames that never got a result are dropped with them.
     pub fn finish(mut self) -> Result<u64, StoreError> {
-        self.write_parts()?;
+        self.flush()?;
         Ok(self.candidate_bytes)
     }
 }
@@ -387,14 +462,23 @@ pub fn write_summary(dir: &Path, summary: &impl serde::Serialize) -> Result<(), 
     write_json(dir, crate::SUMMARY_FILE, summary)
 }
 
-/// Writes `dir/name` as pretty JSON through a fsynced temporary file and a rename.
+/// Writes `dir/name` as pretty JSON through a fsynced temporary file and a rename. A failed
+/// write removes its temporary file and leaves `dir/name` as it was.
 pub fn write_json(dir: &Path, name: &str, value: &impl serde::Serialize) -> Result<(), StoreError> {
     let path = dir.join(name);
     let tmp = dir.join(format!(".{name}.tmp"));
-    let summary = value;
-    let text = serde_json::to_string_pretty(summary).map_err(|e| io_err(&path, e))?;
-    let mut f = std::fs::File::create(&tmp).map_err(|e| io_err(&tmp, e))?;
-    std::io::Write::write_all(&mut f, (text + "\n").as_bytes()).and_then(|()| f.sync_all()).map_err(|e| io_err(&tmp, e))?;
-    std::fs::rename(&tmp, &path).map_err(|e| io_err(&path, e))?;
+    let text = serde_json::to_string_pretty(value).map_err(|e| io_err(&path, e))?;
+    let written = std::fs::File::create(&tmp).and_then(|mut f| {
+        std::io::Write::write_all(&mut f, (text + "\n").as_bytes())?;
+        f.sync_all()
+    });
+    if let Err(e) = written {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(io_err(&tmp, e));
+    }
+    if let Err(e) = std::fs::rename(&tmp, &path) {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(io_err(&path, e));
+    }
     sync_dir(dir)
 }

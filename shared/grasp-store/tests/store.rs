@@ -124,7 +124,7 @@ fn a_killed_writer_leaves_readable_parts_and_resume_completes_every_frame_exactl
 
     assert_eq!(frames_in_results(dir.path()).unwrap().into_iter().collect::<Vec<_>>(), vec![0, 1, 2, 3]);
     let mut w = RunWriter::resume(dir.path(), meta(), flush(1000, 2), true).unwrap();
-    assert_eq!(w.done().iter().copied().collect::<Vec<_>>(), vec![0, 1, 2, 3]);
+    assert_eq!(w.on_disk().iter().copied().collect::<Vec<_>>(), vec![0, 1, 2, 3]);
     assert!(!dir.path().join(".results-00002.parquet.tmp").exists() && !dir.path().join("candidates-00002.parquet").exists(), "orphans removed");
     for f in [4, 5] {
         search(&mut w, f);

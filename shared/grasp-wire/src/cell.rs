@@ -137,6 +137,10 @@ pub struct OrchestratorConfig {
     pub flush_ms: u64,
     /// A batch unanswered this long (ms) is sent to another scorer (a hung scorer).
     pub batch_timeout_ms: u64,
+    /// When a run's Parquet writes fail (a full disk, an I/O error), it takes no new frames and
+    /// retries them with back-off for this long, ms, losing nothing if the disk recovers in
+    /// time; then the run ends with the error, and `grasp run --resume` finishes it.
+    pub store_retry_ms: u64,
     /// Sleep when idle, us: starts at `idle_sleep_us` and doubles up to `idle_sleep_max_us`
     /// (the loop spins briefly after work before it sleeps).
     pub idle_sleep_us: u64,
@@ -189,6 +193,7 @@ impl Default for OrchestratorConfig {
             result_row_group: 1024,
             flush_ms: 2000,
             batch_timeout_ms: 30_000,
+            store_retry_ms: 30_000,
             idle_sleep_us: 100,
             idle_sleep_max_us: 2000,
         }
