@@ -201,12 +201,12 @@ fn run(args: &Args) -> Result<(), ServiceError> {
             last_refresh = Instant::now();
         }
         worked |= o.receive_scores()?;
-        worked |= o.retry_stores();
+        worked |= o.tick_stores();
         // Take new frames while there is room; none once the job's END arrived (the next
-        // job's frames wait until this one is closed), and none while a run's writes fail.
+        // job's frames wait until this one is closed), and none while a run's writes fail or lag a part behind.
         let room = cfg.frames_in_flight(o.scorers.usable());
         while let Some(a) = o.active.as_ref() {
-            if a.ended || a.frames.len() >= room || a.runs.values().any(Run::is_store_stalled) {
+            if a.ended || a.frames.len() >= room || a.runs.values().any(Run::holds_frames) {
                 break;
             }
             match prepared.recv(|h, p| o.take_prepared(h, p))? {
@@ -258,14 +258,14 @@ impl<T: Transport> Orchestrator<T> {
         !done.is_empty()
     }
 
-    /// Retries the writes of the runs whose writes failed (see `store_retry`); a run that gave
-    /// up releases the frames it had in flight.
-    fn retry_stores(&mut self) -> bool {
+    /// Collects the runs' background writes and retries those that failed (see
+    /// `store_retry`); a run that gave up releases the frames it had in flight.
+    fn tick_stores(&mut self) -> bool {
         let Some(a) = self.active.as_mut() else { return false };
         let mut released = Vec::new();
         let mut changed = false;
         for r in a.runs.values_mut() {
-            match r.retry_store(self.store_retry) {
+            match r.tick_store(self.store_retry) {
                 store_retry::Retry::Healthy | store_retry::Retry::Waiting => {}
                 store_retry::Retry::Recovered => changed = true,
                 store_retry::Retry::GaveUp(seqs) => {

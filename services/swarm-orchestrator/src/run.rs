@@ -153,13 +153,15 @@ impl Run {
         self.abandoned.is_some() || (self.total == Some(self.finished) && self.slots.is_empty())
     }
 
-    /// Whether the run's writes are failing: it takes no new frames until they succeed.
-    pub fn is_store_stalled(&self) -> bool {
-        self.store.is_some()
+    /// Whether the run should take no new frames: its writes are failing, or a slow disk has
+    /// a whole part waiting behind the one being written.
+    pub fn holds_frames(&self) -> bool {
+        self.store.is_some() || self.writer.as_ref().is_some_and(RunWriter::is_backlogged)
     }
 
-    /// A complete run may close once its rows are on disk: the last rows are written here, and
-    /// a failure stalls the run (retried by [`Run::retry_store`]) instead of closing it.
+    /// A complete run may close once every row is on disk: the last rows are written here (in
+    /// the background; later calls see them land), and a failure stalls the run, retried by
+    /// [`Run::tick_store`], instead of closing it.
     pub fn ready_to_close(&mut self) -> bool {
         if self.abandoned.is_some() {
             return true;
@@ -167,18 +169,19 @@ impl Run {
         if !self.is_complete() || self.store.is_some() {
             return false;
         }
-        match self.writer.as_mut().map(|w| w.flush()) {
-            Some(Err(e)) => {
+        let Some(w) = self.writer.as_mut() else { return true };
+        match w.tick(true) {
+            Ok(()) => w.is_idle(),
+            Err(e) => {
                 self.store_failed(e.to_string());
                 false
             }
-            _ => true,
         }
     }
 
     /// A write failed: the rows stay with the writer, and the run stalls (or stays stalled).
     fn store_failed(&mut self, error: String) {
-        let held = self.writer.as_ref().map_or(0, |w| w.unwritten().len());
+        let held = w_unwritten(self.writer.as_ref());
         match self.store.as_mut() {
             Some(s) => s.failed_again(error),
             None => {
@@ -188,21 +191,23 @@ impl Run {
         }
     }
 
-    /// Retries a stalled run's write when due. Past `window` of failures it gives up: the
-    /// frames still in flight are dropped (returned, for the orchestrator to release) and the
-    /// run ends with the error.
-    pub fn retry_store(&mut self, window: Duration) -> Retry {
-        let Some(stall) = self.store.as_ref() else { return Retry::Healthy };
-        if !stall.due() {
-            return Retry::Waiting;
-        }
+    /// Collects the run's background writes and starts those that are due; a stalled run's
+    /// retry when its back-off has passed. Past `window` of failures it gives up: the frames
+    /// still in flight are dropped (returned, for the orchestrator to release) and the run
+    /// ends with the error.
+    pub fn tick_store(&mut self, window: Duration) -> Retry {
+        let retry_due = self.store.as_ref().is_some_and(StoreStall::due);
         let Some(w) = self.writer.as_mut() else { return Retry::Healthy };
-        match w.flush() {
-            Ok(()) => {
-                let s = self.store.take().expect("stalled above");
-                tracing::warn!(run = self.job.run, tries = s.tries, after_s = s.stalled_for().as_secs_f64(), "writes succeed again; taking frames");
-                Retry::Recovered
-            }
+        match w.tick(retry_due) {
+            Ok(()) => match &self.store {
+                Some(s) if !w.is_failing() && !w.is_writing() => {
+                    tracing::warn!(run = self.job.run, tries = s.tries, after_s = s.stalled_for().as_secs_f64(), "writes succeed again; taking frames");
+                    self.store = None;
+                    Retry::Recovered
+                }
+                Some(_) => Retry::Waiting,
+                None => Retry::Healthy,
+            },
             Err(e) => {
                 self.store_failed(e.to_string());
                 let s = self.store.as_ref().expect("stalled above");
@@ -410,7 +415,7 @@ impl Run {
 }
 
 fn w_unwritten(w: Option<&RunWriter>) -> u64 {
-    w.map_or(0, |w| w.unwritten().len() as u64)
+    w.map_or(0, |w| w.unwritten() as u64)
 }
 
 /// The job, as `RUN_DIR/job.json`: what `grasp run --resume RUN_DIR` continues.

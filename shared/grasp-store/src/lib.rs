@@ -8,7 +8,9 @@
 
 pub mod check;
 pub mod faults;
+mod part_writer;
 pub mod parts;
+mod rows;
 pub mod reader;
 pub mod schema;
 pub mod trials;

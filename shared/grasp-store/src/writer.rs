@@ -1,7 +1,8 @@
 //! Writes a run while it happens, crash-safe. A frame's candidates are held until the frame's
 //! result arrives; then both join the buffers of their tables, and the buffers are written as
 //! a pair of parts (`candidates-K`, then `results-K`, see [`crate::parts`]) whenever a group is
-//! full or `flush_every` has passed. So every frame in a results part has all its candidates in
+//! full or `flush_every` has passed, by a thread of their own ([`crate::part_writer`]), so a
+//! slow disk does not hold up the swarms. So every frame in a results part has all its candidates in
 //! the candidates part of the same number, a crash loses only frames that were in flight or
 //! finished since the last flush, and [`RunWriter::resume`] knows exactly which frames are done:
 //! those in the results parts whose candidates are all in the part of the same number
@@ -13,17 +14,13 @@
 //! failed one may have left behind.
 
 use crate::faults::{Faults, NoFaults};
-use crate::parts::{list_parts, stale_temporaries, sync_dir, write_part};
-use crate::schema;
-use arrow_array::{ArrayRef, BooleanArray, Float32Array, Float64Array, RecordBatch, StringArray, UInt32Array, UInt64Array};
+use crate::part_writer::{Encoding, Pair, PartWriter, Written};
+use crate::parts::{list_parts, stale_temporaries, sync_dir};
+use crate::rows::{CandidateRows, ResultRows};
 use grasp_core::Grasp;
 use grasp_core::outcome::FrameOutcome;
-use parquet::basic::{Compression, ZstdLevel};
-use parquet::file::metadata::KeyValue;
-use parquet::file::properties::WriterProperties;
 use std::collections::{BTreeSet, HashMap};
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 #[derive(Debug, thiserror::Error)]
@@ -61,43 +58,6 @@ pub struct CandidateBatch<'a> {
     pub new_best: Option<usize>,
 }
 
-#[derive(Default)]
-struct CandidateRows {
-    frame: Vec<u64>,
-    /// Per row, an index into `images`: a batch's rows share one name instead of one String
-    /// each.
-    image: Vec<u32>,
-    images: Vec<String>,
-    camera: Vec<u32>,
-    iteration: Vec<u32>,
-    phase: Vec<&'static str>,
-    particle: Vec<u32>,
-    g: [Vec<f32>; 5],
-    score: Vec<f32>,
-    best: Vec<bool>,
-}
-
-#[derive(Default)]
-struct ResultRows {
-    frame: Vec<u64>,
-    image: Vec<String>,
-    path: Vec<String>,
-    camera: Vec<u32>,
-    rank: Vec<Option<u32>>,
-    g: [Vec<Option<f64>>; 5],
-    score: Vec<Option<f32>>,
-    iterations: Vec<u32>,
-    evaluations: Vec<u32>,
-    converged: Vec<bool>,
-    latency_ms: Vec<f64>,
-    compute_ms: Vec<f64>,
-    verdict: [Vec<Option<bool>>; 4],
-    best_iou: Vec<Option<f64>>,
-    iou: Vec<Option<f64>>,
-    best_angle: Vec<Option<f64>>,
-    error: Vec<Option<String>>,
-}
-
 /// When buffered rows are written as parts.
 #[derive(Debug, Clone, Copy)]
 pub struct Flush {
@@ -116,8 +76,14 @@ pub struct RunWriter {
     flush: Flush,
     /// Candidates of frames still being searched, by frame.
     searching: HashMap<u64, CandidateRows>,
+    /// Finished frames' rows waiting for the next pair of parts, and those frames.
     cand: CandidateRows,
     res: ResultRows,
+    queued: BTreeSet<u64>,
+    /// Frames of the pair being written.
+    writing: BTreeSet<u64>,
+    /// A pair whose write failed, to be written again under the same number before any other.
+    retry: Option<Pair>,
     /// The number the next pair of parts gets; a failed write retries the same number.
     next_part: u32,
     last_flush: Instant,
@@ -126,23 +92,14 @@ pub struct RunWriter {
     candidate_bytes: u64,
     /// Frames whose rows are on disk (from earlier attempts and this one).
     on_disk: BTreeSet<u64>,
-    /// Finished frames whose rows are buffered, not yet on disk.
-    held: BTreeSet<u64>,
-    /// The last part write failed: writes wait for an explicit [`RunWriter::flush`].
+    /// The last part write failed: only a forced [`RunWriter::tick`] or [`RunWriter::flush`]
+    /// writes again.
     failing: bool,
     /// Frames with rows on disk that [`RunWriter::resume`] found incomplete and removed.
     repaired: BTreeSet<u64>,
-    faults: Box<dyn Faults>,
-}
-
-fn properties(meta: &RunMeta, group: usize) -> WriterProperties {
-    let kv = meta.kv.iter().map(|(k, v)| KeyValue::new(k.clone(), v.clone())).collect();
-    WriterProperties::builder()
-        .set_compression(Compression::ZSTD(ZstdLevel::try_new(3).expect("valid zstd level")))
-        .set_max_row_group_row_count(Some(group))
-        .set_key_value_metadata(Some(kv))
-        .set_created_by(format!("grasp-pipeline {}", env!("CARGO_PKG_VERSION")))
-        .build()
+    /// Handed to the part writer thread when it starts (at the first write).
+    faults: Option<Box<dyn Faults>>,
+    parts: Option<PartWriter>,
 }
 
 impl RunWriter {
@@ -184,21 +141,26 @@ impl RunWriter {
             searching: HashMap::new(),
             cand: CandidateRows::default(),
             res: ResultRows::default(),
+            queued: BTreeSet::new(),
+            writing: BTreeSet::new(),
+            retry: None,
             next_part,
             last_flush: Instant::now(),
             candidate_rows: 0,
             candidate_bytes: 0,
             on_disk,
-            held: BTreeSet::new(),
             failing: false,
             repaired: BTreeSet::new(),
-            faults: Box::new(NoFaults),
+            faults: None,
+            parts: None,
         }
     }
 
-    /// Makes the file operations of later part writes ask `faults` first (tests).
+    /// Makes the file operations of the part writes ask `faults` first (tests); before the
+    /// first write only.
     pub fn inject_faults(&mut self, faults: Box<dyn Faults>) {
-        self.faults = faults;
+        assert!(self.parts.is_none(), "faults are injected before the first part write");
+        self.faults = Some(faults);
     }
 
     /// Frames whose rows are all on disk (earlier attempts' and this one's).
@@ -207,19 +169,40 @@ impl RunWriter {
     }
 
     /// Whether frame `seq` has finished, in this attempt or an earlier one: its rows are on
-    /// disk or buffered for the next part.
+    /// disk, being written or waiting for the next part.
     pub fn is_finished(&self, seq: u64) -> bool {
-        self.on_disk.contains(&seq) || self.held.contains(&seq)
+        self.on_disk.contains(&seq) || self.queued.contains(&seq) || self.writing.contains(&seq) || self.retry.as_ref().is_some_and(|p| p.frames.contains(&seq))
     }
 
-    /// Finished frames whose rows are not on disk yet.
-    pub fn unwritten(&self) -> &BTreeSet<u64> {
-        &self.held
+    /// Finished frames whose rows are not on disk yet (waiting, or being written).
+    pub fn unwritten(&self) -> usize {
+        self.queued.len() + self.writing.len() + self.retry.as_ref().map_or(0, |p| p.frames.len())
     }
 
-    /// Whether the last part write failed (and its rows wait for [`RunWriter::flush`]).
+    /// Whether the last part write failed (and its rows wait for a retry).
     pub fn is_failing(&self) -> bool {
         self.failing
+    }
+
+    /// Whether a pair of parts is being written.
+    pub fn is_writing(&self) -> bool {
+        self.parts.as_ref().is_some_and(PartWriter::is_busy)
+    }
+
+    /// Whether every finished frame's rows are on disk.
+    pub fn is_idle(&self) -> bool {
+        !self.is_writing() && self.res.len() == 0 && self.retry.is_none()
+    }
+
+    fn has_rows(&self) -> bool {
+        self.res.len() > 0 || self.retry.is_some()
+    }
+
+    /// Whether a full part waits while the one before it is still being written (a slow disk)
+    /// or has failed: the caller should take no new frames meanwhile, which bounds the rows
+    /// held in memory to about two parts plus the frames in flight.
+    pub fn is_backlogged(&self) -> bool {
+        (self.is_writing() || self.failing) && (self.res.len() >= self.flush.result_group || self.cand.len() >= self.flush.candidate_group)
     }
 
     /// Frames a resume found with incomplete rows on disk and removed, to be searched again.
@@ -238,211 +221,117 @@ impl RunWriter {
 
     /// Holds one scored batch until its frame's result arrives.
     pub fn add_candidates(&mut self, b: &CandidateBatch<'_>) {
-        if !self.log_candidates {
-            return;
-        }
-        let c = self.searching.entry(b.frame).or_default();
-        if c.images.last().is_none_or(|l| l != b.image) {
-            c.images.push(b.image.to_string());
-        }
-        let image = (c.images.len() - 1) as u32;
-        for (i, (g, &s)) in b.particles.iter().zip(b.scores).enumerate() {
-            c.frame.push(b.frame);
-            c.image.push(image);
-            c.camera.push(b.camera);
-            c.iteration.push(b.iteration);
-            c.phase.push(b.phase);
-            c.particle.push(i as u32);
-            for (col, v) in c.g.iter_mut().zip([g.x, g.y, g.theta, g.h, g.w]) {
-                col.push(v as f32);
-            }
-            c.score.push(s);
-            c.best.push(b.new_best == Some(i));
+        if self.log_candidates {
+            self.searching.entry(b.frame).or_default().push(b);
         }
     }
 
-    /// Records a frame's result; its held candidates join the candidates buffer. Writes both
-    /// tables' parts when a group is full or the flush interval has passed, unless the last
-    /// write failed: then only [`RunWriter::flush`] writes. An error leaves every row buffered.
+    /// Records a frame's result; its held candidates join the candidates buffer. A pair of
+    /// parts is started (in the background) when a group is full or the flush interval has
+    /// passed, unless the last write failed. An error is that of a write that failed since
+    /// the last call: its rows are buffered again, for the retry.
     pub fn add_result(&mut self, o: &FrameOutcome) -> Result<(), StoreError> {
         if let Some(c) = self.searching.remove(&o.seq) {
             self.cand.append(c);
         }
-        let r = &mut self.res;
-        let rows: Vec<Option<(usize, &grasp_core::detect::Detected)>> =
-            if o.grasps.is_empty() { vec![None] } else { o.grasps.iter().enumerate().map(Some).collect() };
-        for row in rows {
-            r.frame.push(o.seq);
-            r.image.push(o.image.clone());
-            r.path.push(o.path.clone());
-            r.camera.push(o.camera);
-            r.rank.push(row.map(|(i, _)| i as u32));
-            let vals = row.map(|(_, d)| [d.x, d.y, d.theta, d.h, d.w]);
-            for (k, col) in r.g.iter_mut().enumerate() {
-                col.push(vals.map(|v| v[k]));
-            }
-            r.score.push(row.map(|(_, d)| d.score));
-            r.iterations.push(o.iterations as u32);
-            r.evaluations.push(o.evaluations as u32);
-            r.converged.push(o.converged);
-            r.latency_ms.push(o.latency_ms);
-            r.compute_ms.push(o.compute_ms);
-            let v = o.verdict.as_ref();
-            let flags = v.map(|v| [v.top1, v.topk, v.top1_iou20, v.topk_iou20]);
-            for (k, col) in r.verdict.iter_mut().enumerate() {
-                col.push(flags.map(|f| f[k]));
-            }
-            r.best_iou.push(v.map(|v| v.best_iou));
-            r.iou.push(v.zip(row).and_then(|(v, (i, _))| v.ious.get(i).copied()));
-            r.best_angle.push(v.and_then(|v| v.best_angle_err_deg));
-            r.error.push(o.error.clone());
+        self.res.push(o);
+        self.queued.insert(o.seq);
+        self.tick(false)
+    }
+
+    /// Collects the pair whose write ended, and starts the next when it is due (or, with
+    /// `force`, whenever rows wait, a failed write's among them: the retry). Returns the error
+    /// of a write that failed; its rows are buffered again, to be written under the same part
+    /// number with any rows added since, replacing whatever the failed attempt left there.
+    pub fn tick(&mut self, force: bool) -> Result<(), StoreError> {
+        if let Some(w) = self.parts.as_mut().and_then(|p| p.finished(false)) {
+            self.apply(w)?;
         }
-        self.held.insert(o.seq);
         let f = &self.flush;
-        let due = self.res.frame.len() >= f.result_group || self.cand.frame.len() >= f.candidate_group || self.last_flush.elapsed() >= f.every;
-        if due && !self.failing {
-            self.flush()?;
+        let due = self.res.len() >= f.result_group || self.cand.len() >= f.candidate_group || self.last_flush.elapsed() >= f.every;
+        if !self.is_writing() && self.has_rows() && (force || (due && !self.failing)) {
+            self.start()?;
         }
         Ok(())
     }
 
-    /// Writes the buffered rows as the next pair of parts: candidates first, so a results part
-    /// on disk always has its candidates part. On success the rows leave the buffers and their
-    /// frames count as on disk; on failure they stay, and the next call writes the same part
-    /// number again with them (and any rows added since), replacing whatever the failed
-    /// attempt left under that number.
+    /// Waits until every finished frame's rows are on disk, or a write fails.
     pub fn flush(&mut self) -> Result<(), StoreError> {
-        self.last_flush = Instant::now();
-        if self.res.frame.is_empty() {
-            self.failing = false;
-            return Ok(());
+        self.wait()?;
+        while self.has_rows() {
+            self.start()?;
+            self.wait()?;
         }
-        let n = self.next_part;
-        match self.write_pair(n) {
-            Ok(bytes) => {
+        self.failing = false;
+        Ok(())
+    }
+
+    /// Waits for the pair being written, if one is.
+    pub fn wait(&mut self) -> Result<(), StoreError> {
+        match self.parts.as_mut().and_then(|p| p.finished(true)) {
+            Some(w) => self.apply(w),
+            None => Ok(()),
+        }
+    }
+
+    /// Hands the next pair to the part writer: a failed one again, else the waiting rows.
+    fn start(&mut self) -> Result<(), StoreError> {
+        if self.parts.is_none() {
+            let enc = Encoding { meta: self.meta.clone(), candidate_group: self.flush.candidate_group, result_group: self.flush.result_group };
+            let faults = self.faults.take().unwrap_or_else(|| Box::new(NoFaults));
+            self.parts = Some(PartWriter::spawn(self.dir.clone(), enc, faults)?);
+        }
+        self.last_flush = Instant::now();
+        let pair = match self.retry.take() {
+            Some(p) => p,
+            None => {
+                let frames = std::mem::take(&mut self.queued);
+                Pair { n: self.next_part, cand: std::mem::take(&mut self.cand), res: std::mem::take(&mut self.res), frames, pinned: false }
+            }
+        };
+        self.writing = pair.frames.clone();
+        self.parts.as_mut().expect("started above").start(pair);
+        Ok(())
+    }
+
+    /// A pair's write ended: its frames are on disk, or it is kept to be written again. A
+    /// failed pair whose results part cannot have reached the disk is halved first: on a
+    /// nearly full disk the retries then write what fits instead of failing whole, and its
+    /// later frames go back in front of the rows that came since. One whose results part may
+    /// be visible is retried as it is.
+    fn apply(&mut self, w: Written) -> Result<(), StoreError> {
+        self.writing.clear();
+        match w {
+            Written::Ok { mut frames, bytes, rows } => {
+                self.on_disk.append(&mut frames);
                 self.candidate_bytes += bytes;
-                self.candidate_rows += self.cand.frame.len() as u64;
-                self.cand = CandidateRows::default();
-                self.res = ResultRows::default();
-                self.on_disk.append(&mut self.held);
+                self.candidate_rows += rows;
                 self.next_part += 1;
                 self.failing = false;
                 Ok(())
             }
-            Err(e) => {
+            Written::Failed { mut pair, error, results_visible } => {
+                pair.pinned |= results_visible;
+                if !pair.pinned && pair.frames.len() > 1 {
+                    let (mut cand, mut res, mut frames) = pair.split_half();
+                    cand.append(std::mem::take(&mut self.cand));
+                    res.append(std::mem::take(&mut self.res));
+                    frames.append(&mut self.queued);
+                    (self.cand, self.res, self.queued) = (cand, res, frames);
+                }
+                self.retry = Some(pair);
                 self.failing = true;
-                Err(e)
+                Err(error)
             }
         }
     }
 
-    /// Part `n` of both tables; the candidates part's bytes.
-    fn write_pair(&mut self, n: u32) -> Result<u64, StoreError> {
-        let mut bytes = 0;
-        if !self.cand.frame.is_empty() {
-            let batch = self.candidates_batch(n)?;
-            let props = properties(&self.meta, self.flush.candidate_group);
-            bytes = write_part(&self.dir, crate::CANDIDATES, n, &batch, props, self.faults.as_mut())?;
-        }
-        let batch = self.results_batch(n)?;
-        let props = properties(&self.meta, self.flush.result_group);
-        write_part(&self.dir, crate::RESULTS, n, &batch, props, self.faults.as_mut())?;
-        Ok(bytes)
-    }
-
-    /// The buffered candidates as one batch (copied: the rows stay buffered until the pair
-    /// is on disk).
-    fn candidates_batch(&self, part: u32) -> Result<RecordBatch, StoreError> {
-        let c = &self.cand;
-        let n = c.frame.len();
-        let f32s = |v: &Vec<f32>| Arc::new(Float32Array::from(v.clone())) as ArrayRef;
-        let cols: Vec<ArrayRef> = vec![
-            Arc::new(UInt64Array::from(vec![self.meta.run; n])),
-            Arc::new(UInt64Array::from(c.frame.clone())),
-            Arc::new(StringArray::from_iter_values(c.image.iter().map(|&i| c.images[i as usize].as_str()))),
-            Arc::new(UInt32Array::from(c.camera.clone())),
-            Arc::new(UInt32Array::from(c.iteration.clone())),
-            Arc::new(StringArray::from(c.phase.clone())),
-            Arc::new(UInt32Array::from(c.particle.clone())),
-            f32s(&c.g[0]),
-            f32s(&c.g[1]),
-            f32s(&c.g[2]),
-            f32s(&c.g[3]),
-            f32s(&c.g[4]),
-            f32s(&c.score),
-            Arc::new(BooleanArray::from(c.best.clone())),
-        ];
-        let path = self.dir.join(crate::parts::part_name(crate::CANDIDATES, part));
-        RecordBatch::try_new(schema::candidates(), cols).map_err(|e| io_err(&path, e))
-    }
-
-    /// The buffered results as one batch (copied, like the candidates).
-    fn results_batch(&self, part: u32) -> Result<RecordBatch, StoreError> {
-        let r = &self.res;
-        let n = r.frame.len();
-        let m = &self.meta;
-        let f64s = |v: &Vec<Option<f64>>| Arc::new(Float64Array::from(v.clone())) as ArrayRef;
-        let flags = |v: &Vec<Option<bool>>| Arc::new(BooleanArray::from(v.clone())) as ArrayRef;
-        let cols: Vec<ArrayRef> = vec![
-            Arc::new(UInt64Array::from(vec![m.run; n])),
-            Arc::new(UInt64Array::from(r.frame.clone())),
-            Arc::new(StringArray::from(r.image.clone())),
-            Arc::new(StringArray::from(r.path.clone())),
-            Arc::new(UInt32Array::from(r.camera.clone())),
-            Arc::new(UInt32Array::from(r.rank.clone())),
-            f64s(&r.g[0]),
-            f64s(&r.g[1]),
-            f64s(&r.g[2]),
-            f64s(&r.g[3]),
-            f64s(&r.g[4]),
-            Arc::new(Float32Array::from(r.score.clone())),
-            Arc::new(UInt32Array::from(r.iterations.clone())),
-            Arc::new(UInt32Array::from(r.evaluations.clone())),
-            Arc::new(BooleanArray::from(r.converged.clone())),
-            Arc::new(Float64Array::from(r.latency_ms.clone())),
-            Arc::new(Float64Array::from(r.compute_ms.clone())),
-            flags(&r.verdict[0]),
-            flags(&r.verdict[1]),
-            flags(&r.verdict[2]),
-            flags(&r.verdict[3]),
-            f64s(&r.best_iou),
-            f64s(&r.iou),
-            f64s(&r.best_angle),
-            Arc::new(StringArray::from(r.error.clone())),
-            Arc::new(Float64Array::from(vec![m.w; n])),
-            Arc::new(Float64Array::from(vec![m.c1; n])),
-            Arc::new(Float64Array::from(vec![m.c2; n])),
-            Arc::new(UInt32Array::from(vec![m.swarm_size; n])),
-        ];
-        let path = self.dir.join(crate::parts::part_name(crate::RESULTS, part));
-        RecordBatch::try_new(schema::results(), cols).map_err(|e| io_err(&path, e))
-    }
-
-    /// Writes what is buffered. Returns the bytes of this attempt's candidates parts. The
-    /// summary is written separately ([`write_summary`]) since it reports these bytes.
-    /// Candidates of frames that never got a result are dropped with them.
+    /// Writes what is buffered, waiting for it. Returns the bytes of this attempt's candidates
+    /// parts. The summary is written separately ([`write_summary`]) since it reports these
+    /// bytes. Candidates of frames that never got a result are dropped with them.
     pub fn finish(mut self) -> Result<u64, StoreError> {
         self.flush()?;
         Ok(self.candidate_bytes)
-    }
-}
-
-impl CandidateRows {
-    /// Moves `other`'s rows after these.
-    fn append(&mut self, other: CandidateRows) {
-        let base = self.images.len() as u32;
-        self.frame.extend(other.frame);
-        self.image.extend(other.image.into_iter().map(|i| i + base));
-        self.images.extend(other.images);
-        self.camera.extend(other.camera);
-        self.iteration.extend(other.iteration);
-        self.phase.extend(other.phase);
-        self.particle.extend(other.particle);
-        for (a, b) in self.g.iter_mut().zip(other.g) {
-            a.extend(b);
-        }
-        self.score.extend(other.score);
-        self.best.extend(other.best);
     }
 }
 

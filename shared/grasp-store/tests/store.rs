@@ -79,6 +79,7 @@ fn a_run_round_trips_through_parquet_parts_with_row_groups_and_metadata() {
     let d = Detected { x: 100.5, y: 200.25, theta: 0.5, w: 40.0, h: 15.0, score: 0.9 };
     w.add_result(&outcome(0, vec![d, d], None)).unwrap();
     w.add_result(&outcome(1, vec![], Some("img1.png: not a PNG".into()))).unwrap();
+    w.wait().unwrap();
     assert_eq!(w.candidate_rows(), 12);
     let dir_path = w.dir().to_path_buf();
     let bytes = w.finish().unwrap();
@@ -114,6 +115,8 @@ fn a_killed_writer_leaves_readable_parts_and_resume_completes_every_frame_exactl
     for f in 0..5 {
         search(&mut w, f);
         w.add_result(&outcome(f, vec![d], None)).unwrap();
+        // Parts are written in the background: waiting for each keeps them to pairs of 2.
+        w.wait().unwrap();
     }
     search(&mut w, 5);
     drop(w);

@@ -58,7 +58,9 @@ fn outcome(seq: u64) -> FrameOutcome {
     }
 }
 
-/// Searches frame `seq` and records its result, as the orchestrator does.
+/// Searches frame `seq` and records its result, as the orchestrator does, then waits for the
+/// part write it may have started: parts are written in the background, and waiting makes
+/// their boundaries, and so the numbering of the file operations, the same in every run.
 fn run_frame(w: &mut RunWriter, seq: u64) -> Result<(), StoreError> {
     if seq != FAILED {
         for it in 0..BATCHES {
@@ -76,7 +78,8 @@ fn run_frame(w: &mut RunWriter, seq: u64) -> Result<(), StoreError> {
             w.add_candidates(&b);
         }
     }
-    w.add_result(&outcome(seq))
+    w.add_result(&outcome(seq))?;
+    w.wait()
 }
 
 /// Fails the operations numbered in `fail` (1-based, counted over the whole run) with ENOSPC
@@ -124,7 +127,7 @@ fn run(dir: &Path, faults: FailOps, tries: usize) -> bool {
     }
     for _ in 0..tries {
         if w.flush().is_ok() {
-            assert!(w.unwritten().is_empty());
+            assert_eq!(w.unwritten(), 0);
             assert_eq!(w.on_disk().len() as u64, FRAMES);
             w.finish().unwrap();
             return true;
@@ -285,4 +288,60 @@ fn resume_repairs_results_without_their_candidates_and_candidates_without_result
     assert_eq!(check.complete.iter().copied().collect::<Vec<_>>(), vec![0, 1, 3, 6], "frame 2 lacks candidates; 4 and 5 lost their results");
     assert_eq!(check.incomplete.iter().copied().collect::<Vec<_>>(), vec![2, 4, 5]);
     resume_and_assert_complete(dir.path(), "repaired");
+}
+
+/// Holds every fsync of a part until the test lets it through: a disk as slow as the test
+/// wants, without sleeping.
+struct GatedSync {
+    gate: std::sync::mpsc::Receiver<()>,
+}
+
+impl Faults for GatedSync {
+    fn check(&mut self, op: FileOp, _: &Path) -> std::io::Result<()> {
+        if op == FileOp::SyncFile {
+            self.gate.recv().map_err(std::io::Error::other)?;
+        }
+        Ok(())
+    }
+}
+
+#[test]
+fn a_slow_disk_holds_up_only_the_rows_waiting_for_it_and_says_when_to_stop_taking_frames() {
+    let dir = tempfile::tempdir().unwrap();
+    let (open, gate) = std::sync::mpsc::channel();
+    let mut w = RunWriter::create(dir.path(), meta(), flush(), true).unwrap();
+    w.inject_faults(Box::new(GatedSync { gate }));
+    // Frames 0 and 1 start the first pair, whose candidates part then waits for its fsync.
+    for seq in 0..2 {
+        let o = outcome_searched(&mut w, seq);
+        w.add_result(&o).unwrap();
+    }
+    assert!(w.is_writing());
+    // Recording frames meanwhile returns at once (this thread never waits for the disk) ...
+    let o = outcome_searched(&mut w, 2);
+    w.add_result(&o).unwrap();
+    assert!(!w.is_backlogged(), "one frame waits: less than a part");
+    let o = outcome_searched(&mut w, 4);
+    w.add_result(&o).unwrap();
+    // ... until a whole part waits behind the one being written: then the caller stops taking
+    // frames, which bounds what the slow disk makes this process hold.
+    assert!(w.is_writing() && w.is_backlogged());
+    assert_eq!((w.on_disk().len(), w.unwritten()), (0, 4));
+    // The disk catches up: two fsyncs per part, four parts.
+    for _ in 0..4 {
+        open.send(()).unwrap();
+    }
+    w.flush().unwrap();
+    assert!(!w.is_backlogged() && w.is_idle());
+    assert_eq!(w.on_disk().iter().copied().collect::<Vec<_>>(), vec![0, 1, 2, 4]);
+    drop(open);
+}
+
+/// Frame `seq`'s candidates recorded, and its outcome to record.
+fn outcome_searched(w: &mut RunWriter, seq: u64) -> FrameOutcome {
+    for it in 0..BATCHES {
+        let scores = [0.5; 3];
+        w.add_candidates(&CandidateBatch { frame: seq, image: &format!("img{seq}"), camera: 0, iteration: it, phase: "search", particles: &PARTICLES, scores: &scores, new_best: None });
+    }
+    outcome(seq)
 }
