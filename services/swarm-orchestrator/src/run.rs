@@ -201,7 +201,12 @@ impl Run {
         match w.tick(retry_due) {
             Ok(()) => match &self.store {
                 Some(s) if !w.is_failing() && !w.is_writing() => {
-                    tracing::warn!(run = self.job.run, tries = s.tries, after_s = s.stalled_for().as_secs_f64(), "writes succeed again; taking frames");
+                    tracing::warn!(
+                        run = self.job.run,
+                        tries = s.tries,
+                        after_s = s.stalled_for().as_secs_f64(),
+                        "writes succeed again; taking frames"
+                    );
                     self.store = None;
                     Retry::Recovered
                 }
@@ -354,6 +359,9 @@ impl Run {
         let mut candidates_bytes = 0;
         let mut on_disk = self.writer.as_ref().map(|w| w.on_disk().clone());
         if self.abandoned.is_some() {
+            if let Some(w) = self.writer.as_mut() {
+                w.release_reserve();
+            }
             // The failed writes may have left a pair of parts on disk after all (the directory's
             // fsync failed after the rename): count what the files hold.
             let dir = std::path::Path::new(&self.job.out_dir);

@@ -53,7 +53,7 @@ pub(crate) enum Written {
     Ok { frames: BTreeSet<u64>, bytes: u64, rows: u64 },
     /// Not both: the rows, to write again. `results_visible`: the results part is on disk
     /// under its name (the directory's fsync failed after its rename).
-    Failed { pair: Pair, error: StoreError, results_visible: bool },
+    Failed { pair: Box<Pair>, error: StoreError, results_visible: bool },
 }
 
 pub(crate) struct PartWriter {
@@ -83,7 +83,7 @@ impl PartWriter {
                         Ok(bytes) => Written::Ok { bytes, rows: pair.cand.len() as u64, frames: pair.frames },
                         Err(error) => {
                             let results_visible = dir.join(part_name(crate::RESULTS, pair.n)).exists();
-                            Written::Failed { pair, error, results_visible }
+                            Written::Failed { pair: Box::new(pair), error, results_visible }
                         }
                     };
                     if tx.send(written).is_err() {

@@ -16,6 +16,7 @@
 use crate::faults::{Faults, NoFaults};
 use crate::part_writer::{Encoding, Pair, PartWriter, Written};
 use crate::parts::{list_parts, stale_temporaries, sync_dir};
+use crate::reserve::Reserve;
 use crate::rows::{CandidateRows, ResultRows};
 use grasp_core::Grasp;
 use grasp_core::outcome::FrameOutcome;
@@ -100,6 +101,8 @@ pub struct RunWriter {
     /// Handed to the part writer thread when it starts (at the first write).
     faults: Option<Box<dyn Faults>>,
     parts: Option<PartWriter>,
+    /// Room kept for the run's summary ([`crate::reserve`]).
+    reserve: Reserve,
 }
 
 impl RunWriter {
@@ -153,6 +156,7 @@ impl RunWriter {
             repaired: BTreeSet::new(),
             faults: None,
             parts: None,
+            reserve: Reserve::take(dir),
         }
     }
 
@@ -171,7 +175,10 @@ impl RunWriter {
     /// Whether frame `seq` has finished, in this attempt or an earlier one: its rows are on
     /// disk, being written or waiting for the next part.
     pub fn is_finished(&self, seq: u64) -> bool {
-        self.on_disk.contains(&seq) || self.queued.contains(&seq) || self.writing.contains(&seq) || self.retry.as_ref().is_some_and(|p| p.frames.contains(&seq))
+        self.on_disk.contains(&seq)
+            || self.queued.contains(&seq)
+            || self.writing.contains(&seq)
+            || self.retry.as_ref().is_some_and(|p| p.frames.contains(&seq))
     }
 
     /// Finished frames whose rows are not on disk yet (waiting, or being written).
@@ -319,7 +326,7 @@ impl RunWriter {
                     frames.append(&mut self.queued);
                     (self.cand, self.res, self.queued) = (cand, res, frames);
                 }
-                self.retry = Some(pair);
+                self.retry = Some(*pair);
                 self.failing = true;
                 Err(error)
             }
@@ -331,7 +338,14 @@ impl RunWriter {
     /// bytes. Candidates of frames that never got a result are dropped with them.
     pub fn finish(mut self) -> Result<u64, StoreError> {
         self.flush()?;
+        self.reserve.release();
         Ok(self.candidate_bytes)
+    }
+
+    /// Frees the room kept for the summary: call it before writing the summary of a run that
+    /// ends without [`RunWriter::finish`] (its writes failed).
+    pub fn release_reserve(&mut self) {
+        self.reserve.release();
     }
 }
 

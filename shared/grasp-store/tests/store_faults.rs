@@ -46,7 +46,7 @@ fn outcome(seq: u64) -> FrameOutcome {
         latency_ms: 1.0,
         compute_ms: 0.5,
         verdict: (!failed).then(|| Verdict {
-            top1: seq % 2 == 0,
+            top1: seq.is_multiple_of(2),
             topk: true,
             top1_iou20: true,
             topk_iou20: true,
@@ -103,7 +103,7 @@ impl Faults for FailOps {
         let n = seen.len();
         if self.fail.contains(&n) {
             // Alternate the two errors a disk gives: full, and broken.
-            return Err(std::io::Error::from_raw_os_error(if n % 2 == 0 { 28 } else { 5 }));
+            return Err(std::io::Error::from_raw_os_error(if n.is_multiple_of(2) { 28 } else { 5 }));
         }
         Ok(())
     }
@@ -341,7 +341,16 @@ fn a_slow_disk_holds_up_only_the_rows_waiting_for_it_and_says_when_to_stop_takin
 fn outcome_searched(w: &mut RunWriter, seq: u64) -> FrameOutcome {
     for it in 0..BATCHES {
         let scores = [0.5; 3];
-        w.add_candidates(&CandidateBatch { frame: seq, image: &format!("img{seq}"), camera: 0, iteration: it, phase: "search", particles: &PARTICLES, scores: &scores, new_best: None });
+        w.add_candidates(&CandidateBatch {
+            frame: seq,
+            image: &format!("img{seq}"),
+            camera: 0,
+            iteration: it,
+            phase: "search",
+            particles: &PARTICLES,
+            scores: &scores,
+            new_best: None,
+        });
     }
     outcome(seq)
 }
