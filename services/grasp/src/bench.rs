@@ -21,6 +21,8 @@ pub enum What {
     Pipeline,
     /// The default in-process detector (`grasp eval`) over a dataset, beside --baseline.
     Detector,
+    /// What a slow disk (each fsync --fsync-ms longer) costs the orchestrator's thread.
+    Store,
     /// patches, pso and scorer (the pipeline benches run on their own).
     All,
 }
@@ -71,6 +73,14 @@ pub struct BenchArgs {
     /// Detector bench: extra `grasp eval` arguments for this binary only (e.g. --eval-arg=--workers=1).
     #[arg(long = "eval-arg", value_name = "ARG", allow_hyphen_values = true)]
     eval_args: Vec<String>,
+    /// Store bench: extra time each fsync takes, ms (one measurement each).
+    #[arg(long = "fsync-ms", value_delimiter = ',', default_value = "0,20,100,250")]
+    fsync_ms: Vec<u64>,
+    /// Store bench: frames, and the rate they finish at (frames/s).
+    #[arg(long, default_value_t = 300)]
+    frames: u64,
+    #[arg(long, default_value_t = 50.0)]
+    rate: f64,
 }
 
 fn random_frame(rng: &mut Rng) -> RgbImage {
@@ -212,6 +222,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
         What::Transport => crate::bench_pipeline::transports(a.trips, &a.config, a.echo_netns.as_deref())?,
         What::Pipeline => crate::bench_pipeline::pipeline(a.dataset.clone(), &a.scorers, &a.config)?,
         What::Detector => crate::bench_detector::run(a.dataset.clone(), a.baseline.clone(), a.rounds, &a.eval_args)?,
+        What::Store => crate::bench_store::run_bench(a.frames, a.rate, &a.fsync_ms)?,
         _ => {}
     }
     Ok(())

@@ -4,6 +4,7 @@
 mod bench;
 mod bench_detector;
 mod bench_pipeline;
+mod bench_store;
 mod config;
 mod defaults;
 mod eval;

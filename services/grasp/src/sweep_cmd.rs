@@ -141,11 +141,18 @@ pub fn sweep(a: SweepArgs) -> Result<()> {
     plan.check_or_record(&out)?;
 
     let mut rows = grasp_store::read_trials(&out)?;
-    for r in rows.iter_mut().filter(|r| r.state == RUNNING) {
-        // Killed while it ran: it runs again, from scratch, with the values it was given.
+    for r in rows.iter_mut().filter(|r| r.state == RUNNING || r.state == FAILED) {
+        // Killed while it ran, or failed (a full disk, a lost cell): it runs again, from
+        // scratch, with the values it was given.
         if !a.job.quiet {
-            eprintln!("trial {} was cut short; running it again", r.trial);
+            let why = if r.state == RUNNING {
+                "was cut short".to_string()
+            } else {
+                format!("failed ({})", r.error.as_deref().unwrap_or("no error recorded"))
+            };
+            eprintln!("trial {} {why}; running it again", r.trial);
         }
+        r.state = RUNNING.into();
         let _ = std::fs::remove_dir_all(&r.run_dir);
     }
     let finished = rows.iter().filter(|r| r.state != RUNNING).count();
