@@ -14,6 +14,10 @@ pub struct ScorerLink<T: Transport> {
     pub cached: HashSet<(u64, u64)>,
     /// Batch ids sent and not yet answered.
     pub owed: HashSet<u64>,
+    /// Batches that went unanswered past the batch time-out and were sent elsewhere: a scorer
+    /// with any is taken to be hung and gets work only when no other scorer can take it, until
+    /// it answers one of them.
+    pub late: HashSet<u64>,
     /// Answered with another model than the job's: never used again.
     pub excluded: bool,
 }
@@ -74,8 +78,10 @@ impl<T: Transport> Scorers<T> {
             if !self.links.contains_key(id) {
                 let work = t.sender::<WorkHeader>(&topics::work(id), topics::WORK_QOS)?;
                 let scores = t.receiver::<ScoresHeader>(&topics::scores(id), topics::SCORES_QOS)?;
-                self.links
-                    .insert(id.to_string(), ScorerLink { incarnation, work, scores, cached: HashSet::new(), owed: HashSet::new(), excluded: false });
+                self.links.insert(
+                    id.to_string(),
+                    ScorerLink { incarnation, work, scores, cached: HashSet::new(), owed: HashSet::new(), late: HashSet::new(), excluded: false },
+                );
                 change.joined.push(id.to_string());
             }
         }
@@ -91,12 +97,15 @@ impl<T: Transport> Scorers<T> {
         self.links.values().filter(|l| l.usable()).count()
     }
 
-    /// The usable scorer owing the fewest batches, preferring one that has the frame cached.
+    /// The usable scorer owing the fewest batches, preferring one that has the frame cached;
+    /// a scorer that seems hung (see [`ScorerLink::late`]) only when no other can take it.
+    /// Without that, a hung scorer owed nothing once its batches timed out, so it was picked
+    /// again for the very batches it had not answered, and a run never ended.
     pub fn pick(&self, key: (u64, u64)) -> Option<String> {
         self.links
             .iter()
             .filter(|(_, l)| l.usable() && l.owed.len() < topics::WORK_QOS.buffer / 2)
-            .min_by_key(|(_, l)| (l.owed.len(), !l.cached.contains(&key)))
+            .min_by_key(|(_, l)| (!l.late.is_empty(), l.owed.len(), !l.cached.contains(&key)))
             .map(|(id, _)| id.clone())
     }
 }

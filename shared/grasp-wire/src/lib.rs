@@ -12,6 +12,7 @@ pub mod cell;
 pub mod codec;
 pub mod envelope;
 pub mod job;
+pub mod memory;
 pub mod messages;
 pub mod sections;
 pub mod signals;
