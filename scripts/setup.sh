@@ -25,14 +25,12 @@ fi
 
 # Parquet readers outside the project (pyarrow, DuckDB, polars), for the tests that read runs
 # and sweeps back, the README's one-liners among them.
-# PyYAML checks docker-compose.yml statically (no Docker engine on these machines).
 PYARROW_VERSION=26.0.1
 DUCKDB_VERSION=2.0.1
-PYYAML_VERSION=6.0.4
 POLARS_VERSION=2.2.0
-if ! "$PY" -c "import pyarrow, duckdb, yaml, polars, sys; sys.exit(0 if (pyarrow.__version__, duckdb.__version__, yaml.__version__, polars.__version__) == ('$PYARROW_VERSION', '$DUCKDB_VERSION', '$PYYAML_VERSION', '$POLARS_VERSION') else 1)" 2>/dev/null; then
-  echo "setup: installing pyarrow==$PYARROW_VERSION duckdb==$DUCKDB_VERSION pyyaml==$PYYAML_VERSION polars==$POLARS_VERSION into $VENV"
-  "$VENV/bin/pip" install --quiet --disable-pip-version-check "pyarrow==$PYARROW_VERSION" "duckdb==$DUCKDB_VERSION" "pyyaml==$PYYAML_VERSION" "polars==$POLARS_VERSION"
+if ! "$PY" -c "import pyarrow, duckdb, polars, sys; sys.exit(0 if (pyarrow.__version__, duckdb.__version__, polars.__version__) == ('$PYARROW_VERSION', '$DUCKDB_VERSION', '$POLARS_VERSION') else 1)" 2>/dev/null; then
+  echo "setup: installing pyarrow==$PYARROW_VERSION duckdb==$DUCKDB_VERSION polars==$POLARS_VERSION into $VENV"
+  "$VENV/bin/pip" install --quiet --disable-pip-version-check "pyarrow==$PYARROW_VERSION" "duckdb==$DUCKDB_VERSION" "polars==$POLARS_VERSION"
 fi
 # From Debian's packages: the font the report's plots are labelled with, and a headless
 # browser for the test that screenshots a report page.

@@ -146,6 +146,10 @@ fn ctrl_c_while_grasp_run_starts_its_cell_leaves_nothing_behind() {
             "1",
             "--dataset",
             data.to_str().unwrap(),
+            // Paced, so that however fast the machine, the run is still going when the
+            // interrupt comes.
+            "--rate",
+            "1",
             "--out",
             d.path().join("run").to_str().unwrap(),
             "--quiet",

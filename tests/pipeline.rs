@@ -210,6 +210,9 @@ fn a_scorer_killed_mid_run_loses_nothing() {
             data.to_str().unwrap(),
             "--scorers",
             "3",
+            // 3 s at least, so that however fast the machine, the kill lands mid-run.
+            "--rate",
+            "4",
             "--out",
             run_dir.to_str().unwrap(),
             "--json",
@@ -367,7 +370,8 @@ fn a_run_against_a_cell_without_scorers_ends_with_the_reason() {
     drop(services);
 }
 
-/// Live mode: the camera runs at 200 frames/s, faster than one scorer searches. The frames
+/// Live mode: the camera runs at 5000 frames/s, far faster than one scorer searches (about
+/// 25 frames/s on a 2-core Xeon with AMX), so frames must wait however fast the machine. The frames
 /// that wait are replaced by newer ones and counted as dropped; every frame that was searched
 /// has exactly eval's grasps, and searched + dropped is every frame of the folder.
 #[test]
@@ -377,11 +381,11 @@ fn a_live_run_drops_the_frames_it_cannot_keep_up_with_and_searches_the_newest() 
     synth(&data, 30, 4);
     let eval = eval_json(&data, &d.path().join("eval.json"));
     let (run_dir, out) = (d.path().join("run"), d.path().join("run.json"));
-    let run = run_json_with("e2e-live", &data, 1, &run_dir, &out, &["--live", "--rate", "200"]);
+    let run = run_json_with("e2e-live", &data, 1, &run_dir, &out, &["--live", "--rate", "5000"]);
     let s = summary(&run_dir);
     let (searched, dropped) = (s["frames"].as_u64().unwrap(), s["frames_dropped"].as_u64().unwrap());
     assert_eq!(searched + dropped, 30, "{s}");
-    assert!(dropped > 0, "one scorer kept up with 200 frames/s? {s}");
+    assert!(dropped > 0, "one scorer kept up with 5000 frames/s? {s}");
     assert!(searched >= 2, "{s}");
     let by_image: std::collections::HashMap<String, serde_json::Value> =
         eval["per_image"].as_array().unwrap().iter().map(|p| (p["image"].as_str().unwrap().to_string(), p["grasps"].clone())).collect();

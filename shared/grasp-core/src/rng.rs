@@ -15,12 +15,23 @@ fn splitmix64(state: &mut u64) -> u64 {
     z ^ (z >> 31)
 }
 
-/// FNV-1a, 64 bit: a cheap, stable fingerprint (frame keys, checkpoint files).
-pub fn fnv1a64(bytes: &[u8]) -> u64 {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for &b in bytes {
-        h ^= u64::from(b);
+/// FNV-1a's 64-bit offset basis: the hash of no bytes, where [`fnv1a64_continue`] starts.
+pub const FNV1A64_START: u64 = 0xcbf2_9ce4_8422_2325;
+
+/// FNV-1a, 64 bit: a cheap fingerprint, stable across builds and platforms (frame keys,
+/// checkpoint files, the wire's type tags). The one implementation in the workspace; `const`
+/// so the wire can tag header types at compile time.
+pub const fn fnv1a64(bytes: &[u8]) -> u64 {
+    fnv1a64_continue(FNV1A64_START, bytes)
+}
+
+/// FNV-1a of what `h` hashed followed by `bytes`: hashes several buffers as one.
+pub const fn fnv1a64_continue(mut h: u64, bytes: &[u8]) -> u64 {
+    let mut i = 0;
+    while i < bytes.len() {
+        h ^= bytes[i] as u64;
         h = h.wrapping_mul(0x0000_0100_0000_01B3);
+        i += 1;
     }
     h
 }

@@ -16,14 +16,7 @@ pub enum ContainerError {
 
 /// FNV-1a over `parts` in order.
 pub fn checksum(parts: &[&[u8]]) -> u64 {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for p in parts {
-        for &b in *p {
-            h ^= u64::from(b);
-            h = h.wrapping_mul(0x0000_0100_0000_01B3);
-        }
-    }
-    h
+    parts.iter().fold(grasp_core::rng::FNV1A64_START, |h, p| grasp_core::rng::fnv1a64_continue(h, p))
 }
 
 /// The file's bytes for `meta` and `weights`.

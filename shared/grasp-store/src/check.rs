@@ -8,8 +8,8 @@
 //! however it was left (another tool's writes, a bug, a disk that lied), never calling an
 //! incomplete run complete.
 
+use crate::error::{StoreError, io_err};
 use crate::parts::{list_parts, write_part};
-use crate::writer::{StoreError, io_err};
 use arrow_array::{Array, BooleanArray, RecordBatch, UInt32Array, UInt64Array};
 use parquet::arrow::ProjectionMask;
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;

@@ -7,7 +7,9 @@
 //! pyarrow read it without code of ours.
 
 pub mod check;
+mod error;
 pub mod faults;
+mod inputs;
 mod part_writer;
 pub mod parts;
 pub mod reader;

@@ -3,10 +3,11 @@
 //! flight at a time, in part order; its rows travel with it and come back when the write
 //! fails, so the writer can retry them (see [`crate::writer`]).
 
+use crate::error::{StoreError, io_err};
 use crate::faults::Faults;
+use crate::inputs::RunMeta;
 use crate::parts::{part_name, write_part};
 use crate::rows::{CandidateRows, ResultRows};
-use crate::writer::{RunMeta, StoreError, io_err};
 use parquet::basic::{Compression, ZstdLevel};
 use parquet::file::metadata::KeyValue;
 use parquet::file::properties::WriterProperties;

@@ -7,8 +7,8 @@
 //! A write that fails (a full disk, an I/O error) removes its temporary file, so the space it
 //! took is free again and nothing half-written is left behind.
 
+use crate::error::{StoreError, io_err};
 use crate::faults::{Faults, FaultyFile, FileOp};
-use crate::writer::{StoreError, io_err};
 use arrow_array::RecordBatch;
 use parquet::arrow::ArrowWriter;
 use parquet::file::properties::WriterProperties;

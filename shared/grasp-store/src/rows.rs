@@ -1,8 +1,8 @@
 //! The rows of a run waiting for their part: column buffers of both tables, filled as batches
 //! are scored and frames finish, and turned into one Arrow batch per part.
 
+use crate::inputs::{CandidateBatch, RunMeta};
 use crate::schema;
-use crate::writer::{CandidateBatch, RunMeta};
 use arrow_array::{ArrayRef, BooleanArray, Float32Array, Float64Array, RecordBatch, StringArray, UInt32Array, UInt64Array};
 use grasp_core::outcome::FrameOutcome;
 use std::sync::Arc;

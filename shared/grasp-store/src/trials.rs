@@ -2,9 +2,9 @@
 //! temporary name, fsynced, renamed) each time a trial starts or ends, so a reader or a killed
 //! sweep only ever sees a complete file. It is also what a resumed sweep continues from.
 
+use crate::error::{StoreError, io_err};
 use crate::faults::NoFaults;
 use crate::parts::write_parquet;
-use crate::writer::{StoreError, io_err};
 use arrow_array::{Array, ArrayRef, Float64Array, RecordBatch, StringArray, UInt32Array, UInt64Array};
 use arrow_schema::{DataType, Field, Schema};
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;

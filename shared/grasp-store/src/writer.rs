@@ -13,62 +13,18 @@
 //! part on disk never lacks a frame's candidates and no later part claims rows an earlier,
 //! failed one may have left behind.
 
+pub use crate::error::StoreError;
+pub(crate) use crate::error::io_err;
 use crate::faults::{Faults, NoFaults};
+pub use crate::inputs::{CandidateBatch, Flush, RunMeta};
 use crate::part_writer::{Encoding, Pair, PartWriter, Written};
 use crate::parts::{list_parts, stale_temporaries, sync_dir};
 use crate::reserve::Reserve;
 use crate::rows::{CandidateRows, ResultRows};
-use grasp_core::Grasp;
 use grasp_core::outcome::FrameOutcome;
 use std::collections::{BTreeSet, HashMap};
 use std::path::{Path, PathBuf};
-use std::time::{Duration, Instant};
-
-#[derive(Debug, thiserror::Error)]
-pub enum StoreError {
-    #[error("{path}: {message}")]
-    Io { path: PathBuf, message: String },
-}
-
-pub(crate) fn io_err(path: &Path, e: impl std::fmt::Display) -> StoreError {
-    StoreError::Io { path: path.to_path_buf(), message: e.to_string() }
-}
-
-/// What every row of a run shares, and the run's configuration as key-value metadata.
-#[derive(Debug, Clone)]
-pub struct RunMeta {
-    pub run: u64,
-    pub w: f64,
-    pub c1: f64,
-    pub c2: f64,
-    pub swarm_size: u32,
-    /// Written into both files' footers (e.g. "grasp.config" -> the detector config as JSON).
-    pub kv: Vec<(String, String)>,
-}
-
-/// One scored batch of one frame's swarm.
-pub struct CandidateBatch<'a> {
-    pub frame: u64,
-    pub image: &'a str,
-    pub camera: u32,
-    pub iteration: u32,
-    pub phase: &'static str,
-    pub particles: &'a [Grasp],
-    pub scores: &'a [f32],
-    /// The particle that became the swarm's best in this batch, if one did.
-    pub new_best: Option<usize>,
-}
-
-/// When buffered rows are written as parts.
-#[derive(Debug, Clone, Copy)]
-pub struct Flush {
-    /// Candidate rows per row group; a full group is written at once.
-    pub candidate_group: usize,
-    /// Result rows per row group; a full group is written at once.
-    pub result_group: usize,
-    /// Finished frames wait at most this long before they are written.
-    pub every: Duration,
-}
+use std::time::Instant;
 
 pub struct RunWriter {
     dir: PathBuf,

@@ -94,7 +94,7 @@ pub struct Zenoh {
 fn new_incarnation() -> u64 {
     let t = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64);
     // Time and pid, mixed: distinct for every process start on every host in practice.
-    envelope::fnv1a64(&[t.to_le_bytes(), u64::from(std::process::id()).to_le_bytes()].concat())
+    grasp_core::rng::fnv1a64(&[t.to_le_bytes(), u64::from(std::process::id()).to_le_bytes()].concat())
 }
 
 impl Zenoh {

@@ -64,18 +64,6 @@ fn header_from<H: WireHeader>(b: &[u8]) -> H {
     unsafe { std::ptr::read_unaligned(b.as_ptr().cast::<H>()) }
 }
 
-/// FNV-1a, 64 bit: the type tags (stable across builds and platforms).
-pub const fn fnv1a64(bytes: &[u8]) -> u64 {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    let mut i = 0;
-    while i < bytes.len() {
-        h ^= bytes[i] as u64;
-        h = h.wrapping_mul(0x0100_0000_01b3);
-        i += 1;
-    }
-    h
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;

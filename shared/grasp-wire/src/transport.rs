@@ -18,7 +18,7 @@ pub unsafe trait WireHeader: Default + std::fmt::Debug + Copy + Send + Sync + 's
 
     /// Tag of [`Self::TYPE_NAME`] that travels in every message.
     fn type_tag() -> u64 {
-        crate::envelope::fnv1a64(Self::TYPE_NAME.as_bytes())
+        grasp_core::rng::fnv1a64(Self::TYPE_NAME.as_bytes())
     }
 }
 
