@@ -7,21 +7,20 @@ mod bench_pipeline;
 mod bench_store;
 mod config;
 mod defaults;
-mod eval;
 mod progress;
-mod report;
 mod report_cmd;
 mod report_run;
 mod report_sweep;
 mod run_cmd;
-mod scorers;
 mod sweep_cmd;
 mod sweep_trials;
 mod train_cmd;
 
+// The in-process detector lives in its library; these names keep the commands short.
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use config::Overrides;
+use grasp_eval::{engine as eval, report, scorers};
 use std::path::PathBuf;
 
 #[derive(Parser)]

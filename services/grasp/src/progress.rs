@@ -1,19 +1,8 @@
 //! Progress bars for multi-image work (hidden with --quiet or when there is nothing to show).
 
 use grasp_core::outcome::FrameOutcome;
-use indicatif::{ProgressBar, ProgressStyle};
-
-pub fn bar(len: u64, what: &str, quiet: bool) -> ProgressBar {
-    if quiet || len <= 1 {
-        return ProgressBar::hidden();
-    }
-    let pb = ProgressBar::new(len);
-    pb.set_style(
-        ProgressStyle::with_template(&format!("{what} [{{elapsed_precise}}] {{bar:32}} {{pos}}/{{len}} {{per_sec}} eta {{eta}} {{msg}}"))
-            .expect("valid template"),
-    );
-    pb
-}
+pub use grasp_eval::progress::bar;
+use indicatif::ProgressBar;
 
 /// A run followed on a progress bar: one step per frame, failed frames as warnings above it.
 pub struct RunBar(pub ProgressBar);

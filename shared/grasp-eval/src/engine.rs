@@ -1,11 +1,11 @@
 //! `grasp eval`: the detector over every image of a dataset, or external predictions, judged by
 //! the rectangle metric.
 
-use crate::config::DetectorConfig;
 use crate::progress::bar;
 use crate::report::{EngineReport, EvalReport, PerImage, Skipped};
 use crate::scorers::{Scorers, WorkerScorer};
 use anyhow::{Context, Result};
+use grasp_core::config::DetectorConfig;
 use grasp_core::detect::{Detected, Detection, detect};
 use grasp_core::metric::{ImageVerdict, Labels, judge};
 use grasp_core::preprocess::prepare_input;
@@ -59,14 +59,15 @@ pub fn annotate(s: &LoadedSample, grasps: &[Detected], path: &Path) -> Result<()
 
 /// How the in-process detector uses the machine: worker threads, each with its own network
 /// and its own set of swarms in flight, all of whose batches share one forward pass.
-#[derive(Debug, Clone, Copy, clap::Args)]
+#[derive(Debug, Clone, Copy)]
+#[cfg_attr(feature = "cli", derive(clap::Args))]
 pub struct EngineOpts {
     /// Detector worker threads (0: one per core). Each owns a copy of the network and
     /// `cores / workers` torch threads.
-    #[arg(long, default_value_t = 0, value_name = "N")]
+    #[cfg_attr(feature = "cli", arg(long, default_value_t = 0, value_name = "N"))]
     pub workers: usize,
     /// Images each worker searches at once; their batches go through one forward pass.
-    #[arg(long = "in-flight", default_value_t = 8, value_name = "K")]
+    #[cfg_attr(feature = "cli", arg(long = "in-flight", default_value_t = 8, value_name = "K"))]
     pub in_flight: usize,
 }
 
