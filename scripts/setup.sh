@@ -32,6 +32,13 @@ if ! "$PY" -c "import pyarrow, duckdb, polars, sys; sys.exit(0 if (pyarrow.__ver
   echo "setup: installing pyarrow==$PYARROW_VERSION duckdb==$DUCKDB_VERSION polars==$POLARS_VERSION into $VENV"
   "$VENV/bin/pip" install --quiet --disable-pip-version-check "pyarrow==$PYARROW_VERSION" "duckdb==$DUCKDB_VERSION" "polars==$POLARS_VERSION"
 fi
+# A zenoh client that is not ours, for the live cell's tests (the version of the Rust zenoh in
+# the tree).
+ZENOH_VERSION=1.10.2
+if ! "$PY" -c "import importlib.metadata as m, sys; sys.exit(0 if m.version('eclipse-zenoh') == '$ZENOH_VERSION' else 1)" 2>/dev/null; then
+  echo "setup: installing eclipse-zenoh==$ZENOH_VERSION into $VENV"
+  "$VENV/bin/pip" install --quiet --disable-pip-version-check "eclipse-zenoh==$ZENOH_VERSION"
+fi
 # From Debian's packages: the font the report's plots are labelled with, and a headless
 # browser for the test that screenshots a report page.
 need=()

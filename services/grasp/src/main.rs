@@ -7,6 +7,7 @@ mod bench_pipeline;
 mod bench_store;
 mod config;
 mod defaults;
+mod live_cmd;
 mod progress;
 mod report_cmd;
 mod report_run;
@@ -40,7 +41,7 @@ enum ScorerArg {
 }
 
 #[derive(clap::Args)]
-struct ScorerOpts {
+pub(crate) struct ScorerOpts {
     /// Scorer: the CNN (default) or the label oracle.
     #[arg(long, value_enum)]
     scorer: Option<ScorerArg>,
@@ -58,7 +59,7 @@ struct ScorerOpts {
 }
 
 impl ScorerOpts {
-    fn build(&self) -> Result<scorers::Scorers> {
+    pub(crate) fn build(&self) -> Result<scorers::Scorers> {
         match (self.scorer, &self.model) {
             (Some(ScorerArg::Oracle), Some(_)) => anyhow::bail!("--scorer oracle and --model exclude each other"),
             (Some(ScorerArg::Oracle), None) => Ok(scorers::Scorers::oracle()),
@@ -166,6 +167,9 @@ enum Cmd {
     /// Start a cell, or this host's part of one (camera-ingest, preprocess, swarm-orchestrator, N
     /// cnn-scorers, over the config's transport) and supervise it until Ctrl-C / SIGTERM.
     Up(run_cmd::UpCmd),
+    /// Serve a live cell on public zenoh keys: any camera puts PNG/JPEG frames, any controller
+    /// reads their grasps as JSON or queries detect (the in-process detector, on every core).
+    Live(live_cmd::LiveArgs),
     /// Run one batch job through a cell (starting one if none is up): every frame's candidates
     /// and results land in a Parquet run directory; prints the `grasp eval` summary.
     Run(run_cmd::RunArgs),
@@ -201,6 +205,10 @@ fn main() {
 
 fn real_main() -> Result<()> {
     let cli = Cli::parse();
+    if matches!(cli.cmd, Cmd::Live(_)) {
+        grasp_wire::signals::handle_termination_signals();
+        grasp_service::init_logging_at("warn");
+    }
     if matches!(cli.cmd, Cmd::Up(_) | Cmd::Run(_) | Cmd::Sweep(_)) {
         // These start cells: Ctrl-C must reach their clean-up, not kill them mid-start.
         grasp_wire::signals::handle_termination_signals();
@@ -271,6 +279,7 @@ fn real_main() -> Result<()> {
             Ok(())
         }
         Cmd::Up(args) => run_cmd::up(args),
+        Cmd::Live(args) => live_cmd::live(args),
         Cmd::Run(args) => run_cmd::run(args),
         Cmd::Sweep(args) => sweep_cmd::sweep(args),
         Cmd::Report(args) => report_cmd::report(args),

@@ -346,6 +346,21 @@ pub struct ImageDetection {
     pub annotated: String,
 }
 
+/// An image's id from its file name (extension optional): the name of its Cornell sample
+/// (`pcd0100r.png` -> `pcd0100`), else the stem. The swarm's seed comes from it, so every
+/// front end that names a frame after its file (`detect`, a live cell) gives the same grasps.
+pub fn image_id(name: &str) -> String {
+    let stem = std::path::Path::new(name).file_stem().map_or_else(|| name.to_string(), |s| s.to_string_lossy().to_string());
+    stem.strip_suffix('r').filter(|s| s.starts_with("pcd")).unwrap_or(&stem).to_string()
+}
+
+/// One image held in memory, searched as `grasp detect` searches a file whose id is `id`
+/// (colour only: no labels, background or depth).
+pub fn detect_one(id: &str, image: grasp_core::RgbImage, cfg: &DetectorConfig, scorers: &Scorers) -> Result<ImageRun> {
+    let sample = LoadedSample { id: id.to_string(), image, positives: Vec::new(), negatives: Vec::new(), background: None, depth: None };
+    run_image(&sample, cfg, scorers)
+}
+
 /// `grasp detect`: images from anywhere; Cornell labels next to an image are used by the
 /// oracle and drawn, nothing else needs them.
 pub fn detect_images(paths: &[std::path::PathBuf], cfg: &DetectorConfig, scorers: &Scorers, out: &Path, quiet: bool) -> Result<Vec<ImageDetection>> {
@@ -355,7 +370,7 @@ pub fn detect_images(paths: &[std::path::PathBuf], cfg: &DetectorConfig, scorers
     for path in paths {
         let image = grasp_data::image_io::load_rgb(path)?;
         let stem = path.file_stem().map_or_else(|| "image".to_string(), |s| s.to_string_lossy().to_string());
-        let id = stem.strip_suffix('r').filter(|s| s.starts_with("pcd")).unwrap_or(&stem).to_string();
+        let id = image_id(&path.file_name().map_or_else(|| stem.clone(), |n| n.to_string_lossy().to_string()));
         let labels_file = path.with_file_name(format!("{id}cpos.txt"));
         let positives = if labels_file.is_file() { grasp_data::rect_file::read_rectangles(&labels_file)? } else { Vec::new() };
         if scorers.needs_labels() && positives.is_empty() {

@@ -1,0 +1,37 @@
+//! The public key expressions of a live cell (zenoh's `/`-separated chunks; `*` is one chunk).
+
+/// Every camera's colour frames.
+pub fn images(cell: &str) -> String {
+    format!("grasp/{cell}/camera/*/image")
+}
+
+/// Where camera `camera`'s grasps go.
+pub fn grasps(cell: &str, camera: &str) -> String {
+    format!("grasp/{cell}/camera/{camera}/grasps")
+}
+
+/// The request/reply detector.
+pub fn detect(cell: &str) -> String {
+    format!("grasp/{cell}/detect")
+}
+
+/// The camera of an image key `grasp/<cell>/camera/<id>/image`.
+pub fn camera_of<'a>(cell: &str, key: &'a str) -> Option<&'a str> {
+    let rest = key.strip_prefix("grasp/")?.strip_prefix(cell)?.strip_prefix("/camera/")?;
+    let id = rest.strip_suffix("/image")?;
+    (!id.is_empty() && !id.contains('/')).then_some(id)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_camera_is_the_one_chunk_between_camera_and_image() {
+        assert_eq!(camera_of("c", "grasp/c/camera/7/image"), Some("7"));
+        assert_eq!(camera_of("c", "grasp/c/camera/left/image"), Some("left"));
+        for other in ["grasp/d/camera/7/image", "grasp/c/camera/7/depth", "grasp/c/camera//image", "grasp/c/camera/a/b/image"] {
+            assert_eq!(camera_of("c", other), None, "{other}");
+        }
+    }
+}

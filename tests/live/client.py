@@ -1,0 +1,61 @@
+"""A camera and a controller that are not ours: eclipse-zenoh from PyPI against a live cell.
+
+usage: client.py ENDPOINT CELL IMAGE...
+
+Camera "1" puts each image (PNG, its file name as the attachment) at 2 Hz at most, the next
+only once the previous one's grasps arrived, so none is replaced; camera "2" puts two payloads
+that are not images; then one detect query with the first image. Prints one JSON object:
+{"camera1": [...], "camera2": [...], "detect": {...}}.
+"""
+import json, os, sys, threading, time
+import zenoh
+
+endpoint, cell, files = sys.argv[1], sys.argv[2], sys.argv[3:]
+conf = zenoh.Config()
+conf.insert_json5("mode", '"client"')
+conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
+conf.insert_json5("scouting/multicast/enabled", "false")
+session = zenoh.open(conf)
+
+got = {"1": [], "2": []}
+arrived = threading.Condition()
+
+
+def on_grasps(sample):
+    camera = str(sample.key_expr).split("/")[3]
+    with arrived:
+        got[camera].append(json.loads(sample.payload.to_bytes()))
+        arrived.notify_all()
+
+
+subs = [session.declare_subscriber(f"grasp/{cell}/camera/{c}/grasps", on_grasps) for c in got]
+
+
+def wait_for(camera, n):
+    with arrived:
+        if not arrived.wait_for(lambda: len(got[camera]) >= n, timeout=120):
+            sys.exit(f"camera {camera}: {len(got[camera])} of {n} results in 120 s")
+
+
+for i, f in enumerate(files):
+    started = time.monotonic()
+    with open(f, "rb") as fh:
+        session.put(f"grasp/{cell}/camera/1/image", fh.read(), encoding=zenoh.Encoding.IMAGE_PNG, attachment=os.path.basename(f))
+    wait_for("1", i + 1)
+    # A 2 Hz camera: the next frame no sooner than 0.5 s after this one.
+    time.sleep(max(0.0, 0.5 - (time.monotonic() - started)))
+
+session.put(f"grasp/{cell}/camera/2/image", b"not an image", encoding=zenoh.Encoding.IMAGE_PNG)
+wait_for("2", 1)
+session.put(f"grasp/{cell}/camera/2/image", b"hello", encoding=zenoh.Encoding.TEXT_PLAIN)
+wait_for("2", 2)
+
+with open(files[0], "rb") as fh:
+    replies = list(session.get(f"grasp/{cell}/detect", payload=fh.read(), encoding=zenoh.Encoding.IMAGE_PNG, attachment=os.path.basename(files[0]), timeout=60.0))
+detect = [json.loads(r.ok.payload.to_bytes()) for r in replies if r.ok is not None]
+if len(detect) != 1:
+    sys.exit(f"detect: {len(detect)} replies")
+print(json.dumps({"camera1": got["1"], "camera2": got["2"], "detect": detect[0]}))
+sys.stdout.flush()
+session.close()
+os._exit(0)
