@@ -86,9 +86,10 @@ fn python_cameras_and_controllers_get_the_grasps_of_grasp_detect_and_bad_frames_
     assert_eq!(got["detect"]["image"], "pcd0100");
     // Camera 2: each bad payload is an error on its own key, and camera 1 went on regardless.
     let bad = got["camera2"].as_array().unwrap();
-    assert_eq!(bad.len(), 2);
+    assert_eq!(bad.len(), 3);
     assert!(bad[0]["error"].as_str().unwrap().contains("not a Png image"), "{}", bad[0]);
     assert!(bad[1]["error"].as_str().unwrap().contains("\"text/plain\" is not one this cell reads"), "{}", bad[1]);
+    assert!(bad[2]["error"].as_str().unwrap().contains("not a Png image"), "a truncated PNG: {}", bad[2]);
     assert!(bad.iter().all(|m| m["grasps"].as_array().unwrap().is_empty()));
 
     // Stopped cleanly, and the recording has every served frame, read by DuckDB.
@@ -97,5 +98,5 @@ fn python_cameras_and_controllers_get_the_grasps_of_grasp_detect_and_bad_frames_
     assert!(live.0.wait().unwrap().success(), "{}", std::fs::read_to_string(&log).unwrap());
     let script = "import duckdb, sys; print(duckdb.sql(f\"select camera, count(distinct frame), count(*) filter (where error is not null) from read_parquet('{sys.argv[1]}/results*.parquet') group by camera order by camera\").fetchall())";
     let rows = python_script(&python, script, &[record.as_os_str()]);
-    assert_eq!(rows.trim(), format!("[(1, {}, 0), (2, 2, 2)]", images.len()));
+    assert_eq!(rows.trim(), format!("[(1, {}, 0), (2, 3, 3)]", images.len()));
 }

@@ -3,8 +3,9 @@
 usage: client.py ENDPOINT CELL IMAGE...
 
 Camera "1" puts each image (PNG, its file name as the attachment) at 2 Hz at most, the next
-only once the previous one's grasps arrived, so none is replaced; camera "2" puts two payloads
-that are not images; then one detect query with the first image. Prints one JSON object:
+only once the previous one's grasps arrived, so none is replaced; camera "2" puts three bad
+payloads (not an image, another encoding, a truncated PNG); then one detect query with the
+first image. Prints one JSON object:
 {"camera1": [...], "camera2": [...], "detect": {...}}.
 """
 import json, os, sys, threading, time
@@ -49,6 +50,10 @@ session.put(f"grasp/{cell}/camera/2/image", b"not an image", encoding=zenoh.Enco
 wait_for("2", 1)
 session.put(f"grasp/{cell}/camera/2/image", b"hello", encoding=zenoh.Encoding.TEXT_PLAIN)
 wait_for("2", 2)
+with open(files[0], "rb") as fh:
+    png = fh.read()
+session.put(f"grasp/{cell}/camera/2/image", png[: len(png) // 2], encoding=zenoh.Encoding.IMAGE_PNG)
+wait_for("2", 3)
 
 with open(files[0], "rb") as fh:
     replies = list(session.get(f"grasp/{cell}/detect", payload=fh.read(), encoding=zenoh.Encoding.IMAGE_PNG, attachment=os.path.basename(files[0]), timeout=60.0))
