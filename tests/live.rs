@@ -1,8 +1,8 @@
-//! A live cell driven by clients that are not ours: eclipse-zenoh from PyPI (tests/live/client.py)
-//! puts PNG frames on camera 1, bad payloads on camera 2, and queries detect. Every frame's
-//! grasps equal `grasp detect --config configs/live.toml` on the same file, bit for bit; each
-//! bad payload gets an error result on its camera's key while the cell goes on; the recording
-//! reads back with DuckDB.
+//! A live cell driven by clients that are not ours, eclipse-zenoh from PyPI (tests/live/*.py):
+//! PNG frames, with TIFF depth for the default RG-D model, bad payloads, and a detect query.
+//! Every frame's grasps equal `grasp detect --config configs/live.toml` on the same file, bit
+//! for bit; each bad payload gets an error result on its camera's key while the cell goes on;
+//! the recording reads back with DuckDB.
 
 mod common;
 
@@ -31,6 +31,61 @@ impl Drop for Live {
     }
 }
 
+/// `grasp detect` on `images` with `extra` flags: its JSON.
+fn detect(images: &[PathBuf], extra: &[&str], dir: &Path) -> serde_json::Value {
+    let out = dir.join("detect.json");
+    let mut args = vec!["detect", "--quiet", "--out", dir.to_str().unwrap(), "--json", out.to_str().unwrap()];
+    args.extend(extra);
+    args.extend(images.iter().map(|p| p.to_str().unwrap()));
+    ok(&grasp(&args));
+    json(&out)
+}
+
+/// `grasp live` on a free port with `extra` flags, once it serves; its endpoint and cell.
+fn start_live(extra: &[&str], log: &Path) -> (Live, String, String) {
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let cell = format!("e2e-live-{}-{}", std::process::id(), log.file_stem().unwrap().to_string_lossy());
+    let child = Command::new(bin("grasp"))
+        .args(["live", "--cell", &cell, "--listen", &endpoint])
+        .args(extra)
+        .stderr(std::fs::File::create(log).unwrap())
+        .spawn()
+        .unwrap();
+    let live = Live(child);
+    wait_for(60, "the live cell to serve", || std::fs::read_to_string(log).unwrap_or_default().contains("Ctrl-C stops it"));
+    (live, endpoint, cell)
+}
+
+/// Runs one of the Python clients in tests/live/ against a live cell: its JSON.
+fn client(python: &str, script: &str, endpoint: &str, cell: &str, images: &[PathBuf]) -> serde_json::Value {
+    let path = repo(&format!("tests/live/{script}"));
+    let mut args = vec![path.as_os_str(), std::ffi::OsStr::new(endpoint), std::ffi::OsStr::new(cell)];
+    args.extend(images.iter().map(|p| p.as_os_str()));
+    let stdout = ok(&Command::new(python).args(&args).output().unwrap());
+    serde_json::from_str(stdout.trim()).unwrap_or_else(|e| panic!("{e}: {stdout}"))
+}
+
+#[test]
+fn a_camera_with_depth_feeds_the_default_rgd_model_and_a_frame_without_depth_gets_an_error() {
+    let python = python();
+    let d = tempfile::tempdir().unwrap();
+    let sample = shared_datasets().join("cornell-sample");
+    let images: Vec<PathBuf> = ["pcd0100r.png", "pcd0110r.png"].iter().map(|n| sample.join(n)).collect();
+    let config = repo("configs/live.toml");
+    // The default model reads depth: `grasp detect` takes each image's pcdNNNNd.tiff beside it.
+    let detected = detect(&images, &["--config", config.to_str().unwrap()], d.path());
+    let (_live, endpoint, cell) = start_live(&["--config", config.to_str().unwrap()], &d.path().join("rgbd.log"));
+    let got = client(&python, "rgbd_client.py", &endpoint, &cell, &images);
+    let frames = got["camera1"].as_array().unwrap();
+    assert_eq!(frames.len(), images.len());
+    for (m, d) in frames.iter().zip(detected.as_array().unwrap()) {
+        assert_eq!(m["error"], serde_json::Value::Null, "{m}");
+        assert_eq!(m["grasps"], d["grasps"], "grasps of {} differ from grasp detect", d["image"]);
+    }
+    let e = got["camera3"][0]["error"].as_str().unwrap_or_default();
+    assert!(e.contains("reads depth") && e.contains("grasp/<cell>/camera/3/depth"), "{e}");
+}
+
 #[test]
 fn python_cameras_and_controllers_get_the_grasps_of_grasp_detect_and_bad_frames_get_errors() {
     let python = python();
@@ -41,33 +96,13 @@ fn python_cameras_and_controllers_get_the_grasps_of_grasp_detect_and_bad_frames_
     let common = ["--model", model.to_str().unwrap(), "--config", config.to_str().unwrap()];
 
     // What `grasp detect` finds in each file.
-    let detect_json = d.path().join("detect.json");
-    let mut args = vec!["detect", "--quiet", "--out", d.path().to_str().unwrap(), "--json", detect_json.to_str().unwrap()];
-    args.extend(common);
-    args.extend(images.iter().map(|p| p.to_str().unwrap()));
-    ok(&grasp(&args));
-    let detected = json(&detect_json);
-
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let cell = format!("e2e-live-{}", std::process::id());
-    let log = d.path().join("live.log");
+    let detected = detect(&images, &common, d.path());
     let record = d.path().join("recording");
-    let live = Live(
-        Command::new(bin("grasp"))
-            .args(["live", "--cell", &cell, "--listen", &endpoint, "--record", record.to_str().unwrap()])
-            .args(common)
-            .stderr(std::fs::File::create(&log).unwrap())
-            .spawn()
-            .unwrap(),
-    );
-    wait_for(60, "the live cell to serve", || std::fs::read_to_string(&log).unwrap_or_default().contains("Ctrl-C stops it"));
-
-    let client = repo("tests/live/client.py");
-    let mut client_args = vec![client.as_os_str(), std::ffi::OsStr::new(&endpoint), std::ffi::OsStr::new(&cell)];
-    client_args.extend(images.iter().map(|p| p.as_os_str()));
-    let out = Command::new(&python).args(&client_args).output().unwrap();
-    let stdout = ok(&out);
-    let got: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap_or_else(|e| panic!("{e}: {stdout}"));
+    let log = d.path().join("rgb.log");
+    let mut extra = vec!["--record", record.to_str().unwrap()];
+    extra.extend(common);
+    let (live, endpoint, cell) = start_live(&extra, &log);
+    let got = client(&python, "client.py", &endpoint, &cell, &images);
 
     // Camera 1: one result per frame, in order, each with detect's grasps.
     let frames = got["camera1"].as_array().unwrap();

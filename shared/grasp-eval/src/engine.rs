@@ -354,10 +354,16 @@ pub fn image_id(name: &str) -> String {
     stem.strip_suffix('r').filter(|s| s.starts_with("pcd")).unwrap_or(&stem).to_string()
 }
 
-/// One image held in memory, searched as `grasp detect` searches a file whose id is `id`
-/// (colour only: no labels, background or depth).
-pub fn detect_one(id: &str, image: grasp_core::RgbImage, cfg: &DetectorConfig, scorers: &Scorers) -> Result<ImageRun> {
-    let sample = LoadedSample { id: id.to_string(), image, positives: Vec::new(), negatives: Vec::new(), background: None, depth: None };
+/// One image held in memory (and its depth, for models that read it), searched as
+/// `grasp detect` searches a file whose id is `id` (no labels, no background).
+pub fn detect_one(
+    id: &str,
+    image: grasp_core::RgbImage,
+    depth: Option<grasp_core::DepthMap>,
+    cfg: &DetectorConfig,
+    scorers: &Scorers,
+) -> Result<ImageRun> {
+    let sample = LoadedSample { id: id.to_string(), image, positives: Vec::new(), negatives: Vec::new(), background: None, depth };
     run_image(&sample, cfg, scorers)
 }
 

@@ -5,6 +5,11 @@ pub fn images(cell: &str) -> String {
     format!("grasp/{cell}/camera/*/image")
 }
 
+/// Every camera's depth frames.
+pub fn depths(cell: &str) -> String {
+    format!("grasp/{cell}/camera/*/depth")
+}
+
 /// Where camera `camera`'s grasps go.
 pub fn grasps(cell: &str, camera: &str) -> String {
     format!("grasp/{cell}/camera/{camera}/grasps")
@@ -15,10 +20,10 @@ pub fn detect(cell: &str) -> String {
     format!("grasp/{cell}/detect")
 }
 
-/// The camera of an image key `grasp/<cell>/camera/<id>/image`.
-pub fn camera_of<'a>(cell: &str, key: &'a str) -> Option<&'a str> {
+/// The camera of a key `grasp/<cell>/camera/<id>/<what>` (`image`, `depth`).
+pub fn camera_of<'a>(cell: &str, key: &'a str, what: &str) -> Option<&'a str> {
     let rest = key.strip_prefix("grasp/")?.strip_prefix(cell)?.strip_prefix("/camera/")?;
-    let id = rest.strip_suffix("/image")?;
+    let id = rest.strip_suffix(what)?.strip_suffix('/')?;
     (!id.is_empty() && !id.contains('/')).then_some(id)
 }
 
@@ -28,10 +33,12 @@ mod tests {
 
     #[test]
     fn a_camera_is_the_one_chunk_between_camera_and_image() {
-        assert_eq!(camera_of("c", "grasp/c/camera/7/image"), Some("7"));
-        assert_eq!(camera_of("c", "grasp/c/camera/left/image"), Some("left"));
-        for other in ["grasp/d/camera/7/image", "grasp/c/camera/7/depth", "grasp/c/camera//image", "grasp/c/camera/a/b/image"] {
-            assert_eq!(camera_of("c", other), None, "{other}");
+        assert_eq!(camera_of("c", "grasp/c/camera/7/image", "image"), Some("7"));
+        assert_eq!(camera_of("c", "grasp/c/camera/left/depth", "depth"), Some("left"));
+        for other in
+            ["grasp/d/camera/7/image", "grasp/c/camera/7/depth", "grasp/c/camera//image", "grasp/c/camera/a/b/image", "grasp/c/camera/7/myimage"]
+        {
+            assert_eq!(camera_of("c", other, "image"), None, "{other}");
         }
     }
 }

@@ -3,6 +3,8 @@
 //!
 //! - `grasp/<cell>/camera/<id>/image`: a put of one colour frame, `image/png` or `image/jpeg`
 //!   (the file's bytes), its attachment optionally the frame's name (UTF-8);
+//! - `grasp/<cell>/camera/<id>/depth`: its next frame's depth (`image/tiff`, float32 metres),
+//!   put just before the colour frame with the same attachment, for models that read depth;
 //! - `grasp/<cell>/camera/<id>/grasps`: the cell's put for each frame served, JSON
 //!   ([`message::GraspsMessage`]);
 //! - `grasp/<cell>/detect`: a queryable; the query's payload is one image as above, the reply

@@ -4,7 +4,7 @@
 //! cameras in turn, and publishes each frame's grasps as JSON.
 
 use crate::keys;
-use crate::message::{GraspsMessage, decode_frame};
+use crate::message::{GraspsMessage, decode_depth, decode_frame};
 use crate::slots::Slots;
 use anyhow::{Context, Result};
 use grasp_core::config::DetectorConfig;
@@ -43,6 +43,18 @@ struct Arrived {
 struct Inbox {
     slots: Slots<Arrived>,
     received: BTreeMap<String, u64>,
+    /// Each camera's newest depth frame, waiting for its colour frame.
+    depth: BTreeMap<String, Arrived>,
+}
+
+fn arrived(s: &zenoh::sample::Sample, seq: u64) -> Arrived {
+    Arrived {
+        payload: s.payload().to_bytes().into_owned(),
+        encoding: s.encoding().to_string(),
+        name: s.attachment().and_then(|a| a.try_to_string().ok()).map(|n| n.to_string()),
+        seq,
+        at: Instant::now(),
+    }
 }
 
 /// Serves until `stop` says so; `ready` is called once the keys are declared.
@@ -54,7 +66,7 @@ pub fn serve(opts: &LiveOptions, cfg: &DetectorConfig, scorers: &Scorers, stop: 
     let _images = session
         .declare_subscriber(keys::images(&opts.cell))
         .callback(move |s| {
-            let Some(camera) = keys::camera_of(&cell, s.key_expr().as_str()) else { return };
+            let Some(camera) = keys::camera_of(&cell, s.key_expr().as_str(), "image") else { return };
             let (lock, wake) = &*filed;
             let mut inbox = lock.lock().expect("inbox lock");
             let seq = {
@@ -62,18 +74,20 @@ pub fn serve(opts: &LiveOptions, cfg: &DetectorConfig, scorers: &Scorers, stop: 
                 *n += 1;
                 *n
             };
-            let arrived = Arrived {
-                payload: s.payload().to_bytes().into_owned(),
-                encoding: s.encoding().to_string(),
-                name: s.attachment().and_then(|a| a.try_to_string().ok()).map(|n| n.to_string()),
-                seq,
-                at: Instant::now(),
-            };
-            inbox.slots.put(camera, arrived);
+            inbox.slots.put(camera, arrived(&s, seq));
             wake.notify_one();
         })
         .wait()
         .map_err(|e| anyhow::anyhow!("cannot subscribe to {}: {e}", keys::images(&opts.cell)))?;
+    let (cell, filed) = (opts.cell.clone(), inbox.clone());
+    let _depths = session
+        .declare_subscriber(keys::depths(&opts.cell))
+        .callback(move |s| {
+            let Some(camera) = keys::camera_of(&cell, s.key_expr().as_str(), "depth") else { return };
+            filed.0.lock().expect("inbox lock").depth.insert(camera.to_string(), arrived(&s, 0));
+        })
+        .wait()
+        .map_err(|e| anyhow::anyhow!("cannot subscribe to {}: {e}", keys::depths(&opts.cell)))?;
     let queries = session
         .declare_queryable(keys::detect(&opts.cell))
         .wait()
@@ -88,7 +102,7 @@ pub fn serve(opts: &LiveOptions, cfg: &DetectorConfig, scorers: &Scorers, stop: 
             let encoding = q.encoding().map(|e| e.to_string()).unwrap_or_default();
             let name = q.attachment().and_then(|a| a.try_to_string().ok()).map(|n| n.to_string());
             let arrived = Arrived { payload, encoding, name, seq: 0, at: Instant::now() };
-            let m = answer("", arrived, 0, cfg, scorers);
+            let m = answer("", arrived, None, 0, cfg, scorers);
             let json = serde_json::to_vec(&m)?;
             if let Err(e) = q.reply(q.key_expr().clone(), json).encoding(Encoding::APPLICATION_JSON).wait() {
                 tracing::warn!("a detect reply was lost: {e}");
@@ -101,11 +115,12 @@ pub fn serve(opts: &LiveOptions, cfg: &DetectorConfig, scorers: &Scorers, stop: 
             }
             inbox.slots.take_next().map(|(camera, a)| {
                 let dropped = inbox.slots.dropped(&camera);
-                (camera, a, dropped)
+                let depth = inbox.depth.remove(&camera);
+                (camera, a, depth, dropped)
             })
         };
-        let Some((camera, arrived, dropped)) = next else { continue };
-        let m = answer(&camera, arrived, dropped, cfg, scorers);
+        let Some((camera, arrived, depth, dropped)) = next else { continue };
+        let m = answer(&camera, arrived, depth, dropped, cfg, scorers);
         if let Some(r) = recorder.as_mut() {
             r.record(&m)?;
         }
@@ -120,17 +135,14 @@ pub fn serve(opts: &LiveOptions, cfg: &DetectorConfig, scorers: &Scorers, stop: 
     Ok(())
 }
 
-/// One frame's grasps, or why it has none.
-fn answer(camera: &str, a: Arrived, dropped: u64, cfg: &DetectorConfig, scorers: &Scorers) -> GraspsMessage {
+/// One frame's grasps, or why it has none. `depth`: the camera's newest depth frame, which a
+/// model that reads depth needs, put before the colour frame with the same name.
+fn answer(camera: &str, a: Arrived, depth: Option<Arrived>, dropped: u64, cfg: &DetectorConfig, scorers: &Scorers) -> GraspsMessage {
     let image = a.name.clone().map_or_else(|| format!("{camera}-{}", a.seq), |n| grasp_eval::engine::image_id(&n));
     let t0 = Instant::now();
     let found = decode_frame(&a.payload, &a.encoding).and_then(|img| {
-        if scorers.input().needs_depth() {
-            return Err(
-                "the cell's model reads depth, and this cell takes colour only: start it with an RGB model (models/graspnet-rgb.gnet)".to_string()
-            );
-        }
-        grasp_eval::engine::detect_one(&image, img, cfg, scorers).map_err(|e| format!("{e:#}"))
+        let depth = if scorers.input().needs_depth() { Some(paired_depth(camera, &a, depth)?) } else { None };
+        grasp_eval::engine::detect_one(&image, img, depth, cfg, scorers).map_err(|e| format!("{e:#}"))
     });
     let (grasps, evaluations, error) = match found {
         Ok(r) => (r.grasps, r.evaluations, None),
@@ -147,6 +159,24 @@ fn answer(camera: &str, a: Arrived, dropped: u64, cfg: &DetectorConfig, scorers:
         dropped,
         error,
     }
+}
+
+/// The depth for colour frame `a`: the camera's newest, if it has the frame's name (or neither
+/// is named), decoded.
+fn paired_depth(camera: &str, a: &Arrived, depth: Option<Arrived>) -> Result<grasp_core::DepthMap, String> {
+    let key = if camera.is_empty() {
+        "no depth key: a detect query carries colour only".to_string()
+    } else {
+        format!("grasp/<cell>/camera/{camera}/depth")
+    };
+    let d = depth.ok_or_else(|| format!("the cell's model reads depth: put the frame's depth (image/tiff, float32 metres) on {key} before its colour frame, with the same attachment"))?;
+    if d.name != a.name {
+        return Err(format!(
+            "the camera's newest depth is {:?}, not this frame's ({:?}): put each frame's depth just before its colour frame",
+            d.name, a.name
+        ));
+    }
+    decode_depth(&d.payload, &d.encoding)
 }
 
 /// The live session's results as a run (results only), one frame after another.
