@@ -91,7 +91,11 @@ fn python_cameras_and_controllers_get_the_grasps_of_grasp_detect_and_bad_frames_
     let python = python();
     let d = tempfile::tempdir().unwrap();
     let sample = shared_datasets().join("cornell-sample");
-    let images: Vec<PathBuf> = ["pcd0100r.png", "pcd0101r.png", "pcd0110r.png", "pcd0120r.png"].iter().map(|n| sample.join(n)).collect();
+    let mut images: Vec<PathBuf> = ["pcd0100r.png", "pcd0101r.png", "pcd0110r.png", "pcd0120r.png"].iter().map(|n| sample.join(n)).collect();
+    // And one JPEG: a sample image encoded here, under a name of its own.
+    let jpeg = d.path().join("pcd0106r.jpg");
+    image::open(sample.join("pcd0106r.png")).unwrap().to_rgb8().save_with_format(&jpeg, image::ImageFormat::Jpeg).unwrap();
+    images.push(jpeg);
     let (model, config) = (repo("models/graspnet-rgb.gnet"), repo("configs/live.toml"));
     let common = ["--model", model.to_str().unwrap(), "--config", config.to_str().unwrap()];
 

@@ -2,7 +2,7 @@
 
 usage: client.py ENDPOINT CELL IMAGE...
 
-Camera "1" puts each image (PNG, its file name as the attachment) at 2 Hz at most, the next
+Camera "1" puts each image (PNG, or JPEG for a .jpg; its file name as the attachment) at 2 Hz at most, the next
 only once the previous one's grasps arrived, so none is replaced; camera "2" puts three bad
 payloads (not an image, another encoding, a truncated PNG); then one detect query with the
 first image. Prints one JSON object:
@@ -40,8 +40,9 @@ def wait_for(camera, n):
 
 for i, f in enumerate(files):
     started = time.monotonic()
+    encoding = zenoh.Encoding.IMAGE_JPEG if f.endswith(".jpg") else zenoh.Encoding.IMAGE_PNG
     with open(f, "rb") as fh:
-        session.put(f"grasp/{cell}/camera/1/image", fh.read(), encoding=zenoh.Encoding.IMAGE_PNG, attachment=os.path.basename(f))
+        session.put(f"grasp/{cell}/camera/1/image", fh.read(), encoding=encoding, attachment=os.path.basename(f))
     wait_for("1", i + 1)
     # A 2 Hz camera: the next frame no sooner than 0.5 s after this one.
     time.sleep(max(0.0, 0.5 - (time.monotonic() - started)))
