@@ -27,3 +27,9 @@ PORT=$("$GRASP_PYTHON" -c "import socket; s = socket.socket(); s.bind(('127.0.0.
 LIVE=$!
 until grep -q "Ctrl-C stops it" "$OUT/live.log"; do sleep 0.1; done
 "$GRASP_PYTHON" scripts/live_latency.py "tcp/127.0.0.1:$PORT" bench-live "$FRAMES" "$RATE" "$DATA"/pcd01*r.png
+# Several cameras at once, each far above what the cell serves: every camera's share of the
+# served frames, its drops and the age of what it is served.
+for CAMERAS in 2 4; do
+  echo "cameras: $CAMERAS at 30 Hz each for 10 s"
+  "$GRASP_PYTHON" scripts/live_cameras.py "tcp/127.0.0.1:$PORT" bench-live "$CAMERAS" 30 10 "$DATA"/pcd01*r.png
+done
