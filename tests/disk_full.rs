@@ -98,16 +98,32 @@ fn assert_complete(python: &str, run: &Path) {
     assert_eq!(on_disk(python, run).2, 0, "every frame has all its candidates");
 }
 
-#[test]
-fn a_full_disk_fails_the_run_truthfully_and_resume_completes_it_with_the_grasps_of_eval() {
+/// What the two full-disk tests start from: synthetic data, `grasp eval`'s report on it, the
+/// cell's config, and a tmpfs of half a run's size.
+struct Setup {
+    python: String,
+    d: tempfile::TempDir,
+    data: PathBuf,
+    eval: serde_json::Value,
+    config: PathBuf,
+    small: Tmpfs,
+}
+
+fn setup(cell: &str, retry_ms: u64) -> Setup {
     let python = python();
     let d = tempfile::tempdir().unwrap();
     let data = d.path().join("data");
     synth(&data, FRAMES as usize, 4);
     let eval = eval_report(&data, &[], &d.path().join("eval.json"));
+    let config = cell_config(d.path(), cell, retry_ms);
+    let small = Tmpfs::mount(&d.path().join("small"), half_a_run(&data, d.path(), cell));
+    Setup { python, d, data, eval, config, small }
+}
+
+#[test]
+fn a_full_disk_fails_the_run_truthfully_and_resume_completes_it_with_the_grasps_of_eval() {
     // Writes are retried for 1 s only: the disk stays full.
-    let config = cell_config(d.path(), "e2e-disk-full", 1000);
-    let small = Tmpfs::mount(&d.path().join("small"), half_a_run(&data, d.path(), "e2e-disk-full"));
+    let Setup { python, d, data, eval, config, small } = setup("e2e-disk-full", 1000);
     let run = small.0.join("run");
 
     let o = grasp(&["run", "--config", config.to_str().unwrap(), "--dataset", data.to_str().unwrap(), "--out", run.to_str().unwrap(), "--quiet"]);
@@ -170,15 +186,9 @@ fn services(cell: &str) -> usize {
 
 #[test]
 fn a_disk_that_frees_up_while_the_run_waits_loses_nothing() {
-    let python = python();
-    let d = tempfile::tempdir().unwrap();
-    let data = d.path().join("data");
-    synth(&data, FRAMES as usize, 4);
-    let eval = eval_report(&data, &[], &d.path().join("eval.json"));
     let cell_name = "e2e-disk-frees";
     // Writes are retried for up to 5 minutes: far longer than the test takes to free the disk.
-    let config = cell_config(d.path(), cell_name, 300_000);
-    let small = Tmpfs::mount(&d.path().join("small"), half_a_run(&data, d.path(), cell_name));
+    let Setup { python, d, data, eval, config, small } = setup(cell_name, 300_000);
     let log = d.path().join("cell.log");
     let cell = Cell::up(&config, &log);
     wait_for(120, "the cell's services", || services(cell_name) == 5);

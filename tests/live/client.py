@@ -8,35 +8,14 @@ payloads (not an image, another encoding, a truncated PNG); then one detect quer
 first image. Prints one JSON object:
 {"camera1": [...], "camera2": [...], "detect": {...}}.
 """
-import json, os, sys, threading, time
+import json, os, sys, time
 import zenoh
+from results import Grasps, connect
 
 endpoint, cell, files = sys.argv[1], sys.argv[2], sys.argv[3:]
-conf = zenoh.Config()
-conf.insert_json5("mode", '"client"')
-conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
-conf.insert_json5("scouting/multicast/enabled", "false")
-session = zenoh.open(conf)
-
-got = {"1": [], "2": []}
-arrived = threading.Condition()
-
-
-def on_grasps(sample):
-    camera = str(sample.key_expr).split("/")[3]
-    with arrived:
-        got[camera].append(json.loads(sample.payload.to_bytes()))
-        arrived.notify_all()
-
-
-subs = [session.declare_subscriber(f"grasp/{cell}/camera/{c}/grasps", on_grasps) for c in got]
-
-
-def wait_for(camera, n):
-    with arrived:
-        if not arrived.wait_for(lambda: len(got[camera]) >= n, timeout=120):
-            sys.exit(f"camera {camera}: {len(got[camera])} of {n} results in 120 s")
-
+session = connect(endpoint)
+grasps = Grasps(session, cell, ["1", "2"])
+got, wait_for = grasps.got, grasps.wait_for
 
 for i, f in enumerate(files):
     started = time.monotonic()

@@ -6,33 +6,14 @@ Camera "1" puts each frame's depth (image/tiff, float32 metres, named as the col
 then its colour frame, waiting for its grasps before the next; camera "3" puts a colour frame
 with no depth. Prints {"camera1": [...], "camera3": [...]}.
 """
-import json, os, sys, threading
+import json, os, sys
 import zenoh
+from results import Grasps, connect
 
 endpoint, cell, files = sys.argv[1], sys.argv[2], sys.argv[3:]
-conf = zenoh.Config()
-conf.insert_json5("mode", '"client"')
-conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
-conf.insert_json5("scouting/multicast/enabled", "false")
-session = zenoh.open(conf)
-got = {"1": [], "3": []}
-arrived = threading.Condition()
-
-
-def on_grasps(sample):
-    with arrived:
-        got[str(sample.key_expr).split("/")[3]].append(json.loads(sample.payload.to_bytes()))
-        arrived.notify_all()
-
-
-subs = [session.declare_subscriber(f"grasp/{cell}/camera/{c}/grasps", on_grasps) for c in got]
-
-
-def wait_for(camera, n):
-    with arrived:
-        if not arrived.wait_for(lambda: len(got[camera]) >= n, timeout=120):
-            sys.exit(f"camera {camera}: {len(got[camera])} of {n} results in 120 s")
-
+session = connect(endpoint)
+grasps = Grasps(session, cell, ["1", "3"])
+got, wait_for = grasps.got, grasps.wait_for
 
 for i, f in enumerate(files):
     name = os.path.basename(f)

@@ -63,20 +63,7 @@ fn outcome(seq: u64) -> FrameOutcome {
 /// their boundaries, and so the numbering of the file operations, the same in every run.
 fn run_frame(w: &mut RunWriter, seq: u64) -> Result<(), StoreError> {
     if seq != FAILED {
-        for it in 0..BATCHES {
-            let scores = [0.1 * it as f32, 0.9, 0.2 + seq as f32];
-            let b = CandidateBatch {
-                frame: seq,
-                image: &format!("img{seq}"),
-                camera: 0,
-                iteration: it,
-                phase: "search",
-                particles: &PARTICLES,
-                scores: &scores,
-                new_best: None,
-            };
-            w.add_candidates(&b);
-        }
+        search(w, seq);
     }
     w.add_result(&outcome(seq))?;
     w.wait()
@@ -339,9 +326,15 @@ fn a_slow_disk_holds_up_only_the_rows_waiting_for_it_and_says_when_to_stop_takin
 
 /// Frame `seq`'s candidates recorded, and its outcome to record.
 fn outcome_searched(w: &mut RunWriter, seq: u64) -> FrameOutcome {
+    search(w, seq);
+    outcome(seq)
+}
+
+/// Frame `seq`'s swarm: its scored batches recorded.
+fn search(w: &mut RunWriter, seq: u64) {
     for it in 0..BATCHES {
-        let scores = [0.5; 3];
-        w.add_candidates(&CandidateBatch {
+        let scores = [0.1 * it as f32, 0.9, 0.2 + seq as f32];
+        let b = CandidateBatch {
             frame: seq,
             image: &format!("img{seq}"),
             camera: 0,
@@ -350,7 +343,7 @@ fn outcome_searched(w: &mut RunWriter, seq: u64) -> FrameOutcome {
             particles: &PARTICLES,
             scores: &scores,
             new_best: None,
-        });
+        };
+        w.add_candidates(&b);
     }
-    outcome(seq)
 }
