@@ -10,8 +10,8 @@
 //! matters for a parallel gripper: the object stands out of the table, and the jaws need free
 //! space beside it.
 
+use crate::geometry::CropTransform;
 use crate::image::{GrayImage, RgbImage};
-use crate::preprocess::CropTransform;
 
 /// A depth map in metres, row-major, registered pixel for pixel to its colour image; 0.0 (or
 /// anything not finite and positive) marks a hole.

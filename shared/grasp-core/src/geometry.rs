@@ -119,6 +119,27 @@ impl Rectangle {
     }
 }
 
+/// Maps prepared-frame pixels to original pixels: `orig = origin + frame * scale`.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct CropTransform {
+    pub origin: Point,
+    pub scale: f64,
+}
+
+impl CropTransform {
+    pub fn to_original(&self, g: &Grasp) -> Grasp {
+        g.scaled(self.scale, self.origin)
+    }
+
+    pub fn to_frame(&self, g: &Grasp) -> Grasp {
+        g.scaled(1.0 / self.scale, Point::new(-self.origin.x / self.scale, -self.origin.y / self.scale))
+    }
+
+    pub fn rect_to_frame(&self, r: &Rectangle) -> Rectangle {
+        r.scaled(1.0 / self.scale, Point::new(-self.origin.x / self.scale, -self.origin.y / self.scale))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

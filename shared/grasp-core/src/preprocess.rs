@@ -3,7 +3,7 @@
 //! around that centre scaled to 224x224, and the transform that maps grasps back to the
 //! original pixels.
 
-use crate::geometry::{Grasp, Point};
+use crate::geometry::Point;
 use crate::image::RgbImage;
 use crate::pso::SwarmPrior;
 
@@ -11,26 +11,8 @@ use crate::pso::SwarmPrior;
 pub const CROP_SIZE: usize = 300;
 pub const FRAME_SIZE: usize = 224;
 
-/// Maps prepared-frame pixels to original pixels: `orig = origin + frame * scale`.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct CropTransform {
-    pub origin: Point,
-    pub scale: f64,
-}
-
-impl CropTransform {
-    pub fn to_original(&self, g: &Grasp) -> Grasp {
-        g.scaled(self.scale, self.origin)
-    }
-
-    pub fn to_frame(&self, g: &Grasp) -> Grasp {
-        g.scaled(1.0 / self.scale, Point::new(-self.origin.x / self.scale, -self.origin.y / self.scale))
-    }
-
-    pub fn rect_to_frame(&self, r: &crate::geometry::Rectangle) -> crate::geometry::Rectangle {
-        r.scaled(1.0 / self.scale, Point::new(-self.origin.x / self.scale, -self.origin.y / self.scale))
-    }
-}
+// The crop's mapping is geometry (depth encoding uses it too); here is where it is made.
+pub use crate::geometry::CropTransform;
 
 /// Where the object is, estimated from the image (original pixels).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -330,6 +312,7 @@ pub fn prepare_input(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::geometry::Grasp;
 
     fn scene(w: usize, h: usize, obj: (usize, usize, usize, usize), colour: [u8; 3]) -> RgbImage {
         let mut img = RgbImage::filled(w, h, [220, 215, 210]);

@@ -4,7 +4,7 @@
 //!
 //! The byte layout is [`grasp_data::container`]'s.
 
-use crate::arch::Net;
+use crate::arch::{ModelSpec, Net};
 use crate::net::{GraspNet, ModelMeta};
 use grasp_data::container::{self, ContainerError};
 use std::io::Cursor;
@@ -86,4 +86,30 @@ pub fn load(path: &Path, device: Device) -> Result<GraspNet, CheckpointError> {
         Ok(())
     })?;
     Ok(GraspNet::from_parts(vs, net, meta))
+}
+
+/// A network's checkpoint files: here, beside the format, so that the network itself knows
+/// nothing of files.
+impl GraspNet {
+    /// Loads a checkpoint onto CUDA when available, else the CPU.
+    pub fn load(path: &Path) -> Result<Self, CheckpointError> {
+        load(path, Device::cuda_if_available())
+    }
+
+    /// Loads a checkpoint and insists on its architecture.
+    pub fn load_expecting(path: &Path, spec: &ModelSpec) -> Result<Self, CheckpointError> {
+        let net = Self::load(path)?;
+        if &net.meta.spec != spec {
+            return Err(CheckpointError::Architecture {
+                path: path.to_path_buf(),
+                found: format!("{:?}", net.meta.spec),
+                expected: format!("{spec:?}"),
+            });
+        }
+        Ok(net)
+    }
+
+    pub fn save(&self, path: &Path) -> Result<(), CheckpointError> {
+        save(self, path)
+    }
 }

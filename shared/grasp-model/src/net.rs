@@ -1,11 +1,9 @@
 //! A GraspingNet with its metadata: builds, scores batches of patches, saves and loads.
 
 use crate::arch::{ModelSpec, Net, SIZE_SCALE};
-use crate::checkpoint::{self, CheckpointError};
 use crate::fused::FusedNet;
 use grasp_core::Grasp;
 use grasp_core::patch::{PATCH, PATCH_LEN};
-use std::path::Path;
 use tch::{Device, Kind, Tensor, nn};
 
 /// `n` HWC patches as an [n, 3, s, s] tensor with channels-last strides (a permuted view, no
@@ -124,28 +122,6 @@ impl GraspNet {
         let mut n = GraspNet { vs, net, meta, precision: Precision::F32, half: None, fused: None, flip_tta: false };
         n.set_precision(Precision::F32);
         n
-    }
-
-    /// Loads a checkpoint onto CUDA when available, else the CPU.
-    pub fn load(path: &Path) -> Result<Self, CheckpointError> {
-        checkpoint::load(path, Device::cuda_if_available())
-    }
-
-    /// Loads a checkpoint and insists on its architecture.
-    pub fn load_expecting(path: &Path, spec: &ModelSpec) -> Result<Self, CheckpointError> {
-        let net = Self::load(path)?;
-        if &net.meta.spec != spec {
-            return Err(CheckpointError::Architecture {
-                path: path.to_path_buf(),
-                found: format!("{:?}", net.meta.spec),
-                expected: format!("{spec:?}"),
-            });
-        }
-        Ok(net)
-    }
-
-    pub fn save(&self, path: &Path) -> Result<(), CheckpointError> {
-        checkpoint::save(self, path)
     }
 
     pub fn device(&self) -> Device {
