@@ -9,13 +9,10 @@ served frame from its put) and a summary line.
 """
 import json, os, sys, threading, time
 import zenoh
+from live_client import connect
 
 endpoint, cell, cameras, rate, seconds, files = sys.argv[1], sys.argv[2], int(sys.argv[3]), float(sys.argv[4]), float(sys.argv[5]), sys.argv[6:]
-conf = zenoh.Config()
-conf.insert_json5("mode", '"client"')
-conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
-conf.insert_json5("scouting/multicast/enabled", "false")
-session = zenoh.open(conf)
+session = connect(endpoint)
 payloads = [(os.path.basename(f), open(f, "rb").read()) for f in files]
 ids = [f"{cameras}c{c + 1}" for c in range(cameras)]
 put_at = {c: {} for c in ids}

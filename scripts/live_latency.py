@@ -8,13 +8,10 @@ dropped, p50_ms, p99_ms, mean_ms.
 """
 import json, os, sys, threading, time
 import zenoh
+from live_client import connect
 
 endpoint, cell, frames, rate, files = sys.argv[1], sys.argv[2], int(sys.argv[3]), float(sys.argv[4]), sys.argv[5:]
-conf = zenoh.Config()
-conf.insert_json5("mode", '"client"')
-conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
-conf.insert_json5("scouting/multicast/enabled", "false")
-session = zenoh.open(conf)
+session = connect(endpoint)
 payloads = [(os.path.basename(f), open(f, "rb").read()) for f in files]
 put_at, latency, last = {}, [], {"dropped": 0}
 done = threading.Event()

@@ -155,6 +155,14 @@ fn a_full_disk_fails_the_run_truthfully_and_resume_completes_it_with_the_grasps_
     assert_complete(&python, &run);
 }
 
+/// `grasp run --config CONFIG --dataset DATA --out RUN EXTRA... --quiet`, to be spawned.
+fn grasp_run(config: &Path, data: &Path, run: &Path, extra: &[&str]) -> Command {
+    let mut c = Command::new(bin("grasp"));
+    c.args(["run", "--config", config.to_str().unwrap(), "--dataset", data.to_str().unwrap(), "--out", run.to_str().unwrap()]);
+    c.args(extra).arg("--quiet");
+    c
+}
+
 /// `grasp up` with its log (the services' logs) in `log`, outside the small disk; stopped when
 /// dropped, so that a failed test leaves no cell behind.
 struct Cell(Child);
@@ -195,32 +203,16 @@ fn a_disk_that_frees_up_while_the_run_waits_loses_nothing() {
 
     let run = small.0.join("run");
     let out = d.path().join("run.json");
-    let mut job = Command::new(bin("grasp"))
-        .args([
-            "run",
-            "--config",
-            config.to_str().unwrap(),
-            "--dataset",
-            data.to_str().unwrap(),
-            "--out",
-            run.to_str().unwrap(),
-            "--json",
-            out.to_str().unwrap(),
-            "--quiet",
-        ])
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let mut job = grasp_run(&config, &data, &run, &["--json", out.to_str().unwrap()]).stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
     // The orchestrator says when a write failed and it stopped taking frames.
-    let stalled = || std::fs::read_to_string(&log).unwrap_or_default().contains("taking no new frames");
-    let start = std::time::Instant::now();
-    while !stalled() {
-        if start.elapsed().as_secs() > 300 || job.try_wait().unwrap().is_some() {
-            panic!("the run did not stall on the full disk; the cell's log:\n{}", std::fs::read_to_string(&log).unwrap_or_default());
-        }
-        std::thread::sleep(std::time::Duration::from_millis(10));
-    }
+    wait_for(300, "the run to stall on the full disk", || {
+        assert!(
+            job.try_wait().unwrap().is_none(),
+            "the run ended before it stalled; the cell's log:\n{}",
+            std::fs::read_to_string(&log).unwrap_or_default()
+        );
+        std::fs::read_to_string(&log).unwrap_or_default().contains("taking no new frames")
+    });
     small.resize(64 << 20);
     let status = job.wait().unwrap();
     let mut err = String::new();
@@ -247,22 +239,7 @@ fn a_run_directory_deleted_mid_run_is_a_clear_error_and_the_cell_takes_the_next_
 
     let run = d.path().join("doomed");
     // Paced at 8 frames/s, so that the directory goes while the run is under way.
-    let job = Command::new(bin("grasp"))
-        .args([
-            "run",
-            "--config",
-            config.to_str().unwrap(),
-            "--dataset",
-            data.to_str().unwrap(),
-            "--rate",
-            "8",
-            "--out",
-            run.to_str().unwrap(),
-            "--quiet",
-        ])
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let job = grasp_run(&config, &data, &run, &["--rate", "8"]).stderr(Stdio::piped()).spawn().unwrap();
     wait_for(120, "a first part on disk", || run.join("results-00000.parquet").exists());
     std::fs::remove_dir_all(&run).unwrap();
     let o = job.wait_with_output().unwrap();

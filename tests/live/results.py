@@ -1,14 +1,9 @@
-"""What the tests' live clients share: a zenoh client session, and the grasps each camera got."""
-import json, sys, threading
-import zenoh
+"""What the tests' live clients share: the zenoh client session (scripts/live_client.py), and the
+grasps each camera got."""
+import json, os, sys, threading
 
-
-def connect(endpoint):
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"client"')
-    conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    return zenoh.open(conf)
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "scripts"))
+from live_client import connect  # noqa: E402,F401  (the clients import it from here)
 
 
 class Grasps:

@@ -370,8 +370,8 @@ impl Run {
                 candidate_rows = grasp_store::count_table(dir, grasp_store::CANDIDATES).map_or(candidate_rows, |(rows, _, _)| rows);
             }
         } else if let Some(w) = self.writer.take() {
-            candidate_rows = w.candidate_rows();
-            on_disk = Some(w.on_disk().clone());
+            // Closed only once idle (`ready_to_close`): finishing writes nothing more, so the
+            // counts read above stand.
             match w.finish() {
                 Ok(b) => candidates_bytes = b,
                 Err(e) => {

@@ -376,7 +376,7 @@ pub fn detect_images(paths: &[std::path::PathBuf], cfg: &DetectorConfig, scorers
     for path in paths {
         let image = grasp_data::image_io::load_rgb(path)?;
         let stem = path.file_stem().map_or_else(|| "image".to_string(), |s| s.to_string_lossy().to_string());
-        let id = image_id(&path.file_name().map_or_else(|| stem.clone(), |n| n.to_string_lossy().to_string()));
+        let id = image_id(&path.to_string_lossy());
         let labels_file = path.with_file_name(format!("{id}cpos.txt"));
         let positives = if labels_file.is_file() { grasp_data::rect_file::read_rectangles(&labels_file)? } else { Vec::new() };
         if scorers.needs_labels() && positives.is_empty() {

@@ -59,6 +59,8 @@ pub struct GraspsMessage {
     /// Best first, in the frame's own pixels: x, y (centre), theta (radians), h (jaw opening),
     /// w (jaw size), score.
     pub grasps: Vec<Detected>,
+    /// The search's iterations and scored particles.
+    pub iterations: usize,
     pub evaluations: usize,
     /// From the frame's arrival here to its grasps going out, and the part of it spent
     /// searching.

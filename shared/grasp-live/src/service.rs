@@ -122,7 +122,7 @@ pub fn serve(opts: &LiveOptions, cfg: &DetectorConfig, scorers: &Scorers, stop: 
         let Some((camera, arrived, depth, dropped)) = next else { continue };
         let m = answer(&camera, arrived, depth, dropped, cfg, scorers);
         if let Some(r) = recorder.as_mut() {
-            r.record(&m)?;
+            r.record(&m);
         }
         let json = serde_json::to_vec(&m)?;
         if let Err(e) = session.put(keys::grasps(&opts.cell, &camera), json).encoding(Encoding::APPLICATION_JSON).wait() {
@@ -144,15 +144,16 @@ fn answer(camera: &str, a: Arrived, depth: Option<Arrived>, dropped: u64, cfg: &
         let depth = if scorers.input().needs_depth() { Some(paired_depth(camera, &a, depth)?) } else { None };
         grasp_eval::engine::detect_one(&image, img, depth, cfg, scorers).map_err(|e| format!("{e:#}"))
     });
-    let (grasps, evaluations, error) = match found {
-        Ok(r) => (r.grasps, r.evaluations, None),
-        Err(e) => (Vec::new(), 0, Some(e)),
+    let (grasps, iterations, evaluations, error) = match found {
+        Ok(r) => (r.grasps, r.iterations, r.evaluations, None),
+        Err(e) => (Vec::new(), 0, 0, Some(e)),
     };
     GraspsMessage {
         camera: camera.to_string(),
         image,
         seq: a.seq,
         grasps,
+        iterations,
         evaluations,
         latency_ms: a.at.elapsed().as_secs_f64() * 1e3,
         compute_ms: t0.elapsed().as_secs_f64() * 1e3,
@@ -196,7 +197,7 @@ impl Recorder {
         Ok(Recorder { writer, next: 0, cameras: BTreeMap::new() })
     }
 
-    fn record(&mut self, m: &GraspsMessage) -> Result<()> {
+    fn record(&mut self, m: &GraspsMessage) {
         // The table's camera column is a number: a camera's own when its id is one, else the
         // order it first appeared in.
         let n = self.cameras.len() as u32;
@@ -207,7 +208,7 @@ impl Recorder {
             path: format!("zenoh:camera/{}", m.camera),
             camera,
             grasps: m.grasps.clone(),
-            iterations: 0,
+            iterations: m.iterations,
             evaluations: m.evaluations,
             converged: false,
             latency_ms: m.latency_ms,
@@ -221,7 +222,6 @@ impl Recorder {
         if let Err(e) = self.writer.add_result(&o) {
             tracing::error!("recording the live session: {e}");
         }
-        Ok(())
     }
 
     fn finish(self) -> Result<()> {

@@ -62,7 +62,7 @@ pub struct ModelSpec {
     #[serde(default = "one")]
     pub width: f64,
     /// What the patch's three channels hold: colour, or red, green and depth (`rgd`, the
-    /// default since issue 10; it needs depth maps). Checkpoints from before RG-D read as `rgb`.
+    /// the default; it needs depth maps). Checkpoints from before RG-D read as `rgb`.
     #[serde(default)]
     pub input: grasp_core::InputChannels,
 }

@@ -9,12 +9,12 @@
 //! incomplete run complete.
 
 use crate::error::{StoreError, io_err};
-use crate::parts::{list_parts, write_part};
-use arrow_array::{Array, BooleanArray, RecordBatch, UInt32Array, UInt64Array};
+use crate::parts::{list_parts, part_properties, write_part};
+use crate::reader::col;
+use arrow_array::{BooleanArray, RecordBatch, UInt32Array, UInt64Array};
 use parquet::arrow::ProjectionMask;
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use parquet::file::metadata::KeyValue;
-use parquet::file::properties::WriterProperties;
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
@@ -59,8 +59,8 @@ pub fn check_run(dir: &Path, log_candidates: bool) -> Result<RunCheck, StoreErro
     for (n, path) in list_parts(dir, crate::RESULTS)? {
         let mut frames = BTreeMap::new();
         for b in read(&path, &["frame", "evaluations"])? {
-            let frame = column::<UInt64Array>(&b, "frame", &path)?;
-            let evals = column::<UInt32Array>(&b, "evaluations", &path)?;
+            let frame = col::<UInt64Array>(&b, "frame", &path)?;
+            let evals = col::<UInt32Array>(&b, "evaluations", &path)?;
             for i in 0..b.num_rows() {
                 frames.insert(frame.value(i), u64::from(evals.value(i)));
             }
@@ -72,7 +72,7 @@ pub fn check_run(dir: &Path, log_candidates: bool) -> Result<RunCheck, StoreErro
     for (n, path) in list_parts(dir, crate::CANDIDATES)? {
         let rows = counted.entry(n).or_default();
         for b in read(&path, &["frame"])? {
-            for f in column::<UInt64Array>(&b, "frame", &path)?.values() {
+            for f in col::<UInt64Array>(&b, "frame", &path)?.values() {
                 *rows.entry(*f).or_default() += 1;
             }
         }
@@ -140,7 +140,7 @@ fn rewrite_part(dir: &Path, table: &str, n: u32, path: &Path, keep: &BTreeSet<u6
     let mut kept = Vec::new();
     for b in builder.build().map_err(|e| io_err(path, e))? {
         let b = b.map_err(|e| io_err(path, e))?;
-        let frame = column::<UInt64Array>(&b, "frame", path)?;
+        let frame = col::<UInt64Array>(&b, "frame", path)?;
         let mask: BooleanArray = frame.values().iter().map(|f| Some(keep.contains(f))).collect();
         kept.push(arrow_select::filter::filter_record_batch(&b, &mask).map_err(|e| io_err(path, e))?);
     }
@@ -149,12 +149,7 @@ fn rewrite_part(dir: &Path, table: &str, n: u32, path: &Path, keep: &BTreeSet<u6
         std::fs::remove_file(path).map_err(|e| io_err(path, e))?;
         return crate::parts::sync_dir(dir);
     }
-    let props = WriterProperties::builder()
-        .set_compression(parquet::basic::Compression::ZSTD(parquet::basic::ZstdLevel::try_new(3).expect("valid zstd level")))
-        .set_max_row_group_row_count(Some(group))
-        .set_key_value_metadata(Some(kv))
-        .build();
-    write_part(dir, table, n, &batch, props, &mut crate::faults::NoFaults).map(|_| ())
+    write_part(dir, table, n, &batch, part_properties(kv, group), &mut crate::faults::NoFaults).map(|_| ())
 }
 
 fn read(path: &Path, columns: &[&str]) -> Result<Vec<RecordBatch>, StoreError> {
@@ -169,10 +164,4 @@ fn read(path: &Path, columns: &[&str]) -> Result<Vec<RecordBatch>, StoreError> {
 /// do.
 fn unreadable(e: impl std::fmt::Display) -> String {
     format!("{e} (an unreadable part; move it out of the run directory and its frames are searched again on --resume)")
-}
-
-fn column<'a, T: 'static>(b: &'a RecordBatch, name: &str, path: &Path) -> Result<&'a T, StoreError> {
-    b.column_by_name(name)
-        .and_then(|c| c.as_any().downcast_ref::<T>())
-        .ok_or_else(|| io_err(path, format!("column {name} missing or of another type")))
 }

@@ -6,9 +6,8 @@
 use crate::error::{StoreError, io_err};
 use crate::faults::Faults;
 use crate::inputs::RunMeta;
-use crate::parts::{part_name, write_part};
+use crate::parts::{part_name, part_properties, write_part};
 use crate::rows::{CandidateRows, ResultRows};
-use parquet::basic::{Compression, ZstdLevel};
 use parquet::file::metadata::KeyValue;
 use parquet::file::properties::WriterProperties;
 use std::collections::BTreeSet;
@@ -151,11 +150,5 @@ fn write_pair(dir: &std::path::Path, enc: &Encoding, pair: &Pair, faults: &mut d
 }
 
 fn properties(meta: &RunMeta, group: usize) -> WriterProperties {
-    let kv = meta.kv.iter().map(|(k, v)| KeyValue::new(k.clone(), v.clone())).collect();
-    WriterProperties::builder()
-        .set_compression(Compression::ZSTD(ZstdLevel::try_new(3).expect("valid zstd level")))
-        .set_max_row_group_row_count(Some(group))
-        .set_key_value_metadata(Some(kv))
-        .set_created_by(format!("grasp-pipeline {}", env!("CARGO_PKG_VERSION")))
-        .build()
+    part_properties(meta.kv.iter().map(|(k, v)| KeyValue::new(k.clone(), v.clone())).collect(), group)
 }

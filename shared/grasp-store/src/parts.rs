@@ -11,6 +11,8 @@ use crate::error::{StoreError, io_err};
 use crate::faults::{Faults, FaultyFile, FileOp};
 use arrow_array::RecordBatch;
 use parquet::arrow::ArrowWriter;
+use parquet::basic::{Compression, ZstdLevel};
+use parquet::file::metadata::KeyValue;
 use parquet::file::properties::WriterProperties;
 use std::fs::File;
 use std::path::{Path, PathBuf};
@@ -60,6 +62,16 @@ pub fn sync_dir(dir: &Path) -> Result<(), StoreError> {
 
 fn sync_dir_with(dir: &Path, faults: &mut dyn Faults) -> Result<(), StoreError> {
     faults.check(FileOp::SyncDir, dir).and_then(|()| File::open(dir)?.sync_all()).map_err(|e| io_err(dir, e))
+}
+
+/// How every part is encoded: zstd, `group` rows per row group, `kv` in the footer.
+pub fn part_properties(kv: Vec<KeyValue>, group: usize) -> WriterProperties {
+    WriterProperties::builder()
+        .set_compression(Compression::ZSTD(ZstdLevel::try_new(3).expect("valid zstd level")))
+        .set_max_row_group_row_count(Some(group))
+        .set_key_value_metadata(Some(kv))
+        .set_created_by(format!("grasp-pipeline {}", env!("CARGO_PKG_VERSION")))
+        .build()
 }
 
 /// Writes `batch` as part `n` of `table` (one or more row groups, per `props`) and returns its

@@ -43,7 +43,7 @@ fn batches(path: &Path) -> Result<Vec<RecordBatch>, StoreError> {
     reader.map(|b| b.map_err(|e| err(path, e))).collect()
 }
 
-fn col<'a, T: 'static>(b: &'a RecordBatch, name: &str, path: &Path) -> Result<&'a T, StoreError> {
+pub(crate) fn col<'a, T: 'static>(b: &'a RecordBatch, name: &str, path: &Path) -> Result<&'a T, StoreError> {
     b.column_by_name(name).and_then(|c| c.as_any().downcast_ref::<T>()).ok_or_else(|| err(path, format!("column {name} missing or of another type")))
 }
 

@@ -9,9 +9,10 @@
 //! ([`crate::check`] verifies this, and repairs a run where it does not hold).
 //!
 //! A part write that fails (a full disk, an I/O error) keeps every buffered row: the writer
-//! retries the same part number with the same rows and any that arrived since, so a results
-//! part on disk never lacks a frame's candidates and no later part claims rows an earlier,
-//! failed one may have left behind.
+//! writes the same part number again, with the failed pair's rows (or the first half of its
+//! frames, when its results part cannot be on disk), before any rows that arrived since. So a
+//! results part on disk never lacks a frame's candidates, and no later part claims rows an
+//! earlier, failed one may have left behind.
 
 pub use crate::error::StoreError;
 pub(crate) use crate::error::io_err;
@@ -204,8 +205,8 @@ impl RunWriter {
 
     /// Collects the pair whose write ended, and starts the next when it is due (or, with
     /// `force`, whenever rows wait, a failed write's among them: the retry). Returns the error
-    /// of a write that failed; its rows are buffered again, to be written under the same part
-    /// number with any rows added since, replacing whatever the failed attempt left there.
+    /// of a write that failed; its pair is kept, to be written again under the same part
+    /// number before anything else, replacing whatever the failed attempt left there.
     pub fn tick(&mut self, force: bool) -> Result<(), StoreError> {
         if let Some(w) = self.parts.as_mut().and_then(|p| p.finished(false)) {
             self.apply(w)?;
