@@ -39,6 +39,15 @@ if ! "$PY" -c "import importlib.metadata as m, sys; sys.exit(0 if m.version('ecl
   echo "setup: installing eclipse-zenoh==$ZENOH_VERSION into $VENV"
   "$VENV/bin/pip" install --quiet --disable-pip-version-check "eclipse-zenoh==$ZENOH_VERSION"
 fi
+# ROS 2 tooling that is not ours, for the live cell's tests: rosbags' CDR serialiser writes the
+# sensor_msgs messages a ROS 2 camera publishes; mcap and mcap-ros2-support read recordings.
+ROSBAGS_VERSION=0.11.9
+MCAP_VERSION=1.6.0
+MCAP_ROS2_VERSION=0.6.0
+if ! "$PY" -c "import importlib.metadata as m, sys; sys.exit(0 if (m.version('rosbags'), m.version('mcap'), m.version('mcap-ros2-support')) == ('$ROSBAGS_VERSION', '$MCAP_VERSION', '$MCAP_ROS2_VERSION') else 1)" 2>/dev/null; then
+  echo "setup: installing rosbags==$ROSBAGS_VERSION mcap==$MCAP_VERSION mcap-ros2-support==$MCAP_ROS2_VERSION into $VENV"
+  "$VENV/bin/pip" install --quiet --disable-pip-version-check "rosbags==$ROSBAGS_VERSION" "mcap==$MCAP_VERSION" "mcap-ros2-support==$MCAP_ROS2_VERSION"
+fi
 # From Debian's packages: the font the report's plots are labelled with, and a headless
 # browser for the test that screenshots a report page.
 need=()

@@ -139,3 +139,111 @@ fn python_cameras_and_controllers_get_the_grasps_of_grasp_detect_and_bad_frames_
     let rows = python_script(&python, script, &[record.as_os_str()]);
     assert_eq!(rows.trim(), format!("[(1, {}, 0), (2, 3, 3)]", images.len()));
 }
+
+/// Writes the raw frames the ROS 2 client serialises (RGB bytes, float32 metres), and its
+/// manifest.
+fn ros2_manifest(dir: &Path, names: &[&str]) -> PathBuf {
+    let sample = shared_datasets().join("cornell-sample");
+    let frames: Vec<serde_json::Value> = names
+        .iter()
+        .map(|n| {
+            let png = sample.join(format!("{n}r.png"));
+            let tiff = sample.join(format!("{n}d.tiff"));
+            let rgb = image::open(&png).unwrap().to_rgb8();
+            let depth = grasp_data::depth::read_depth(&tiff).unwrap();
+            assert_eq!((depth.width, depth.height), (rgb.width() as usize, rgb.height() as usize));
+            let (raw_rgb, raw_depth) = (dir.join(format!("{n}.rgb")), dir.join(format!("{n}.f32")));
+            std::fs::write(&raw_rgb, rgb.as_raw()).unwrap();
+            std::fs::write(&raw_depth, depth.data.iter().flat_map(|v| v.to_le_bytes()).collect::<Vec<u8>>()).unwrap();
+            serde_json::json!({"name": format!("{n}r.png"), "png": png, "tiff": tiff, "width": rgb.width(), "height": rgb.height(), "rgb": raw_rgb, "depth": raw_depth})
+        })
+        .collect();
+    let path = dir.join("manifest.json");
+    std::fs::write(&path, serde_json::json!({ "frames": frames }).to_string()).unwrap();
+    path
+}
+
+#[test]
+fn ros2_images_on_our_keys_and_on_an_rmw_zenoh_topic_give_the_grasps_of_grasp_detect_and_record_to_mcap() {
+    let python = python();
+    let d = tempfile::tempdir().unwrap();
+    let names = ["pcd0100", "pcd0110"];
+    let manifest = ros2_manifest(d.path(), &names);
+    let sample = shared_datasets().join("cornell-sample");
+    let config = repo("configs/live.toml");
+    let cfg = ["--config", config.to_str().unwrap()];
+    // The default RG-D model. Frames named by their file get the seeds of `grasp detect` on
+    // those files; the ROS 2 topic's frames are named <camera>@<stamp>, so detect runs on
+    // copies named so, their depth beside them.
+    let originals: Vec<PathBuf> = names.iter().map(|n| sample.join(format!("{n}r.png"))).collect();
+    let detected = detect(&originals, &cfg, d.path());
+    let copies: Vec<PathBuf> = names
+        .iter()
+        .enumerate()
+        .map(|(i, n)| {
+            let id = format!("ros@{}.000000000", 100 + i);
+            std::fs::copy(sample.join(format!("{n}d.tiff")), d.path().join(format!("{id}d.tiff"))).unwrap();
+            let p = d.path().join(format!("{id}.png"));
+            std::fs::copy(sample.join(format!("{n}r.png")), &p).unwrap();
+            p
+        })
+        .collect();
+    let detected_ros = detect(&copies, &cfg, d.path());
+
+    let cameras = d.path().join("cameras.toml");
+    std::fs::write(
+        &cameras,
+        "[[camera]]\nid = \"ros\"\nimage = \"0/cam/color/image_raw/sensor_msgs::msg::dds_::Image_/*\"\ndepth = \"0/cam/depth/image_raw/sensor_msgs::msg::dds_::Image_/*\"\n",
+    )
+    .unwrap();
+    let mcap = d.path().join("session.mcap");
+    let log = d.path().join("ros2.log");
+    let (live, endpoint, cell) = start_live(&["--cameras", cameras.to_str().unwrap(), "--mcap", mcap.to_str().unwrap(), cfg[0], cfg[1]], &log);
+    let got = client(&python, "ros2_client.py", &endpoint, &cell, &[manifest]);
+
+    let same = |camera: &str, expected: &serde_json::Value| {
+        let frames = got[camera].as_array().unwrap_or_else(|| panic!("camera {camera}: {got}"));
+        assert_eq!(frames.len(), names.len(), "camera {camera}");
+        for (m, e) in frames.iter().zip(expected.as_array().unwrap()) {
+            assert_eq!(m["error"], serde_json::Value::Null, "camera {camera}: {m}");
+            assert_eq!(m["grasps"], e["grasps"], "camera {camera}: grasps of {} differ from grasp detect", e["image"]);
+        }
+    };
+    same("1", &detected);
+    same("2", &detected);
+    same("ros", &detected_ros);
+    same("5", &detected);
+    assert_eq!(got["ros"][1]["stamp"], "101.000000000");
+    assert_eq!(got["ros"][0]["image"], "ros@100.000000000");
+    // The camera that came back: its frames are counted on, and none was lost.
+    assert_eq!(got["5"].as_array().unwrap().iter().map(|m| m["seq"].as_u64().unwrap()).collect::<Vec<_>>(), [1, 2]);
+    // Millimetre depth is read (its grasps differ from the float depth's by the rounding).
+    let mm = &got["3"][0];
+    assert!(mm["error"].is_null() && !mm["grasps"].as_array().unwrap().is_empty(), "{mm}");
+    assert_eq!(mm["stamp"], "7.000000000");
+    let lone = got["4"][0]["error"].as_str().unwrap_or_default();
+    assert!(lone.contains("got no colour frame"), "{lone}");
+    assert_eq!(got["detect"]["grasps"], detected[0]["grasps"], "detect with a CDR depth attachment");
+
+    // Stopped cleanly; the MCAP reads back with the mcap readers: every served frame's image,
+    // decoded by its ROS 2 schema, and its grasps.
+    let mut live = live;
+    kill(live.0.id() as i32, libc::SIGTERM);
+    assert!(live.0.wait().unwrap().success(), "{}", std::fs::read_to_string(&log).unwrap());
+    let read = python_script(&python, &std::fs::read_to_string(repo("tests/live/read_mcap.py")).unwrap(), &[mcap.as_os_str()]);
+    let m: serde_json::Value = serde_json::from_str(read.trim()).unwrap();
+    assert_eq!(m["profile"], "ros2");
+    let topic = |t: &str| &m["topics"][t];
+    assert_eq!(topic("/camera/ros/image")["schema"], "sensor_msgs/msg/Image");
+    assert_eq!(topic("/camera/ros/image")["decoded"][0], serde_json::json!([640, 480, "bgr8"]));
+    assert_eq!(topic("/camera/2/image")["schema"], "sensor_msgs/msg/CompressedImage");
+    assert_eq!(topic("/camera/2/image")["decoded"][0][0], "png");
+    for camera in ["1", "ros", "2", "5"] {
+        let served: Vec<&serde_json::Value> = got[camera].as_array().unwrap().iter().map(|g| &g["image"]).collect();
+        let recorded: Vec<&serde_json::Value> = m["grasps"][format!("/camera/{camera}/grasps")].as_array().unwrap().iter().collect();
+        assert_eq!(served, recorded, "camera {camera}'s grasps in the MCAP");
+        assert_eq!(topic(&format!("/camera/{camera}/image"))["count"].as_u64(), Some(names.len() as u64), "camera {camera}'s images");
+        assert_eq!(topic(&format!("/camera/{camera}/image"))["decoded"].as_array().unwrap().len(), names.len());
+    }
+    assert_eq!(m["grasps"]["/detect/grasps"], serde_json::json!(["pcd0100"]));
+}

@@ -17,9 +17,17 @@ pub struct LiveArgs {
     /// zenoh endpoints to connect to (a router, other peers).
     #[arg(long, value_delimiter = ',')]
     connect: Vec<String>,
+    /// Cameras on keys of their own, e.g. ROS 2 topics through rmw_zenoh (a TOML file of
+    /// [[camera]] tables: id, image, depth; see configs/ros2-cameras.toml).
+    #[arg(long, value_name = "FILE")]
+    cameras: Option<PathBuf>,
     /// Record each served frame's result in this run directory (Parquet, with a camera column).
     #[arg(long, value_name = "RUN_DIR")]
     record: Option<PathBuf>,
+    /// Record each served frame's image and grasps in this MCAP file (ROS 2 encodings; Foxglove
+    /// and ros2 bag replay it).
+    #[arg(long, value_name = "FILE.mcap")]
+    mcap: Option<PathBuf>,
     #[command(flatten)]
     scorer: crate::ScorerOpts,
     /// Detector settings (configs/live.toml is the latency-minded choice).
@@ -30,7 +38,15 @@ pub struct LiveArgs {
 pub fn live(a: LiveArgs) -> Result<()> {
     let cfg = a.overrides.resolve()?;
     let scorers = a.scorer.build()?;
-    let opts = grasp_live::service::LiveOptions { cell: a.cell.clone(), listen: a.listen.clone(), connect: a.connect, record: a.record };
+    let cameras = a.cameras.as_deref().map(grasp_live::cameras::load).transpose().map_err(anyhow::Error::msg)?.unwrap_or_default();
+    let opts = grasp_live::service::LiveOptions {
+        cell: a.cell.clone(),
+        listen: a.listen.clone(),
+        connect: a.connect,
+        cameras,
+        record: a.record,
+        mcap: a.mcap,
+    };
     grasp_live::service::serve(&opts, &cfg, &scorers, grasp_wire::signals::interrupted, || {
         eprintln!(
             "live cell {:?} on {}: cameras put to grasp/{}/camera/<id>/image, grasps on .../grasps, queries to grasp/{}/detect; Ctrl-C stops it",

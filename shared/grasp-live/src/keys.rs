@@ -20,6 +20,15 @@ pub fn detect(cell: &str) -> String {
     format!("grasp/{cell}/detect")
 }
 
+/// The message type of a ROS 2 topic's key as rmw_zenoh writes it,
+/// `<domain>/<topic...>/<package>::msg::dds_::<Type>_/<type hash>`: the chunk before the hash.
+/// `None` for a key of ours.
+pub fn ros_type(key: &str) -> Option<&str> {
+    let mut chunks = key.rsplit('/');
+    let (_hash, ty) = (chunks.next()?, chunks.next()?);
+    ty.contains("::dds_::").then_some(ty)
+}
+
 /// The camera of a key `grasp/<cell>/camera/<id>/<what>` (`image`, `depth`).
 pub fn camera_of<'a>(cell: &str, key: &'a str, what: &str) -> Option<&'a str> {
     let rest = key.strip_prefix("grasp/")?.strip_prefix(cell)?.strip_prefix("/camera/")?;
@@ -40,5 +49,13 @@ mod tests {
         {
             assert_eq!(camera_of("c", other, "image"), None, "{other}");
         }
+    }
+
+    #[test]
+    fn a_ros_topics_type_is_the_chunk_before_its_hash() {
+        let key = "0/camera/color/image_raw/sensor_msgs::msg::dds_::Image_/RIHS01_d31";
+        assert_eq!(ros_type(key), Some("sensor_msgs::msg::dds_::Image_"));
+        assert_eq!(ros_type("grasp/c/camera/1/image"), None);
+        assert_eq!(ros_type("image"), None);
     }
 }

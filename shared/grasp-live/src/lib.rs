@@ -1,14 +1,19 @@
 //! A live cell: any zenoh client publishes camera frames and reads grasps, in standard
 //! encodings, with no envelope or protocol of ours. The keys ([`keys`]) are the contract:
 //!
-//! - `grasp/<cell>/camera/<id>/image`: a put of one colour frame, `image/png` or `image/jpeg`
-//!   (the file's bytes), its attachment optionally the frame's name (UTF-8);
-//! - `grasp/<cell>/camera/<id>/depth`: its next frame's depth (`image/tiff`, float32 metres),
-//!   put just before the colour frame with the same attachment, for models that read depth;
+//! - `grasp/<cell>/camera/<id>/image`: a put of one colour frame; its encoding says what it is
+//!   ([`decode`]): `image/png`, `image/jpeg`, or a ROS 2 `sensor_msgs/msg/Image` or
+//!   `CompressedImage` as CDR (`application/cdr;sensor_msgs/msg/Image`); its attachment
+//!   optionally the frame's name (UTF-8);
+//! - `grasp/<cell>/camera/<id>/depth`: a frame's depth, for models that read depth (`image/tiff`
+//!   float32 metres, or a CDR `Image` in `32FC1` metres or `16UC1` millimetres), paired with
+//!   its colour frame by name or by header stamp ([`inbox`]);
 //! - `grasp/<cell>/camera/<id>/grasps`: the cell's put for each frame served, JSON
 //!   ([`message::GraspsMessage`]);
-//! - `grasp/<cell>/detect`: a queryable; the query's payload is one image as above, the reply
-//!   the same JSON.
+//! - `grasp/<cell>/detect`: a queryable; the query's payload is one colour frame as above, its
+//!   attachment the frame's depth, the reply the same JSON.
+//!
+//! A camera may instead publish on ROS 2 topics, as rmw_zenoh keys them ([`cameras`]).
 //!
 //! Per camera the newest frame wins ([`slots`]): a frame that waits while the detector is busy
 //! is replaced by a newer one and counted, and cameras are served in turn, so no queue grows
@@ -16,7 +21,14 @@
 //! process on every core ([`grasp_eval`]), the single-image mode of `grasp detect`, whose grasps
 //! it gives bit for bit.
 
+pub mod cameras;
+pub mod cdr;
+pub mod decode;
+pub mod inbox;
 pub mod keys;
+pub mod mcap;
 pub mod message;
+pub mod recorder;
 pub mod service;
+pub mod session_mcap;
 pub mod slots;

@@ -1,17 +1,18 @@
 //! The live service: one zenoh session that listens for cameras and controllers, and one
-//! detector loop. A subscriber's callback only files each frame in its camera's slot (newest
-//! wins); the loop answers detect queries first (a controller is waiting), then serves the
-//! cameras in turn, and publishes each frame's grasps as JSON.
+//! detector loop. A subscriber's callback only files each frame ([`Inbox`]: newest colour frame
+//! wins, a few depth frames wait to pair); the loop answers detect queries first (a controller
+//! is waiting), then serves the cameras in turn, and publishes each frame's grasps as JSON.
 
+use crate::cameras::CameraKeys;
+use crate::decode;
+use crate::inbox::{Arrived, Inbox, PAIRING_WAIT, decoded_depth, describe};
 use crate::keys;
-use crate::message::{GraspsMessage, decode_depth, decode_frame};
-use crate::slots::Slots;
-use anyhow::{Context, Result};
+use crate::message::GraspsMessage;
+use crate::recorder::Recorder;
+use crate::session_mcap::McapRecorder;
+use anyhow::Result;
 use grasp_core::config::DetectorConfig;
-use grasp_core::outcome::FrameOutcome;
 use grasp_eval::scorers::Scorers;
-use grasp_store::{Flush, RunMeta, RunWriter};
-use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
@@ -26,208 +27,245 @@ pub struct LiveOptions {
     /// zenoh endpoints to listen on (`tcp/127.0.0.1:7450`) and to connect to (a router).
     pub listen: Vec<String>,
     pub connect: Vec<String>,
+    /// Cameras on keys of their own (ROS 2 topics), besides `grasp/<cell>/camera/*/image`.
+    pub cameras: Vec<CameraKeys>,
     /// Record every served frame's result in this run directory (Parquet, `camera` column).
     pub record: Option<PathBuf>,
+    /// Record every served frame and its grasps in this MCAP file.
+    pub mcap: Option<PathBuf>,
 }
 
-/// A frame as it arrived: undecoded, since a newer one may replace it before it is served.
-struct Arrived {
-    payload: Vec<u8>,
-    encoding: String,
-    name: Option<String>,
-    seq: u64,
-    at: Instant,
+type Shared = Arc<(Mutex<Inbox>, Condvar)>;
+
+#[derive(Clone, Copy)]
+enum Kind {
+    Colour,
+    Depth,
 }
 
-#[derive(Default)]
-struct Inbox {
-    slots: Slots<Arrived>,
-    received: BTreeMap<String, u64>,
-    /// Each camera's newest depth frame, waiting for its colour frame.
-    depth: BTreeMap<String, Arrived>,
+fn arrived(s: &zenoh::sample::Sample) -> Arrived {
+    let key = s.key_expr().as_str();
+    Arrived::new(
+        s.payload().to_bytes().into_owned(),
+        s.encoding().to_string(),
+        keys::ros_type(key).map(str::to_string),
+        // A ROS 2 publisher's attachment is rmw_zenoh's (sequence number, time, gid), no name.
+        if keys::ros_type(key).is_some() { None } else { s.attachment().and_then(|a| a.try_to_string().ok()).map(|n| n.to_string()) },
+    )
 }
 
-fn arrived(s: &zenoh::sample::Sample, seq: u64) -> Arrived {
-    Arrived {
-        payload: s.payload().to_bytes().into_owned(),
-        encoding: s.encoding().to_string(),
-        name: s.attachment().and_then(|a| a.try_to_string().ok()).map(|n| n.to_string()),
-        seq,
-        at: Instant::now(),
+fn file(inbox: &Shared, camera: &str, kind: Kind, a: Arrived) {
+    let (lock, wake) = &**inbox;
+    let mut inbox = lock.lock().expect("inbox lock");
+    match kind {
+        Kind::Colour => inbox.put_colour(camera, a),
+        Kind::Depth => inbox.put_depth(camera, a),
     }
+    wake.notify_one();
+}
+
+/// Subscribes `key`; each sample is filed for the camera `camera` names from its key.
+fn subscribe(
+    session: &zenoh::Session,
+    key: &str,
+    inbox: &Shared,
+    kind: Kind,
+    camera: impl Fn(&str) -> Option<String> + Send + Sync + 'static,
+) -> Result<zenoh::pubsub::Subscriber<()>> {
+    let inbox = inbox.clone();
+    session
+        .declare_subscriber(key.to_string())
+        .callback(move |s| {
+            if let Some(c) = camera(s.key_expr().as_str()) {
+                file(&inbox, &c, kind, arrived(&s));
+            }
+        })
+        .wait()
+        .map_err(|e| anyhow::anyhow!("cannot subscribe to {key}: {e}"))
 }
 
 /// Serves until `stop` says so; `ready` is called once the keys are declared.
 pub fn serve(opts: &LiveOptions, cfg: &DetectorConfig, scorers: &Scorers, stop: impl Fn() -> bool, ready: impl FnOnce()) -> Result<()> {
     let session = zenoh::open(zenoh_config(opts)?).wait().map_err(|e| anyhow::anyhow!("cannot open the live cell's zenoh session: {e}"))?;
-    let inbox: Arc<(Mutex<Inbox>, Condvar)> = Arc::default();
-    let cell = opts.cell.clone();
-    let filed = inbox.clone();
-    let _images = session
-        .declare_subscriber(keys::images(&opts.cell))
-        .callback(move |s| {
-            let Some(camera) = keys::camera_of(&cell, s.key_expr().as_str(), "image") else { return };
-            let (lock, wake) = &*filed;
-            let mut inbox = lock.lock().expect("inbox lock");
-            let seq = {
-                let n = inbox.received.entry(camera.to_string()).or_default();
-                *n += 1;
-                *n
-            };
-            inbox.slots.put(camera, arrived(&s, seq));
-            wake.notify_one();
-        })
-        .wait()
-        .map_err(|e| anyhow::anyhow!("cannot subscribe to {}: {e}", keys::images(&opts.cell)))?;
-    let (cell, filed) = (opts.cell.clone(), inbox.clone());
-    let _depths = session
-        .declare_subscriber(keys::depths(&opts.cell))
-        .callback(move |s| {
-            let Some(camera) = keys::camera_of(&cell, s.key_expr().as_str(), "depth") else { return };
-            filed.0.lock().expect("inbox lock").depth.insert(camera.to_string(), arrived(&s, 0));
-        })
-        .wait()
-        .map_err(|e| anyhow::anyhow!("cannot subscribe to {}: {e}", keys::depths(&opts.cell)))?;
+    let inbox: Shared = Arc::default();
+    let mut subscribers = Vec::new();
+    for (kind, what) in [(Kind::Colour, "image"), (Kind::Depth, "depth")] {
+        let cell = opts.cell.clone();
+        let key = format!("grasp/{}/camera/*/{what}", opts.cell);
+        subscribers.push(subscribe(&session, &key, &inbox, kind, move |k| keys::camera_of(&cell, k, what).map(str::to_string))?);
+    }
+    for c in &opts.cameras {
+        let id = c.id.clone();
+        subscribers.push(subscribe(&session, &c.image, &inbox, Kind::Colour, move |_| Some(id.clone()))?);
+        if let Some(depth) = &c.depth {
+            let id = c.id.clone();
+            subscribers.push(subscribe(&session, depth, &inbox, Kind::Depth, move |_| Some(id.clone()))?);
+        }
+    }
     let queries = session
         .declare_queryable(keys::detect(&opts.cell))
         .wait()
         .map_err(|e| anyhow::anyhow!("cannot declare {}: {e}", keys::detect(&opts.cell)))?;
     let mut recorder = opts.record.as_ref().map(|dir| Recorder::create(dir, cfg)).transpose()?;
+    let mut mcap = opts.mcap.as_deref().map(McapRecorder::create).transpose().map_err(anyhow::Error::msg)?;
     tracing::info!(cell = opts.cell, listen = ?opts.listen, "live cell serving {} and {}", keys::images(&opts.cell), keys::detect(&opts.cell));
     ready();
+    let depth_key = |camera: &str| {
+        opts.cameras.iter().find(|c| c.id == camera).and_then(|c| c.depth.clone()).unwrap_or_else(|| format!("grasp/<cell>/camera/{camera}/depth"))
+    };
+    let needs_depth = scorers.input().needs_depth();
     let (lock, wake) = &*inbox;
     while !stop() {
         while let Ok(Some(q)) = queries.try_recv() {
-            let payload = q.payload().map(|p| p.to_bytes().into_owned()).unwrap_or_default();
-            let encoding = q.encoding().map(|e| e.to_string()).unwrap_or_default();
-            let name = q.attachment().and_then(|a| a.try_to_string().ok()).map(|n| n.to_string());
-            let arrived = Arrived { payload, encoding, name, seq: 0, at: Instant::now() };
-            let m = answer("", arrived, None, 0, cfg, scorers);
+            let (a, m) = answer_query(&q, cfg, scorers);
+            if let Some(r) = mcap.as_mut()
+                && let Err(e) = r.record(&a, &m)
+            {
+                tracing::error!("{e}");
+            }
             let json = serde_json::to_vec(&m)?;
             if let Err(e) = q.reply(q.key_expr().clone(), json).encoding(Encoding::APPLICATION_JSON).wait() {
                 tracing::warn!("a detect reply was lost: {e}");
             }
         }
-        let next = {
+        let mut out = Vec::new();
+        {
             let mut inbox = lock.lock().expect("inbox lock");
-            if inbox.slots.is_empty() {
-                inbox = wake.wait_timeout(inbox, Duration::from_millis(20)).expect("inbox lock").0;
+            // Depth that no colour frame claimed in time: the camera is told.
+            for (camera, d) in inbox.stale_depths(Instant::now()) {
+                let seq = inbox.received.get(&camera).copied().unwrap_or(0);
+                let error = format!(
+                    "depth frame {} got no colour frame within {} ms: put colour frames on the camera's image key",
+                    describe(&d),
+                    PAIRING_WAIT.as_millis()
+                );
+                let m = GraspsMessage::failed(&camera, d.name.clone().unwrap_or_default(), seq, d.stamp, inbox.slots.dropped(&camera), error);
+                out.push((d, m));
             }
-            inbox.slots.take_next().map(|(camera, a)| {
-                let dropped = inbox.slots.dropped(&camera);
-                let depth = inbox.depth.remove(&camera);
-                (camera, a, depth, dropped)
-            })
-        };
-        let Some((camera, arrived, depth, dropped)) = next else { continue };
-        let m = answer(&camera, arrived, depth, dropped, cfg, scorers);
-        if let Some(r) = recorder.as_mut() {
-            r.record(&m);
+            match next_frame(&mut inbox, needs_depth) {
+                Some((camera, colour, depth)) => {
+                    let dropped = inbox.slots.dropped(&camera);
+                    drop(inbox);
+                    let depth_key = depth_key(&camera);
+                    let m = answer(&camera, &colour, dropped, cfg, scorers, || decoded_depth(depth, &depth_key));
+                    out.push((colour, m));
+                }
+                None if out.is_empty() => {
+                    // Frames that wait for their depth are looked at again soon.
+                    let wait = if inbox.slots.is_empty() { 20 } else { 5 };
+                    let _ = wake.wait_timeout(inbox, Duration::from_millis(wait)).expect("inbox lock");
+                }
+                None => {}
+            }
         }
-        let json = serde_json::to_vec(&m)?;
-        if let Err(e) = session.put(keys::grasps(&opts.cell, &camera), json).encoding(Encoding::APPLICATION_JSON).wait() {
-            tracing::warn!(camera, "grasps not published: {e}");
+        for (a, m) in out {
+            if let Some(r) = recorder.as_mut() {
+                r.record(&m);
+            }
+            // A recording that fails says so and the cell goes on serving.
+            if let Some(r) = mcap.as_mut()
+                && let Err(e) = r.record(&a, &m)
+            {
+                tracing::error!("{e}");
+            }
+            let json = serde_json::to_vec(&m)?;
+            if let Err(e) = session.put(keys::grasps(&opts.cell, &m.camera), json).encoding(Encoding::APPLICATION_JSON).wait() {
+                tracing::warn!(camera = m.camera, "grasps not published: {e}");
+            }
         }
     }
+    drop(subscribers);
     if let Some(r) = recorder {
         r.finish()?;
+    }
+    if let Some(r) = mcap {
+        r.finish().map_err(anyhow::Error::msg)?;
     }
     Ok(())
 }
 
-/// One frame's grasps, or why it has none. `depth`: the camera's newest depth frame, which a
-/// model that reads depth needs, put before the colour frame with the same name.
-fn answer(camera: &str, a: Arrived, depth: Option<Arrived>, dropped: u64, cfg: &DetectorConfig, scorers: &Scorers) -> GraspsMessage {
-    let image = a.name.clone().map_or_else(|| format!("{camera}-{}", a.seq), |n| grasp_eval::engine::image_id(&n));
-    let t0 = Instant::now();
-    let found = decode_frame(&a.payload, &a.encoding).and_then(|img| {
-        let depth = if scorers.input().needs_depth() { Some(paired_depth(camera, &a, depth)?) } else { None };
-        grasp_eval::engine::detect_one(&image, img, depth, cfg, scorers).map_err(|e| format!("{e:#}"))
-    });
-    let (grasps, iterations, evaluations, error) = match found {
-        Ok(r) => (r.grasps, r.iterations, r.evaluations, None),
-        Err(e) => (Vec::new(), 0, 0, Some(e)),
-    };
-    GraspsMessage {
-        camera: camera.to_string(),
-        image,
-        seq: a.seq,
-        grasps,
-        iterations,
-        evaluations,
-        latency_ms: a.at.elapsed().as_secs_f64() * 1e3,
-        compute_ms: t0.elapsed().as_secs_f64() * 1e3,
-        dropped,
-        error,
-    }
-}
-
-/// The depth for colour frame `a`: the camera's newest, if it has the frame's name (or neither
-/// is named), decoded.
-fn paired_depth(camera: &str, a: &Arrived, depth: Option<Arrived>) -> Result<grasp_core::DepthMap, String> {
-    let key = if camera.is_empty() {
-        "no depth key: a detect query carries colour only".to_string()
-    } else {
-        format!("grasp/<cell>/camera/{camera}/depth")
-    };
-    let d = depth.ok_or_else(|| format!("the cell's model reads depth: put the frame's depth (image/tiff, float32 metres) on {key} before its colour frame, with the same attachment"))?;
-    if d.name != a.name {
-        return Err(format!(
-            "the camera's newest depth is {:?}, not this frame's ({:?}): put each frame's depth just before its colour frame",
-            d.name, a.name
-        ));
-    }
-    decode_depth(&d.payload, &d.encoding)
-}
-
-/// The live session's results as a run (results only), one frame after another.
-struct Recorder {
-    writer: RunWriter,
-    next: u64,
-    cameras: BTreeMap<String, u32>,
-}
-
-impl Recorder {
-    fn create(dir: &std::path::Path, cfg: &DetectorConfig) -> Result<Self> {
-        let p = &cfg.pso;
-        let kv = vec![("grasp.detector".to_string(), serde_json::to_string(cfg)?), ("grasp.source".to_string(), "live".to_string())];
-        let meta = RunMeta { run: 0, w: p.w, c1: p.c1, c2: p.c2, swarm_size: p.swarm_size as u32, kv };
-        let flush = Flush { candidate_group: 65_536, result_group: 1024, every: Duration::from_secs(2) };
-        let writer = RunWriter::create(dir, meta, flush, false).with_context(|| format!("cannot record the live session in {}", dir.display()))?;
-        Ok(Recorder { writer, next: 0, cameras: BTreeMap::new() })
-    }
-
-    fn record(&mut self, m: &GraspsMessage) {
-        // The table's camera column is a number: a camera's own when its id is one, else the
-        // order it first appeared in.
-        let n = self.cameras.len() as u32;
-        let camera = *self.cameras.entry(m.camera.clone()).or_insert_with(|| m.camera.parse().unwrap_or(n));
-        let o = FrameOutcome {
-            seq: self.next,
-            image: m.image.clone(),
-            path: format!("zenoh:camera/{}", m.camera),
-            camera,
-            grasps: m.grasps.clone(),
-            iterations: m.iterations,
-            evaluations: m.evaluations,
-            converged: false,
-            latency_ms: m.latency_ms,
-            compute_ms: m.compute_ms,
-            verdict: None,
-            error: m.error.clone(),
-        };
-        self.next += 1;
-        // A failed write keeps its rows for the next one (the store's guarantee); the session
-        // goes on serving and says so.
-        if let Err(e) = self.writer.add_result(&o) {
-            tracing::error!("recording the live session: {e}");
+/// The next colour frame to serve, cameras in turn, with its depth when the model reads depth.
+/// A frame whose depth has not arrived waits up to [`PAIRING_WAIT`] (colour and depth are two
+/// topics; either may come first), then is served without it, to an error.
+fn next_frame(inbox: &mut Inbox, needs_depth: bool) -> Option<(String, Arrived, Option<Arrived>)> {
+    let mut waiting = Vec::new();
+    let mut found = None;
+    for _ in 0..inbox.slots.len() {
+        let Some((camera, colour)) = inbox.slots.take_next() else { break };
+        if !needs_depth {
+            found = Some((camera, colour, None));
+            break;
         }
+        if inbox.has_depth_for(&camera, &colour) || colour.at.elapsed() > PAIRING_WAIT {
+            let depth = inbox.take_depth(&camera, &colour);
+            found = Some((camera, colour, depth));
+            break;
+        }
+        waiting.push((camera, colour));
     }
+    for (camera, colour) in waiting {
+        inbox.slots.put_back(&camera, colour);
+    }
+    found
+}
 
-    fn finish(self) -> Result<()> {
-        self.writer.finish()?;
-        Ok(())
+/// A detect query: its payload is the colour frame; its attachment, when it is a TIFF or a
+/// CDR message, the frame's depth, else the frame's name; `?name=` names the frame too.
+fn answer_query(q: &zenoh::query::Query, cfg: &DetectorConfig, scorers: &Scorers) -> (Arrived, GraspsMessage) {
+    let payload = q.payload().map(|p| p.to_bytes().into_owned()).unwrap_or_default();
+    let encoding = q.encoding().map(|e| e.to_string()).unwrap_or_default();
+    let attachment = q.attachment().map(|a| a.to_bytes().into_owned());
+    let is_depth = |b: &[u8]| matches!(b.get(..4), Some(b"II*\0" | b"MM\0*")) || crate::cdr::looks_like_cdr(b);
+    let (depth, attached_name) = match attachment {
+        Some(b) if is_depth(&b) => (Some(b), None),
+        Some(b) => (None, String::from_utf8(b).ok()),
+        None => (None, None),
+    };
+    let name = q.parameters().get("name").map(str::to_string).or(attached_name);
+    let colour = Arrived::new(payload, encoding, None, name);
+    let m = answer("", &colour, 0, cfg, scorers, || {
+        let d = depth.ok_or_else(|| {
+            format!(
+                "the cell's model reads depth: attach the frame's depth to the query ({}), and name the frame with ?name=",
+                decode::DEPTH_ENCODINGS
+            )
+        })?;
+        let format = if crate::cdr::looks_like_cdr(&d) { decode::Format::RosImage } else { decode::Format::Tiff };
+        decode::decode_depth(&d, format)
+    });
+    (colour, m)
+}
+
+/// One frame's grasps, or why it has none. `depth` gives the frame's depth, asked only when
+/// the model reads depth.
+fn answer(
+    camera: &str,
+    a: &Arrived,
+    dropped: u64,
+    cfg: &DetectorConfig,
+    scorers: &Scorers,
+    depth: impl FnOnce() -> Result<decode::Depth, String>,
+) -> GraspsMessage {
+    let image = match (&a.name, a.stamp) {
+        (Some(n), _) => grasp_eval::engine::image_id(n),
+        (None, Some(s)) => format!("{camera}@{s}"),
+        (None, None) => format!("{camera}-{}", a.seq),
+    };
+    let t0 = Instant::now();
+    let found = a.format().and_then(|f| decode::decode_colour(&a.payload, f)).and_then(|colour| {
+        let depth = if scorers.input().needs_depth() { Some(depth()?.depth) } else { None };
+        grasp_eval::engine::detect_one(&image, colour.image, depth, cfg, scorers).map_err(|e| format!("{e:#}"))
+    });
+    let mut m = GraspsMessage::failed(camera, image, a.seq, a.stamp, dropped, String::new());
+    match found {
+        Ok(r) => {
+            (m.grasps, m.iterations, m.evaluations, m.error) = (r.grasps, r.iterations, r.evaluations, None);
+        }
+        Err(e) => m.error = Some(e),
     }
+    m.latency_ms = a.at.elapsed().as_secs_f64() * 1e3;
+    m.compute_ms = t0.elapsed().as_secs_f64() * 1e3;
+    m
 }
 
 fn zenoh_config(opts: &LiveOptions) -> Result<zenoh::Config> {

@@ -35,6 +35,20 @@ impl<F> Slots<F> {
         Some((camera, frame))
     }
 
+    /// Returns a frame taken but not served yet (it waits for its depth): it waits again,
+    /// unless a newer frame of its camera arrived meanwhile, which replaces it.
+    pub fn put_back(&mut self, camera: &str, frame: F) {
+        if self.waiting.contains_key(camera) {
+            *self.dropped.entry(camera.to_string()).or_default() += 1;
+        } else {
+            self.waiting.insert(camera.to_string(), frame);
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.waiting.len()
+    }
+
     pub fn is_empty(&self) -> bool {
         self.waiting.is_empty()
     }
