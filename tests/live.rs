@@ -125,10 +125,11 @@ fn python_cameras_and_controllers_get_the_grasps_of_grasp_detect_and_bad_frames_
     assert_eq!(got["detect"]["image"], "pcd0100");
     // Camera 2: each bad payload is an error on its own key, and camera 1 went on regardless.
     let bad = got["camera2"].as_array().unwrap();
-    assert_eq!(bad.len(), 3);
+    assert_eq!(bad.len(), 4);
     assert!(bad[0]["error"].as_str().unwrap().contains("not a Png image"), "{}", bad[0]);
     assert!(bad[1]["error"].as_str().unwrap().contains("\"text/plain\" is not one this cell reads"), "{}", bad[1]);
     assert!(bad[2]["error"].as_str().unwrap().contains("not a Png image"), "a truncated PNG: {}", bad[2]);
+    assert!(bad[3]["error"].as_str().unwrap().contains("over the 32 MiB limit"), "100 MB: {}", bad[3]);
     assert!(bad.iter().all(|m| m["grasps"].as_array().unwrap().is_empty()));
 
     // Stopped cleanly, and the recording has every served frame, read by DuckDB.
@@ -137,7 +138,7 @@ fn python_cameras_and_controllers_get_the_grasps_of_grasp_detect_and_bad_frames_
     assert!(live.0.wait().unwrap().success(), "{}", std::fs::read_to_string(&log).unwrap());
     let script = "import duckdb, sys; print(duckdb.sql(f\"select camera, count(distinct frame), count(*) filter (where error is not null) from read_parquet('{sys.argv[1]}/results*.parquet') group by camera order by camera\").fetchall())";
     let rows = python_script(&python, script, &[record.as_os_str()]);
-    assert_eq!(rows.trim(), format!("[(1, {}, 0), (2, 3, 3)]", images.len()));
+    assert_eq!(rows.trim(), format!("[(1, {}, 0), (2, 4, 4)]", images.len()));
 }
 
 /// Writes the raw frames the ROS 2 client serialises (RGB bytes, float32 metres), and its
@@ -223,6 +224,8 @@ fn ros2_images_on_our_keys_and_on_an_rmw_zenoh_topic_give_the_grasps_of_grasp_de
     assert_eq!(mm["stamp"], "7.000000000");
     let lone = got["4"][0]["error"].as_str().unwrap_or_default();
     assert!(lone.contains("got no colour frame"), "{lone}");
+    let wrong = got["6"][0]["error"].as_str().unwrap_or_default();
+    assert!(wrong.contains("needs 921600 bytes of data, the message has 10"), "{wrong}");
     assert_eq!(got["detect"]["grasps"], detected[0]["grasps"], "detect with a CDR depth attachment");
 
     // Stopped cleanly; the MCAP reads back with the mcap readers: every served frame's image,
@@ -246,4 +249,25 @@ fn ros2_images_on_our_keys_and_on_an_rmw_zenoh_topic_give_the_grasps_of_grasp_de
         assert_eq!(topic(&format!("/camera/{camera}/image"))["decoded"].as_array().unwrap().len(), names.len());
     }
     assert_eq!(m["grasps"]["/detect/grasps"], serde_json::json!(["pcd0100"]));
+}
+
+#[test]
+fn with_users_a_camera_puts_only_its_own_frames_and_a_controller_only_reads_grasps_and_queries() {
+    let python = python();
+    let d = tempfile::tempdir().unwrap();
+    let users = d.path().join("users");
+    std::fs::write(&users, "camera-1:camera-1-secret\ncamera-2:camera-2-secret\ncontroller:controller-secret\n").unwrap();
+    let model = repo("models/graspnet-rgb.gnet");
+    let args = ["--users", users.to_str().unwrap(), "--model", model.to_str().unwrap()];
+    let (_live, endpoint, cell) = start_live(&args, &d.path().join("access.log"));
+    let png = shared_datasets().join("cornell-sample/pcd0100r.png");
+    let got = client(&python, "access_client.py", &endpoint, &cell, &[png]);
+    let names = |camera: &str| got[camera].as_array().unwrap().iter().map(|m| m["image"].as_str().unwrap().to_string()).collect::<Vec<_>>();
+    assert_eq!(names("camera1"), ["own-1-0", "own-1-1"]);
+    assert_eq!(names("camera2"), ["own-2-0", "own-2-1"], "a put on camera 2's key by another user reached the cell");
+    assert!(got["camera2"].as_array().unwrap().iter().all(|m| m["dropped"] == 0), "an intruder's frame was filed and replaced: {}", got["camera2"]);
+    assert_eq!(got["camera2_seen_by_camera1"], 0, "camera-1 read camera 2's grasps");
+    assert!(!got["detect"]["grasps"].as_array().unwrap().is_empty(), "the controller's query: {}", got["detect"]);
+    assert_eq!(got["detect_replies_to_camera"], 0, "a camera's detect query was answered");
+    assert!(got["wrong_password"].as_str().unwrap().starts_with("refused"), "{}", got["wrong_password"]);
 }

@@ -4,7 +4,7 @@ usage: client.py ENDPOINT CELL IMAGE...
 
 Camera "1" puts each image (PNG, or JPEG for a .jpg; its file name as the attachment) at 2 Hz at most, the next
 only once the previous one's grasps arrived, so none is replaced; camera "2" puts three bad
-payloads (not an image, another encoding, a truncated PNG); then one detect query with the
+payloads (not an image, another encoding, a truncated PNG, 100 MB); then one detect query with the
 first image. Prints one JSON object:
 {"camera1": [...], "camera2": [...], "detect": {...}}.
 """
@@ -34,6 +34,9 @@ with open(files[0], "rb") as fh:
     png = fh.read()
 session.put(f"grasp/{cell}/camera/2/image", png[: len(png) // 2], encoding=zenoh.Encoding.IMAGE_PNG)
 wait_for("2", 3)
+# Blocking: a put that zenoh fragments is otherwise dropped when its queue is full.
+session.put(f"grasp/{cell}/camera/2/image", bytes(100 << 20), encoding=zenoh.Encoding.IMAGE_PNG, congestion_control=zenoh.CongestionControl.BLOCK)
+wait_for("2", 4)
 
 with open(files[0], "rb") as fh:
     replies = list(session.get(f"grasp/{cell}/detect", payload=fh.read(), encoding=zenoh.Encoding.IMAGE_PNG, attachment=os.path.basename(files[0]), timeout=60.0))

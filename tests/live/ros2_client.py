@@ -13,6 +13,7 @@ files rgb (RGB bytes) and depth (float32 little-endian metres). Cameras:
   3    rgb8 Image with 16UC1 (millimetre) depth, paired by stamp
   4    a depth frame with no colour frame
   5    a camera that disappears (its session closes) and comes back
+  6    an Image whose data is shorter than its sizes say
 then one detect query: rgb8 Image payload, 32FC1 depth as attachment, ?name=.
 Prints {"<camera>": [grasps...], "detect": {...}}.
 """
@@ -59,7 +60,7 @@ def compressed_msg(f):
     return bytes(ts.serialize_cdr(msg, "sensor_msgs/msg/CompressedImage"))
 
 
-cameras = ["1", "ros", "2", "3", "4", "5"]
+cameras = ["1", "ros", "2", "3", "4", "5", "6"]
 session = connect(endpoint)
 grasps = Grasps(session, cell, cameras)
 got, wait_for = grasps.got, grasps.wait_for
@@ -85,6 +86,10 @@ session.put(key("3", "depth"), image_msg(f, "16UC1", sec=7), encoding=IMAGE)
 wait_for("3", 1)
 session.put(key("4", "depth"), image_msg(f, "32FC1", sec=8), encoding=IMAGE)
 wait_for("4", 1)
+
+short = T["sensor_msgs/msg/Image"](header=header(9), height=480, width=640, encoding="rgb8", is_bigendian=0, step=1920, data=np.zeros(10, dtype=np.uint8))
+session.put(key("6", "image"), bytes(ts.serialize_cdr(short, "sensor_msgs/msg/Image")), encoding=IMAGE)
+wait_for("6", 1)
 
 # Camera 5 goes away and comes back with a new session.
 for i, f in enumerate(frames[:2]):

@@ -28,6 +28,10 @@ pub struct LiveArgs {
     /// and ros2 bag replay it).
     #[arg(long, value_name = "FILE.mcap")]
     mcap: Option<PathBuf>,
+    /// zenoh users file (user:password lines): only its users connect; camera-<id> may put
+    /// only camera <id>'s frames, controller and controller-* may read grasps and query detect.
+    #[arg(long, value_name = "FILE")]
+    users: Option<PathBuf>,
     #[command(flatten)]
     scorer: crate::ScorerOpts,
     /// Detector settings (configs/live.toml is the latency-minded choice).
@@ -46,6 +50,7 @@ pub fn live(a: LiveArgs) -> Result<()> {
         cameras,
         record: a.record,
         mcap: a.mcap,
+        users: a.users,
     };
     grasp_live::service::serve(&opts, &cfg, &scorers, grasp_wire::signals::interrupted, || {
         eprintln!(

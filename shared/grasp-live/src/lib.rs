@@ -13,7 +13,8 @@
 //! - `grasp/<cell>/detect`: a queryable; the query's payload is one colour frame as above, its
 //!   attachment the frame's depth, the reply the same JSON.
 //!
-//! A camera may instead publish on ROS 2 topics, as rmw_zenoh keys them ([`cameras`]).
+//! A camera may instead publish on ROS 2 topics, as rmw_zenoh keys them ([`cameras`]). With a
+//! users file, cameras publish only their own frames and controllers only read ([`access`]).
 //!
 //! Per camera the newest frame wins ([`slots`]): a frame that waits while the detector is busy
 //! is replaced by a newer one and counted, and cameras are served in turn, so no queue grows
@@ -21,6 +22,7 @@
 //! process on every core ([`grasp_eval`]), the single-image mode of `grasp detect`, whose grasps
 //! it gives bit for bit.
 
+pub mod access;
 pub mod cameras;
 pub mod cdr;
 pub mod decode;

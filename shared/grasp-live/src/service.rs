@@ -33,6 +33,9 @@ pub struct LiveOptions {
     pub record: Option<PathBuf>,
     /// Record every served frame and its grasps in this MCAP file.
     pub mcap: Option<PathBuf>,
+    /// zenoh's users file: only its users connect, each doing what its name allows
+    /// ([`crate::access`]).
+    pub users: Option<PathBuf>,
 }
 
 type Shared = Arc<(Mutex<Inbox>, Condvar)>;
@@ -278,6 +281,13 @@ fn zenoh_config(opts: &LiveOptions) -> Result<zenoh::Config> {
         ("connect/endpoints", list(&opts.connect)),
     ] {
         c.insert_json5(key, &value).map_err(|e| anyhow::anyhow!("zenoh config {key} = {value}: {e}"))?;
+    }
+    if let Some(path) = &opts.users {
+        let users = crate::access::users(path).map_err(anyhow::Error::msg)?;
+        let acl = crate::access::access_control(&opts.cell, &users, &opts.cameras);
+        for (key, value) in [("transport/auth/usrpwd/dictionary_file", format!("{:?}", path.display().to_string())), ("access_control", acl)] {
+            c.insert_json5(key, &value).map_err(|e| anyhow::anyhow!("zenoh config {key}: {e}"))?;
+        }
     }
     Ok(c)
 }
