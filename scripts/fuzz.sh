@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Coverage-guided fuzzing (cargo fuzz / libFuzzer, AddressSanitizer) of every parser that
-# reads bytes from outside: rectangle files, depth TIFFs, checkpoints, TOML configs and the
-# wire decoders. A crash, a hang (> 5 s), an allocation over 256 MB or RSS over 2 GB fails.
+# reads bytes from outside: rectangle files, depth TIFFs, checkpoints, TOML configs, the
+# wire decoders and ROS 2 image messages. A crash, a hang (> 5 s), an allocation over 256 MB
+# or RSS over 2 GB fails.
 # Usage: scripts/fuzz.sh [INPUTS_PER_TARGET]   (default 10000, the CI run; the closing note's
 # figures used 1000000). New inputs go to a temporary folder; FUZZ_GROW=1 adds them to the
 # committed corpus (fuzz/corpus/<target>) instead.
@@ -15,7 +16,7 @@ unset CARGO_TARGET_DIR
 if rustup toolchain list 2>/dev/null | grep -q '^nightly'; then tc=(+nightly); else tc=(); export RUSTC_BOOTSTRAP=1; fi
 command -v cargo-fuzz > /dev/null || cargo install cargo-fuzz --locked --version 0.13.2
 cargo "${tc[@]}" fuzz build -O
-for t in rect_file depth_tiff checkpoint configs wire; do
+for t in rect_file depth_tiff checkpoint configs wire ros_image; do
   out=$(mktemp -d)
   dirs=("$out" "corpus/$t")
   [ "${FUZZ_GROW:-0}" = 1 ] && dirs=("corpus/$t")

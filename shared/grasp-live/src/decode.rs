@@ -2,9 +2,10 @@
 //! depth from a float TIFF or a ROS 2 depth image. Every error says what was wrong with the
 //! payload, for the camera's `grasps` key.
 
-use crate::cdr::{self, Stamp};
 use grasp_core::{DepthMap, RgbImage};
 use grasp_data::image_io::{ImageFormat, decode_rgb};
+use grasp_ros::cdr::{self, Stamp};
+use grasp_ros::pixels;
 
 /// Payloads larger than this are refused unread (a camera that sends a 100 MB blob gets an
 /// error, the cell goes on).
@@ -88,7 +89,7 @@ pub fn decode_colour(payload: &[u8], format: Format) -> Result<Colour, String> {
         Format::Jpeg => Ok(Colour { image: decode_rgb(payload, ImageFormat::Jpeg)?, stamp: None }),
         Format::RosImage => {
             let m = cdr::image(payload).map_err(|e| format!("{}: {e}", ROS_IMAGE.0))?;
-            Ok(Colour { image: ros_colour(&m)?, stamp: Some(m.stamp) })
+            Ok(Colour { image: pixels::colour(&m)?, stamp: Some(m.stamp) })
         }
         Format::RosCompressedImage => {
             let m = cdr::compressed_image(payload).map_err(|e| format!("{}: {e}", ROS_COMPRESSED.0))?;
@@ -107,25 +108,6 @@ pub fn decode_colour(payload: &[u8], format: Format) -> Result<Colour, String> {
     }
 }
 
-fn ros_colour(m: &cdr::Image<'_>) -> Result<RgbImage, String> {
-    // (bytes per pixel, the offsets of red, green and blue in a pixel)
-    let (bpp, rgb) = match m.encoding.as_str() {
-        "rgb8" => (3, [0, 1, 2]),
-        "bgr8" => (3, [2, 1, 0]),
-        "rgba8" => (4, [0, 1, 2]),
-        "bgra8" => (4, [2, 1, 0]),
-        "mono8" => (1, [0, 0, 0]),
-        e => return Err(format!("{} encoding {e:?} is not a colour encoding this cell reads (rgb8, bgr8, rgba8, bgra8, mono8)", ROS_IMAGE.0)),
-    };
-    let mut data = Vec::with_capacity(m.width as usize * m.height as usize * 3);
-    for row in m.rows(bpp)? {
-        for px in row.chunks_exact(bpp) {
-            data.extend(rgb.map(|c| px[c]));
-        }
-    }
-    Ok(RgbImage::from_raw(m.width as usize, m.height as usize, data).expect("w*h*3 bytes"))
-}
-
 /// Decodes a depth frame (metres; holes stay 0 or not finite, as `DepthMap` expects).
 pub fn decode_depth(payload: &[u8], format: Format) -> Result<Depth, String> {
     check_size(payload)?;
@@ -133,38 +115,16 @@ pub fn decode_depth(payload: &[u8], format: Format) -> Result<Depth, String> {
         Format::Tiff => Ok(Depth { depth: grasp_data::depth::parse_depth(payload).map_err(|e| format!("depth: {e}"))?, stamp: None }),
         Format::RosImage => {
             let m = cdr::image(payload).map_err(|e| format!("depth {}: {e}", ROS_IMAGE.0))?;
-            Ok(Depth { depth: ros_depth(&m)?, stamp: Some(m.stamp) })
+            Ok(Depth { depth: pixels::depth(&m)?, stamp: Some(m.stamp) })
         }
         _ => Err(format!("depth must be one of {DEPTH_ENCODINGS}")),
     }
 }
 
-fn ros_depth(m: &cdr::Image<'_>) -> Result<DepthMap, String> {
-    let big = m.is_bigendian;
-    let metres: fn(&[u8], bool) -> f32 = match m.encoding.as_str() {
-        "32FC1" => |b, big| {
-            let b = b.try_into().expect("4 bytes");
-            if big { f32::from_be_bytes(b) } else { f32::from_le_bytes(b) }
-        },
-        // Millimetres, 0 a hole (REP 118).
-        "16UC1" | "mono16" => |b, big| {
-            let b = b.try_into().expect("2 bytes");
-            f32::from(if big { u16::from_be_bytes(b) } else { u16::from_le_bytes(b) }) / 1000.0
-        },
-        e => return Err(format!("depth {} encoding {e:?} is not one this cell reads (32FC1 metres, 16UC1 millimetres)", ROS_IMAGE.0)),
-    };
-    let bpp = if m.encoding == "32FC1" { 4 } else { 2 };
-    let mut data = Vec::with_capacity(m.width as usize * m.height as usize);
-    for row in m.rows(bpp)? {
-        data.extend(row.chunks_exact(bpp).map(|px| metres(px, big)));
-    }
-    Ok(DepthMap { width: m.width as usize, height: m.height as usize, data })
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::cdr::tests::ros_image;
+    use grasp_ros::cdr::image_bytes as ros_image;
 
     const STAMP: Stamp = Stamp { sec: 3, nanosec: 5 };
 
@@ -180,23 +140,13 @@ mod tests {
     }
 
     #[test]
-    fn ros_colour_encodings_become_rgb() {
+    fn ros_images_decode_with_their_stamp() {
         let bgr = ros_image(STAMP, 2, 1, "bgr8", 6, &[1, 2, 3, 4, 5, 6]);
         let c = decode_colour(&bgr, Format::RosImage).unwrap();
         assert_eq!((c.image.data.as_slice(), c.stamp), (&[3, 2, 1, 6, 5, 4][..], Some(STAMP)));
-        let mono = ros_image(STAMP, 2, 1, "mono8", 4, &[7, 9, 0, 0]);
-        assert_eq!(decode_colour(&mono, Format::RosImage).unwrap().image.data, [7, 7, 7, 9, 9, 9]);
-        let depthlike = ros_image(STAMP, 1, 1, "32FC1", 4, &[0; 4]);
-        assert!(decode_colour(&depthlike, Format::RosImage).err().unwrap().contains("not a colour encoding"));
-    }
-
-    #[test]
-    fn ros_depth_is_metres_from_float_metres_or_integer_millimetres() {
-        let f: Vec<u8> = [0.5f32, 0.0].iter().flat_map(|v| v.to_le_bytes()).collect();
-        let d = decode_depth(&ros_image(STAMP, 2, 1, "32FC1", 8, &f), Format::RosImage).unwrap();
-        assert_eq!((d.depth.data.as_slice(), d.stamp), (&[0.5, 0.0][..], Some(STAMP)));
         let mm: Vec<u8> = [1250u16, 0].iter().flat_map(|v| v.to_le_bytes()).collect();
-        assert_eq!(decode_depth(&ros_image(STAMP, 2, 1, "16UC1", 4, &mm), Format::RosImage).unwrap().depth.data, [1.25, 0.0]);
+        let d = decode_depth(&ros_image(STAMP, 2, 1, "16UC1", 4, &mm), Format::RosImage).unwrap();
+        assert_eq!((d.depth.data.as_slice(), d.stamp), (&[1.25, 0.0][..], Some(STAMP)));
         assert!(decode_depth(b"png", Format::Png).err().unwrap().contains("depth must be one of"));
     }
 

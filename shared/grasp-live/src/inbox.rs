@@ -2,9 +2,9 @@
 //! ([`Slots`]) and its few newest depth frames, which pair with a colour frame by name (the
 //! attachment on our keys) or by stamp (a ROS 2 message's header).
 
-use crate::cdr::Stamp;
 use crate::decode::{self, Depth, Format};
 use crate::slots::Slots;
+use grasp_ros::cdr::Stamp;
 use std::collections::{BTreeMap, VecDeque};
 use std::time::{Duration, Instant};
 
@@ -35,8 +35,8 @@ impl Arrived {
         let mut a = Arrived { payload, encoding, ros_type, name, stamp: None, seq: 0, at: Instant::now() };
         // The header only: the pixels are read if and when the frame is served.
         a.stamp = match a.format() {
-            Ok(Format::RosImage) => crate::cdr::image(&a.payload).ok().map(|m| m.stamp),
-            Ok(Format::RosCompressedImage) => crate::cdr::compressed_image(&a.payload).ok().map(|m| m.stamp),
+            Ok(Format::RosImage) => grasp_ros::cdr::image(&a.payload).ok().map(|m| m.stamp),
+            Ok(Format::RosCompressedImage) => grasp_ros::cdr::compressed_image(&a.payload).ok().map(|m| m.stamp),
             _ => None,
         };
         a
@@ -137,7 +137,7 @@ pub fn decoded_depth(depth: Option<Arrived>, depth_key: &str) -> Result<Depth, S
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::cdr::tests::ros_image;
+    use grasp_ros::cdr::image_bytes as ros_image;
 
     fn arrived(name: Option<&str>, payload: Vec<u8>, encoding: &str) -> Arrived {
         Arrived::new(payload, encoding.into(), None, name.map(Into::into))

@@ -3,7 +3,7 @@
 //!
 //! - `grasp/<cell>/camera/<id>/image`: a put of one colour frame; its encoding says what it is
 //!   ([`decode`]): `image/png`, `image/jpeg`, or a ROS 2 `sensor_msgs/msg/Image` or
-//!   `CompressedImage` as CDR (`application/cdr;sensor_msgs/msg/Image`); its attachment
+//!   `CompressedImage` as CDR (`application/cdr;sensor_msgs/msg/Image`, read by `grasp-ros`); its attachment
 //!   optionally the frame's name (UTF-8);
 //! - `grasp/<cell>/camera/<id>/depth`: a frame's depth, for models that read depth (`image/tiff`
 //!   float32 metres, or a CDR `Image` in `32FC1` metres or `16UC1` millimetres), paired with
@@ -24,7 +24,6 @@
 
 pub mod access;
 pub mod cameras;
-pub mod cdr;
 pub mod decode;
 pub mod inbox;
 pub mod keys;

@@ -1,7 +1,7 @@
 //! The JSON the cell answers with, on a camera's `grasps` key and to a detect query.
 
-use crate::cdr::Stamp;
 use grasp_core::detect::Detected;
+use grasp_ros::cdr::Stamp;
 use serde::Serialize;
 
 /// The cell's answer for one frame, on `grasp/<cell>/camera/<id>/grasps` and as the reply of

@@ -218,7 +218,7 @@ fn answer_query(q: &zenoh::query::Query, cfg: &DetectorConfig, scorers: &Scorers
     let payload = q.payload().map(|p| p.to_bytes().into_owned()).unwrap_or_default();
     let encoding = q.encoding().map(|e| e.to_string()).unwrap_or_default();
     let attachment = q.attachment().map(|a| a.to_bytes().into_owned());
-    let is_depth = |b: &[u8]| matches!(b.get(..4), Some(b"II*\0" | b"MM\0*")) || crate::cdr::looks_like_cdr(b);
+    let is_depth = |b: &[u8]| matches!(b.get(..4), Some(b"II*\0" | b"MM\0*")) || grasp_ros::cdr::looks_like_cdr(b);
     let (depth, attached_name) = match attachment {
         Some(b) if is_depth(&b) => (Some(b), None),
         Some(b) => (None, String::from_utf8(b).ok()),
@@ -233,7 +233,7 @@ fn answer_query(q: &zenoh::query::Query, cfg: &DetectorConfig, scorers: &Scorers
                 decode::DEPTH_ENCODINGS
             )
         })?;
-        let format = if crate::cdr::looks_like_cdr(&d) { decode::Format::RosImage } else { decode::Format::Tiff };
+        let format = if grasp_ros::cdr::looks_like_cdr(&d) { decode::Format::RosImage } else { decode::Format::Tiff };
         decode::decode_depth(&d, format)
     });
     (colour, m)

@@ -3,11 +3,11 @@
 //! JSON, on `/camera/<id>/image` and `/camera/<id>/grasps` (`/detect/...` for queries). Foxglove
 //! and `ros2 bag` replay it; the `mcap` Python readers read it.
 
-use crate::cdr::{self, Stamp};
 use crate::decode::Format;
 use crate::inbox::Arrived;
 use crate::mcap::{McapWriter, Schema};
 use crate::message::GraspsMessage;
+use grasp_ros::cdr::{self, Stamp};
 use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};

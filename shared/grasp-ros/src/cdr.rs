@@ -152,6 +152,32 @@ impl Image<'_> {
     }
 }
 
+/// Writes a little-endian `sensor_msgs/msg/Image` as ROS 2 writes it (the unit tests' frames;
+/// the integration tests use rosbags' serialiser instead).
+pub fn image_bytes(stamp: Stamp, width: u32, height: u32, encoding: &str, step: u32, data: &[u8]) -> Vec<u8> {
+    let mut b = vec![0, 1, 0, 0];
+    let u32 = |b: &mut Vec<u8>, v: u32| {
+        b.resize(4 + (b.len() - 4).div_ceil(4) * 4, 0);
+        b.extend(v.to_le_bytes())
+    };
+    let string = |b: &mut Vec<u8>, s: &str| {
+        u32(b, s.len() as u32 + 1);
+        b.extend(s.as_bytes());
+        b.push(0)
+    };
+    u32(&mut b, stamp.sec as u32);
+    u32(&mut b, stamp.nanosec);
+    string(&mut b, "camera_optical_frame");
+    u32(&mut b, height);
+    u32(&mut b, width);
+    string(&mut b, encoding);
+    b.push(0);
+    u32(&mut b, step);
+    u32(&mut b, data.len() as u32);
+    b.extend(data);
+    b
+}
+
 /// Writes a little-endian `sensor_msgs/msg/CompressedImage` (a PNG or JPEG frame recorded as
 /// ROS 2 users read it).
 pub fn compressed_image_bytes(stamp: Stamp, frame_id: &str, format: &str, data: &[u8]) -> Vec<u8> {
@@ -175,42 +201,15 @@ pub fn compressed_image_bytes(stamp: Stamp, frame_id: &str, format: &str, data: 
 }
 
 #[cfg(test)]
-pub(crate) mod tests {
+mod tests {
     use super::*;
-
-    /// A little-endian `sensor_msgs/msg/Image`, written as ROS 2 writes it (for tests; the
-    /// integration tests use rosbags' serialiser instead).
-    pub(crate) fn ros_image(stamp: Stamp, width: u32, height: u32, encoding: &str, step: u32, data: &[u8]) -> Vec<u8> {
-        let mut b = vec![0, 1, 0, 0];
-        let pad = |b: &mut Vec<u8>| b.resize(4 + (b.len() - 4).div_ceil(4) * 4, 0);
-        let u32 = |b: &mut Vec<u8>, v: u32| {
-            pad(b);
-            b.extend(v.to_le_bytes())
-        };
-        let string = |b: &mut Vec<u8>, s: &str| {
-            u32(b, s.len() as u32 + 1);
-            b.extend(s.as_bytes());
-            b.push(0)
-        };
-        u32(&mut b, stamp.sec as u32);
-        u32(&mut b, stamp.nanosec);
-        string(&mut b, "camera_optical_frame");
-        u32(&mut b, height);
-        u32(&mut b, width);
-        string(&mut b, encoding);
-        b.push(0);
-        u32(&mut b, step);
-        u32(&mut b, data.len() as u32);
-        b.extend(data);
-        b
-    }
 
     #[test]
     fn an_image_reads_back_with_its_stamp_sizes_and_padded_rows() {
         let stamp = Stamp { sec: 12, nanosec: 34 };
         // 2x2 rgb8 with rows padded to 8 bytes.
         let data = [1, 2, 3, 4, 5, 6, 0, 0, 7, 8, 9, 10, 11, 12, 0, 0];
-        let msg = ros_image(stamp, 2, 2, "rgb8", 8, &data);
+        let msg = image_bytes(stamp, 2, 2, "rgb8", 8, &data);
         let m = image(&msg).unwrap();
         assert_eq!((m.stamp, m.frame_id.as_str(), m.width, m.height, m.encoding.as_str(), m.step), (stamp, "camera_optical_frame", 2, 2, "rgb8", 8));
         let rows: Vec<&[u8]> = m.rows(3).unwrap().collect();
@@ -220,11 +219,11 @@ pub(crate) mod tests {
 
     #[test]
     fn truncated_and_inconsistent_messages_say_what_is_wrong() {
-        let msg = ros_image(Stamp { sec: 1, nanosec: 0 }, 2, 2, "rgb8", 6, &[0; 12]);
+        let msg = image_bytes(Stamp { sec: 1, nanosec: 0 }, 2, 2, "rgb8", 6, &[0; 12]);
         assert!(image(&msg[..msg.len() - 3]).unwrap_err().contains("inside data"));
         assert!(image(&[0, 1]).unwrap_err().contains("encapsulation header"));
         assert!(image(&[0, 2, 0, 0]).unwrap_err().contains("not plain CDR"));
-        let short = ros_image(Stamp { sec: 1, nanosec: 0 }, 4, 2, "rgb8", 12, &[0; 12]);
+        let short = image_bytes(Stamp { sec: 1, nanosec: 0 }, 4, 2, "rgb8", 12, &[0; 12]);
         assert!(image(&short).unwrap().rows(3).err().unwrap().contains("needs 24 bytes"));
         assert!(looks_like_cdr(&msg) && !looks_like_cdr(b"II*\0") && !looks_like_cdr(b"pcd0100r.png"));
     }
