@@ -271,3 +271,66 @@ fn with_users_a_camera_puts_only_its_own_frames_and_a_controller_only_reads_gras
     assert_eq!(got["detect_replies_to_camera"], 0, "a camera's detect query was answered");
     assert!(got["wrong_password"].as_str().unwrap().starts_with("refused"), "{}", got["wrong_password"]);
 }
+
+#[test]
+fn through_a_cells_scorers_cameras_keep_getting_detects_grasps_when_a_scorer_is_killed() {
+    let python = python();
+    let d = tempfile::tempdir().unwrap();
+    let sample = shared_datasets().join("cornell-sample");
+    let images: Vec<PathBuf> = ["pcd0100r.png", "pcd0101r.png", "pcd0110r.png"].iter().map(|n| sample.join(n)).collect();
+    let (model, config) = (repo("models/graspnet-rgb.gnet"), repo("configs/live.toml"));
+    let common = ["--model", model.to_str().unwrap(), "--config", config.to_str().unwrap()];
+    let detected = detect(&images, &common, d.path());
+    // A batch cell of its own (shared memory), two scorers.
+    let scorer_cell = format!("e2e-live-cell-{}", std::process::id());
+    let shipped = std::fs::read_to_string(repo("configs/local.toml")).unwrap();
+    assert!(shipped.contains("cell = \"local\""), "configs/local.toml names its cell");
+    let cell_config = d.path().join("cell.toml");
+    std::fs::write(&cell_config, shipped.replace("cell = \"local\"", &format!("cell = {scorer_cell:?}"))).unwrap();
+    let runs = d.path().join("runs");
+    let log = d.path().join("through-cell.log");
+    let mut args = vec!["--cell-config", cell_config.to_str().unwrap(), "--scorers", "2", "--in-flight", "2", "--record", runs.to_str().unwrap()];
+    args.extend(common);
+    let (live, endpoint, cell) = start_live(&args, &log);
+
+    let stop = d.path().join("stop");
+    let script = repo("tests/live/steady_cameras.py");
+    let cameras = Command::new(&python)
+        .arg(&script)
+        .args([&endpoint, &cell, stop.to_str().unwrap()])
+        .args(&images)
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let run_dir = std::fs::read_dir(&runs).unwrap().flatten().map(|e| e.path()).find(|p| p.is_dir()).expect("the session's run directory");
+    kill_a_busy_scorer(&scorer_cell, 2, &run_dir);
+    std::fs::write(&stop, "").unwrap();
+    let out = cameras.wait_with_output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let got: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let by_name: std::collections::BTreeMap<String, &serde_json::Value> =
+        detected.as_array().unwrap().iter().map(|d| (grasp_id(d["image"].as_str().unwrap()), &d["grasps"])).collect();
+    for camera in ["1", "2"] {
+        let frames = got[camera].as_array().unwrap();
+        assert!(frames.len() > 10, "camera {camera}: {} results", frames.len());
+        for m in frames {
+            assert_eq!(m["error"], serde_json::Value::Null, "camera {camera}: {m}");
+            assert_eq!(&m["grasps"], by_name[m["image"].as_str().unwrap()], "camera {camera}: grasps of {} differ from grasp detect", m["image"]);
+        }
+    }
+    // The session's run: every served frame, the killed scorer among those lost.
+    let mut live = live;
+    kill(live.0.id() as i32, libc::SIGTERM);
+    assert!(live.0.wait().unwrap().success(), "{}", std::fs::read_to_string(&log).unwrap());
+    let summary = json(&run_dir.join("run.json"));
+    let served = got["1"].as_array().unwrap().len() + got["2"].as_array().unwrap().len();
+    assert_eq!(summary["frames_ok"].as_u64(), Some(served as u64), "{summary}");
+    assert!(!summary["scorers_lost"].as_array().unwrap().is_empty(), "no scorer was lost: {summary}");
+    wait_for(30, "the cell to stop", || pids_of("cnn-scorer", &scorer_cell).is_empty());
+}
+
+/// The id `grasp detect` gives an image file (`.../pcd0100r.png` is `pcd0100`).
+fn grasp_id(path: &str) -> String {
+    let stem = Path::new(path).file_stem().unwrap().to_string_lossy().to_string();
+    stem.strip_suffix('r').unwrap_or(&stem).to_string()
+}

@@ -21,6 +21,12 @@ pub trait RunProgress {
     fn finished(&self);
 }
 
+/// One message of a cell's results topic.
+pub enum CellResult {
+    Frame(u64, FrameOutcome),
+    Done(u64, Box<RunSummary>),
+}
+
 /// A finished run: its summary and its frames' outcomes in frame order.
 pub type RunOutcome = (RunSummary, Vec<FrameOutcome>);
 
@@ -74,7 +80,8 @@ impl Session {
         Ok(s)
     }
 
-    fn supervise(&mut self) -> Result<()> {
+    /// Restarts what died in a cell this session started (nothing for a cell it joined).
+    pub fn supervise(&mut self) -> Result<()> {
         match self.cell.as_mut() {
             Some(c) => c.supervise(),
             None => Ok(()),
@@ -164,6 +171,37 @@ impl Session {
         }
         progress.finished();
         Ok(runs.into_iter().map(Followed::finish).collect())
+    }
+
+    /// The cell's transport, for a client that also feeds the cell frames (a live service).
+    pub fn transport(&self) -> &AnyTransport {
+        &self.t
+    }
+
+    /// The names of the cell's members now (scorers are `cnn-scorer/<id>`).
+    pub fn members(&self) -> Result<Vec<String>> {
+        Ok(self.t.peers()?.into_iter().map(|p| p.name).collect())
+    }
+
+    /// Submits a one-run `job` without following it: a standing job (a live service's) whose
+    /// frames the caller sends and whose results [`Session::next_result`] returns.
+    pub fn submit(&mut self, job: &JobSpec) -> Result<()> {
+        let out = PathBuf::from(&job.out_dir);
+        std::fs::create_dir_all(&out).with_context(|| format!("cannot create run directory {}", out.display()))?;
+        if self.jobs.send_bytes(&JobHeader { run: job.run }, &serde_json::to_vec(job)?)? < 3 {
+            bail!("cell {:?}: the job did not reach every stage", self.cell_name);
+        }
+        Ok(())
+    }
+
+    /// The next result of any run, if one has arrived: a frame's outcome, or a run's summary.
+    pub fn next_result(&mut self) -> Result<Option<CellResult>> {
+        let msg = self.results.recv(|h, p| (h.kind, h.run, p.to_vec()))?;
+        Ok(match msg {
+            Some((result_kind::FRAME, run, p)) => Some(CellResult::Frame(run, serde_json::from_slice(&p)?)),
+            Some((_, run, p)) => Some(CellResult::Done(run, Box::new(serde_json::from_slice(&p)?))),
+            None => None,
+        })
     }
 
     /// Leaves the cell, stopping it if this session started it (dropping does the same).

@@ -52,6 +52,14 @@ impl Scorers {
         Scorers::Cnn { net: Box::new(net), path: path.to_path_buf() }
     }
 
+    /// The CNN's checkpoint (`None` for the oracle).
+    pub fn model_path(&self) -> Option<&Path> {
+        match self {
+            Scorers::Oracle => None,
+            Scorers::Cnn { path, .. } => Some(path),
+        }
+    }
+
     pub fn name(&self) -> String {
         match self {
             Scorers::Oracle => "oracle".into(),

@@ -65,6 +65,8 @@ pub struct Inbox {
     pub slots: Slots<Arrived>,
     /// Colour frames received per camera.
     pub received: BTreeMap<String, u64>,
+    /// Detect queries, answered first.
+    pub queries: VecDeque<zenoh::query::Query>,
     depths: BTreeMap<String, VecDeque<Arrived>>,
 }
 

@@ -25,6 +25,7 @@
 pub mod access;
 pub mod cameras;
 pub mod decode;
+pub mod detector;
 pub mod inbox;
 pub mod keys;
 pub mod mcap;
@@ -33,3 +34,4 @@ pub mod recorder;
 pub mod service;
 pub mod session_mcap;
 pub mod slots;
+pub mod through_cell;

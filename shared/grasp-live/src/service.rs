@@ -1,10 +1,12 @@
-//! The live service: one zenoh session that listens for cameras and controllers, and one
-//! detector loop. A subscriber's callback only files each frame ([`Inbox`]: newest colour frame
-//! wins, a few depth frames wait to pair); the loop answers detect queries first (a controller
-//! is waiting), then serves the cameras in turn, and publishes each frame's grasps as JSON.
+//! The live service: one zenoh session that listens for cameras and controllers, and one loop.
+//! zenoh's callbacks only file each frame and query ([`Inbox`]: newest colour frame wins, a few
+//! depth frames wait to pair); the loop hands the detector ([`Detector`]) detect queries first
+//! (a controller is waiting), then the cameras' frames in turn, whenever it has room, and
+//! publishes each frame's grasps as JSON.
 
 use crate::cameras::CameraKeys;
 use crate::decode;
+use crate::detector::{Detector, Done, Job, Meta};
 use crate::inbox::{Arrived, Inbox, PAIRING_WAIT, decoded_depth, describe};
 use crate::keys;
 use crate::message::GraspsMessage;
@@ -12,7 +14,6 @@ use crate::recorder::Recorder;
 use crate::session_mcap::McapRecorder;
 use anyhow::Result;
 use grasp_core::config::DetectorConfig;
-use grasp_eval::scorers::Scorers;
 use std::path::PathBuf;
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
@@ -87,8 +88,16 @@ fn subscribe(
         .map_err(|e| anyhow::anyhow!("cannot subscribe to {key}: {e}"))
 }
 
-/// Serves until `stop` says so; `ready` is called once the keys are declared.
-pub fn serve(opts: &LiveOptions, cfg: &DetectorConfig, scorers: &Scorers, stop: impl Fn() -> bool, ready: impl FnOnce()) -> Result<()> {
+/// Serves until `stop` says so, searching with `detector`; `ready` is called once the keys are
+/// declared. `needs_depth`: the model reads depth.
+pub fn serve(
+    opts: &LiveOptions,
+    cfg: &DetectorConfig,
+    needs_depth: bool,
+    mut detector: Box<dyn Detector + '_>,
+    stop: impl Fn() -> bool,
+    ready: impl FnOnce(),
+) -> Result<()> {
     let session = zenoh::open(zenoh_config(opts)?).wait().map_err(|e| anyhow::anyhow!("cannot open the live cell's zenoh session: {e}"))?;
     let inbox: Shared = Arc::default();
     let mut subscribers = Vec::new();
@@ -105,8 +114,14 @@ pub fn serve(opts: &LiveOptions, cfg: &DetectorConfig, scorers: &Scorers, stop: 
             subscribers.push(subscribe(&session, depth, &inbox, Kind::Depth, move |_| Some(id.clone()))?);
         }
     }
-    let queries = session
+    let filed = inbox.clone();
+    let _queries = session
         .declare_queryable(keys::detect(&opts.cell))
+        .callback(move |q| {
+            let (lock, wake) = &*filed;
+            lock.lock().expect("inbox lock").queries.push_back(q);
+            wake.notify_one();
+        })
         .wait()
         .map_err(|e| anyhow::anyhow!("cannot declare {}: {e}", keys::detect(&opts.cell)))?;
     let mut recorder = opts.record.as_ref().map(|dir| Recorder::create(dir, cfg)).transpose()?;
@@ -116,22 +131,10 @@ pub fn serve(opts: &LiveOptions, cfg: &DetectorConfig, scorers: &Scorers, stop: 
     let depth_key = |camera: &str| {
         opts.cameras.iter().find(|c| c.id == camera).and_then(|c| c.depth.clone()).unwrap_or_else(|| format!("grasp/<cell>/camera/{camera}/depth"))
     };
-    let needs_depth = scorers.input().needs_depth();
     let (lock, wake) = &*inbox;
     while !stop() {
-        while let Ok(Some(q)) = queries.try_recv() {
-            let (a, m) = answer_query(&q, cfg, scorers);
-            if let Some(r) = mcap.as_mut()
-                && let Err(e) = r.record(&a, &m)
-            {
-                tracing::error!("{e}");
-            }
-            let json = serde_json::to_vec(&m)?;
-            if let Err(e) = q.reply(q.key_expr().clone(), json).encoding(Encoding::APPLICATION_JSON).wait() {
-                tracing::warn!("a detect reply was lost: {e}");
-            }
-        }
-        let mut out = Vec::new();
+        let mut out: Vec<(Arrived, GraspsMessage, Option<zenoh::query::Query>)> = Vec::new();
+        let mut handed = false;
         {
             let mut inbox = lock.lock().expect("inbox lock");
             // Depth that no colour frame claimed in time: the camera is told.
@@ -143,28 +146,45 @@ pub fn serve(opts: &LiveOptions, cfg: &DetectorConfig, scorers: &Scorers, stop: 
                     PAIRING_WAIT.as_millis()
                 );
                 let m = GraspsMessage::failed(&camera, d.name.clone().unwrap_or_default(), seq, d.stamp, inbox.slots.dropped(&camera), error);
-                out.push((d, m));
-            }
-            match next_frame(&mut inbox, needs_depth) {
-                Some((camera, colour, depth)) => {
-                    let dropped = inbox.slots.dropped(&camera);
-                    drop(inbox);
-                    let depth_key = depth_key(&camera);
-                    let m = answer(&camera, &colour, dropped, cfg, scorers, || decoded_depth(depth, &depth_key));
-                    out.push((colour, m));
-                }
-                None if out.is_empty() => {
-                    // Frames that wait for their depth are looked at again soon.
-                    let wait = if inbox.slots.is_empty() { 20 } else { 5 };
-                    let _ = wake.wait_timeout(inbox, Duration::from_millis(wait)).expect("inbox lock");
-                }
-                None => {}
+                out.push((d, m, None));
             }
         }
-        for (a, m) in out {
-            if let Some(r) = recorder.as_mut() {
-                r.record(&m);
+        // Work for the detector while it has room: detect queries first (a controller is
+        // waiting on each), then the cameras in turn.
+        while detector.has_room() {
+            let mut inbox = lock.lock().expect("inbox lock");
+            let job = if let Some(q) = inbox.queries.pop_front() {
+                drop(inbox);
+                query_job(q, needs_depth)
+            } else if let Some((camera, colour, depth)) = next_frame(&mut inbox, needs_depth) {
+                let dropped = inbox.slots.dropped(&camera);
+                drop(inbox);
+                let key = depth_key(&camera);
+                frame_job(&camera, colour, dropped, None, needs_depth, || decoded_depth(depth, &key))
+            } else {
+                break;
+            };
+            match job {
+                Ok(job) => {
+                    detector.submit(job)?;
+                    handed = true;
+                }
+                Err(failed) => out.push(*failed),
             }
+        }
+        for d in detector.poll(Duration::from_millis(2))? {
+            let m = message(&d);
+            out.push((d.meta.frame, m, d.meta.reply));
+        }
+        if out.is_empty() && !handed && !detector.busy() {
+            let inbox = lock.lock().expect("inbox lock");
+            if inbox.queries.is_empty() {
+                // Frames that wait for their depth are looked at again soon.
+                let wait = if inbox.slots.is_empty() { 20 } else { 5 };
+                let _ = wake.wait_timeout(inbox, Duration::from_millis(wait)).expect("inbox lock");
+            }
+        }
+        for (a, m, reply) in out {
             // A recording that fails says so and the cell goes on serving.
             if let Some(r) = mcap.as_mut()
                 && let Err(e) = r.record(&a, &m)
@@ -172,12 +192,25 @@ pub fn serve(opts: &LiveOptions, cfg: &DetectorConfig, scorers: &Scorers, stop: 
                 tracing::error!("{e}");
             }
             let json = serde_json::to_vec(&m)?;
-            if let Err(e) = session.put(keys::grasps(&opts.cell, &m.camera), json).encoding(Encoding::APPLICATION_JSON).wait() {
-                tracing::warn!(camera = m.camera, "grasps not published: {e}");
+            match reply {
+                Some(q) => {
+                    if let Err(e) = q.reply(q.key_expr().clone(), json).encoding(Encoding::APPLICATION_JSON).wait() {
+                        tracing::warn!("a detect reply was lost: {e}");
+                    }
+                }
+                None => {
+                    if let Some(r) = recorder.as_mut() {
+                        r.record(&m);
+                    }
+                    if let Err(e) = session.put(keys::grasps(&opts.cell, &m.camera), json).encoding(Encoding::APPLICATION_JSON).wait() {
+                        tracing::warn!(camera = m.camera, "grasps not published: {e}");
+                    }
+                }
             }
         }
     }
     drop(subscribers);
+    detector.finish()?;
     if let Some(r) = recorder {
         r.finish()?;
     }
@@ -212,9 +245,12 @@ fn next_frame(inbox: &mut Inbox, needs_depth: bool) -> Option<(String, Arrived, 
     found
 }
 
-/// A detect query: its payload is the colour frame; its attachment, when it is a TIFF or a
-/// CDR message, the frame's depth, else the frame's name; `?name=` names the frame too.
-fn answer_query(q: &zenoh::query::Query, cfg: &DetectorConfig, scorers: &Scorers) -> (Arrived, GraspsMessage) {
+/// A frame that could not be searched, with its error answer (boxed: it is the rare case).
+type Failed = Box<(Arrived, GraspsMessage, Option<zenoh::query::Query>)>;
+
+/// A detect query as a job: its payload is the colour frame; its attachment, when it is a
+/// TIFF or a CDR message, the frame's depth, else the frame's name; `?name=` names it too.
+fn query_job(q: zenoh::query::Query, needs_depth: bool) -> Result<Job, Failed> {
     let payload = q.payload().map(|p| p.to_bytes().into_owned()).unwrap_or_default();
     let encoding = q.encoding().map(|e| e.to_string()).unwrap_or_default();
     let attachment = q.attachment().map(|a| a.to_bytes().into_owned());
@@ -226,7 +262,7 @@ fn answer_query(q: &zenoh::query::Query, cfg: &DetectorConfig, scorers: &Scorers
     };
     let name = q.parameters().get("name").map(str::to_string).or(attached_name);
     let colour = Arrived::new(payload, encoding, None, name);
-    let m = answer("", &colour, 0, cfg, scorers, || {
+    frame_job("", colour, 0, Some(q), needs_depth, || {
         let d = depth.ok_or_else(|| {
             format!(
                 "the cell's model reads depth: attach the frame's depth to the query ({}), and name the frame with ?name=",
@@ -235,39 +271,50 @@ fn answer_query(q: &zenoh::query::Query, cfg: &DetectorConfig, scorers: &Scorers
         })?;
         let format = if grasp_ros::cdr::looks_like_cdr(&d) { decode::Format::RosImage } else { decode::Format::Tiff };
         decode::decode_depth(&d, format)
-    });
-    (colour, m)
+    })
 }
 
-/// One frame's grasps, or why it has none. `depth` gives the frame's depth, asked only when
-/// the model reads depth.
-fn answer(
+/// A frame decoded into a job, or its error answer. `depth` gives the frame's depth, asked
+/// only when the model reads depth.
+fn frame_job(
     camera: &str,
-    a: &Arrived,
+    a: Arrived,
     dropped: u64,
-    cfg: &DetectorConfig,
-    scorers: &Scorers,
+    reply: Option<zenoh::query::Query>,
+    needs_depth: bool,
     depth: impl FnOnce() -> Result<decode::Depth, String>,
-) -> GraspsMessage {
-    let image = match (&a.name, a.stamp) {
+) -> Result<Job, Failed> {
+    let id = match (&a.name, a.stamp) {
         (Some(n), _) => grasp_eval::engine::image_id(n),
         (None, Some(s)) => format!("{camera}@{s}"),
         (None, None) => format!("{camera}-{}", a.seq),
     };
-    let t0 = Instant::now();
-    let found = a.format().and_then(|f| decode::decode_colour(&a.payload, f)).and_then(|colour| {
-        let depth = if scorers.input().needs_depth() { Some(depth()?.depth) } else { None };
-        grasp_eval::engine::detect_one(&image, colour.image, depth, cfg, scorers).map_err(|e| format!("{e:#}"))
+    let decoded = a.format().and_then(|f| decode::decode_colour(&a.payload, f)).and_then(|c| {
+        let d = if needs_depth { Some(depth()?.depth) } else { None };
+        Ok((c.image, d))
     });
-    let mut m = GraspsMessage::failed(camera, image, a.seq, a.stamp, dropped, String::new());
-    match found {
-        Ok(r) => {
-            (m.grasps, m.iterations, m.evaluations, m.error) = (r.grasps, r.iterations, r.evaluations, None);
+    match decoded {
+        Ok((colour, depth)) => {
+            Ok(Job { meta: Meta { camera: camera.to_string(), frame: a, id, dropped, reply, submitted: Instant::now() }, colour, depth })
         }
-        Err(e) => m.error = Some(e),
+        Err(e) => {
+            let mut m = GraspsMessage::failed(camera, id, a.seq, a.stamp, dropped, e);
+            m.latency_ms = a.at.elapsed().as_secs_f64() * 1e3;
+            Err(Box::new((a, m, reply)))
+        }
     }
-    m.latency_ms = a.at.elapsed().as_secs_f64() * 1e3;
-    m.compute_ms = t0.elapsed().as_secs_f64() * 1e3;
+}
+
+/// The answer for a searched frame.
+fn message(d: &Done) -> GraspsMessage {
+    let f = &d.meta.frame;
+    let mut m = GraspsMessage::failed(&d.meta.camera, d.meta.id.clone(), f.seq, f.stamp, d.meta.dropped, String::new());
+    match &d.found {
+        Ok(r) => (m.grasps, m.iterations, m.evaluations, m.error) = (r.grasps.clone(), r.iterations, r.evaluations, None),
+        Err(e) => m.error = Some(e.clone()),
+    }
+    m.latency_ms = f.at.elapsed().as_secs_f64() * 1e3;
+    m.compute_ms = d.meta.submitted.elapsed().as_secs_f64() * 1e3;
     m
 }
 
