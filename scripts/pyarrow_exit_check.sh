@@ -2,7 +2,7 @@
 # How often a pyarrow read aborts at interpreter exit ("terminate called without an active
 # exception", apache/arrow#34314: a thread pool torn down while a worker is alive), with its
 # thread pools on and off, while every core is kept busy as it is during the test suite.
-# README's advice for reading trials.parquet while a sweep runs rests on it.
+# The advice of docs/sweeps.md for reading trials.parquet while a sweep runs rests on it.
 # Usage: scripts/pyarrow_exit_check.sh [READS]   (default 300 per read)
 set -euo pipefail
 source "$(dirname "$0")/env.sh"

@@ -24,7 +24,7 @@ if ! have_torch; then
 fi
 
 # Parquet readers outside the project (pyarrow, DuckDB, polars), for the tests that read runs
-# and sweeps back, the README's one-liners among them.
+# and sweeps back, the one-liners of docs/sweeps.md among them.
 PYARROW_VERSION=26.0.1
 DUCKDB_VERSION=2.0.1
 POLARS_VERSION=2.2.0

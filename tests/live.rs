@@ -334,3 +334,38 @@ fn grasp_id(path: &str) -> String {
     let stem = Path::new(path).file_stem().unwrap().to_string_lossy().to_string();
     stem.strip_suffix('r').unwrap_or(&stem).to_string()
 }
+
+#[test]
+fn two_and_four_cameras_above_capacity_each_get_results_every_frame_is_served_or_counted_and_ages_stay_bounded() {
+    let python = python();
+    let d = tempfile::tempdir().unwrap();
+    let model = repo("models/graspnet-rgb.gnet");
+    let config = repo("configs/live.toml");
+    let (_live, endpoint, cell) =
+        start_live(&["--model", model.to_str().unwrap(), "--config", config.to_str().unwrap()], &d.path().join("burst.log"));
+    let sample = shared_datasets().join("cornell-sample");
+    let images: Vec<PathBuf> = ["pcd0100r.png", "pcd0101r.png", "pcd0110r.png"].iter().map(|n| sample.join(n)).collect();
+    let script = repo("tests/live/burst_cameras.py");
+    for cameras in ["2", "4"] {
+        // 40 frames per camera at 40 Hz each: however fast the cell, every put is either served
+        // or replaced by a newer one and counted, and the last one is always served.
+        let out = Command::new(&python).arg(&script).args([&endpoint, &cell, cameras, "40", "40"]).args(&images).output().unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let got: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        let got = got.as_object().unwrap();
+        assert_eq!(got.len(), cameras.parse::<usize>().unwrap());
+        for (camera, c) in got {
+            let results = c["results"].as_array().unwrap();
+            assert!(!results.is_empty(), "camera {camera} got no results");
+            let last = results.last().unwrap();
+            assert_eq!(last["image"], format!("{camera}-39"), "camera {camera}: its last frame is served last");
+            assert_eq!(results.len() as u64 + last["dropped"].as_u64().unwrap(), 40, "camera {camera}: served + dropped = put");
+            for m in results {
+                assert!(m["error"].is_null(), "{m}");
+                // Newest wins: a served frame waited for at most one search per camera, never
+                // for a backlog.
+                assert!(m["latency_ms"].as_f64().unwrap() < 10_000.0, "camera {camera}: a frame {} ms old", m["latency_ms"]);
+            }
+        }
+    }
+}

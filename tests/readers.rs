@@ -1,4 +1,4 @@
-//! The README's DuckDB, polars and pyarrow one-liners, run as written on a real run and a real
+//! The DuckDB, polars and pyarrow one-liners of docs/sweeps.md, run as written on a real run and a real
 //! sweep, each output checked against what grasp itself reported.
 
 mod common;
@@ -6,11 +6,11 @@ mod common;
 use common::{grasp, json, ok, python, synth};
 use std::process::Command;
 
-/// The commands between the README's readers markers, in order.
+/// The commands between the readers markers of docs/sweeps.md, in order.
 fn one_liners() -> Vec<String> {
-    let readme = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../README.md")).unwrap();
-    let start = readme.find("<!-- readers:begin -->").expect("README.md has no <!-- readers:begin --> block");
-    let end = readme.find("<!-- readers:end -->").expect("README.md has no <!-- readers:end --> marker");
+    let readme = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../docs/sweeps.md")).unwrap();
+    let start = readme.find("<!-- readers:begin -->").expect("docs/sweeps.md has no <!-- readers:begin --> block");
+    let end = readme.find("<!-- readers:end -->").expect("docs/sweeps.md has no <!-- readers:end --> marker");
     readme[start..end].lines().filter(|l| l.starts_with("python ")).map(str::to_string).collect()
 }
 
@@ -19,7 +19,7 @@ fn floats(s: &str) -> Vec<f64> {
 }
 
 #[test]
-fn the_readme_one_liners_read_runs_and_sweeps() {
+fn the_documented_one_liners_read_runs_and_sweeps() {
     let python = python();
     let d = tempfile::tempdir().unwrap();
     let data = d.path().join("data");
@@ -51,7 +51,7 @@ fn the_readme_one_liners_read_runs_and_sweeps() {
     let best = trials.iter().map(|t| t["accuracy_top1"].as_f64().unwrap()).fold(f64::MIN, f64::max);
 
     let lines = one_liners();
-    assert_eq!(lines.len(), 7, "the README's readers block changed: {lines:#?}");
+    assert_eq!(lines.len(), 7, "the readers block of docs/sweeps.md changed: {lines:#?}");
     let outputs: Vec<String> = lines
         .iter()
         .map(|l| {

@@ -16,7 +16,7 @@ pub const MAX_PAYLOAD_BYTES: usize = 32 << 20;
 const ROS_IMAGE: (&str, &str) = ("sensor_msgs/msg/Image", "sensor_msgs::msg::dds_::Image_");
 const ROS_COMPRESSED: (&str, &str) = ("sensor_msgs/msg/CompressedImage", "sensor_msgs::msg::dds_::CompressedImage_");
 
-/// The encodings a colour frame may have, for error messages and the README.
+/// The encodings a colour frame may have, for error messages.
 pub const COLOUR_ENCODINGS: &str =
     "image/png, image/jpeg, application/cdr;sensor_msgs/msg/Image (rgb8, bgr8, mono8), application/cdr;sensor_msgs/msg/CompressedImage";
 pub const DEPTH_ENCODINGS: &str = "image/tiff (float32 metres), application/cdr;sensor_msgs/msg/Image (32FC1 metres, 16UC1 millimetres)";
@@ -70,7 +70,7 @@ pub fn format_of(encoding: &str, ros_type: Option<&str>) -> Result<Format, Strin
         ("application/cdr", s) => {
             Err(format!("application/cdr needs the message type as its schema ({} or {}), not {s:?}", ROS_IMAGE.0, ROS_COMPRESSED.0))
         }
-        (other, _) => Err(format!("encoding {other:?} is not one this cell reads")),
+        (other, _) => Err(format!("encoding {other:?} is not one this cell reads (colour: {COLOUR_ENCODINGS}; depth: {DEPTH_ENCODINGS})")),
     }
 }
 

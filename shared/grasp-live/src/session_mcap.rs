@@ -55,7 +55,7 @@ impl McapRecorder {
             grasps: Schema {
                 name: "grasp_pipeline.Grasps",
                 encoding: "jsonschema",
-                data: r#"{"type":"object","description":"a live cell's answer for one frame (README, Live cells)"}"#.into(),
+                data: r#"{"type":"object","description":"a live cell's answer for one frame (docs/live.md)"}"#.into(),
             },
         })
     }
