@@ -10,6 +10,7 @@ mod defaults;
 mod live_cmd;
 mod progress;
 mod report_cmd;
+mod report_page;
 mod report_run;
 mod report_sweep;
 mod run_cmd;

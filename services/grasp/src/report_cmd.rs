@@ -1,9 +1,10 @@
 //! `grasp report DIR`: `DIR/report/index.html` and its PNG plots, for a sweep directory (it has
 //! trials.parquet) or a run directory (it has results*.parquet).
 
+use crate::report_page::Report;
 use anyhow::{Context, Result, bail};
 use grasp_report::html::Page;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 #[derive(Debug, clap::Args)]
 pub struct ReportArgs {
@@ -13,25 +14,6 @@ pub struct ReportArgs {
     /// Images on the contact sheet of a run's worst frames.
     #[arg(long, default_value_t = 6, value_name = "N")]
     pub worst: usize,
-}
-
-/// The pictures written so far and the page that shows them.
-pub struct Report {
-    pub dir: PathBuf,
-    pub page: Page,
-    pub pngs: Vec<PathBuf>,
-}
-
-impl Report {
-    /// Writes `img` as `name` and shows it on the page with `caption`.
-    pub fn picture(&mut self, name: &str, img: Result<grasp_core::RgbImage, String>, caption: &str) -> Result<()> {
-        let img = img.map_err(|e| anyhow::anyhow!("{name}: {e}"))?;
-        let path = self.dir.join(name);
-        grasp_data::image_io::save_png(&img, &path)?;
-        self.page.image(name, caption);
-        self.pngs.push(path);
-        Ok(())
-    }
 }
 
 pub fn report(a: ReportArgs) -> Result<()> {
@@ -52,15 +34,4 @@ pub fn report(a: ReportArgs) -> Result<()> {
     std::fs::write(&index, r.page.finish()).with_context(|| format!("cannot write {}", index.display()))?;
     eprintln!("report: {} ({n} plots)", index.display());
     Ok(())
-}
-
-/// `x` as a percentage, or "-".
-pub fn pct(x: Option<f64>) -> String {
-    x.map_or("-".into(), |v| format!("{:.1}%", 100.0 * v))
-}
-
-/// The directory's run.json, when the run ended.
-pub fn summary(dir: &Path) -> Option<grasp_core::outcome::RunSummary> {
-    let text = std::fs::read_to_string(dir.join(grasp_store::SUMMARY_FILE)).ok()?;
-    serde_json::from_str(&text).ok()
 }

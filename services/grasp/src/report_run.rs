@@ -1,7 +1,7 @@
 //! A run's report: how the swarms' global best rose, the score distributions of hits and
 //! misses, and a contact sheet of the worst frames, zoomed and annotated.
 
-use crate::report_cmd::{Report, pct, summary};
+use crate::report_page::{Report, pct, summary};
 use anyhow::{Context, Result};
 use grasp_report::annotate::{Tile, contact_sheet, zoomed};
 use grasp_report::plot::{self, GREEN_, RED_, Series};

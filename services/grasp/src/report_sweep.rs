@@ -1,7 +1,7 @@
 //! A sweep's report: accuracy over each varied setting, a w x c1 heat map, and ms per image
 //! against accuracy with the Pareto front; then the trials as a table.
 
-use crate::report_cmd::{Report, pct};
+use crate::report_page::{Report, pct};
 use crate::sweep_trials::{fmt_value, row_value};
 use anyhow::Result;
 use grasp_report::plot::{self, BLUE_, ORANGE_, Series};

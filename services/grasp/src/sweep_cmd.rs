@@ -8,7 +8,7 @@ use crate::sweep_trials::{self, SweepPlan, TrialOutcome};
 use anyhow::{Context, Result, bail};
 use grasp_store::trials::{COMPLETE, FAILED, RUNNING};
 use grasp_sweep::{Domain, Objective, Param, Search, Space, Trial, propose};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::Instant;
 
 #[derive(Debug, clap::Args)]
@@ -244,9 +244,4 @@ pub fn sweep(a: SweepArgs) -> Result<()> {
         bail!("{new_failures} trial(s) failed (see above and {})", out.join(grasp_store::trials::TRIALS_FILE).display());
     }
     Ok(())
-}
-
-/// Where trial `i` runs.
-pub fn trial_dir(out: &Path, i: u32) -> PathBuf {
-    out.join("trials").join(format!("trial={i:04}"))
 }

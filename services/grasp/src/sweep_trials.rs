@@ -4,7 +4,6 @@
 
 use crate::progress::RunBar;
 use crate::run_cmd::JobSetup;
-use crate::sweep_cmd::trial_dir;
 use anyhow::{Context, Result, bail};
 use grasp_cell::{Session, new_run_name};
 use grasp_core::config::DetectorConfig;
@@ -12,7 +11,7 @@ use grasp_core::outcome::{FrameOutcome, RunSummary};
 use grasp_store::trials::{RUNNING, TrialRow};
 use grasp_sweep::{Objective, Param, Search, Space};
 use grasp_wire::job::TrialRun;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// The definition file of a sweep directory.
 pub const PLAN_FILE: &str = "sweep.json";
@@ -238,4 +237,9 @@ pub fn table(plan: &SweepPlan, rows: &[TrialRow]) -> String {
         );
     }
     s
+}
+
+/// Where trial `i` runs.
+pub fn trial_dir(out: &Path, i: u32) -> PathBuf {
+    out.join("trials").join(format!("trial={i:04}"))
 }

@@ -28,7 +28,7 @@ mod recovery;
 mod restart;
 mod run;
 mod schedule;
-mod scorers;
+mod scorer_pool;
 mod shared;
 mod store_retry;
 #[cfg(test)]

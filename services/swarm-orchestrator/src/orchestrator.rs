@@ -5,7 +5,7 @@
 use crate::carried::CarriedCache;
 use crate::outbox::Outbox;
 use crate::run::Run;
-use crate::scorers::Scorers;
+use crate::scorer_pool::ScorerPool;
 use crate::shared::SharedFrame;
 use crate::{restart, store_retry};
 use grasp_store::Flush;
@@ -23,7 +23,7 @@ const CARRIED_FRAMES: usize = 4096;
 const REFRESH: Duration = Duration::from_millis(20);
 
 /// A batch out for scoring.
-pub(crate) struct InFlight {
+pub(crate) struct BatchOut {
     pub run: u64,
     pub seq: u64,
     pub scorer: String,
@@ -48,8 +48,8 @@ pub(crate) struct Active {
 
 pub struct Orchestrator<T: Transport> {
     pub(crate) cfg: CellConfig,
-    pub(crate) scorers: Scorers<T>,
-    pub(crate) inflight: HashMap<u64, InFlight>,
+    pub(crate) scorers: ScorerPool<T>,
+    pub(crate) inflight: HashMap<u64, BatchOut>,
     /// A batch unanswered this long is sent again elsewhere (a scorer that hangs).
     pub(crate) batch_timeout: Duration,
     /// (run, frame) swarms whose next batch waits for a scorer.
@@ -73,7 +73,7 @@ impl<T: Transport> Orchestrator<T> {
     pub fn new(t: &T, cfg: &CellConfig) -> Result<Self, WireError> {
         Ok(Orchestrator {
             cfg: cfg.clone(),
-            scorers: Scorers::new(),
+            scorers: ScorerPool::new(),
             inflight: HashMap::new(),
             batch_timeout: Duration::from_millis(cfg.orchestrator.batch_timeout_ms),
             ready: VecDeque::new(),

@@ -2,7 +2,7 @@
 //! refused is retried a bounded number of times, and a job no scorer may score fails its
 //! frames instead of waiting forever.
 
-use crate::orchestrator::{InFlight, Orchestrator};
+use crate::orchestrator::{BatchOut, Orchestrator};
 use grasp_wire::Transport;
 
 /// Refused or malformed answers a frame's batches may get before the frame fails.
@@ -46,7 +46,7 @@ impl<T: Transport> Orchestrator<T> {
     /// A batch refused by a scorer, or answered with the wrong number of scores: sent again up
     /// to [`MAX_REJECTIONS`] times per frame, then the frame fails with the reason. Requeueing
     /// forever was a livelock: a scorer that always refuses kept the run from ever ending.
-    pub(crate) fn reject(&mut self, f: InFlight, reason: String) {
+    pub(crate) fn reject(&mut self, f: BatchOut, reason: String) {
         let (run, seq) = (f.run, f.seq);
         let Some(r) = self.active.as_mut().and_then(|a| a.runs.get_mut(&run)) else { return };
         let Some(slot) = r.slots.get_mut(&seq) else { return };
@@ -64,7 +64,7 @@ impl<T: Transport> Orchestrator<T> {
     }
 
     /// The runs waiting for `f`'s scores try again themselves.
-    pub(crate) fn release_waiters(&mut self, f: &InFlight) {
+    pub(crate) fn release_waiters(&mut self, f: &BatchOut) {
         let Some(key) = f.key else { return };
         let Some(a) = self.active.as_mut() else { return };
         let waiting = a.frames.get_mut(&f.seq).map(|fr| fr.abandon(key)).unwrap_or_default();
@@ -77,7 +77,7 @@ impl<T: Transport> Orchestrator<T> {
     }
 
     /// A batch that must be sent again (its scorer died, timed out or lost the frame).
-    pub(crate) fn requeue_batch(&mut self, f: InFlight) {
+    pub(crate) fn requeue_batch(&mut self, f: BatchOut) {
         self.release_waiters(&f);
         if let Some(r) = self.active.as_mut().and_then(|a| a.runs.get_mut(&f.run))
             && let Some(slot) = r.slots.get_mut(&f.seq)

@@ -2,7 +2,7 @@
 //! first, if that scorer lacks it), scores come back and step the swarm, and a batch another
 //! run of the job already scored takes those scores.
 
-use crate::orchestrator::{InFlight, Orchestrator, WAITING};
+use crate::orchestrator::{BatchOut, Orchestrator, WAITING};
 use crate::shared::{Lookup, batch_key};
 use grasp_wire::codec::{GRASP_BYTES, get_f32s, put_grasps};
 use grasp_wire::messages::{ScoresHeader, WorkHeader, score_status, work_kind};
@@ -69,7 +69,7 @@ impl<T: Transport> Orchestrator<T> {
             self.next_batch += 1;
             link.owed.insert(batch);
             slot.batch = Some(batch);
-            self.inflight.insert(batch, InFlight { run, seq, scorer: id, sent: Instant::now(), key });
+            self.inflight.insert(batch, BatchOut { run, seq, scorer: id, sent: Instant::now(), key });
             sent = true;
         }
         // The batches of this pass leave now, one bundle per scorer over a network.
@@ -182,7 +182,7 @@ impl<T: Transport> Orchestrator<T> {
             Ok(false) => self.ready.push_back((run, seq)),
             Err(e) => {
                 tracing::error!(seq, "bad scores: {e}; batch resent");
-                let f = InFlight { run, seq, scorer: String::new(), sent: Instant::now(), key: None };
+                let f = BatchOut { run, seq, scorer: String::new(), sent: Instant::now(), key: None };
                 self.reject(f, format!("a scorer answered with bad scores: {e}"));
             }
         }

@@ -6,6 +6,8 @@
 
 use crate::geometry::{Grasp, Point, wrap_angle};
 use crate::rerank;
+/// Candidates and their scores are the re-ranking's vocabulary, which the swarm speaks too.
+pub use crate::rerank::Scored;
 use crate::rng::Rng;
 use std::f64::consts::{FRAC_PI_2, PI};
 
@@ -177,13 +179,6 @@ pub struct SwarmPrior {
     pub size: f64,
     pub frame_width: f64,
     pub frame_height: f64,
-}
-
-/// A scored candidate.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct Scored {
-    pub grasp: Grasp,
-    pub score: f32,
 }
 
 /// Which loop of the estimator a batch belongs to.

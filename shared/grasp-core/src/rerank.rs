@@ -11,8 +11,14 @@
 //! full test-time flips do.
 
 use crate::geometry::{Grasp, wrap_angle};
-use crate::pso::Scored;
 use std::f64::consts::PI;
+
+/// A scored candidate.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Scored {
+    pub grasp: Grasp,
+    pub score: f32,
+}
 
 /// Near-duplicate suppression: a candidate closer than `center_px` to one already chosen AND
 /// within `angle_rad` of its angle is a duplicate of it.

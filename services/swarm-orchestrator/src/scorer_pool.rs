@@ -33,7 +33,7 @@ impl<T: Transport> ScorerLink<T> {
         Ok(self.work.send(h, len, fill)? > 0)
     }
 
-    /// Sends a batch, possibly bundled with the next ones until [`Scorers::flush`].
+    /// Sends a batch, possibly bundled with the next ones until [`ScorerPool::flush`].
     pub fn send_batch(&mut self, h: &WorkHeader, len: usize, fill: impl FnOnce(&mut [u8])) -> Result<bool, WireError> {
         Ok(self.work.send_coalesced(h, len, fill)? > 0)
     }
@@ -55,13 +55,13 @@ pub struct Change {
     pub lost: Vec<(String, Vec<u64>)>,
 }
 
-pub struct Scorers<T: Transport> {
+pub struct ScorerPool<T: Transport> {
     pub links: BTreeMap<String, ScorerLink<T>>,
 }
 
-impl<T: Transport> Scorers<T> {
+impl<T: Transport> ScorerPool<T> {
     pub fn new() -> Self {
-        Scorers { links: BTreeMap::new() }
+        ScorerPool { links: BTreeMap::new() }
     }
 
     /// Matches the links to the live peers named `cnn-scorer/<id>`.
