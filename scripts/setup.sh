@@ -48,6 +48,12 @@ if ! "$PY" -c "import importlib.metadata as m, sys; sys.exit(0 if (m.version('ro
   echo "setup: installing rosbags==$ROSBAGS_VERSION mcap==$MCAP_VERSION mcap-ros2-support==$MCAP_ROS2_VERSION into $VENV"
   "$VENV/bin/pip" install --quiet --disable-pip-version-check "rosbags==$ROSBAGS_VERSION" "mcap==$MCAP_VERSION" "mcap-ros2-support==$MCAP_ROS2_VERSION"
 fi
+# Python's Prometheus client, whose parser reads the cell's /metrics in the tests.
+PROMETHEUS_VERSION=0.27.0
+if ! "$PY" -c "import importlib.metadata as m, sys; sys.exit(0 if m.version('prometheus_client') == '$PROMETHEUS_VERSION' else 1)" 2>/dev/null; then
+  echo "setup: installing prometheus_client==$PROMETHEUS_VERSION into $VENV"
+  "$VENV/bin/pip" install --quiet --disable-pip-version-check "prometheus_client==$PROMETHEUS_VERSION"
+fi
 # From Debian's packages: the font the report's plots are labelled with, and a headless
 # browser for the test that screenshots a report page.
 need=()

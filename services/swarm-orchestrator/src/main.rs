@@ -22,6 +22,7 @@
 mod announce;
 mod carried;
 mod intake;
+mod metrics;
 mod orchestrator;
 mod outbox;
 mod recovery;
@@ -62,6 +63,11 @@ fn run(args: &Args) -> Result<(), ServiceError> {
     let mut jobs = t.receiver::<JobHeader>(topics::JOBS, topics::JOBS_QOS)?;
     let mut prepared = t.receiver::<PreparedHeader>(topics::PREPARED, topics::PREPARED_QOS)?;
     let mut o = Orchestrator::new(&t, &cfg)?;
+    if let Some(registry) = o.registry.take().filter(|_| !cfg.metrics.listen.is_empty()) {
+        let at = metrics::serve(&cfg.metrics.listen, registry)
+            .map_err(|e| ServiceError::Config(format!("[metrics] listen {:?}: {e}", cfg.metrics.listen)))?;
+        tracing::info!(cell = cfg.cell, "metrics on http://{at}/metrics");
+    }
     // Kept for the process's life: a shared-memory message is gone with its sender.
     let mut _announced = None;
     if args.resume_active_job {

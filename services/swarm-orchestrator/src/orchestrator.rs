@@ -3,6 +3,7 @@
 //! out. Each part lives in its own module; this one holds what they share.
 
 use crate::carried::CarriedCache;
+use crate::metrics::Metrics;
 use crate::outbox::Outbox;
 use crate::run::Run;
 use crate::scorer_pool::ScorerPool;
@@ -66,11 +67,15 @@ pub struct Orchestrator<T: Transport> {
     pub(crate) carried: CarriedCache,
     /// Jobs already taken (a resumed job this orchestrator announced comes back to it).
     pub(crate) taken: std::collections::HashSet<u64>,
+    pub(crate) metrics: Metrics,
+    /// The metrics' registry, until `main` takes it to serve them.
+    pub(crate) registry: Option<prometheus_client::registry::Registry>,
     last_refresh: Option<Instant>,
 }
 
 impl<T: Transport> Orchestrator<T> {
     pub fn new(t: &T, cfg: &CellConfig) -> Result<Self, WireError> {
+        let (metrics, registry) = Metrics::new();
         Ok(Orchestrator {
             cfg: cfg.clone(),
             scorers: ScorerPool::new(),
@@ -86,12 +91,23 @@ impl<T: Transport> Orchestrator<T> {
                 every: Duration::from_millis(cfg.orchestrator.flush_ms),
             },
             store_retry: Duration::from_millis(cfg.orchestrator.store_retry_ms),
-            outbox: Outbox::new(t)?,
+            outbox: Outbox::new(t, metrics.clone())?,
             scores: Vec::new(),
             carried: CarriedCache::new(CARRIED_FRAMES),
             taken: Default::default(),
+            metrics,
+            registry: Some(registry),
             last_refresh: None,
         })
+    }
+
+    /// The gauges, as this pass left things.
+    fn update_gauges(&self) {
+        let m = &self.metrics;
+        m.scorers.set(self.scorers.usable() as i64);
+        m.frames_in_flight.set(self.active.as_ref().map_or(0, |a| a.frames.len()) as i64);
+        m.batches_out.set(self.inflight.len() as i64);
+        m.results_queued.set(self.outbox.len() as i64);
     }
 
     /// One pass of the event loop; whether it did anything (else the caller may sleep).
@@ -133,6 +149,7 @@ impl<T: Transport> Orchestrator<T> {
         worked |= self.dispatch()?;
         worked |= self.close_finished();
         worked |= self.outbox.flush(t)?;
+        self.update_gauges();
         Ok(worked)
     }
 

@@ -2,6 +2,7 @@
 //! and each frame result also, best effort, on its camera's topic. Nobody listening drops them
 //! (they are in the Parquet files).
 
+use crate::metrics::Metrics;
 use grasp_core::outcome::{FrameOutcome, RunSummary};
 use grasp_wire::messages::{ResultHeader, result_kind};
 use grasp_wire::{Sender, Transport, WireError, topics};
@@ -12,19 +13,26 @@ pub struct Outbox<T: Transport> {
     /// Per-camera result topics, opened as cameras show up.
     camera_results: BTreeMap<u32, T::Sender<ResultHeader>>,
     queue: VecDeque<(ResultHeader, Vec<u8>)>,
+    metrics: Metrics,
 }
 
 impl<T: Transport> Outbox<T> {
-    pub fn new(t: &T) -> Result<Self, WireError> {
-        Ok(Outbox { results: t.sender(topics::RESULTS, topics::RESULTS_QOS)?, camera_results: BTreeMap::new(), queue: VecDeque::new() })
+    /// Every frame result passes here, so the frame counters are counted here.
+    pub fn new(t: &T, metrics: Metrics) -> Result<Self, WireError> {
+        Ok(Outbox { results: t.sender(topics::RESULTS, topics::RESULTS_QOS)?, camera_results: BTreeMap::new(), queue: VecDeque::new(), metrics })
     }
 
     pub fn is_empty(&self) -> bool {
         self.queue.is_empty()
     }
 
+    pub fn len(&self) -> usize {
+        self.queue.len()
+    }
+
     /// Queues one frame's outcome.
     pub fn push_frame(&mut self, run: u64, o: &FrameOutcome) {
+        self.metrics.frame_result(o.camera, o.error.is_some(), o.latency_ms);
         let h = ResultHeader { kind: result_kind::FRAME, camera: o.camera, run, seq: o.seq };
         self.queue.push_back((h, serde_json::to_vec(o).unwrap_or_default()));
     }

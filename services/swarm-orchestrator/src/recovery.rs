@@ -84,6 +84,7 @@ impl<T: Transport> Orchestrator<T> {
         {
             slot.batch = None;
             r.resent += 1;
+            self.metrics.batches_resent.inc();
             self.ready.push_back((f.run, f.seq));
         }
     }

@@ -67,6 +67,7 @@ impl<T: Transport> Orchestrator<T> {
                 continue;
             }
             self.next_batch += 1;
+            self.metrics.batches.inc();
             link.owed.insert(batch);
             slot.batch = Some(batch);
             self.inflight.insert(batch, BatchOut { run, seq, scorer: id, sent: Instant::now(), key });
@@ -111,6 +112,7 @@ impl<T: Transport> Orchestrator<T> {
             // Answer to a batch already resent elsewhere (its scorer was thought lost or hung).
             return Ok(());
         };
+        self.metrics.batch_round_trip.observe(f.sent.elapsed().as_secs_f64());
         let Some(a) = self.active.as_mut() else { return Ok(()) };
         let stream = a.stream;
         let link = self.scorers.links.get_mut(id).expect("scores come from links");

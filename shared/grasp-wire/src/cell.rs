@@ -20,6 +20,15 @@ pub struct CellConfig {
     pub orchestrator: OrchestratorConfig,
     pub scorer: ScorerConfig,
     pub zenoh: ZenohConfig,
+    pub metrics: MetricsConfig,
+}
+
+/// Prometheus metrics of the cell, served by its swarm-orchestrator (the head).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MetricsConfig {
+    /// Where `GET /metrics` is served, e.g. "127.0.0.1:9464"; empty: not served.
+    pub listen: String,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -175,6 +184,7 @@ impl Default for CellConfig {
             orchestrator: OrchestratorConfig::default(),
             scorer: ScorerConfig::default(),
             zenoh: ZenohConfig::default(),
+            metrics: MetricsConfig::default(),
         }
     }
 }

@@ -1,0 +1,119 @@
+//! The cell's Prometheus metrics (`[metrics] listen`): scraped during a job and after it, both
+//! parsed by Python's prometheus_client (OpenMetrics parser), and the frame counters equal the
+//! run's frames as DuckDB counts them.
+
+mod common;
+
+use common::*;
+use std::io::{Read, Write};
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+
+/// `GET /metrics` on the loopback port: the body, or `None` while nothing answers.
+fn scrape(port: u16) -> Option<String> {
+    let mut s = std::net::TcpStream::connect(("127.0.0.1", port)).ok()?;
+    s.write_all(b"GET /metrics HTTP/1.1\r\nHost: localhost\r\n\r\n").ok()?;
+    let mut text = String::new();
+    s.read_to_string(&mut text).ok()?;
+    let (head, body) = text.split_once("\r\n\r\n")?;
+    head.starts_with("HTTP/1.1 200").then(|| body.to_string())
+}
+
+/// A counter's value in the text, e.g. `grasp_frames_done_total{camera="0"}`.
+fn value(text: &str, sample: &str) -> f64 {
+    text.lines().find_map(|l| l.strip_prefix(sample).and_then(|v| v.trim().parse().ok())).unwrap_or(0.0)
+}
+
+struct Up(Child);
+
+impl Drop for Up {
+    fn drop(&mut self) {
+        if self.0.try_wait().ok().flatten().is_none() {
+            kill(self.0.id() as i32, libc::SIGTERM);
+            let _ = self.0.wait();
+        }
+    }
+}
+
+const PARSE: &str = "import json, sys
+from prometheus_client.openmetrics.parser import text_string_to_metric_families
+out = []
+for path in sys.argv[1:]:
+    samples = {}
+    for family in text_string_to_metric_families(open(path).read()):
+        for s in family.samples:
+            samples[s.name + json.dumps(s.labels, sort_keys=True)] = s.value
+    out.append(samples)
+print(json.dumps(out))";
+
+#[test]
+fn a_scrape_during_a_job_parses_and_the_frame_counters_equal_the_runs_frames() {
+    let python = python();
+    let d = tempfile::tempdir().unwrap();
+    let data = d.path().join("data");
+    synth(&data, 24, 4);
+    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let cell = format!("e2e-metrics-{}", std::process::id());
+    let shipped = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/local.toml")).unwrap();
+    let off = "listen = \"\"   # e.g. \"127.0.0.1:9464\"";
+    assert!(shipped.contains("cell = \"local\"") && shipped.contains(off), "configs/local.toml names its cell and has [metrics] listen");
+    let config = d.path().join("cell.toml");
+    let text = shipped.replace("cell = \"local\"", &format!("cell = {cell:?}")).replace(off, &format!("listen = \"127.0.0.1:{port}\""));
+    std::fs::write(&config, text).unwrap();
+    let log = std::fs::File::create(d.path().join("cell.log")).unwrap();
+    let _up = Up(Command::new(bin("grasp")).args(["up", "--config", config.to_str().unwrap()]).stderr(log).spawn().unwrap());
+    wait_for(120, "the cell's services", || {
+        ["camera-ingest", "preprocess", "swarm-orchestrator", "cnn-scorer"].iter().all(|b| pids_of(b, &cell).len() == 1)
+    });
+    wait_for(60, "the orchestrator's metrics", || scrape(port).is_some());
+
+    // Paced, so that the job is still going when its first result is counted.
+    let run = d.path().join("run");
+    let mut job = Command::new(bin("grasp"))
+        .args([
+            "run",
+            "--config",
+            config.to_str().unwrap(),
+            "--dataset",
+            data.to_str().unwrap(),
+            "--out",
+            run.to_str().unwrap(),
+            "--rate",
+            "8",
+            "--quiet",
+        ])
+        .stdout(Stdio::null())
+        .spawn()
+        .unwrap();
+    let done = "grasp_frames_done_total{camera=\"0\"}";
+    let mut during = String::new();
+    wait_for(120, "a frame result in the metrics", || {
+        during = scrape(port).unwrap_or_default();
+        value(&during, done) > 0.0
+    });
+    assert!(job.wait().unwrap().success());
+    let after = scrape(port).unwrap();
+    assert!(value(&during, done) < 24.0, "the first scrape came after the job: {during}");
+    let (during_file, after_file) = (d.path().join("during.txt"), d.path().join("after.txt"));
+    std::fs::write(&during_file, &during).unwrap();
+    std::fs::write(&after_file, &after).unwrap();
+
+    let parsed = python_script(&python, PARSE, &[during_file.as_os_str(), after_file.as_os_str()]);
+    let parsed: serde_json::Value = serde_json::from_str(parsed.trim()).unwrap();
+    let (during, after) = (&parsed[0], &parsed[1]);
+    let camera0 = |m: &serde_json::Value, name: &str| m[format!("{name}{{\"camera\": \"0\"}}")].as_f64().unwrap_or(-1.0);
+    assert!(camera0(during, "grasp_frames_done_total") >= 1.0, "{during}");
+    let rows = python_script(
+        &python,
+        "import duckdb, sys; print(duckdb.sql(f\"select count(distinct frame) from read_parquet('{sys.argv[1]}/results*.parquet')\").fetchall()[0][0])",
+        &[run.as_os_str()],
+    );
+    let rows: f64 = rows.trim().parse().unwrap();
+    assert_eq!(rows, 24.0);
+    assert_eq!(camera0(after, "grasp_frames_done_total"), rows, "{after}");
+    assert_eq!(camera0(after, "grasp_frames_in_total"), rows, "{after}");
+    assert_eq!(after["grasp_frame_latency_seconds_count{}"].as_f64(), Some(rows), "{after}");
+    assert!(after["grasp_batches_total{}"].as_f64().unwrap() >= rows, "at least one batch per frame: {after}");
+    assert!(after["grasp_batch_round_trip_seconds_count{}"].as_f64().unwrap() >= rows);
+    assert_eq!(after["grasp_scorers{}"].as_f64(), Some(1.0));
+}
