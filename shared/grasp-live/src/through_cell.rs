@@ -29,6 +29,10 @@ const SESSION_CAMERA: u32 = 0xFF_FFFF;
 const QUERY_CAMERA: u32 = 0xFF_FFFE;
 /// Live cameras whose ids are not numbers are numbered from here, in order of appearance.
 const NAMED_CAMERAS: u32 = 0x10_0000;
+/// A frame the cell has not answered in this long is given up, with an error for its camera:
+/// a restarted orchestrator resumes the run but not the frames it held, and without this the
+/// slots they took would never free.
+const FRAME_TIMEOUT: Duration = Duration::from_secs(30);
 
 /// Which cell, and where its run goes.
 pub struct CellOptions {
@@ -194,6 +198,12 @@ impl Detector for ThroughCell {
                 }
                 _ => {}
             }
+        }
+        let lost: Vec<u64> = self.pending.iter().filter(|(_, m)| m.submitted.elapsed() > FRAME_TIMEOUT).map(|(&k, _)| k).collect();
+        for key in lost {
+            let meta = self.pending.remove(&key).expect("listed above");
+            let error = format!("the cell gave no result within {} s (did its orchestrator restart?)", FRAME_TIMEOUT.as_secs());
+            done.push(Done { meta, found: Err(error) });
         }
         if done.is_empty() && self.busy() {
             let _ = self.session.transport().wait(wait);
