@@ -2,9 +2,6 @@
 //! synth, bench; up and run for the distributed cell). Thin wiring around the shared crates.
 
 mod bench;
-mod bench_detector;
-mod bench_pipeline;
-mod bench_store;
 mod config;
 mod defaults;
 mod live_cmd;
@@ -285,6 +282,6 @@ fn real_main() -> Result<()> {
         Cmd::Sweep(args) => sweep_cmd::sweep(args),
         Cmd::Report(args) => report_cmd::report(args),
         Cmd::Bench(args) => bench::run(args),
-        Cmd::BenchEcho { cell, config } => bench_pipeline::echo(&cell, config.as_deref()),
+        Cmd::BenchEcho { cell, config } => grasp_bench::pipeline::echo(&cell, config.as_deref()),
     }
 }

@@ -73,8 +73,7 @@ fn split(images: f64, e: &serde_json::Value) -> String {
     )
 }
 
-pub fn run(dataset: Option<PathBuf>, baseline: Option<PathBuf>, rounds: usize, extra: &[String]) -> Result<()> {
-    let dataset = crate::defaults::dataset_or_default(dataset)?;
+pub fn run(dataset: PathBuf, baseline: Option<PathBuf>, rounds: usize, extra: &[String]) -> Result<()> {
     let images = grasp_data::Dataset::open(&dataset)?.samples.len() as f64;
     let me = std::env::current_exe().context("cannot locate this grasp binary")?;
     let dir = tempfile::tempdir()?;

@@ -1,6 +1,5 @@
 //! `grasp bench transport` and `grasp bench pipeline`: what the processes cost beyond the CNN.
 
-use crate::defaults;
 use anyhow::{Context, Result, bail};
 use grasp_core::Grasp;
 use grasp_service::Idle;
@@ -175,8 +174,7 @@ fn grasp_json(args: &[&str], json: &Path) -> Result<serde_json::Value> {
 
 /// In-process `grasp eval` and `grasp run` with each scorer count, side by side on the same
 /// images (eval first and last, to show the machine's drift).
-pub fn pipeline(dataset: Option<PathBuf>, scorer_counts: &[usize], configs: &[PathBuf]) -> Result<()> {
-    let data = defaults::dataset_or_default(dataset)?;
+pub fn pipeline(data: PathBuf, scorer_counts: &[usize], configs: &[PathBuf]) -> Result<()> {
     let data = data.to_str().context("utf-8 dataset path")?.to_string();
     let tmp = std::env::temp_dir().join(format!("grasp-bench-pipeline-{}", std::process::id()));
     std::fs::create_dir_all(&tmp)?;
