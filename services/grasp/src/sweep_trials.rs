@@ -8,13 +8,10 @@ use anyhow::{Context, Result, bail};
 use grasp_cell::{Session, new_run_name};
 use grasp_core::config::DetectorConfig;
 use grasp_core::outcome::{FrameOutcome, RunSummary};
-use grasp_store::trials::{RUNNING, TrialRow};
-use grasp_sweep::{Objective, Param, Search, Space};
+use grasp_store::trials::{PLAN_FILE, RUNNING, TrialRow};
+use grasp_sweep::{Objective, Search, Space};
 use grasp_wire::job::TrialRun;
 use std::path::{Path, PathBuf};
-
-/// The definition file of a sweep directory.
-pub const PLAN_FILE: &str = "sweep.json";
 
 /// What a sweep searches: a repeated command must describe the same one.
 pub struct SweepPlan {
@@ -67,7 +64,7 @@ impl SweepPlan {
 
     /// A row's values of the varied settings, in the space's order.
     pub fn values_of(&self, r: &TrialRow) -> Vec<f64> {
-        self.space.dims.iter().map(|(p, _)| row_value(r, *p)).collect()
+        self.space.dims.iter().map(|(p, _)| r.value(*p)).collect()
     }
 
     pub fn detector(&self, values: &[f64]) -> DetectorConfig {
@@ -98,21 +95,6 @@ impl SweepPlan {
             run_dir: trial_dir(out, trial).display().to_string(),
             error: None,
         }
-    }
-}
-
-/// One setting's value in a row (its column of trials.parquet).
-pub fn row_value(r: &TrialRow, p: Param) -> f64 {
-    // prob and init_threshold are f32 in the detector and widened exactly into the row, so a
-    // resumed trial gets back the values it ran with.
-    match p {
-        Param::W => r.w,
-        Param::C1 => r.c1,
-        Param::C2 => r.c2,
-        Param::SwarmSize => f64::from(r.swarm_size),
-        Param::Iterations => f64::from(r.iterations),
-        Param::Prob => r.prob,
-        Param::InitThreshold => r.init_threshold,
     }
 }
 
@@ -203,13 +185,7 @@ pub fn run_wave(
 }
 
 fn describe(plan: &SweepPlan, values: &[f64]) -> String {
-    plan.space.dims.iter().zip(values).map(|((p, _), v)| format!("{}={}", p.name(), fmt_value(*p, *v))).collect::<Vec<_>>().join(" ")
-}
-
-/// A setting's value as tables show it: whole numbers for integer settings, else up to 4
-/// decimals without trailing zeros.
-pub fn fmt_value(p: Param, v: f64) -> String {
-    if p.integer() { format!("{v:.0}") } else { format!("{v:.4}").trim_end_matches('0').trim_end_matches('.').to_string() }
+    plan.space.dims.iter().zip(values).map(|((p, _), v)| format!("{}={}", p.name(), p.format(*v))).collect::<Vec<_>>().join(" ")
 }
 
 /// The trials as a table, best objective first; columns for the varied settings only.
@@ -226,7 +202,7 @@ pub fn table(plan: &SweepPlan, rows: &[TrialRow]) -> String {
     for r in order {
         s += &format!("{:>5} {:>9}", r.trial, r.state);
         for (v, (p, _)) in plan.values_of(r).iter().zip(&plan.space.dims) {
-            s += &format!(" {:>14}", fmt_value(*p, *v));
+            s += &format!(" {:>14}", p.format(*v));
         }
         s += &format!(
             " {:>7} {:>7} {:>8} {:>7}\n",

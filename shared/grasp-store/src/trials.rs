@@ -12,6 +12,9 @@ use std::path::Path;
 use std::sync::Arc;
 
 pub const TRIALS_FILE: &str = "trials.parquet";
+/// A sweep directory's plan: its space, objective and search (written by the sweep, read by
+/// its resume and its report).
+pub const PLAN_FILE: &str = "sweep.json";
 
 /// A trial's state.
 pub const COMPLETE: &str = "complete";
@@ -41,6 +44,23 @@ pub struct TrialRow {
     pub duration_s: Option<f64>,
     pub run_dir: String,
     pub error: Option<String>,
+}
+
+impl TrialRow {
+    /// One setting's value in this row (its column of trials.parquet).
+    pub fn value(&self, p: grasp_sweep::Param) -> f64 {
+        // prob and init_threshold are f32 in the detector and widened exactly into the row, so a
+        // resumed trial gets back the values it ran with.
+        match p {
+            grasp_sweep::Param::W => self.w,
+            grasp_sweep::Param::C1 => self.c1,
+            grasp_sweep::Param::C2 => self.c2,
+            grasp_sweep::Param::SwarmSize => f64::from(self.swarm_size),
+            grasp_sweep::Param::Iterations => f64::from(self.iterations),
+            grasp_sweep::Param::Prob => self.prob,
+            grasp_sweep::Param::InitThreshold => self.init_threshold,
+        }
+    }
 }
 
 fn schema() -> Arc<Schema> {

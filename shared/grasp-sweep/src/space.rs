@@ -17,6 +17,12 @@ pub enum Param {
 }
 
 impl Param {
+    /// A value of this setting as tables show it: whole numbers for integer settings, else up
+    /// to 4 decimals without trailing zeros.
+    pub fn format(self, v: f64) -> String {
+        if self.integer() { format!("{v:.0}") } else { format!("{v:.4}").trim_end_matches('0').trim_end_matches('.').to_string() }
+    }
+
     pub const ALL: [Param; 7] = [Param::W, Param::C1, Param::C2, Param::SwarmSize, Param::Iterations, Param::Prob, Param::InitThreshold];
 
     /// The name in flags (with `-` for `_`), space files and trials.parquet columns.

@@ -1,22 +1,20 @@
 //! A sweep's report: accuracy over each varied setting, a w x c1 heat map, and ms per image
 //! against accuracy with the Pareto front; then the trials as a table.
 
-use crate::report_page::{Report, pct};
-use crate::sweep_trials::{fmt_value, row_value};
+use crate::page::{Report, pct};
+use crate::plot::{self, BLUE_, ORANGE_, Series};
 use anyhow::Result;
-use grasp_report::plot::{self, BLUE_, ORANGE_, Series};
 use grasp_store::trials::{COMPLETE, TrialRow};
 use grasp_sweep::Param;
 use std::path::Path;
 
 /// The settings the sweep varied (from sweep.json), else every one that differs across rows.
 fn varied(dir: &Path, rows: &[TrialRow]) -> Vec<Param> {
-    let from_plan = std::fs::read_to_string(dir.join(crate::sweep_trials::PLAN_FILE))
+    let from_plan = std::fs::read_to_string(dir.join(grasp_store::trials::PLAN_FILE))
         .ok()
         .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
         .and_then(|v| v.get("space")?.as_object().map(|m| m.keys().filter_map(|k| Param::from_name(k)).collect::<Vec<_>>()));
-    let mut params =
-        from_plan.unwrap_or_else(|| Param::ALL.into_iter().filter(|&p| rows.iter().any(|r| row_value(r, p) != row_value(&rows[0], p))).collect());
+    let mut params = from_plan.unwrap_or_else(|| Param::ALL.into_iter().filter(|&p| rows.iter().any(|r| r.value(p) != rows[0].value(p))).collect());
     params.sort();
     params
 }
@@ -37,7 +35,7 @@ pub fn sweep_report(dir: &Path, r: &mut Report) -> Result<()> {
                     b.trial,
                     pct(b.accuracy_top1),
                     pct(b.accuracy_topk),
-                    params.iter().map(|&p| format!("{}={}", p.name(), fmt_value(p, row_value(b, p)))).collect::<Vec<_>>().join(" ")
+                    params.iter().map(|&p| format!("{}={}", p.name(), p.format(b.value(p)))).collect::<Vec<_>>().join(" ")
                 )
             }),
         ),
@@ -51,7 +49,7 @@ pub fn sweep_report(dir: &Path, r: &mut Report) -> Result<()> {
         let n = p.name();
         let s = |label: &str, get: fn(&TrialRow) -> Option<f64>, colour| Series {
             label: label.into(),
-            points: done.iter().filter_map(|t| Some((row_value(t, p), 100.0 * get(t)?))).collect(),
+            points: done.iter().filter_map(|t| Some((t.value(p), 100.0 * get(t)?))).collect(),
             colour,
         };
         let series = [s("top-1", |t| t.accuracy_top1, BLUE_), s("top-k", |t| t.accuracy_topk, ORANGE_)];
@@ -87,7 +85,7 @@ pub fn sweep_report(dir: &Path, r: &mut Report) -> Result<()> {
         .iter()
         .map(|t| {
             let mut c = vec![t.trial.to_string(), t.state.clone()];
-            c.extend(params.iter().map(|&p| fmt_value(p, row_value(t, p))));
+            c.extend(params.iter().map(|&p| p.format(t.value(p))));
             c.push(pct(t.accuracy_top1));
             c.push(pct(t.accuracy_topk));
             c.push(t.ms_per_image_mean.map_or("-".into(), |v| format!("{v:.1}")));

@@ -1,8 +1,8 @@
 //! What a run's and a sweep's report pages share: the page with its pictures, and how figures
 //! print on it.
 
+use crate::html::Page;
 use anyhow::Result;
-use grasp_report::html::Page;
 use std::path::{Path, PathBuf};
 
 /// The pictures written so far and the page that shows them.

@@ -1,10 +1,10 @@
 //! A run's report: how the swarms' global best rose, the score distributions of hits and
 //! misses, and a contact sheet of the worst frames, zoomed and annotated.
 
-use crate::report_page::{Report, pct, summary};
+use crate::annotate::{Tile, contact_sheet, zoomed};
+use crate::page::{Report, pct, summary};
+use crate::plot::{self, GREEN_, RED_, Series};
 use anyhow::{Context, Result};
-use grasp_report::annotate::{Tile, contact_sheet, zoomed};
-use grasp_report::plot::{self, GREEN_, RED_, Series};
 use grasp_store::ResultRow;
 use std::collections::BTreeMap;
 use std::path::Path;
