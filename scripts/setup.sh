@@ -23,37 +23,30 @@ if ! have_torch; then
   have_torch || { echo "setup: torch $TORCH_VERSION did not import from $VENV" >&2; exit 1; }
 fi
 
-# Parquet readers outside the project (pyarrow, DuckDB, polars), for the tests that read runs
-# and sweeps back, the one-liners of docs/sweeps.md among them.
-PYARROW_VERSION=26.0.1
-DUCKDB_VERSION=2.0.1
-POLARS_VERSION=2.2.0
-if ! "$PY" -c "import pyarrow, duckdb, polars, sys; sys.exit(0 if (pyarrow.__version__, duckdb.__version__, polars.__version__) == ('$PYARROW_VERSION', '$DUCKDB_VERSION', '$POLARS_VERSION') else 1)" 2>/dev/null; then
-  echo "setup: installing pyarrow==$PYARROW_VERSION duckdb==$DUCKDB_VERSION polars==$POLARS_VERSION into $VENV"
-  "$VENV/bin/pip" install --quiet --disable-pip-version-check "pyarrow==$PYARROW_VERSION" "duckdb==$DUCKDB_VERSION" "polars==$POLARS_VERSION"
-fi
+# Installs the pinned PyPI packages ("name==version" ...) into the venv unless every one is
+# there at exactly that version.
+pip_pinned() {
+  if ! "$PY" - "$@" 2>/dev/null <<'PYEOF'
+import importlib.metadata as m, sys
+sys.exit(0 if all(m.version(p.split("==")[0]) == p.split("==")[1] for p in sys.argv[1:]) else 1)
+PYEOF
+  then
+    echo "setup: installing $* into $VENV"
+    "$VENV/bin/pip" install --quiet --disable-pip-version-check "$@"
+  fi
+}
+
+# Parquet readers outside the project, for the tests that read runs and sweeps back, the
+# one-liners of docs/sweeps.md among them.
+pip_pinned pyarrow==26.0.1 duckdb==2.0.1 polars==2.2.0
 # A zenoh client that is not ours, for the live cell's tests (the version of the Rust zenoh in
 # the tree).
-ZENOH_VERSION=1.10.2
-if ! "$PY" -c "import importlib.metadata as m, sys; sys.exit(0 if m.version('eclipse-zenoh') == '$ZENOH_VERSION' else 1)" 2>/dev/null; then
-  echo "setup: installing eclipse-zenoh==$ZENOH_VERSION into $VENV"
-  "$VENV/bin/pip" install --quiet --disable-pip-version-check "eclipse-zenoh==$ZENOH_VERSION"
-fi
+pip_pinned eclipse-zenoh==1.10.2
 # ROS 2 tooling that is not ours, for the live cell's tests: rosbags' CDR serialiser writes the
 # sensor_msgs messages a ROS 2 camera publishes; mcap and mcap-ros2-support read recordings.
-ROSBAGS_VERSION=0.11.9
-MCAP_VERSION=1.6.0
-MCAP_ROS2_VERSION=0.6.0
-if ! "$PY" -c "import importlib.metadata as m, sys; sys.exit(0 if (m.version('rosbags'), m.version('mcap'), m.version('mcap-ros2-support')) == ('$ROSBAGS_VERSION', '$MCAP_VERSION', '$MCAP_ROS2_VERSION') else 1)" 2>/dev/null; then
-  echo "setup: installing rosbags==$ROSBAGS_VERSION mcap==$MCAP_VERSION mcap-ros2-support==$MCAP_ROS2_VERSION into $VENV"
-  "$VENV/bin/pip" install --quiet --disable-pip-version-check "rosbags==$ROSBAGS_VERSION" "mcap==$MCAP_VERSION" "mcap-ros2-support==$MCAP_ROS2_VERSION"
-fi
+pip_pinned rosbags==0.11.9 mcap==1.6.0 mcap-ros2-support==0.6.0
 # Python's Prometheus client, whose parser reads the cell's /metrics in the tests.
-PROMETHEUS_VERSION=0.27.0
-if ! "$PY" -c "import importlib.metadata as m, sys; sys.exit(0 if m.version('prometheus_client') == '$PROMETHEUS_VERSION' else 1)" 2>/dev/null; then
-  echo "setup: installing prometheus_client==$PROMETHEUS_VERSION into $VENV"
-  "$VENV/bin/pip" install --quiet --disable-pip-version-check "prometheus_client==$PROMETHEUS_VERSION"
-fi
+pip_pinned prometheus_client==0.27.0
 # From Debian's packages: the font the report's plots are labelled with, and a headless
 # browser for the test that screenshots a report page.
 need=()

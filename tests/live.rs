@@ -8,7 +8,7 @@ mod common;
 
 use common::*;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command};
+use std::process::Command;
 
 fn repo(rel: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(rel)
@@ -17,18 +17,6 @@ fn repo(rel: &str) -> PathBuf {
 /// A free TCP port on the loopback (the live cell listens there).
 fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
-}
-
-/// `grasp live`, stopped with SIGTERM when dropped.
-struct Live(Child);
-
-impl Drop for Live {
-    fn drop(&mut self) {
-        if self.0.try_wait().ok().flatten().is_none() {
-            kill(self.0.id() as i32, libc::SIGTERM);
-            let _ = self.0.wait();
-        }
-    }
 }
 
 /// `grasp detect` on `images` with `extra` flags: its JSON.
@@ -42,7 +30,7 @@ fn detect(images: &[PathBuf], extra: &[&str], dir: &Path) -> serde_json::Value {
 }
 
 /// `grasp live` on a free port with `extra` flags, once it serves; its endpoint and cell.
-fn start_live(extra: &[&str], log: &Path) -> (Live, String, String) {
+fn start_live(extra: &[&str], log: &Path) -> (KillOnDrop, String, String) {
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let cell = format!("e2e-live-{}-{}", std::process::id(), log.file_stem().unwrap().to_string_lossy());
     let child = Command::new(bin("grasp"))
@@ -51,7 +39,7 @@ fn start_live(extra: &[&str], log: &Path) -> (Live, String, String) {
         .stderr(std::fs::File::create(log).unwrap())
         .spawn()
         .unwrap();
-    let live = Live(child);
+    let live = KillOnDrop(child);
     wait_for(60, "the live cell to serve", || std::fs::read_to_string(log).unwrap_or_default().contains("Ctrl-C stops it"));
     (live, endpoint, cell)
 }
@@ -283,10 +271,7 @@ fn through_a_cells_scorers_cameras_keep_getting_detects_grasps_when_a_scorer_is_
     let detected = detect(&images, &common, d.path());
     // A batch cell of its own (shared memory), two scorers.
     let scorer_cell = format!("e2e-live-cell-{}", std::process::id());
-    let shipped = std::fs::read_to_string(repo("configs/local.toml")).unwrap();
-    assert!(shipped.contains("cell = \"local\""), "configs/local.toml names its cell");
-    let cell_config = d.path().join("cell.toml");
-    std::fs::write(&cell_config, shipped.replace("cell = \"local\"", &format!("cell = {scorer_cell:?}"))).unwrap();
+    let cell_config = shipped_config("local.toml", &d.path().join("cell.toml"), &[("cell = \"local\"", format!("cell = {scorer_cell:?}"))]);
     let runs = d.path().join("runs");
     let log = d.path().join("through-cell.log");
     let mut args = vec!["--cell-config", cell_config.to_str().unwrap(), "--scorers", "2", "--in-flight", "2", "--record", runs.to_str().unwrap()];

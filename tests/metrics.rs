@@ -6,8 +6,7 @@ mod common;
 
 use common::*;
 use std::io::{Read, Write};
-use std::path::Path;
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 
 /// `GET /metrics` on the loopback port: the body, or `None` while nothing answers.
 fn scrape(port: u16) -> Option<String> {
@@ -22,17 +21,6 @@ fn scrape(port: u16) -> Option<String> {
 /// A counter's value in the text, e.g. `grasp_frames_done_total{camera="0"}`.
 fn value(text: &str, sample: &str) -> f64 {
     text.lines().find_map(|l| l.strip_prefix(sample).and_then(|v| v.trim().parse().ok())).unwrap_or(0.0)
-}
-
-struct Up(Child);
-
-impl Drop for Up {
-    fn drop(&mut self) {
-        if self.0.try_wait().ok().flatten().is_none() {
-            kill(self.0.id() as i32, libc::SIGTERM);
-            let _ = self.0.wait();
-        }
-    }
 }
 
 const PARSE: &str = "import json, sys
@@ -54,14 +42,13 @@ fn a_scrape_during_a_job_parses_and_the_frame_counters_equal_the_runs_frames() {
     synth(&data, 24, 4);
     let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
     let cell = format!("e2e-metrics-{}", std::process::id());
-    let shipped = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/local.toml")).unwrap();
-    let off = "listen = \"\"   # e.g. \"127.0.0.1:9464\"";
-    assert!(shipped.contains("cell = \"local\"") && shipped.contains(off), "configs/local.toml names its cell and has [metrics] listen");
-    let config = d.path().join("cell.toml");
-    let text = shipped.replace("cell = \"local\"", &format!("cell = {cell:?}")).replace(off, &format!("listen = \"127.0.0.1:{port}\""));
-    std::fs::write(&config, text).unwrap();
+    let config = shipped_config(
+        "local.toml",
+        &d.path().join("cell.toml"),
+        &[("cell = \"local\"", format!("cell = {cell:?}")), ("listen = \"\"   # e.g. \"127.0.0.1:9464\"", format!("listen = \"127.0.0.1:{port}\""))],
+    );
     let log = std::fs::File::create(d.path().join("cell.log")).unwrap();
-    let _up = Up(Command::new(bin("grasp")).args(["up", "--config", config.to_str().unwrap()]).stderr(log).spawn().unwrap());
+    let _up = KillOnDrop(Command::new(bin("grasp")).args(["up", "--config", config.to_str().unwrap()]).stderr(log).spawn().unwrap());
     wait_for(120, "the cell's services", || {
         ["camera-ingest", "preprocess", "swarm-orchestrator", "cnn-scorer"].iter().all(|b| pids_of(b, &cell).len() == 1)
     });

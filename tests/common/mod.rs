@@ -166,7 +166,13 @@ pub fn kill_a_busy_scorer(cell: &str, scorers: usize, run_dir: &std::path::Path)
 /// configs/zenoh-local.toml as shipped with each `(from, to)` replaced, written to `path`.
 /// Panics, naming the key, when the shipped file no longer holds a line a test relies on.
 pub fn zenoh_local_config(path: &std::path::Path, replace: &[(&str, String)]) -> std::path::PathBuf {
-    let shipped = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/zenoh-local.toml");
+    shipped_config("zenoh-local.toml", path, replace)
+}
+
+/// configs/`name` as shipped with each `(from, to)` replaced, written to `path`; panics, naming
+/// the text, when the shipped file no longer holds a line a test relies on.
+pub fn shipped_config(name: &str, path: &std::path::Path, replace: &[(&str, String)]) -> std::path::PathBuf {
+    let shipped = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs").join(name);
     let mut text = std::fs::read_to_string(&shipped).unwrap_or_else(|e| panic!("{}: {e}", shipped.display()));
     for (from, to) in replace {
         assert!(text.contains(from), "{} no longer contains {from:?}", shipped.display());

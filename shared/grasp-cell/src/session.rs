@@ -80,7 +80,7 @@ impl Session {
         Ok(s)
     }
 
-    /// Restarts what died in a cell this session started (nothing for a cell it joined).
+    /// Restarts what died in a cell this client started (nothing for a cell it joined).
     pub fn supervise(&mut self) -> Result<()> {
         match self.cell.as_mut() {
             Some(c) => c.supervise(),
@@ -178,11 +178,6 @@ impl Session {
         &self.t
     }
 
-    /// The names of the cell's members now (scorers are `cnn-scorer/<id>`).
-    pub fn members(&self) -> Result<Vec<String>> {
-        Ok(self.t.peers()?.into_iter().map(|p| p.name).collect())
-    }
-
     /// Submits a one-run `job` without following it: a standing job (a live service's) whose
     /// frames the caller sends and whose results [`Session::next_result`] returns.
     pub fn submit(&mut self, job: &JobSpec) -> Result<()> {
@@ -204,7 +199,7 @@ impl Session {
         })
     }
 
-    /// Leaves the cell, stopping it if this session started it (dropping does the same).
+    /// Leaves the cell, stopping it if this client started it (dropping does the same).
     pub fn close(self) {}
 }
 

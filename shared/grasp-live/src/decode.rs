@@ -108,6 +108,16 @@ pub fn decode_colour(payload: &[u8], format: Format) -> Result<Colour, String> {
     }
 }
 
+/// What depth bytes that came with no encoding are (a detect query's attachment): a TIFF or a
+/// CDR message, by their first bytes; `None` for anything else (a frame's name).
+pub fn depth_format_of(bytes: &[u8]) -> Option<Format> {
+    match bytes.get(..4) {
+        Some(b"II*\0" | b"MM\0*") => Some(Format::Tiff),
+        _ if cdr::looks_like_cdr(bytes) => Some(Format::RosImage),
+        _ => None,
+    }
+}
+
 /// Decodes a depth frame (metres; holes stay 0 or not finite, as `DepthMap` expects).
 pub fn decode_depth(payload: &[u8], format: Format) -> Result<Depth, String> {
     check_size(payload)?;
@@ -137,6 +147,9 @@ mod tests {
         assert!(format_of("application/cdr", None).unwrap_err().contains("schema"));
         assert!(format_of("text/plain", None).unwrap_err().contains("\"text/plain\" is not one this cell reads"));
         assert!(format_of("", Some("std_msgs::msg::dds_::String_")).unwrap_err().contains("not images"));
+        assert_eq!(depth_format_of(b"II*\0rest"), Some(Format::Tiff));
+        assert_eq!(depth_format_of(&ros_image(STAMP, 1, 1, "32FC1", 4, &[0; 4])), Some(Format::RosImage));
+        assert_eq!(depth_format_of(b"pcd0100r.png"), None);
     }
 
     #[test]

@@ -99,11 +99,6 @@ impl Inbox {
         q.remove(i)
     }
 
-    /// Whether `camera` has depth frames at all (an error then says they did not pair).
-    pub fn has_depth(&self, camera: &str) -> bool {
-        self.depths.get(camera).is_some_and(|q| !q.is_empty())
-    }
-
     /// Depth frames that waited longer than [`PAIRING_WAIT`] for a colour frame, taken out.
     pub fn stale_depths(&mut self, now: Instant) -> Vec<(String, Arrived)> {
         let mut out = Vec::new();
@@ -175,6 +170,6 @@ mod tests {
         let later = Instant::now() + PAIRING_WAIT * 2;
         let stale: Vec<String> = inbox.stale_depths(later).into_iter().map(|(_, a)| a.name.unwrap()).collect();
         assert_eq!(stale, ["2", "3", "4", "5"]);
-        assert!(!inbox.has_depth("1"));
+        assert!(inbox.stale_depths(later).is_empty(), "every depth frame came out");
     }
 }

@@ -29,6 +29,22 @@ pub fn ros_type(key: &str) -> Option<&str> {
     ty.contains("::dds_::").then_some(ty)
 }
 
+/// Live camera ids as the numbers of a run's `camera` column: a camera's own number when its id
+/// is one (below [`NAMED_CAMERAS`]), else [`NAMED_CAMERAS`] and up in order of appearance, so a
+/// named camera never takes a numbered camera's number.
+#[derive(Default)]
+pub struct CameraNumbers(std::collections::BTreeMap<String, u32>);
+
+/// The first number of cameras whose ids are not numbers.
+pub const NAMED_CAMERAS: u32 = 0x10_0000;
+
+impl CameraNumbers {
+    pub fn number(&mut self, camera: &str) -> u32 {
+        let next = NAMED_CAMERAS + self.0.len() as u32;
+        *self.0.entry(camera.to_string()).or_insert_with(|| camera.parse().ok().filter(|&c| c < NAMED_CAMERAS).unwrap_or(next))
+    }
+}
+
 /// The camera of a key `grasp/<cell>/camera/<id>/<what>` (`image`, `depth`).
 pub fn camera_of<'a>(cell: &str, key: &'a str, what: &str) -> Option<&'a str> {
     let rest = key.strip_prefix("grasp/")?.strip_prefix(cell)?.strip_prefix("/camera/")?;
@@ -49,6 +65,12 @@ mod tests {
         {
             assert_eq!(camera_of("c", other, "image"), None, "{other}");
         }
+    }
+
+    #[test]
+    fn numbered_cameras_keep_their_numbers_and_named_ones_never_collide_with_them() {
+        let mut n = CameraNumbers::default();
+        assert_eq!((n.number("front"), n.number("2"), n.number("back"), n.number("front")), (NAMED_CAMERAS, 2, NAMED_CAMERAS + 2, NAMED_CAMERAS));
     }
 
     #[test]

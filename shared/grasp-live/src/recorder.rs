@@ -1,19 +1,19 @@
 //! A live session's results as a run (results only, a `camera` column): offline analytics
 //! read live sessions as they read batch runs.
 
+use crate::keys::CameraNumbers;
 use crate::message::GraspsMessage;
 use anyhow::{Context, Result};
 use grasp_core::config::DetectorConfig;
 use grasp_core::outcome::FrameOutcome;
 use grasp_store::{Flush, RunMeta, RunWriter};
-use std::collections::BTreeMap;
 use std::time::Duration;
 
 /// The live session's results as a run (results only), one frame after another.
 pub struct Recorder {
     writer: RunWriter,
     next: u64,
-    cameras: BTreeMap<String, u32>,
+    cameras: CameraNumbers,
 }
 
 impl Recorder {
@@ -23,14 +23,11 @@ impl Recorder {
         let meta = RunMeta { run: 0, w: p.w, c1: p.c1, c2: p.c2, swarm_size: p.swarm_size as u32, kv };
         let flush = Flush { candidate_group: 65_536, result_group: 1024, every: Duration::from_secs(2) };
         let writer = RunWriter::create(dir, meta, flush, false).with_context(|| format!("cannot record the live session in {}", dir.display()))?;
-        Ok(Recorder { writer, next: 0, cameras: BTreeMap::new() })
+        Ok(Recorder { writer, next: 0, cameras: CameraNumbers::default() })
     }
 
     pub fn record(&mut self, m: &GraspsMessage) {
-        // The table's camera column is a number: a camera's own when its id is one, else the
-        // order it first appeared in.
-        let n = self.cameras.len() as u32;
-        let camera = *self.cameras.entry(m.camera.clone()).or_insert_with(|| m.camera.parse().unwrap_or(n));
+        let camera = self.cameras.number(&m.camera);
         let o = FrameOutcome {
             seq: self.next,
             image: m.image.clone(),

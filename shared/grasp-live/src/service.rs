@@ -48,14 +48,10 @@ enum Kind {
 }
 
 fn arrived(s: &zenoh::sample::Sample) -> Arrived {
-    let key = s.key_expr().as_str();
-    Arrived::new(
-        s.payload().to_bytes().into_owned(),
-        s.encoding().to_string(),
-        keys::ros_type(key).map(str::to_string),
-        // A ROS 2 publisher's attachment is rmw_zenoh's (sequence number, time, gid), no name.
-        if keys::ros_type(key).is_some() { None } else { s.attachment().and_then(|a| a.try_to_string().ok()).map(|n| n.to_string()) },
-    )
+    let ros_type = keys::ros_type(s.key_expr().as_str()).map(str::to_string);
+    // A ROS 2 publisher's attachment is rmw_zenoh's (sequence number, time, gid), no name.
+    let name = if ros_type.is_some() { None } else { s.attachment().and_then(|a| a.try_to_string().ok()).map(|n| n.to_string()) };
+    Arrived::new(s.payload().to_bytes().into_owned(), s.encoding().to_string(), ros_type, name)
 }
 
 fn file(inbox: &Shared, camera: &str, kind: Kind, a: Arrived) {
@@ -101,9 +97,8 @@ pub fn serve(
     let session = zenoh::open(zenoh_config(opts)?).wait().map_err(|e| anyhow::anyhow!("cannot open the live cell's zenoh session: {e}"))?;
     let inbox: Shared = Arc::default();
     let mut subscribers = Vec::new();
-    for (kind, what) in [(Kind::Colour, "image"), (Kind::Depth, "depth")] {
+    for (kind, what, key) in [(Kind::Colour, "image", keys::images(&opts.cell)), (Kind::Depth, "depth", keys::depths(&opts.cell))] {
         let cell = opts.cell.clone();
-        let key = format!("grasp/{}/camera/*/{what}", opts.cell);
         subscribers.push(subscribe(&session, &key, &inbox, kind, move |k| keys::camera_of(&cell, k, what).map(str::to_string))?);
     }
     for c in &opts.cameras {
@@ -254,22 +249,20 @@ fn query_job(q: zenoh::query::Query, needs_depth: bool) -> Result<Job, Failed> {
     let payload = q.payload().map(|p| p.to_bytes().into_owned()).unwrap_or_default();
     let encoding = q.encoding().map(|e| e.to_string()).unwrap_or_default();
     let attachment = q.attachment().map(|a| a.to_bytes().into_owned());
-    let is_depth = |b: &[u8]| matches!(b.get(..4), Some(b"II*\0" | b"MM\0*")) || grasp_ros::cdr::looks_like_cdr(b);
     let (depth, attached_name) = match attachment {
-        Some(b) if is_depth(&b) => (Some(b), None),
+        Some(b) if let Some(format) = decode::depth_format_of(&b) => (Some((b, format)), None),
         Some(b) => (None, String::from_utf8(b).ok()),
         None => (None, None),
     };
     let name = q.parameters().get("name").map(str::to_string).or(attached_name);
     let colour = Arrived::new(payload, encoding, None, name);
     frame_job("", colour, 0, Some(q), needs_depth, || {
-        let d = depth.ok_or_else(|| {
+        let (d, format) = depth.ok_or_else(|| {
             format!(
                 "the cell's model reads depth: attach the frame's depth to the query ({}), and name the frame with ?name=",
                 decode::DEPTH_ENCODINGS
             )
         })?;
-        let format = if grasp_ros::cdr::looks_like_cdr(&d) { decode::Format::RosImage } else { decode::Format::Tiff };
         decode::decode_depth(&d, format)
     })
 }

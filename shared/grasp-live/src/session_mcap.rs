@@ -8,6 +8,7 @@ use crate::inbox::Arrived;
 use crate::mcap::{McapWriter, Schema};
 use crate::message::GraspsMessage;
 use grasp_ros::cdr::{self, Stamp};
+use std::borrow::Cow;
 use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
@@ -68,10 +69,11 @@ impl McapRecorder {
         let at = nanos(arrived);
         let stamp = a.stamp.unwrap_or(Stamp { sec: (at / 1_000_000_000) as i32, nanosec: (at % 1_000_000_000) as u32 });
         let image = match a.format() {
-            Ok(Format::RosImage) => Some((&self.image, a.payload.clone())),
-            Ok(Format::RosCompressedImage) => Some((&self.compressed, a.payload.clone())),
-            Ok(Format::Png) => Some((&self.compressed, cdr::compressed_image_bytes(stamp, &m.camera, "png", &a.payload))),
-            Ok(Format::Jpeg) => Some((&self.compressed, cdr::compressed_image_bytes(stamp, &m.camera, "jpeg", &a.payload))),
+            // A ROS 2 message is recorded as its own bytes, uncopied.
+            Ok(Format::RosImage) => Some((&self.image, Cow::Borrowed(&a.payload[..]))),
+            Ok(Format::RosCompressedImage) => Some((&self.compressed, Cow::Borrowed(&a.payload[..]))),
+            Ok(Format::Png) => Some((&self.compressed, Cow::Owned(cdr::compressed_image_bytes(stamp, &m.camera, "png", &a.payload)))),
+            Ok(Format::Jpeg) => Some((&self.compressed, Cow::Owned(cdr::compressed_image_bytes(stamp, &m.camera, "jpeg", &a.payload)))),
             // Not an image: only its error is recorded.
             _ => None,
         };

@@ -9,6 +9,7 @@
 //! camera's slot, where a newer frame replaces them, instead of in the cell's queues.
 
 use crate::detector::{Detector, Done, Found, Job, Meta};
+use crate::keys::CameraNumbers;
 use anyhow::{Context, Result, bail};
 use grasp_cell::session::{CellResult, Session};
 use grasp_core::config::DetectorConfig;
@@ -27,8 +28,6 @@ use std::time::{Duration, Instant};
 const SESSION_CAMERA: u32 = 0xFF_FFFF;
 /// The camera number of detect queries' frames.
 const QUERY_CAMERA: u32 = 0xFF_FFFE;
-/// Live cameras whose ids are not numbers are numbered from here, in order of appearance.
-const NAMED_CAMERAS: u32 = 0x10_0000;
 /// A frame the cell has not answered in this long is given up, with an error for its camera:
 /// a restarted orchestrator resumes the run but not the frames it held, and without this the
 /// slots they took would never free.
@@ -44,7 +43,7 @@ pub struct CellOptions {
     pub runs: PathBuf,
     /// Frames in the cell at once.
     pub in_flight: usize,
-    /// The cell's log when this session starts it.
+    /// The cell's log when the live service starts the cell.
     pub log: PathBuf,
 }
 
@@ -52,7 +51,7 @@ pub struct ThroughCell {
     session: Session,
     frames: <AnyTransport as Transport>::Sender<FrameHeader>,
     job: JobSpec,
-    cameras: BTreeMap<String, u32>,
+    cameras: CameraNumbers,
     positions: BTreeMap<u32, u64>,
     /// Frames in the cell, by key.
     pending: BTreeMap<u64, Meta>,
@@ -95,7 +94,7 @@ impl ThroughCell {
             session,
             frames,
             job,
-            cameras: BTreeMap::new(),
+            cameras: CameraNumbers::default(),
             positions: BTreeMap::new(),
             pending: BTreeMap::new(),
             held: None,
@@ -117,8 +116,7 @@ impl ThroughCell {
         if camera.is_empty() {
             return QUERY_CAMERA;
         }
-        let n = NAMED_CAMERAS + self.cameras.len() as u32;
-        *self.cameras.entry(camera.to_string()).or_insert_with(|| camera.parse().ok().filter(|&c| c < NAMED_CAMERAS).unwrap_or(n))
+        self.cameras.number(camera)
     }
 
     /// Sends the held frame if the cell has room for it now.
@@ -169,12 +167,17 @@ impl Detector for ThroughCell {
             age_ns: job.meta.frame.at.elapsed().as_nanos() as u64,
             ..Default::default()
         };
-        let mut payload = vec![0; sections::total(&header.sections)];
-        sections::write(&mut payload, &parts);
-        self.held = Some((header, payload));
+        let len = sections::total(&header.sections);
+        // Straight into the transport's buffer; only a frame that must wait for room is copied.
+        let sent = self.frames.receivers() > 0 && self.frames.send(&header, len, |b| sections::write(b, &parts))? > 0;
+        if !sent {
+            let mut payload = vec![0; len];
+            sections::write(&mut payload, &parts);
+            self.held = Some((header, payload));
+        }
         self.pending.insert(key, job.meta);
         self.sent += 1;
-        self.send_held()
+        Ok(())
     }
 
     fn poll(&mut self, wait: Duration) -> Result<Vec<Done>> {
