@@ -55,7 +55,7 @@ fn run(args: &Args) -> Result<(), ServiceError> {
     let fingerprint = grasp_core::rng::fnv1a64(&bytes);
     let mut net = GraspNet::load(&model).map_err(|e| ServiceError::Config(e.to_string()))?;
     let choice: PrecisionChoice = cfg.scorer.precision.parse().map_err(|e| ServiceError::Config(format!("[scorer] precision: {e}")))?;
-    net.set_precision(choice.resolve(net.device()));
+    net.choose_precision(choice).map_err(|e| ServiceError::Config(format!("{}: {e}", model.display())))?;
     let threads = match args.threads.unwrap_or(cfg.scorer.threads) {
         0 => (std::thread::available_parallelism().map_or(1, |n| n.get()) / cfg.scorers).max(1),
         n => n,

@@ -2,6 +2,7 @@
 //! synth, bench; up and run for the distributed cell). Thin wiring around the shared crates.
 
 mod bench;
+mod calibrate_cmd;
 mod config;
 mod defaults;
 mod live_cmd;
@@ -44,7 +45,7 @@ pub(crate) struct ScorerOpts {
     #[arg(long, value_name = "FILE")]
     model: Option<PathBuf>,
     /// Inference precision of the CNN: auto (bf16 where the CPU has bf16 units, AMX or
-    /// AVX512-BF16; f32 elsewhere, where bf16 is emulated and ~10x slower), f32 or bf16.
+    /// AVX512-BF16; else int8 on x86 for a calibrated model; else f32), f32, bf16 or int8.
     #[arg(long, default_value = "auto")]
     pub(crate) precision: grasp_model::PrecisionChoice,
     /// Test-time flips: also score every patch mirrored across its long axis and average
@@ -69,7 +70,7 @@ impl ScorerOpts {
                     })?,
                 };
                 let mut s = scorers::Scorers::model(&path)?;
-                s.set_precision(self.precision);
+                s.set_precision(self.precision)?;
                 s.set_flip_tta(self.tta);
                 Ok(s)
             }
@@ -141,6 +142,9 @@ enum Cmd {
     Train(train_cmd::TrainArgs),
     /// k-fold cross-validation: train on k-1 folds, detect on the held-out one, pool all folds (--folds K, --out DIR).
     Crossval(train_cmd::TrainArgs),
+    /// Measure a checkpoint's int8 activation scales on its training images and write them
+    /// into it (models trained here carry them already).
+    Calibrate(calibrate_cmd::CalibrateArgs),
     /// Print a checkpoint's metadata as JSON (architecture, input channels, training config,
     /// validation figures) without loading its weights.
     Model {
@@ -258,6 +262,7 @@ fn real_main() -> Result<()> {
         }
         Cmd::Train(args) => train_cmd::run(args),
         Cmd::Crossval(args) => train_cmd::crossval(args),
+        Cmd::Calibrate(args) => calibrate_cmd::run(args),
         Cmd::Model { model } => {
             let path = match model {
                 Some(p) => p,

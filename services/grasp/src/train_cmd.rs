@@ -112,6 +112,27 @@ impl TrainArgs {
     }
 }
 
+/// The images `idx` of `ds` as training sees them (the detector's preprocessing, `input`'s
+/// channels); an image that cannot be read is skipped with a warning.
+pub(crate) fn load_train_images(ds: &Dataset, idx: &[usize], det: &DetectorConfig, input: grasp_core::InputChannels) -> Result<Vec<TrainImage>> {
+    let backgrounds = grasp_data::BackgroundCache::default();
+    idx.iter()
+        .filter_map(|&i| match ds.samples[i].load_rgbd(&backgrounds, input.needs_depth()) {
+            Ok(s) => {
+                let center = match det.center {
+                    CenterMode::Labels => labels_center(&s.positives).map_or(CenterSource::Image, CenterSource::Given),
+                    CenterMode::Image => CenterSource::Image,
+                };
+                Some(TrainImage::new(&s, center, det.use_backgrounds, input).map_err(anyhow::Error::msg))
+            }
+            Err(e) => {
+                eprintln!("warning: skipping {}: {e}", ds.samples[i].id);
+                None
+            }
+        })
+        .collect()
+}
+
 /// Trains on `train_idx`, validating on `val_idx`, and fills the checkpoint metadata.
 pub fn train_model(
     ds: &Dataset,
@@ -128,26 +149,8 @@ pub fn train_model(
     {
         anyhow::bail!("{}: the model reads depth (input rgd) but {} has no {}d.tiff beside it", s.image.display(), s.id, s.id);
     }
-    let backgrounds = grasp_data::BackgroundCache::default();
-    let build = |idx: &[usize]| -> Result<Vec<TrainImage>> {
-        idx.iter()
-            .filter_map(|&i| match ds.samples[i].load_rgbd(&backgrounds, input.needs_depth()) {
-                Ok(s) => {
-                    let center = match det.center {
-                        CenterMode::Labels => labels_center(&s.positives).map_or(CenterSource::Image, CenterSource::Given),
-                        CenterMode::Image => CenterSource::Image,
-                    };
-                    Some(TrainImage::new(&s, center, det.use_backgrounds, input).map_err(anyhow::Error::msg))
-                }
-                Err(e) => {
-                    eprintln!("warning: skipping {}: {e}", ds.samples[i].id);
-                    None
-                }
-            })
-            .collect()
-    };
-    let mut train_images = build(train_idx)?;
-    let val_images = build(val_idx)?;
+    let mut train_images = load_train_images(ds, train_idx, det, input)?;
+    let val_images = load_train_images(ds, val_idx, det, input)?;
     anyhow::ensure!(!train_images.is_empty(), "no training images could be loaded from {}", ds.root.display());
     if !quiet {
         eprintln!(
@@ -160,6 +163,9 @@ pub fn train_model(
         );
     }
     let (mut net, report) = train(&mut train_images, &val_images, cfg, &det.pso, quiet);
+    // int8 scales measured on the images it was trained on (none for alexnet, which has no
+    // int8 form).
+    net.meta.int8 = grasp_model::calibrate::calibrate_on(&net, &train_images, &det.pso, cfg.seed).ok();
     let last = report.epochs.last();
     net.meta.training = serde_json::json!({
         "config": cfg,
@@ -229,7 +235,7 @@ pub fn evaluate_folds(
         let (_, held_out) = fold_indices(ds, k, i, split, seed)?;
         let path = dir.join(format!("fold{i}.gnet"));
         let mut scorers = crate::scorers::Scorers::model(&path)?;
-        scorers.set_precision(precision);
+        scorers.set_precision(precision)?;
         scorers.set_flip_tta(tta);
         parts.push(crate::eval::evaluate_detector_with(ds, Some(&held_out), det, &scorers, engine, annotate, quiet)?);
     }
@@ -256,8 +262,9 @@ pub fn crossval(a: TrainArgs) -> Result<()> {
         let path = a.out.join(format!("fold{i}.gnet"));
         net.save(&path)?;
         let mut scorers = crate::scorers::Scorers::from_net(net, &path);
-        // Detect as the default detector does (bf16 where the CPU has bf16 units).
-        scorers.set_precision(grasp_model::PrecisionChoice::Auto);
+        // Detect as the default detector does (bf16 where the CPU has bf16 units, int8 on
+        // other x86 CPUs).
+        scorers.set_precision(grasp_model::PrecisionChoice::Auto)?;
         let r = crate::eval::evaluate_detector(&ds, Some(&v), &det, &scorers, None, a.quiet)?;
         eprintln!(
             "fold {i}/{k}: {} images, top-1 {:.3}, top-{} {:.3}, {:.1} ms/image, patch val acc {:.3}",

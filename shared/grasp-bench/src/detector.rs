@@ -57,19 +57,49 @@ fn row(label: &str, round: usize, f: &Figures) {
     );
 }
 
-/// Per-image milliseconds of each stage, from an eval report's engine section.
-fn split(images: f64, e: &serde_json::Value) -> String {
+/// Where one image's wall time went, from an eval report's engine section: each stage's
+/// seconds summed over the workers, divided by the workers (they run side by side) and the
+/// images; `other` is the rest of the wall time (a worker waiting for its next image, the
+/// last images finishing on fewer workers), so the parts add up to the wall time.
+fn split(images: f64, f: &Figures) -> String {
+    let Some(e) = &f.engine else { return "-".into() };
     let t = &e["timing"];
-    let ms = |k: &str| 1e3 * t[k].as_f64().unwrap_or(0.0) / images;
+    let workers = e["workers"].as_f64().unwrap_or(1.0).max(1.0);
+    let ms = |k: &str| 1e3 * t[k].as_f64().unwrap_or(0.0) / workers / images;
+    let stages = ["decode_s", "preprocess_s", "cut_s", "pso_s", "forward_s"].map(ms);
+    let wall = 1000.0 / f.images_per_second;
     format!(
-        "decode {:.2} ms, preprocess {:.2} ms, patch cutting {:.2} ms, PSO step {:.2} ms, forward pass {:.2} ms (summed over {} workers; forward share {:.1}%)",
-        ms("decode_s"),
-        ms("preprocess_s"),
-        ms("cut_s"),
-        ms("pso_s"),
-        ms("forward_s"),
-        e["workers"],
-        100.0 * e["forward_share"].as_f64().unwrap_or(0.0)
+        "decode {:.2} + preprocess {:.2} + patch cutting {:.2} + PSO step {:.2} + forward pass {:.2} + other {:.2} = {wall:.2} wall ms ({workers} workers side by side)",
+        stages[0],
+        stages[1],
+        stages[2],
+        stages[3],
+        stages[4],
+        wall - stages.iter().sum::<f64>(),
+    )
+}
+
+/// The forward pass against the CPU's ceiling: FLOP per image (evaluations x FLOP per patch)
+/// and the GFLOP/s achieved while it ran, beside the f32 peak of the cores it ran on.
+fn roofline(images: f64, f: &Figures) -> String {
+    let Some(e) = &f.engine else { return "-".into() };
+    let (Some(per_patch), Some(forward_s)) = (e["flop_per_patch"].as_f64(), e["timing"]["forward_s"].as_f64()) else {
+        return "no CNN (oracle scorer)".into();
+    };
+    let workers = e["workers"].as_f64().unwrap_or(1.0).max(1.0);
+    let per_image = f.evaluations * per_patch;
+    let achieved = per_image * images * workers / forward_s.max(1e-9) / 1e9;
+    let peak = e["peak_f32_gflops"].as_f64();
+    format!(
+        "{:.2} MFLOP per patch x {:.0} evaluations = {:.2} GFLOP per image; forward pass at {achieved:.0} GFLOP/s ({}, {})",
+        per_patch / 1e6,
+        f.evaluations,
+        per_image / 1e9,
+        e["precision"].as_str().unwrap_or("-"),
+        peak.map_or("no f32 peak known for this CPU".into(), |p| format!(
+            "{:.0}% of the f32 peak of {p:.0} GFLOP/s from vector width and clock",
+            100.0 * achieved / p
+        )),
     )
 }
 
@@ -105,8 +135,9 @@ pub fn run(dataset: PathBuf, baseline: Option<PathBuf>, rounds: usize, extra: &[
     };
     let m = median(&ours);
     println!("this binary: median {m:.2} wall ms per image");
-    if let Some(e) = ours.last().and_then(|f| f.engine.as_ref()) {
-        println!("time split per image (last round): {}", split(images, e));
+    if let Some(f) = ours.last() {
+        println!("time split per image (last round): {}", split(images, f));
+        println!("roofline (last round): {}", roofline(images, f));
     }
     if !theirs.is_empty() {
         let b = median(&theirs);

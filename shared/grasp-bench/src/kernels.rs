@@ -122,8 +122,12 @@ pub fn scorer(net: Net, batches: &[usize], seconds: f64) -> Result<()> {
     let mut rng = Rng::new(5);
     let frame = random_frame(&mut rng);
     println!("cpu: {} (bf16 units: {})", grasp_model::cpu::cpu_model(), grasp_model::cpu::native_bf16().unwrap_or("none"));
-    for precision in [Precision::F32, Precision::Bf16] {
-        net.set_precision(precision);
+    let precisions = [Precision::F32, Precision::Bf16, Precision::Int8];
+    for precision in precisions {
+        if let Err(e) = net.set_precision(precision) {
+            println!("scorer {precision:?}: skipped ({e})");
+            continue;
+        }
         for &b in batches {
             let grasps = random_grasps(&mut rng, b);
             let mut buf = vec![0f32; b * PATCH_LEN];

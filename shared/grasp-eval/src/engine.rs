@@ -206,7 +206,7 @@ pub fn evaluate_detector_with(
     }
     let mut report =
         EvalReport::new(ds.root.display().to_string(), scorers.name(), cfg.pso.top_k, rows, skipped, Some(wall), Some(serde_json::to_value(cfg)?));
-    report.engine = Some(EngineReport::new(scorers.precision(), workers, threads, engine.in_flight, timing));
+    report.engine = Some(EngineReport::new(scorers.precision(), workers, threads, engine.in_flight, timing, scorers.flop_per_patch()));
     Ok(report)
 }
 

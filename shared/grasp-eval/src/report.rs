@@ -65,6 +65,10 @@ pub struct EngineReport {
     pub timing: grasp_core::search::StageTimes,
     /// Share of the detector's time in the forward pass.
     pub forward_share: f64,
+    /// The CNN's FLOP per scored patch (test-time flips count twice; null for the oracle).
+    pub flop_per_patch: Option<f64>,
+    /// The f32 peak of the cores the workers ran on, from vector width and clock.
+    pub peak_f32_gflops: Option<f64>,
 }
 
 impl EngineReport {
@@ -74,7 +78,9 @@ impl EngineReport {
         threads: usize,
         in_flight: usize,
         timing: grasp_core::search::StageTimes,
+        flop_per_patch: Option<f64>,
     ) -> Self {
+        let cores = (workers * threads).min(std::thread::available_parallelism().map_or(1, |n| n.get()));
         EngineReport {
             cpu: grasp_model::cpu::cpu_model(),
             bf16_units: grasp_model::cpu::native_bf16(),
@@ -84,6 +90,8 @@ impl EngineReport {
             in_flight_per_worker: in_flight,
             forward_share: share(&timing),
             timing,
+            flop_per_patch,
+            peak_f32_gflops: grasp_model::cpu::peak_f32_gflops(cores),
         }
     }
 }

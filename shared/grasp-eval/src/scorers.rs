@@ -67,11 +67,13 @@ impl Scorers {
         }
     }
 
-    pub fn set_precision(&mut self, p: grasp_model::PrecisionChoice) {
-        if let Scorers::Cnn { net, .. } = self {
-            let p = p.resolve(net.device());
-            net.set_precision(p);
+    /// Resolves `p` for the model (int8 needs a calibrated one) and switches to it; the
+    /// error names the model file.
+    pub fn set_precision(&mut self, p: grasp_model::PrecisionChoice) -> Result<()> {
+        if let Scorers::Cnn { net, path } = self {
+            net.choose_precision(p).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
         }
+        Ok(())
     }
 
     /// Test-time flips of the CNN (no effect on the oracle).
@@ -86,6 +88,14 @@ impl Scorers {
         match self {
             Scorers::Oracle => None,
             Scorers::Cnn { net, .. } => Some(net.precision()),
+        }
+    }
+
+    /// The CNN's FLOP per scored particle: its forward pass, twice with test-time flips.
+    pub fn flop_per_patch(&self) -> Option<f64> {
+        match self {
+            Scorers::Oracle => None,
+            Scorers::Cnn { net, .. } => Some(grasp_model::arch::flop_per_patch(&net.meta.spec) * if net.flip_tta() { 2.0 } else { 1.0 }),
         }
     }
 

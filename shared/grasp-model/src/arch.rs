@@ -131,6 +131,35 @@ pub fn conv_plan(spec: &ModelSpec) -> Vec<ConvLayer> {
     plan
 }
 
+/// Multiply-adds x 2 of one patch's forward pass (convolutions at their full 3x3 taps and the
+/// head; BatchNorm is folded away): what the bench's roofline divides by. `final-s2` at the
+/// defaults: about 10.6 MFLOP. `alexnet` counts its convolutions and head the same way.
+pub fn flop_per_patch(spec: &ModelSpec) -> f64 {
+    let c = |n: i64| ((n as f64 * spec.width).round() as i64).max(4) as f64;
+    let mut side = spec.input_size;
+    let mut flop = 0.0;
+    let pooled = match spec.arch {
+        Architecture::Alexnet => {
+            // 5x5 then two 3x3 convolutions at full size, each followed by a 2x2 pool.
+            let s = side as f64;
+            flop += 2.0 * s * s * c(32) * 3.0 * 25.0;
+            flop += 2.0 * (s / 2.0).powi(2) * c(64) * c(32) * 9.0;
+            flop += 2.0 * (s / 4.0).powi(2) * c(128) * c(64) * 9.0;
+            c(128) * (spec.input_size / 8).pow(2) as f64
+        }
+        _ => {
+            let plan = conv_plan(spec);
+            for l in &plan {
+                side = (side + 2 * l.padding - 3) / l.stride + 1;
+                flop += 2.0 * (side * side * l.output * l.input * 9) as f64;
+            }
+            plan.last().map_or(0.0, |l| l.output as f64)
+        }
+    };
+    let extra = if spec.size_features { 2.0 } else { 0.0 };
+    flop + 2.0 * ((pooled + extra) * spec.hidden as f64 + spec.hidden as f64 * 2.0)
+}
+
 fn conv_bn(p: &nn::Path, name: &str, i: i64, o: i64, stride: i64, padding: i64) -> nn::SequentialT {
     let c = nn::ConvConfig { stride, padding, bias: false, ..Default::default() };
     nn::seq_t()

@@ -10,6 +10,22 @@ pub fn cpu_model() -> String {
         .unwrap_or_else(|| std::env::consts::ARCH.to_string())
 }
 
+/// The f32 peak of `cores` cores from their vector width and clock: 2 FMA pipes x 8 lanes x 2
+/// FLOP per cycle with AVX2 (x 16 lanes with AVX-512), at the clock /proc/cpuinfo reports. A
+/// ceiling to measure the forward pass against, not a measurement.
+pub fn peak_f32_gflops(cores: usize) -> Option<f64> {
+    let info = std::fs::read_to_string("/proc/cpuinfo").ok()?;
+    let mhz: f64 = info.lines().find(|l| l.starts_with("cpu MHz"))?.split_once(':')?.1.trim().parse().ok()?;
+    let lanes = if listed("avx512f") {
+        16.0
+    } else if listed("avx2") && listed("fma") {
+        8.0
+    } else {
+        return None;
+    };
+    Some(cores as f64 * mhz * 1e-3 * 2.0 * lanes * 2.0)
+}
+
 /// The bf16 units present: `amx-bf16`, `avx512-bf16`, or none.
 pub fn native_bf16() -> Option<&'static str> {
     #[cfg(target_arch = "x86_64")]

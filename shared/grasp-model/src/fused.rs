@@ -13,23 +13,49 @@
 //! layer, 6 of 60 random sub-batches differed in the last bit), and a patch's score must not depend on what
 //! shares its pass. f32 products agree from 16 rows on, and they cost little here. An f32
 //! network keeps its convolutions and so its exact values (training mines with it).
+//!
+//! int8 (CPUs without bf16 units): conv2 onwards run as fbgemm's u8 x s8 convolutions with
+//! their ReLU fused (`quantized.rs`), at the activation scales calibration measured
+//! (`calibrate.rs`); conv1 stays f32 (its depth input is not confined to [0, 1]) and its
+//! output is quantized once; the one-pixel layers and the head run as f32 products on the
+//! dequantized features. Integer sums are exact, so int8 scores too are independent of what
+//! shares their pass.
 
 use crate::arch::{ModelSpec, conv_plan};
 use crate::conv_relu::conv2d_relu;
+use crate::quantized::PackedConv;
 use std::collections::HashMap;
 use tch::{Kind, Tensor, nn};
 
 /// BatchNorm's epsilon as tch's `batch_norm2d` default config uses it.
 const BN_EPS: f64 = 1e-5;
 
+/// The arithmetic of an inference network.
+#[derive(Debug, Clone, Copy)]
+pub(crate) enum Numeric<'a> {
+    F32,
+    Bf16,
+    /// conv2 onwards in int8 with these calibrated output scales, one per convolution
+    /// (`crate::calibrate`); conv1 stays f32 (its input, depth offsets included, is not
+    /// confined to [0, 1], and it is 8% of the FLOPs).
+    Int8(&'a [f64]),
+}
+
+enum Op {
+    /// A convolution in the network's kind, its ReLU fused where oneDNN can.
+    Conv { weight: Tensor, bias: Tensor },
+    /// A one-pixel-output layer as an f32 matrix product: its input flattened in channels-last
+    /// order and the weights [out, h * w * in] of the taps that fall on it.
+    Product { weight: Tensor, bias: Tensor },
+    /// An int8 convolution: quint8 in, quint8 out at `scale`. `input_scale` is set on the first
+    /// one, where the f32 activations are quantized (with the previous layer's output scale).
+    Int8 { packed: PackedConv, scale: f64, input_scale: Option<f64> },
+}
+
 struct Layer {
-    weight: Tensor,
-    bias: Tensor,
+    op: Op,
     stride: i64,
     padding: i64,
-    /// The layer as an f32 matrix product: its input flattened in channels-last order and
-    /// the weights [out, h * w * in] of the taps that fall on it.
-    single_pixel: bool,
 }
 
 /// Output side of a 3x3 convolution.
@@ -49,6 +75,7 @@ pub(crate) struct FusedNet {
     layers: Vec<Layer>,
     head_up: (Tensor, Tensor),
     head_down: (Tensor, Tensor),
+    /// The kind of the patches it takes and of its f32/bf16 convolutions.
     kind: Kind,
     /// Whether each convolution runs with its ReLU fused ([`conv2d_relu`]): checked once when
     /// the network is built, since a libtorch without oneDNN (or another device) cannot.
@@ -68,50 +95,65 @@ fn channels_last(t: &Tensor) -> Tensor {
 
 impl FusedNet {
     /// Folds the trained variables of `vs`; `None` for architectures without BatchNorm
-    /// (`alexnet` runs through the training network).
-    pub(crate) fn build(vs: &nn::VarStore, spec: &ModelSpec, kind: Kind) -> Option<FusedNet> {
+    /// (`alexnet` runs through the training network). An error where int8 is asked for and
+    /// this libtorch cannot pack the weights.
+    pub(crate) fn build(vs: &nn::VarStore, spec: &ModelSpec, numeric: Numeric<'_>) -> Result<Option<FusedNet>, String> {
         let plan = conv_plan(spec);
         if plan.is_empty() {
-            return None;
+            return Ok(None);
         }
+        if let Numeric::Int8(scales) = numeric
+            && scales.len() != plan.len()
+        {
+            return Err(format!("the int8 calibration has {} scales for {} convolutions", scales.len(), plan.len()));
+        }
+        let kind = match numeric {
+            Numeric::Bf16 => Kind::BFloat16,
+            Numeric::F32 | Numeric::Int8(_) => Kind::Float,
+        };
         let vars: HashMap<String, Tensor> = vs.variables();
         let get = |n: String| vars.get(&n).unwrap_or_else(|| panic!("the network has no variable {n}")).to_kind(Kind::Double);
         tch::no_grad(|| {
             let mut side = spec.input_size;
-            let layers = plan
-                .iter()
-                .map(|l| {
-                    let input_side = side;
-                    side = conv_out(side, l.stride, l.padding);
-                    // Only where every tap that sees input lies inside the 3x3 kernel, and only
-                    // in bf16: in f32 the products gained 2-8% (scripts/forward_layers.py), too little
-                    // to give up f32's values, which stay bit for bit those of the build
-                    // before (an AVX2 machine's detections, training's hard-negative mining).
-                    let single_pixel = kind == Kind::BFloat16 && side == 1 && input_side + l.padding <= 3;
-                    let name = l.name();
-                    let w = get(format!("{name}_conv.weight"));
-                    let (g, beta) = (get(format!("{name}_bn.weight")), get(format!("{name}_bn.bias")));
-                    let (mean, var) = (get(format!("{name}_bn.running_mean")), get(format!("{name}_bn.running_var")));
-                    let k = &g / (var + BN_EPS).sqrt();
-                    let mut weight = &w * k.view([-1, 1, 1, 1]);
-                    let mut bias = beta - mean * &k;
-                    if l.index == 1 {
-                        // conv(2x - 1) = conv_{2w}(x) - sum(w) per output channel.
-                        bias -= weight.sum_dim_intlist(&[1i64, 2, 3][..], false, Kind::Double);
-                        weight *= 2.0;
+            let mut layers = Vec::with_capacity(plan.len());
+            let mut quantized = false;
+            for (k, l) in plan.iter().enumerate() {
+                let input_side = side;
+                side = conv_out(side, l.stride, l.padding);
+                // Only where every tap that sees input lies inside the 3x3 kernel, and not in
+                // f32: there the products gained 2-8% (scripts/forward_layers.py), too little to
+                // give up f32's values, which stay bit for bit those of the build before (an
+                // AVX2 machine's f32 detections, training's hard-negative mining).
+                let single_pixel = !matches!(numeric, Numeric::F32) && side == 1 && input_side + l.padding <= 3;
+                let name = l.name();
+                let w = get(format!("{name}_conv.weight"));
+                let (g, beta) = (get(format!("{name}_bn.weight")), get(format!("{name}_bn.bias")));
+                let (mean, var) = (get(format!("{name}_bn.running_mean")), get(format!("{name}_bn.running_var")));
+                let scale = &g / (var + BN_EPS).sqrt();
+                let mut weight = &w * scale.view([-1, 1, 1, 1]);
+                let mut bias = beta - mean * &scale;
+                if l.index == 1 {
+                    // conv(2x - 1) = conv_{2w}(x) - sum(w) per output channel.
+                    bias -= weight.sum_dim_intlist(&[1i64, 2, 3][..], false, Kind::Double);
+                    weight *= 2.0;
+                }
+                let op = match numeric {
+                    _ if single_pixel => {
+                        Op::Product { weight: as_matrix(&weight, input_side, l.padding).to_kind(Kind::Float), bias: bias.to_kind(Kind::Float) }
                     }
-                    let weight = match single_pixel {
-                        true => as_matrix(&weight, input_side, l.padding).to_kind(Kind::Float),
-                        false => channels_last(&weight.to_kind(kind)),
-                    };
-                    let bias = bias.to_kind(if single_pixel { Kind::Float } else { kind });
-                    Layer { weight, bias, stride: l.stride, padding: l.padding, single_pixel }
-                })
-                .collect();
+                    Numeric::Int8(scales) if k > 0 => {
+                        let input_scale = (!quantized).then(|| scales[k - 1]);
+                        quantized = true;
+                        Op::Int8 { packed: PackedConv::new(&weight, &bias, l.stride, l.padding)?, scale: scales[k], input_scale }
+                    }
+                    _ => Op::Conv { weight: channels_last(&weight.to_kind(kind)), bias: bias.to_kind(kind) },
+                };
+                layers.push(Layer { op, stride: l.stride, padding: l.padding });
+            }
             let lin = |n: &str| (get(format!("{n}.weight")).to_kind(Kind::Float), get(format!("{n}.bias")).to_kind(Kind::Float));
             let mut net = FusedNet { layers, head_up: lin("head_up"), head_down: lin("head_down"), kind, fused_relu: false };
             net.fused_relu = net.fused_relu_works();
-            Some(net)
+            Ok(Some(net))
         })
     }
 
@@ -121,32 +163,66 @@ impl FusedNet {
 
     /// The fused convolution gives conv1's exact output on a batch of random patches.
     fn fused_relu_works(&self) -> bool {
+        let Op::Conv { weight, bias } = &self.layers[0].op else { return false };
         let l = &self.layers[0];
-        let x = channels_last(&Tensor::rand([16, l.weight.size()[1], 24, 24], (Kind::Float, l.weight.device())).to_kind(self.kind));
-        let eager = x.conv2d(&l.weight, Some(&l.bias), [l.stride, l.stride], [l.padding, l.padding], [1, 1], 1).relu_();
-        match conv2d_relu(&x, &l.weight, &l.bias, l.stride, l.padding) {
+        let x = channels_last(&Tensor::rand([16, weight.size()[1], 24, 24], (Kind::Float, weight.device())).to_kind(self.kind));
+        let eager = x.conv2d(weight, Some(bias), [l.stride, l.stride], [l.padding, l.padding], [1, 1], 1).relu_();
+        match conv2d_relu(&x, weight, bias, l.stride, l.padding) {
             Ok(fused) => fused.equal(&eager),
             Err(_) => false,
         }
+    }
+
+    /// One layer on `x`: f32/bf16 activations, or quint8 between int8 layers.
+    fn layer(&self, l: &Layer, x: Tensor) -> Tensor {
+        let quantized = x.kind() == Kind::QUInt8;
+        match &l.op {
+            Op::Product { weight, bias } => {
+                let x = if quantized { x.dequantize() } else { x };
+                // [n, c, h, w] with channels-last strides flattens to [n, h * w * c] without a copy.
+                let flat = if x.dim() == 4 { x.permute([0, 2, 3, 1]).reshape([x.size()[0], -1]).to_kind(Kind::Float) } else { x };
+                flat.linear(weight, Some(bias)).relu_()
+            }
+            Op::Conv { weight, bias } => {
+                let x = if quantized { x.dequantize().to_kind(self.kind) } else { x };
+                match self.fused_relu.then(|| conv2d_relu(&x, weight, bias, l.stride, l.padding)) {
+                    Some(Ok(y)) => y,
+                    _ => x.conv2d(weight, Some(bias), [l.stride, l.stride], [l.padding, l.padding], [1, 1], 1).relu_(),
+                }
+            }
+            Op::Int8 { packed, scale, input_scale } => {
+                let q = match input_scale {
+                    Some(s) if !quantized => x.quantize_per_tensor(*s, 0, Kind::QUInt8),
+                    _ => x,
+                };
+                packed.conv_relu(&q, *scale).unwrap_or_else(|e| panic!("int8 convolution (packed and checked when built): {e}"))
+            }
+        }
+    }
+
+    /// Every convolution's output for patches [N, 3, S, S] in [0, 1] (already in `kind`): what
+    /// int8 calibration measures.
+    pub(crate) fn activations(&self, patches: &Tensor) -> Vec<Tensor> {
+        let mut x = patches.shallow_clone();
+        let mut out = Vec::with_capacity(self.layers.len());
+        for l in &self.layers {
+            x = self.layer(l, x);
+            out.push(if x.kind() == Kind::QUInt8 { x.dequantize() } else { x.shallow_clone() });
+        }
+        out
     }
 
     /// Logits [N, 2] (f32) for patches [N, 3, S, S] in [0, 1] (already in `kind`) and sizes [N, 2].
     pub(crate) fn forward(&self, patches: &Tensor, sizes: Option<&Tensor>) -> Tensor {
         let mut x = patches.shallow_clone();
         for l in &self.layers {
-            x = if l.single_pixel {
-                // [n, c, h, w] with channels-last strides flattens to [n, h * w * c] without a copy.
-                let flat = if x.dim() == 4 { x.permute([0, 2, 3, 1]).reshape([x.size()[0], -1]).to_kind(Kind::Float) } else { x };
-                flat.linear(&l.weight, Some(&l.bias)).relu_()
-            } else {
-                match self.fused_relu.then(|| conv2d_relu(&x, &l.weight, &l.bias, l.stride, l.padding)) {
-                    Some(Ok(y)) => y,
-                    _ => x.conv2d(&l.weight, Some(&l.bias), [l.stride, l.stride], [l.padding, l.padding], [1, 1], 1).relu_(),
-                }
-            };
+            x = self.layer(l, x);
+        }
+        if x.kind() == Kind::QUInt8 {
+            x = x.dequantize();
         }
         // Global average pooling; a network that ends in single-pixel layers is pooled already.
-        let mut x = if x.dim() == 4 { x.mean_dim(&[2i64, 3][..], false, self.kind).to_kind(Kind::Float) } else { x };
+        let mut x = if x.dim() == 4 { x.mean_dim(&[2i64, 3][..], false, x.kind()).to_kind(Kind::Float) } else { x };
         if let Some(s) = sizes {
             x = Tensor::cat(&[x, s.to_kind(Kind::Float)], 1);
         }
@@ -234,11 +310,44 @@ mod tests {
         let sizes = vec![0.5f32; n * 2];
         let mut net = scrambled(Architecture::FinalS2, true);
         let f32s = net.score_patches(&patches, &sizes);
-        net.set_precision(Precision::Bf16);
-        assert!(net.fused.as_ref().unwrap().layers.iter().any(|l| l.single_pixel), "bf16 runs conv6-8 as products");
+        net.set_precision(Precision::Bf16).unwrap();
+        assert!(net.fused.as_ref().unwrap().layers.iter().any(|l| matches!(l.op, super::Op::Product { .. })), "bf16 runs conv6-8 as products");
         let bf16s = net.score_patches(&patches, &sizes);
         for (a, b) in f32s.iter().zip(&bf16s) {
             assert!((a - b).abs() < 0.05, "bf16 {b} vs f32 {a}");
         }
+    }
+
+    #[test]
+    fn int8_folded_scores_stay_close_to_f32() {
+        let mut rng = grasp_core::rng::Rng::new(10);
+        let n = 64;
+        let patches: Vec<f32> = (0..n * PATCH_LEN).map(|_| rng.f64() as f32).collect();
+        let sizes = vec![0.5f32; n * 2];
+        let mut net = scrambled(Architecture::FinalS2, true);
+        let f32s = net.score_patches(&patches, &sizes);
+        assert!(net.set_precision(Precision::Int8).is_err(), "no calibration yet");
+        let calibration = crate::calibrate::calibrate(&net, &patches, 1).unwrap();
+        assert_eq!(calibration.output_scales.len(), 8);
+        net.set_int8_calibration(calibration).unwrap();
+        net.set_precision(Precision::Int8).unwrap();
+        let ops: Vec<&str> = net
+            .fused
+            .as_ref()
+            .unwrap()
+            .layers
+            .iter()
+            .map(|l| match l.op {
+                super::Op::Conv { .. } => "f32",
+                super::Op::Int8 { .. } => "int8",
+                super::Op::Product { .. } => "product",
+            })
+            .collect();
+        assert_eq!(ops, ["f32", "int8", "int8", "int8", "int8", "product", "product", "product"]);
+        let int8s = net.score_patches(&patches, &sizes);
+        for (a, b) in f32s.iter().zip(&int8s) {
+            assert!((a - b).abs() < 0.05, "int8 {b} vs f32 {a}");
+        }
+        assert_ne!(f32s, int8s, "int8 really ran");
     }
 }

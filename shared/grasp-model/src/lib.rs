@@ -3,12 +3,14 @@
 //! batch scorer the PSO engine asks ([`scorer`]) and training ([`train`]).
 
 pub mod arch;
+pub mod calibrate;
 pub mod checkpoint;
 mod conv_relu;
 pub mod cpu;
 pub mod data;
 mod fused;
 pub mod net;
+mod quantized;
 pub mod scorer;
 pub mod train;
 

@@ -1,7 +1,8 @@
 //! A GraspingNet with its metadata: builds, scores batches of patches, saves and loads.
 
 use crate::arch::{ModelSpec, Net, SIZE_SCALE};
-use crate::fused::FusedNet;
+use crate::calibrate::Int8Calibration;
+use crate::fused::{FusedNet, Numeric};
 use grasp_core::Grasp;
 use grasp_core::patch::{PATCH, PATCH_LEN};
 use tch::{Device, Kind, Tensor, nn};
@@ -19,6 +20,10 @@ pub enum Precision {
     F32,
     /// Weights and activations in bfloat16 (CPU AMX/AVX-512 BF16, or CUDA).
     Bf16,
+    /// conv2 onwards with int8 weights and activations (libtorch's fbgemm kernels), at the
+    /// scales the model was calibrated with (`crate::calibrate`); conv1 and the
+    /// one-pixel layers and head in f32. For x86 CPUs without bf16 units.
+    Int8,
 }
 
 impl std::fmt::Display for Precision {
@@ -26,12 +31,14 @@ impl std::fmt::Display for Precision {
         f.write_str(match self {
             Self::F32 => "f32",
             Self::Bf16 => "bf16",
+            Self::Int8 => "int8",
         })
     }
 }
 
-/// What the user asks for: a precision, or `auto` (bf16 where the CPU has bf16 units, f32
-/// elsewhere: emulated bf16 is ~10x slower than f32 on an AVX2-only CPU).
+/// What the user asks for: a precision, or `auto`: bf16 where the CPU has bf16 units; else
+/// int8 on x86 for a calibrated model (emulated bf16 is ~10x slower than f32 on an AVX2-only
+/// CPU, int8 faster: DESIGN.md, "int8"); else f32.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum PrecisionChoice {
     #[default]
@@ -40,12 +47,15 @@ pub enum PrecisionChoice {
 }
 
 impl PrecisionChoice {
-    /// The precision to run on `device`. CUDA stays f32 under `auto`: not every card has
-    /// bf16 units, and there the forward pass is not the bottleneck.
-    pub fn resolve(self, device: Device) -> Precision {
+    /// The precision to run on `device`, for a model that is int8-calibrated or not. CUDA
+    /// stays f32 under `auto`: not every card has bf16 units, and there the forward pass is
+    /// not the bottleneck.
+    pub fn resolve(self, device: Device, calibrated: bool) -> Precision {
+        let cpu = device == Device::Cpu;
         match self {
             Self::Fixed(p) => p,
-            Self::Auto if device == Device::Cpu && crate::cpu::native_bf16().is_some() => Precision::Bf16,
+            Self::Auto if cpu && crate::cpu::native_bf16().is_some() => Precision::Bf16,
+            Self::Auto if cpu && calibrated && cfg!(target_arch = "x86_64") && crate::quantized::use_fbgemm().is_ok() => Precision::Int8,
             Self::Auto => Precision::F32,
         }
     }
@@ -58,7 +68,8 @@ impl std::str::FromStr for PrecisionChoice {
             "auto" => Ok(Self::Auto),
             "f32" | "fp32" => Ok(Self::Fixed(Precision::F32)),
             "bf16" => Ok(Self::Fixed(Precision::Bf16)),
-            _ => Err(format!("unknown precision {s:?}: expected auto, f32 or bf16")),
+            "int8" => Ok(Self::Fixed(Precision::Int8)),
+            _ => Err(format!("unknown precision {s:?}: expected auto, f32, bf16 or int8")),
         }
     }
 }
@@ -73,11 +84,22 @@ pub struct ModelMeta {
     /// Validation figures (patch accuracy etc.).
     pub validation: serde_json::Value,
     pub created_unix: u64,
+    /// The int8 network's activation scales, measured on the training images; `None` for
+    /// models from before int8 (`grasp calibrate` adds them).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub int8: Option<Int8Calibration>,
 }
 
 impl ModelMeta {
     pub fn untrained(spec: ModelSpec) -> Self {
-        Self { spec, training: serde_json::Value::Null, dataset_fingerprint: String::new(), validation: serde_json::Value::Null, created_unix: 0 }
+        Self {
+            spec,
+            training: serde_json::Value::Null,
+            dataset_fingerprint: String::new(),
+            validation: serde_json::Value::Null,
+            created_unix: 0,
+            int8: None,
+        }
     }
 }
 
@@ -120,7 +142,7 @@ impl GraspNet {
 
     pub(crate) fn from_parts(vs: nn::VarStore, net: Net, meta: ModelMeta) -> Self {
         let mut n = GraspNet { vs, net, meta, precision: Precision::F32, half: None, fused: None, flip_tta: false };
-        n.set_precision(Precision::F32);
+        n.set_precision(Precision::F32).expect("f32 always builds");
         n
     }
 
@@ -132,14 +154,24 @@ impl GraspNet {
         self.precision
     }
 
-    /// Switches inference precision (training always runs in f32).
-    pub fn set_precision(&mut self, p: Precision) {
-        self.precision = p;
-        let kind = match p {
-            Precision::F32 => Kind::Float,
-            Precision::Bf16 => Kind::BFloat16,
+    /// Switches inference precision (training always runs in f32). int8 needs a calibrated
+    /// model with a fused form and libtorch's fbgemm; the error says which is missing, and the
+    /// precision stays what it was.
+    pub fn set_precision(&mut self, p: Precision) -> Result<(), String> {
+        let numeric = match p {
+            Precision::F32 => Numeric::F32,
+            Precision::Bf16 => Numeric::Bf16,
+            Precision::Int8 => match &self.meta.int8 {
+                Some(c) => Numeric::Int8(&c.output_scales),
+                None => return Err("this model has no int8 calibration: add one with `grasp calibrate --model FILE`, or use --precision f32".into()),
+            },
         };
-        self.fused = FusedNet::build(&self.vs, &self.meta.spec, kind);
+        let fused = FusedNet::build(&self.vs, &self.meta.spec, numeric)?;
+        if fused.is_none() && p == Precision::Int8 {
+            return Err(format!("{} has no int8 form: use --precision f32", self.meta.spec.arch));
+        }
+        self.fused = fused;
+        self.precision = p;
         if self.fused.is_none() && p == Precision::Bf16 && self.half.is_none() {
             let mut vs = nn::VarStore::new(self.vs.device());
             let net = Net::new(&vs.root(), &self.meta.spec);
@@ -147,12 +179,31 @@ impl GraspNet {
             vs.bfloat16();
             self.half = Some((vs, net));
         }
+        Ok(())
+    }
+
+    /// Resolves `choice` for this model on its device and switches to it.
+    pub fn choose_precision(&mut self, choice: PrecisionChoice) -> Result<Precision, String> {
+        let p = choice.resolve(self.device(), self.meta.int8.is_some());
+        self.set_precision(p)?;
+        Ok(p)
+    }
+
+    /// Replaces the int8 calibration (the int8 network is rebuilt when it runs).
+    pub fn set_int8_calibration(&mut self, c: Int8Calibration) -> Result<(), String> {
+        self.meta.int8 = Some(c);
+        self.set_precision(self.precision)
     }
 
     /// Rebuilds the inference copies (after training changed the weights).
     pub(crate) fn weights_changed(&mut self) {
         self.half = None;
-        self.set_precision(self.precision);
+        // The calibration measured the old weights.
+        self.meta.int8 = None;
+        if self.precision == Precision::Int8 {
+            self.precision = Precision::F32;
+        }
+        self.set_precision(self.precision).expect("f32 and bf16 always build");
     }
 
     /// The size features of grasps (frame pixels), scaled as the network expects.
@@ -172,7 +223,7 @@ impl GraspNet {
         let net = Net::new(&vs.root(), &self.meta.spec);
         vs.copy(&self.vs)?;
         let mut out = GraspNet::from_parts(vs, net, self.meta.clone());
-        out.set_precision(self.precision);
+        out.set_precision(self.precision).expect("the precision built for the original");
         out.flip_tta = self.flip_tta;
         Ok(out)
     }

@@ -151,7 +151,7 @@ fn hard_negative_mining_adds_only_clear_negatives_and_trains_on() {
 
 /// The pipeline's scorer may merge the batches of several frames into one forward pass; the
 /// swarm's results stay identical to the in-process detector only if a patch's score does not
-/// depend on what else shares its pass, at either precision.
+/// depend on what else shares its pass, at any precision.
 #[test]
 fn a_patch_scores_the_same_alone_or_merged_with_other_frames_batches() {
     let model = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/graspnet-default.gnet");
@@ -185,8 +185,12 @@ fn a_patch_scores_the_same_alone_or_merged_with_other_frames_batches() {
             (rng.below(400 - n + 1), n)
         })
         .collect();
-    for precision in [Precision::F32, Precision::Bf16] {
-        net.set_precision(precision);
+    // int8 at scales measured on the pool itself: the shipped model's own calibration may
+    // be absent in a model under test.
+    let calibration = grasp_model::calibrate::calibrate(&net, &pool, 2).unwrap();
+    net.set_int8_calibration(calibration).unwrap();
+    for precision in [Precision::F32, Precision::Bf16, Precision::Int8] {
+        net.set_precision(precision).unwrap();
         let alone_a = net.score_patches(&a, &sa);
         let alone_b = net.score_patches(&b, &sb);
         let merged = net.score_patches(&[a.clone(), b.clone()].concat(), &[sa.clone(), sb.clone()].concat());
