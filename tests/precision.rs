@@ -5,13 +5,18 @@
 mod common;
 use common::{grasp, json, ok, shared_datasets};
 
-/// Top-1 verdicts of `precision` that equal f32's on the 66 sample images (shipped model).
+/// Top-1 verdicts of `precision` that equal f32's on the 66 sample images (shipped model),
+/// with the swarm kept at full size: which particles a shrinking swarm keeps turns on small
+/// score differences, and a different cut redraws the rest of the path like another PSO seed
+/// does (int8 with shrinking agrees on 55-65 of 66 over seeds 0-3), so the comparison would
+/// measure the search's sensitivity, not the scorer's precision.
 fn top1_agreement_with_f32(precision: &str) -> usize {
     let data = shared_datasets().join("cornell-sample");
     let d = tempfile::tempdir().unwrap();
     let run = |precision: &str| {
         let p = d.path().join(format!("{precision}.json"));
-        ok(&grasp(&["eval", "--dataset", data.to_str().unwrap(), "--precision", precision, "--json", p.to_str().unwrap(), "--quiet"]));
+        let args = ["eval", "--dataset", data.to_str().unwrap(), "--precision", precision, "--shrink-after", "0", "--json", p.to_str().unwrap(), "--quiet"];
+        ok(&grasp(&args));
         json(&p)
     };
     let (a, b) = (run("f32"), run(precision));

@@ -71,6 +71,13 @@ pub struct DetectorFlags {
     /// image; 0 = off) [default: 5].
     #[arg(long, value_name = "N")]
     pub rerank: Option<usize>,
+    /// Shrink the swarm after N search iterations to its --shrink-to particles with the best
+    /// personal bests (0 = never) [default: 3].
+    #[arg(long = "shrink-after", value_name = "N")]
+    pub shrink_after: Option<usize>,
+    /// Particles a shrinking swarm keeps [default: 24].
+    #[arg(long = "shrink-to", value_name = "N")]
+    pub shrink_to: Option<usize>,
 }
 
 impl Overrides {
@@ -98,7 +105,7 @@ impl DetectorFlags {
             ($from:expr; $($field:ident),*) => { $( if let Some(v) = $from.$field { p.$field = v; } )* };
         }
         set!(c; top_k, patience);
-        set!(self; swarm_size, max_iter, prob_threshold, w, c1, c2, rerank);
+        set!(self; swarm_size, max_iter, prob_threshold, w, c1, c2, rerank, shrink_after, shrink_to);
         p.validate().map_err(|e| anyhow::anyhow!("invalid PSO settings: {e}"))?;
         Ok(cfg)
     }

@@ -110,6 +110,10 @@ pub struct PsoConfig {
     /// `patience_delta` for this many search iterations (0 = never).
     pub patience: usize,
     pub patience_delta: f32,
+    /// A swarm that shrinks once it has converged: after this many search iterations it keeps
+    /// only its `shrink_to` particles with the best personal bests (0 = never).
+    pub shrink_after: usize,
+    pub shrink_to: usize,
     /// Test-time re-ranking: once the search ends, its best `max(rerank, top_k)` distinct
     /// candidates are scored again, cut turned by 180 degrees, and ranked by the mean of both
     /// scores (see [`crate::rerank`]); 0 = off.
@@ -139,6 +143,10 @@ impl Default for PsoConfig {
             // `--patience 2` is the fast setting.
             patience: 0,
             patience_delta: 0.005,
+            // The best 24 of 48 go on after 3 search iterations: 0.64x the evaluations for the
+            // same CV accuracy within one image over 12 PSO seeds, both splits (MODEL_CARD.md).
+            shrink_after: 3,
+            shrink_to: 24,
             // The best 5 re-ranked: +2.1 / +2.5 points of category-wise CV top-1 (PSO seeds
             // 1-3 / 4-6), +0.5 object-wise, for 5 evaluations more per image (MODEL_CARD.md).
             rerank: 5,
@@ -150,7 +158,8 @@ impl PsoConfig {
     /// Checks the values a swarm cannot run with; the message names the field.
     pub fn validate(&self) -> Result<(), String> {
         let l = &self.limits;
-        let checks: [(bool, &str); 9] = [
+        let checks: [(bool, &str); 10] = [
+            (self.shrink_after == 0 || self.shrink_to > 0, "shrink_to must be > 0"),
             (self.swarm_size > 0, "swarm_size must be > 0"),
             (self.max_init > 0, "max_init must be > 0"),
             (self.top_k > 0, "top_k must be > 0"),
@@ -361,6 +370,9 @@ impl Swarm {
                 } else if iter >= self.cfg.max_iter || stalled {
                     self.finish(false)
                 } else {
+                    if iter == self.cfg.shrink_after {
+                        self.shrink();
+                    }
                     self.step_particles();
                     State::Search { iter, best_at }
                 }
@@ -398,6 +410,19 @@ impl Swarm {
             evaluations: self.evaluations(),
             converged: matches!(self.state, State::Done { converged: true }),
         }
+    }
+
+    /// Keeps the `shrink_to` particles whose personal bests score highest (the lower index
+    /// first among equals), with their velocities.
+    fn shrink(&mut self) {
+        let keep = self.cfg.shrink_to.min(self.pos.len());
+        let mut order: Vec<usize> = (0..self.pos.len()).collect();
+        order.sort_by(|&a, &b| self.pbest[b].score.total_cmp(&self.pbest[a].score).then(a.cmp(&b)));
+        order.truncate(keep);
+        order.sort_unstable();
+        self.pos = order.iter().map(|&i| self.pos[i]).collect();
+        self.vel = order.iter().map(|&i| self.vel[i]).collect();
+        self.pbest = order.iter().map(|&i| self.pbest[i]).collect();
     }
 
     fn redraw_all(&mut self) {
@@ -497,3 +522,25 @@ pub fn run(
 }
 
 impl std::error::Error for ScoreError {}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shrinking_keeps_the_particles_with_the_best_personal_bests_in_their_order() {
+        let prior = SwarmPrior { center: Point::new(112.0, 112.0), radius: 40.0, size: 30.0, frame_width: 224.0, frame_height: 224.0 };
+        let cfg = PsoConfig { swarm_size: 6, shrink_to: 3, ..PsoConfig::default() };
+        let mut s = Swarm::new(cfg, prior, 1);
+        let pos = s.pos.clone();
+        // Personal bests 0.1, 0.9, 0.5, 0.9, 0.2, 0.7: the best three are 1, 3 and 5.
+        for (i, score) in [0.1, 0.9, 0.5, 0.9, 0.2, 0.7].into_iter().enumerate() {
+            s.pbest[i].score = score;
+            s.vel[i] = [i as f64; 5];
+        }
+        s.shrink();
+        assert_eq!(s.pos, [pos[1], pos[3], pos[5]]);
+        assert_eq!(s.vel, [[1.0; 5], [3.0; 5], [5.0; 5]]);
+        assert_eq!(s.pbest.iter().map(|p| p.score).collect::<Vec<_>>(), [0.9, 0.9, 0.7]);
+    }
+}

@@ -33,9 +33,10 @@ fn prior() -> SwarmPrior {
     SwarmPrior { center: Point::new(112.0, 112.0), radius: 50.0, size: 40.0, frame_width: 224.0, frame_height: 224.0 }
 }
 
-/// The engine without early stops or re-ranking (the tests of those set them themselves).
+/// The engine without early stops, shrinking or re-ranking (the tests of those set them
+/// themselves).
 fn cfg() -> PsoConfig {
-    PsoConfig { swarm_size: 48, max_iter: 30, prob_threshold: 1.01, patience: 0, rerank: 0, ..PsoConfig::default() }
+    PsoConfig { swarm_size: 48, max_iter: 30, prob_threshold: 1.01, patience: 0, rerank: 0, shrink_after: 0, ..PsoConfig::default() }
 }
 
 #[test]
@@ -224,4 +225,23 @@ fn reranking_by_turned_views_demotes_a_fluke_of_one_cut() {
         assert_eq!(with.iterations, without.iterations + 1);
         assert!(with.grasps.len() == reranked.top_k && with.grasps.windows(2).all(|w| w[0].score >= w[1].score));
     }
+}
+
+#[test]
+fn a_shrinking_swarm_keeps_its_particles_with_the_best_personal_bests() {
+    let target = Grasp::new(135.0, 95.0, 0.8, 16.0, 40.0);
+    let mut f = Peaks { peaks: vec![(target, 1.0)], calls: 0 };
+    let c = PsoConfig { max_init: 1, max_iter: 10, shrink_after: 3, shrink_to: 20, ..cfg() };
+    let mut batches = Vec::new();
+    let res = run(&c, prior(), 4, &mut f, |rec| batches.push(rec.particles.to_vec())).unwrap();
+    let sizes: Vec<usize> = batches.iter().map(Vec::len).collect();
+    // The init batch and search iterations 1-3 at 48, then 20 to the end.
+    assert_eq!(sizes, [vec![48; 4], vec![20; 7]].concat());
+    assert_eq!(res.evaluations, 4 * 48 + 7 * 20);
+    // It still finds the peak.
+    let b = res.grasps[0].grasp;
+    assert!((b.x - target.x).abs() < 6.0 && (b.y - target.y).abs() < 6.0, "{b:?}");
+    // shrink_after 0 never shrinks.
+    let full = run(&PsoConfig { shrink_after: 0, ..c.clone() }, prior(), 4, &mut f, |_| {}).unwrap();
+    assert_eq!(full.evaluations, 11 * 48);
 }
