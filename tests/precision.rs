@@ -15,7 +15,8 @@ fn top1_agreement_with_f32(precision: &str) -> usize {
     let d = tempfile::tempdir().unwrap();
     let run = |precision: &str| {
         let p = d.path().join(format!("{precision}.json"));
-        let args = ["eval", "--dataset", data.to_str().unwrap(), "--precision", precision, "--shrink-after", "0", "--json", p.to_str().unwrap(), "--quiet"];
+        let args =
+            ["eval", "--dataset", data.to_str().unwrap(), "--precision", precision, "--shrink-after", "0", "--json", p.to_str().unwrap(), "--quiet"];
         ok(&grasp(&args));
         json(&p)
     };

@@ -82,14 +82,20 @@ impl Sample {
     /// [`Sample::load_with`], and the depth map when `depth` (an error names the image when it
     /// has none).
     pub fn load_rgbd(&self, cache: &BackgroundCache, depth: bool) -> Result<LoadedSample, DataError> {
-        let image = load_rgb(&self.image)?;
+        // The depth TIFF (1.2 MB for a Cornell frame) decodes on a second thread while the PNG
+        // does: a single-image search waits for both before it starts.
+        let (image, depth) = std::thread::scope(|s| {
+            let depth = depth.then(|| s.spawn(|| self.load_depth()));
+            (load_rgb(&self.image), depth.map(|d| d.join().expect("depth decoding does not panic")))
+        });
+        let image = image?;
+        let depth = depth.transpose()?;
         let positives = read_rectangles(&self.positives)?;
         let negatives = if self.negatives.exists() { read_rectangles(&self.negatives)? } else { Vec::new() };
         let background = match &self.background {
             Some(p) => Some(cache.get(p)?).filter(|b| b.width == image.width && b.height == image.height),
             None => None,
         };
-        let depth = if depth { Some(self.load_depth()?) } else { None };
         Ok(LoadedSample { id: self.id.clone(), image, positives, negatives, background, depth })
     }
 }
