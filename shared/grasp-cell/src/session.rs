@@ -160,10 +160,11 @@ impl Session {
                             );
                         }
                     }
-                    // Over a backend whose wait ends when a result arrives, polling often
-                    // would only wake this process on a scorer's core.
-                    let poll = if self.t.wakes_on_arrival() { Duration::from_millis(20) } else { Duration::from_millis(2) };
-                    if self.t.wait(poll).is_err() {
+                    // Every 20 ms whatever the backend: the results queue holds 256 and this
+                    // loop only counts them. Polling every 2 ms (iceoryx2's wait does not end
+                    // on arrival) woke this process 1136 times in a warm 66-frame job, 318 at
+                    // 20 ms, each on a core the scorers need (scripts/cell_profile.sh).
+                    if self.t.wait(Duration::from_millis(20)).is_err() {
                         bail!("interrupted; the run's files so far are in {}", dirs);
                     }
                 }

@@ -22,16 +22,8 @@ pub const QUANTILE: f64 = 0.99;
 /// Particles kept per image (drawn at random from all the swarm scored there).
 pub const PATCHES_PER_IMAGE: usize = 96;
 
-/// What the int8 network needs from calibration, kept in the checkpoint.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct Int8Calibration {
-    /// Output scale of each convolution (activation per quint8 step), conv1 first.
-    pub output_scales: Vec<f64>,
-    /// How many patches it was measured on, from how many images.
-    pub patches: usize,
-    pub images: usize,
-    pub quantile: f64,
-}
+/// What it measures lives with the checkpoint's metadata.
+pub use crate::net::Int8Calibration;
 
 /// The patches the f32 swarm scores on each image (`PATCHES_PER_IMAGE` of them, drawn with
 /// `seed`), with the detector's search settings.

@@ -1,7 +1,6 @@
 //! A GraspingNet with its metadata: builds, scores batches of patches, saves and loads.
 
 use crate::arch::{ModelSpec, Net, SIZE_SCALE};
-use crate::calibrate::Int8Calibration;
 use crate::fused::{FusedNet, Numeric};
 use grasp_core::Grasp;
 use grasp_core::patch::{PATCH, PATCH_LEN};
@@ -72,6 +71,17 @@ impl std::str::FromStr for PrecisionChoice {
             _ => Err(format!("unknown precision {s:?}: expected auto, f32, bf16 or int8")),
         }
     }
+}
+
+/// What the int8 network needs from calibration (`crate::calibrate`), kept in the checkpoint.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Int8Calibration {
+    /// Output scale of each convolution (activation per quint8 step), conv1 first.
+    pub output_scales: Vec<f64>,
+    /// How many patches it was measured on, from how many images.
+    pub patches: usize,
+    pub images: usize,
+    pub quantile: f64,
 }
 
 /// Everything a checkpoint records besides the weights.
