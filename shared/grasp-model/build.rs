@@ -7,6 +7,7 @@ fn main() {
     println!("cargo:rerun-if-env-changed=LIBTORCH_CXX11_ABI");
     println!("cargo:rerun-if-changed=csrc/conv_relu.cpp");
     println!("cargo:rerun-if-changed=csrc/quantized_conv.cpp");
+    println!("cargo:rerun-if-changed=csrc/shim_error.h");
     let lib = std::env::var("DEP_TCH_LIBTORCH_LIB").expect("torch-sys exports the libtorch it linked against (DEP_TCH_LIBTORCH_LIB)");
     let lib = std::fs::canonicalize(&lib).unwrap_or_else(|e| panic!("libtorch lib directory {lib}: {e}"));
     println!("cargo:rustc-link-arg=-Wl,-rpath,{}", lib.display());

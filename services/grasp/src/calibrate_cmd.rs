@@ -29,11 +29,7 @@ pub struct CalibrateArgs {
 }
 
 pub fn run(a: CalibrateArgs) -> Result<()> {
-    let model = match a.model {
-        Some(p) => p,
-        None => crate::defaults::default_model()
-            .ok_or_else(|| anyhow::anyhow!("no --model given and {} does not exist", crate::defaults::DEFAULT_MODEL))?,
-    };
+    let model = crate::defaults::model_or_default(a.model)?;
     let mut net = GraspNet::load(&model)?;
     let ds = Dataset::open(&crate::defaults::dataset_or_default(a.dataset)?)?;
     let det = a.overrides.resolve()?;

@@ -18,6 +18,11 @@ pub fn default_model() -> Option<PathBuf> {
     beside_repo(DEFAULT_MODEL).filter(|p| p.is_file())
 }
 
+/// `given`, else the shipped model; an error when neither exists.
+pub fn model_or_default(given: Option<PathBuf>) -> anyhow::Result<PathBuf> {
+    given.or_else(default_model).ok_or_else(|| anyhow::anyhow!("no --model given and {DEFAULT_MODEL} does not exist"))
+}
+
 pub fn dataset_or_default(given: Option<PathBuf>) -> anyhow::Result<PathBuf> {
     given.or_else(|| beside_repo(DEFAULT_DATASET).filter(|p| p.is_dir())).ok_or_else(|| {
         anyhow::anyhow!("no --dataset given and the default {DEFAULT_DATASET} does not exist (use `grasp synth --out DIR` for synthetic data)")

@@ -264,12 +264,7 @@ fn real_main() -> Result<()> {
         Cmd::Crossval(args) => train_cmd::crossval(args),
         Cmd::Calibrate(args) => calibrate_cmd::run(args),
         Cmd::Model { model } => {
-            let path = match model {
-                Some(p) => p,
-                None => {
-                    defaults::default_model().ok_or_else(|| anyhow::anyhow!("no --model given and {} does not exist", defaults::DEFAULT_MODEL))?
-                }
-            };
+            let path = defaults::model_or_default(model)?;
             println!("{}", serde_json::to_string_pretty(&grasp_model::checkpoint::read_meta(&path)?)?);
             Ok(())
         }

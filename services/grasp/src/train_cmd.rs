@@ -165,7 +165,12 @@ pub fn train_model(
     let (mut net, report) = train(&mut train_images, &val_images, cfg, &det.pso, quiet);
     // int8 scales measured on the images it was trained on (none for alexnet, which has no
     // int8 form).
-    net.meta.int8 = grasp_model::calibrate::calibrate_on(&net, &train_images, &det.pso, cfg.seed).ok();
+    net.meta.int8 = match grasp_model::arch::conv_plan(&cfg.spec).is_empty() {
+        true => None,
+        false => Some(
+            grasp_model::calibrate::calibrate_on(&net, &train_images, &det.pso, cfg.seed).map_err(|e| anyhow::anyhow!("int8 calibration: {e}"))?,
+        ),
+    };
     let last = report.epochs.last();
     net.meta.training = serde_json::json!({
         "config": cfg,

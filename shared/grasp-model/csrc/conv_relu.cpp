@@ -7,22 +7,19 @@
 #include <ATen/core/dispatch/Dispatcher.h>
 #include <ATen/core/stack.h>
 
-#include <cstring>
 #include <exception>
 #include <string>
 
+#include "shim_error.h"
+
 namespace {
+
+using grasp_shim::set_error;
 
 const c10::OperatorHandle& conv_pointwise() {
   static const c10::OperatorHandle op =
       c10::Dispatcher::singleton().findSchemaOrThrow("mkldnn::_convolution_pointwise", "");
   return op;
-}
-
-void set_error(char* err, size_t err_len, const char* what) {
-  if (err_len == 0) return;
-  std::strncpy(err, what, err_len - 1);
-  err[err_len - 1] = '\0';
 }
 
 }  // namespace

@@ -8,11 +8,14 @@
 #include <ATen/core/dispatch/Dispatcher.h>
 #include <ATen/core/stack.h>
 
-#include <cstring>
 #include <exception>
 #include <string>
 
+#include "shim_error.h"
+
 namespace {
+
+using grasp_shim::set_error;
 
 c10::OperatorHandle op(const char* name, const char* overload) {
   return c10::Dispatcher::singleton().findSchemaOrThrow(name, overload);
@@ -22,12 +25,6 @@ c10::OperatorHandle op(const char* name, const char* overload) {
 struct Silent : c10::WarningHandler {
   void process(const c10::Warning&) override {}
 };
-
-void set_error(char* err, size_t err_len, const char* what) {
-  if (err_len == 0) return;
-  std::strncpy(err, what, err_len - 1);
-  err[err_len - 1] = '\0';
-}
 
 }  // namespace
 

@@ -184,7 +184,8 @@ impl FusedNet {
                 flat.linear(weight, Some(bias)).relu_()
             }
             Op::Conv { weight, bias } => {
-                let x = if quantized { x.dequantize().to_kind(self.kind) } else { x };
+                // Only conv1 runs as such in an int8 network, before anything is quantized.
+                debug_assert!(!quantized, "an f32 convolution after an int8 one");
                 match self.fused_relu.then(|| conv2d_relu(&x, weight, bias, l.stride, l.padding)) {
                     Some(Ok(y)) => y,
                     _ => x.conv2d(weight, Some(bias), [l.stride, l.stride], [l.padding, l.padding], [1, 1], 1).relu_(),
@@ -201,13 +202,13 @@ impl FusedNet {
     }
 
     /// Every convolution's output for patches [N, 3, S, S] in [0, 1] (already in `kind`): what
-    /// int8 calibration measures.
+    /// int8 calibration measures, on the f32 network.
     pub(crate) fn activations(&self, patches: &Tensor) -> Vec<Tensor> {
         let mut x = patches.shallow_clone();
         let mut out = Vec::with_capacity(self.layers.len());
         for l in &self.layers {
             x = self.layer(l, x);
-            out.push(if x.kind() == Kind::QUInt8 { x.dequantize() } else { x.shallow_clone() });
+            out.push(x.shallow_clone());
         }
         out
     }

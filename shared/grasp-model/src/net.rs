@@ -54,7 +54,8 @@ impl PrecisionChoice {
         match self {
             Self::Fixed(p) => p,
             Self::Auto if cpu && crate::cpu::native_bf16().is_some() => Precision::Bf16,
-            Self::Auto if cpu && calibrated && cfg!(target_arch = "x86_64") && crate::quantized::use_fbgemm().is_ok() => Precision::Int8,
+            // fbgemm exists only in x86 builds of libtorch; elsewhere selecting it fails.
+            Self::Auto if cpu && calibrated && crate::quantized::use_fbgemm().is_ok() => Precision::Int8,
             Self::Auto => Precision::F32,
         }
     }
