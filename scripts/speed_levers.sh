@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The speed levers of the detector, one `grasp bench detector` per lever, each alternating with
 # a baseline `grasp` binary in the same invocation. Every row runs this build, so every row has
-# the ReLU fused into the convolutions (DESIGN.md, "Speed"); that lever is measured against the
+# the ReLU fused into the convolutions (BENCHMARKS.md, "Speed"); that lever is measured against the
 # build before it with `grasp bench detector --baseline OLD_BUILD` (the machines are shared and noisy: only
 # ratios measured side by side mean anything). The CV accuracy of each lever comes from
 # scripts/cv_levers.sh. Usage: scripts/speed_levers.sh PATH_TO_BASELINE_GRASP [ROUNDS]

@@ -2,7 +2,7 @@
 //! scorer on a 2-core host): each worker owns a copy of the network and one torch thread, and
 //! takes the next merged pass while the others compute theirs. One pass spread over two torch
 //! threads used the cores worse: a lone scorer ran as fast with one thread as with two
-//! (DESIGN.md, "Scorer workers"). The main thread keeps the transport and the frame cache.
+//! (DESIGN.md, "The wire"). The main thread keeps the transport and the frame cache.
 
 use grasp_core::{Grasp, RgbImage};
 use grasp_model::{Cutting, GraspNet, ScoreBuffers};

@@ -50,7 +50,7 @@ pub fn run(a: CalibrateArgs) -> Result<()> {
             idx
         }
     };
-    let images = crate::train_cmd::load_train_images(&ds, &idx, &det, net.meta.spec.input)?;
+    let images = grasp_eval::crossval::load_train_images(&ds, &idx, &det, net.meta.spec.input)?;
     anyhow::ensure!(!images.is_empty(), "no images could be loaded from {}", ds.root.display());
     let c = grasp_model::calibrate::calibrate_on(&net, &images, &det.pso, a.seed).map_err(|e| anyhow::anyhow!("{}: {e}", model.display()))?;
     let scales: Vec<String> = c.output_scales.iter().map(|s| format!("{s:.4}")).collect();

@@ -10,7 +10,6 @@ mod progress;
 mod report_cmd;
 mod run_cmd;
 mod sweep_cmd;
-mod sweep_trials;
 mod train_cmd;
 
 // The in-process detector lives in its library; these names keep the commands short.
@@ -234,7 +233,7 @@ fn real_main() -> Result<()> {
             let report = match predictions {
                 Some(p) => eval::evaluate_predictions(&ds, &p, cfg.pso.top_k)?,
                 None => match (folds, fold, fold_models) {
-                    (Some(k), None, Some(dir)) => train_cmd::evaluate_folds(
+                    (Some(k), None, Some(dir)) => grasp_eval::crossval::evaluate_folds(
                         &ds,
                         k,
                         split,
@@ -247,7 +246,7 @@ fn real_main() -> Result<()> {
                         quiet,
                     )?,
                     (Some(k), Some(i), None) => {
-                        let held_out = train_cmd::fold_indices(&ds, k, i, split, fold_seed)?.1;
+                        let held_out = grasp_eval::crossval::fold_indices(&ds, k, i, split, fold_seed)?.1;
                         eval::evaluate_detector_with(&ds, Some(&held_out), &cfg, &scorer.build()?, engine, annotate.as_deref(), quiet)?
                     }
                     (None, None, None) => eval::evaluate_detector_with(&ds, None, &cfg, &scorer.build()?, engine, annotate.as_deref(), quiet)?,

@@ -4,12 +4,9 @@
 use crate::config::DetectorFlags;
 use crate::defaults;
 use crate::progress::RunBar;
-use crate::report::{EvalReport, PerImage, Skipped};
+use crate::report::EvalReport;
 use anyhow::{Context, Result, bail};
-use grasp_cell::{CameraArgs, Cell, Role, Session, cell_config, new_run_name};
-use grasp_core::config::DetectorConfig;
-use grasp_core::outcome::{FrameOutcome, RunSummary};
-use grasp_wire::cell::CellConfig;
+use grasp_cell::{CameraArgs, Cell, JobOptions, JobSetup, Role, cell_config, new_run_name, resume};
 use grasp_wire::job::JobSpec;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -104,23 +101,6 @@ pub struct RunArgs {
     pub live: bool,
 }
 
-/// What the jobs of one command share, resolved (and the model fingerprinted) once.
-pub struct JobSetup {
-    pub cfg: CellConfig,
-    config_path: Option<PathBuf>,
-    pub detector: DetectorConfig,
-    pub model: PathBuf,
-    pub source: PathBuf,
-    model_fingerprint: String,
-    input: grasp_core::InputChannels,
-    log_candidates: bool,
-    no_scorer_timeout: std::time::Duration,
-    pub quiet: bool,
-    cameras: Vec<u32>,
-    /// Frames in the source (listed once), for the progress bars.
-    pub frames: u64,
-}
-
 impl JobArgs {
     /// The jobs' setup, with the detector from --detector-config (or the defaults) and `flags`.
     pub fn resolve(&self, flags: &DetectorFlags) -> Result<JobSetup> {
@@ -139,89 +119,13 @@ impl JobArgs {
                 defaults::dataset_or_default(self.dataset.clone())?,
             ),
         };
-        let source = std::fs::canonicalize(&source).with_context(|| format!("dataset {} not found", source.display()))?;
-        let bytes = std::fs::read(&model).with_context(|| format!("cannot read model {}", model.display()))?;
-        let model_fingerprint = format!("{:016x}", grasp_core::rng::fnv1a64(&bytes));
-        // The same bytes as the fingerprint: the model file is read once.
-        let input = grasp_model::checkpoint::meta_of(&bytes, &model)?.spec.input;
-        let frames = grasp_data::frame_source::frames_in(&source).map_or(0, |f| f.len() as u64);
-        Ok(JobSetup {
-            cfg,
-            config_path: self.cell.config.clone(),
-            detector,
-            model,
-            source,
-            model_fingerprint,
-            input,
+        let options = JobOptions {
             log_candidates: earlier.map_or(!self.no_candidates, |j| j.log_candidates),
-            no_scorer_timeout: std::time::Duration::from_secs_f64(self.no_scorer_timeout.max(0.1)),
+            no_scorer_timeout: Duration::from_secs_f64(self.no_scorer_timeout.max(0.1)),
             quiet: self.quiet,
             cameras: self.cameras.clone(),
-            frames,
-        })
-    }
-}
-
-impl JobSetup {
-    /// A session with the cell (started for it when none is up, logging into `log`).
-    pub fn open_session(&self, log: &Path) -> Result<Session> {
-        let mut s = Session::open(&self.cfg, self.config_path.clone(), &self.model, log)?;
-        s.no_scorer_timeout = self.no_scorer_timeout;
-        Ok(s)
-    }
-
-    /// The job for one run of `detector` into `out`.
-    pub fn job(&self, run: u64, name: String, out: &Path, detector: DetectorConfig, rate_hz: f64) -> JobSpec {
-        JobSpec {
-            run,
-            name,
-            source: self.source.display().to_string(),
-            rate_hz,
-            camera: self.cameras.first().copied().unwrap_or(0),
-            cameras: self.cameras.clone(),
-            out_dir: out.display().to_string(),
-            detector,
-            model: self.model.display().to_string(),
-            model_fingerprint: self.model_fingerprint.clone(),
-            input: self.input,
-            revision: option_env!("GRASP_REVISION").unwrap_or("unknown").to_string(),
-            log_candidates: self.log_candidates,
-            live: false,
-            resume: false,
-            skip_frames: Vec::new(),
-            trials: Vec::new(),
-            share_scores: false,
-        }
-    }
-
-    /// The same report `grasp eval` makes, from a run's frame outcomes (in frame order).
-    pub fn report(&self, s: &RunSummary, outcomes: Vec<FrameOutcome>, det: &DetectorConfig) -> Result<EvalReport> {
-        let mut rows = Vec::new();
-        let mut skipped = Vec::new();
-        for o in outcomes {
-            match (o.error, o.verdict) {
-                (Some(e), _) => skipped.push(Skipped { image: o.image, error: e }),
-                (None, Some(verdict)) => rows.push(PerImage {
-                    image: o.image,
-                    verdict,
-                    ms: Some(o.latency_ms),
-                    evaluations: Some(o.evaluations),
-                    iterations: Some(o.iterations),
-                    grasps: o.grasps,
-                }),
-                // No labels (a plain image folder): nothing to judge; it still counts as done.
-                (None, None) => {}
-            }
-        }
-        Ok(EvalReport::new(
-            self.source.display().to_string(),
-            format!("model:{}", self.model.display()),
-            det.pso.top_k,
-            rows,
-            skipped,
-            Some(s.wall_s),
-            Some(serde_json::to_value(det)?),
-        ))
+        };
+        JobSetup::new(cfg, self.cell.config.clone(), detector, model, &source, options)
     }
 }
 
@@ -255,59 +159,19 @@ pub fn up(cmd: UpCmd) -> Result<()> {
     cell.wait_ready(Duration::from_secs(120))?;
     let pids: Vec<String> = cell.scorer_pids().iter().map(|(id, pid)| format!("{id}={pid}")).collect();
     eprintln!("cell {name} up ({:?} role): {} scorer(s) [{}], model {}; Ctrl-C stops it", cmd.role, pids.len(), pids.join(" "), model.display());
-    loop {
-        cell.supervise()?;
-        if grasp_wire::signals::interrupted() {
-            eprintln!("cell {name}: stopping");
-            cell.stop();
-            eprintln!("cell {name}: stopped");
-            return Ok(());
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    }
-}
-
-/// The job of the run in `dir`, to resume it: the same run id, name, dataset, model and
-/// detector, with the frames whose rows are all on disk skipped. The run is checked first
-/// ([`grasp_store::check_run`]): frames with incomplete rows (a write that failed, a disk that
-/// filled up) are searched again, and the orchestrator removes their leftover rows.
-fn resumed_job(dir: &Path, earlier: JobSpec, setup_fingerprint: &str) -> Result<JobSpec> {
-    let mut job = earlier;
-    if job.model_fingerprint != setup_fingerprint {
-        bail!(
-            "cannot resume {}: its model {} has changed since the run started (fingerprint {} then)",
-            dir.display(),
-            job.model,
-            job.model_fingerprint
-        );
-    }
-    job.resume = true;
-    let check = grasp_store::check_run(dir, job.log_candidates)?;
-    if !check.incomplete.is_empty() || !check.duplicated.is_empty() {
-        eprintln!(
-            "{}: {} frame(s) have results without all their candidates, or candidates without results, and {} have rows twice: their incomplete rows are removed and they are searched again",
-            dir.display(),
-            check.incomplete.len(),
-            check.duplicated.len()
-        );
-    }
-    job.skip_frames = check.complete.into_iter().collect();
-    job.out_dir = dir.display().to_string();
-    Ok(job)
+    cell.supervise_until_interrupted()?;
+    eprintln!("cell {name}: stopped");
+    Ok(())
 }
 
 /// `grasp run`.
 pub fn run(a: RunArgs) -> Result<()> {
     let (setup, job, out) = match &a.resume {
         Some(dir) => {
-            let dir = std::fs::canonicalize(dir).with_context(|| format!("run directory {} not found", dir.display()))?;
-            let text = std::fs::read_to_string(dir.join(grasp_store::JOB_FILE))
-                .with_context(|| format!("cannot resume {}: it has no {} (not a run directory?)", dir.display(), grasp_store::JOB_FILE))?;
-            let earlier: JobSpec =
-                serde_json::from_str(&text).with_context(|| format!("{}/{} is not a job", dir.display(), grasp_store::JOB_FILE))?;
+            let (dir, earlier) = resume::earlier_job(dir)?;
             let setup = a.job.resolve_with(&a.flags, Some(&earlier))?;
-            let job = resumed_job(&dir, earlier, &setup.model_fingerprint)?;
-            if !setup.quiet {
+            let job = resume::resumed_job(&dir, earlier, &setup.model_fingerprint)?;
+            if !setup.quiet() {
                 eprintln!("resuming {}: {} frame(s) already done", dir.display(), job.skip_frames.len());
             }
             (setup, job, dir)
@@ -327,7 +191,7 @@ pub fn run(a: RunArgs) -> Result<()> {
         }
     };
     let mut session = setup.open_session(&out.join("cell.log"))?;
-    let outcome = session.run_job(&job, &RunBar::new(setup.frames.saturating_sub(job.skip_frames.len() as u64), setup.quiet));
+    let outcome = session.run_job(&job, &RunBar::new(setup.frames.saturating_sub(job.skip_frames.len() as u64), setup.quiet()));
     session.close();
     // Every frame's outcome, the earlier attempts' ones (a resumed run) read from its files.
     let (summary, outcomes) = outcome?;

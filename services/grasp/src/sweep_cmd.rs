@@ -3,11 +3,12 @@
 //! and is what a repeated command (more --trials, or after a kill) continues from.
 
 use crate::config::{CommonFlags, DetectorFlags};
+use crate::progress::RunBar;
 use crate::run_cmd::JobArgs;
-use crate::sweep_trials::{self, SweepPlan, TrialOutcome};
 use anyhow::{Context, Result, bail};
-use grasp_store::trials::{COMPLETE, FAILED, RUNNING};
-use grasp_sweep::{Domain, Objective, Param, Search, Space, Trial, propose};
+use grasp_cell::sweep::{SweepOptions, SweepSummary, run_sweep};
+use grasp_cell::sweep_plan::{SweepPlan, table};
+use grasp_sweep::{Domain, Objective, Param, Search, Space};
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -140,92 +141,16 @@ pub fn sweep(a: SweepArgs) -> Result<()> {
     let plan = SweepPlan { search, space, base: setup.detector.clone(), objective, dataset: setup.source.display().to_string() };
     plan.check_or_record(&out)?;
 
-    let mut rows = grasp_store::read_trials(&out)?;
-    for r in rows.iter_mut().filter(|r| r.state == RUNNING || r.state == FAILED) {
-        // Killed while it ran, or failed (a full disk, a lost cell): it runs again, from
-        // scratch, with the values it was given.
-        if !a.job.quiet {
-            let why = if r.state == RUNNING {
-                "was cut short".to_string()
-            } else {
-                format!("failed ({})", r.error.as_deref().unwrap_or("no error recorded"))
-            };
-            eprintln!("trial {} {why}; running it again", r.trial);
-        }
-        r.state = RUNNING.into();
-        let _ = std::fs::remove_dir_all(&r.run_dir);
-    }
-    let finished = rows.iter().filter(|r| r.state != RUNNING).count();
-    if !a.job.quiet && finished > 0 {
-        eprintln!("{}: {finished} trial(s) already finished", out.display());
-    }
-    let mut session = setup.open_session(&out.join("cell.log"))?;
     let started = Instant::now();
-    let mut new_failures = 0;
-    let (mut evaluations, mut shared) = (0u64, 0u64);
-    let mut index = 0;
-    let limit = capacity.map_or(trials, |c| trials.min(c));
-    while index < limit {
-        // The next wave: up to --parallel unfinished trials, proposed from every finished one.
-        let mut wave = Vec::new();
-        while index < limit && wave.len() < a.parallel {
-            if rows.iter().any(|r| r.trial as usize == index && r.state != RUNNING) {
-                index += 1;
-                continue;
-            }
-            let values = match rows.iter().find(|r| r.trial as usize == index) {
-                Some(r) => plan.values_of(r),
-                None => {
-                    let history: Vec<Trial> = rows.iter().map(|r| Trial { values: plan.values_of(r), objective: r.objective }).collect();
-                    match propose(plan.search, &plan.space, plan.base.seed, index, &history) {
-                        Some(v) => v,
-                        None => break,
-                    }
-                }
-            };
-            let row = plan.running_row(index as u32, &values, &out);
-            rows.retain(|r| r.trial != row.trial);
-            rows.push(row);
-            wave.push((index, values));
-            index += 1;
-        }
-        if wave.is_empty() {
-            break;
-        }
-        rows.sort_by_key(|r| r.trial);
-        grasp_store::write_trials(&out, &rows)?;
-        let outcomes = sweep_trials::run_wave(&mut session, &setup, &plan, &out, &wave, !a.no_shared_work)?;
-        for (i, o) in outcomes {
-            let row = rows.iter_mut().find(|r| r.trial as usize == i).expect("wave rows were added");
-            match o {
-                TrialOutcome::Complete(f) => {
-                    evaluations += f.evaluations;
-                    shared += f.evaluations_shared;
-                    row.state = COMPLETE.into();
-                    row.accuracy_top1 = Some(f.top1);
-                    row.accuracy_topk = Some(f.topk);
-                    row.ms_per_image_mean = f.ms_per_image;
-                    row.images_per_second = f.images_per_second;
-                    row.evaluations_per_image_mean = f.evaluations_per_image;
-                    row.objective = Some(plan.objective.value(f.top1, f.topk, f.ms_per_image));
-                    row.duration_s = Some(f.duration_s);
-                }
-                TrialOutcome::Failed(e) => {
-                    eprintln!("trial {i} failed: {e:#}");
-                    new_failures += 1;
-                    row.state = FAILED.into();
-                    row.error = Some(format!("{e:#}"));
-                }
-            }
-        }
-        grasp_store::write_trials(&out, &rows)?;
-    }
-    session.close();
+    let opts = SweepOptions { trials: capacity.map_or(trials, |c| trials.min(c)), parallel: a.parallel, share: !a.no_shared_work };
+    let quiet = a.job.quiet;
+    let progress = move |frames| Box::new(RunBar::new(frames, quiet)) as Box<dyn grasp_cell::RunProgress>;
+    let SweepSummary { rows, evaluations, evaluations_shared: shared, failures } = run_sweep(&setup, &plan, &out, &opts, &progress)?;
     let text = serde_json::to_string_pretty(&rows)? + "\n";
     if let Some(p) = &a.json {
         std::fs::write(p, &text).with_context(|| format!("cannot write {}", p.display()))?;
     }
-    print!("{}", sweep_trials::table(&plan, &rows));
+    print!("{}", table(&plan, &rows));
     eprintln!(
         "sweep: {} trial(s) in {} ({:.1} s this time); trials.parquet is the table, and read_parquet('{}/trials/*/results*.parquet', hive_partitioning = true) every trial's results",
         rows.len(),
@@ -240,8 +165,8 @@ pub fn sweep(a: SweepArgs) -> Result<()> {
             if a.no_shared_work { " (--no-shared-work: none shared)" } else { "" }
         );
     }
-    if new_failures > 0 {
-        bail!("{new_failures} trial(s) failed (see above and {})", out.join(grasp_store::trials::TRIALS_FILE).display());
+    if failures > 0 {
+        bail!("{failures} trial(s) failed (see above and {})", out.join(grasp_store::trials::TRIALS_FILE).display());
     }
     Ok(())
 }

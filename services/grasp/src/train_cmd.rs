@@ -1,15 +1,12 @@
-//! `grasp train`: builds the training images (the detector's own preprocessing), trains, and
-//! writes one checkpoint with its metadata.
+//! `grasp train` and `grasp crossval`: the training flags, and the commands that hand them to
+//! [`grasp_eval::crossval`].
 
-use crate::config::{CenterMode, DetectorConfig, Overrides};
+use crate::config::Overrides;
 use anyhow::{Context, Result};
-use grasp_core::config::labels_center;
-use grasp_core::preprocess::CenterSource;
 use grasp_data::Dataset;
-use grasp_data::folds::{SplitKind, complement, k_folds};
-use grasp_model::GraspNet;
-use grasp_model::data::TrainImage;
-use grasp_model::train::{TrainConfig, TrainReport, train};
+use grasp_data::folds::SplitKind;
+use grasp_eval::crossval::{Folds, fold_indices, train_model};
+use grasp_model::train::TrainConfig;
 use std::path::PathBuf;
 
 #[derive(clap::Args)]
@@ -66,13 +63,6 @@ pub struct TrainArgs {
     quiet: bool,
 }
 
-/// (training indices, held-out indices) of fold `i` of `k`.
-pub fn fold_indices(ds: &Dataset, k: usize, i: usize, split: SplitKind, seed: u64) -> Result<(Vec<usize>, Vec<usize>)> {
-    let folds = k_folds(&ds.samples, k, seed, split).map_err(|e| anyhow::anyhow!("{e}"))?;
-    anyhow::ensure!(i < k, "--fold {i} is out of range for --folds {k} (folds are 0..{})", k - 1);
-    Ok((complement(&folds, i), folds[i].clone()))
-}
-
 pub fn load_train_config(path: Option<&PathBuf>) -> Result<TrainConfig> {
     match path {
         None => Ok(TrainConfig::default()),
@@ -112,85 +102,6 @@ impl TrainArgs {
     }
 }
 
-/// The images `idx` of `ds` as training sees them (the detector's preprocessing, `input`'s
-/// channels); an image that cannot be read is skipped with a warning.
-pub(crate) fn load_train_images(ds: &Dataset, idx: &[usize], det: &DetectorConfig, input: grasp_core::InputChannels) -> Result<Vec<TrainImage>> {
-    let backgrounds = grasp_data::BackgroundCache::default();
-    idx.iter()
-        .filter_map(|&i| match ds.samples[i].load_rgbd(&backgrounds, input.needs_depth()) {
-            Ok(s) => {
-                let center = match det.center {
-                    CenterMode::Labels => labels_center(&s.positives).map_or(CenterSource::Image, CenterSource::Given),
-                    CenterMode::Image => CenterSource::Image,
-                };
-                Some(TrainImage::new(&s, center, det.use_backgrounds, input).map_err(anyhow::Error::msg))
-            }
-            Err(e) => {
-                eprintln!("warning: skipping {}: {e}", ds.samples[i].id);
-                None
-            }
-        })
-        .collect()
-}
-
-/// Trains on `train_idx`, validating on `val_idx`, and fills the checkpoint metadata.
-pub fn train_model(
-    ds: &Dataset,
-    train_idx: &[usize],
-    val_idx: &[usize],
-    cfg: &TrainConfig,
-    det: &DetectorConfig,
-    split: Option<(usize, usize, SplitKind, u64)>,
-    quiet: bool,
-) -> Result<(GraspNet, TrainReport)> {
-    let input = cfg.spec.input;
-    if input.needs_depth()
-        && let Some(s) = train_idx.iter().chain(val_idx).map(|&i| &ds.samples[i]).find(|s| s.depth.is_none())
-    {
-        anyhow::bail!("{}: the model reads depth (input rgd) but {} has no {}d.tiff beside it", s.image.display(), s.id, s.id);
-    }
-    let mut train_images = load_train_images(ds, train_idx, det, input)?;
-    let val_images = load_train_images(ds, val_idx, det, input)?;
-    anyhow::ensure!(!train_images.is_empty(), "no training images could be loaded from {}", ds.root.display());
-    if !quiet {
-        eprintln!(
-            "training {} (width {}) on {} images (validation: {}), {} epochs",
-            cfg.spec.arch,
-            cfg.spec.width,
-            train_images.len(),
-            val_images.len(),
-            cfg.epochs
-        );
-    }
-    let (mut net, report) = train(&mut train_images, &val_images, cfg, &det.pso, quiet);
-    // int8 scales measured on the images it was trained on (none for alexnet, which has no
-    // int8 form).
-    net.meta.int8 = match grasp_model::arch::conv_plan(&cfg.spec).is_empty() {
-        true => None,
-        false => Some(
-            grasp_model::calibrate::calibrate_on(&net, &train_images, &det.pso, cfg.seed).map_err(|e| anyhow::anyhow!("int8 calibration: {e}"))?,
-        ),
-    };
-    let last = report.epochs.last();
-    net.meta.training = serde_json::json!({
-        "config": cfg,
-        "dataset": ds.root.display().to_string(),
-        "split": split.map(|(k, i, kind, seed)| serde_json::json!({"folds": k, "fold": i, "kind": format!("{kind:?}"), "seed": seed})),
-        "train_images": train_idx.iter().map(|&i| ds.samples[i].id.clone()).collect::<Vec<_>>(),
-        "center": det.center,
-        "seconds": report.seconds,
-    });
-    net.meta.dataset_fingerprint = ds.fingerprint();
-    net.meta.validation = serde_json::json!({
-        "images": val_idx.iter().map(|&i| ds.samples[i].id.clone()).collect::<Vec<_>>(),
-        "patch_accuracy": last.and_then(|e| e.val_accuracy),
-        "train_patch_accuracy": last.map(|e| e.train_accuracy),
-        "mined_negatives": report.mined_negatives,
-    });
-    net.meta.created_unix = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
-    Ok((net, report))
-}
-
 pub fn run(a: TrainArgs) -> Result<()> {
     let root = crate::defaults::dataset_or_default(a.dataset.clone())?;
     let ds = Dataset::open(&root)?;
@@ -221,79 +132,15 @@ pub fn run(a: TrainArgs) -> Result<()> {
     Ok(())
 }
 
-/// Pooled cross-validated evaluation: fold i's held-out images scored by `dir/fold{i}.gnet`.
-#[allow(clippy::too_many_arguments)]
-pub fn evaluate_folds(
-    ds: &Dataset,
-    k: usize,
-    split: SplitKind,
-    seed: u64,
-    dir: &std::path::Path,
-    det: &DetectorConfig,
-    (precision, tta): (grasp_model::PrecisionChoice, bool),
-    engine: crate::eval::EngineOpts,
-    annotate: Option<&std::path::Path>,
-    quiet: bool,
-) -> Result<crate::report::EvalReport> {
-    let mut parts = Vec::new();
-    for i in 0..k {
-        let (_, held_out) = fold_indices(ds, k, i, split, seed)?;
-        let path = dir.join(format!("fold{i}.gnet"));
-        let mut scorers = crate::scorers::Scorers::model(&path)?;
-        scorers.set_precision(precision)?;
-        scorers.set_flip_tta(tta);
-        parts.push(crate::eval::evaluate_detector_with(ds, Some(&held_out), det, &scorers, engine, annotate, quiet)?);
-    }
-    let mut config = serde_json::to_value(det)?;
-    config["crossval"] = serde_json::json!({"folds": k, "split": format!("{split:?}"), "fold_seed": seed, "models": dir.display().to_string()});
-    Ok(crate::report::EvalReport::pooled(parts, format!("crossval:{}", dir.display()), Some(config)))
-}
-
-/// `grasp crossval`: k-fold cross-validation of training + detection. Each fold's model is
-/// trained on the other folds and the detector is evaluated on the held-out fold; the report
-/// pools every held-out image (so all images are judged once, by a model that never saw them).
+/// `grasp crossval`: k-fold cross-validation of training + detection (see
+/// [`grasp_eval::crossval::crossval`]); the pooled report goes to OUT/crossval.json.
 pub fn crossval(a: TrainArgs) -> Result<()> {
     let root = crate::defaults::dataset_or_default(a.dataset.clone())?;
     let ds = Dataset::open(&root)?;
-    let det = a.overrides.resolve()?;
-    let cfg = a.train_config()?;
-    let k = a.folds.unwrap_or(5);
-    std::fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
-    let mut parts = Vec::new();
-    let mut fold_figures = Vec::new();
-    for i in 0..k {
-        let (t, v) = fold_indices(&ds, k, i, a.split, a.fold_seed)?;
-        let (net, report) = train_model(&ds, &t, &v, &cfg, &det, Some((k, i, a.split, a.fold_seed)), a.quiet)?;
-        let path = a.out.join(format!("fold{i}.gnet"));
-        net.save(&path)?;
-        let mut scorers = crate::scorers::Scorers::from_net(net, &path);
-        // Detect as the default detector does (bf16 where the CPU has bf16 units, int8 on
-        // other x86 CPUs).
-        scorers.set_precision(grasp_model::PrecisionChoice::Auto)?;
-        let r = crate::eval::evaluate_detector(&ds, Some(&v), &det, &scorers, None, a.quiet)?;
-        eprintln!(
-            "fold {i}/{k}: {} images, top-1 {:.3}, top-{} {:.3}, {:.1} ms/image, patch val acc {:.3}",
-            r.images,
-            r.accuracy_top1,
-            r.top_k,
-            r.accuracy_topk,
-            r.ms_per_image_mean.unwrap_or(f64::NAN),
-            report.epochs.last().and_then(|e| e.val_accuracy).unwrap_or(f64::NAN)
-        );
-        // Which objects (and categories) the fold held out, so a reader can check the split.
-        let mut held: Vec<String> = v.iter().filter_map(|&j| ds.samples[j].object.as_ref().map(|o| o.name.clone())).collect();
-        held.sort();
-        held.dedup();
-        fold_figures.push(serde_json::json!({"fold": i, "images": r.images, "held_out": held, "accuracy_top1": r.accuracy_top1, "accuracy_topk": r.accuracy_topk, "train_seconds": report.seconds}));
-        parts.push(r);
-    }
-    let mut config = serde_json::to_value(&det)?;
-    config["training"] = serde_json::to_value(&cfg)?;
-    config["crossval"] = serde_json::json!({"folds": k, "split": format!("{:?}", a.split), "fold_seed": a.fold_seed, "per_fold": fold_figures});
-    let report = crate::report::EvalReport::pooled(parts, format!("crossval:{}", a.out.display()), Some(config));
+    let folds = Folds { k: a.folds.unwrap_or(5), split: a.split, fold_seed: a.fold_seed };
+    let report = grasp_eval::crossval::crossval(&ds, folds, &a.train_config()?, &a.overrides.resolve()?, &a.out, a.quiet)?;
     print!("{}", report.table());
-    crate::report::write_json(&report, &a.out.join("crossval.json"))?;
-    Ok(())
+    grasp_eval::report::write_json(&report, &a.out.join("crossval.json"))
 }
 
 #[cfg(test)]

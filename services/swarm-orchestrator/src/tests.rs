@@ -4,10 +4,10 @@
 //! must end with the grasps of the same run without faults.
 
 use crate::orchestrator::Orchestrator;
+use grasp_cell_config::CellConfig;
 use grasp_core::Grasp;
 use grasp_core::config::DetectorConfig;
 use grasp_core::outcome::{FrameOutcome, RunSummary};
-use grasp_wire::cell::CellConfig;
 use grasp_wire::codec::{get_grasps, put_f32s};
 use grasp_wire::job::{JobSpec, TrialRun};
 use grasp_wire::memory::{MemoryHub, MemoryReceiver, MemorySender, MemoryTransport};

@@ -1,9 +1,9 @@
 //! `grasp bench transport` and `grasp bench pipeline`: what the processes cost beyond the CNN.
 
 use anyhow::{Context, Result, bail};
+use grasp_cell_config::{CellConfig, TransportKind};
 use grasp_core::Grasp;
 use grasp_service::Idle;
-use grasp_wire::cell::{CellConfig, TransportKind};
 use grasp_wire::codec::{GRASP_BYTES, get_grasps, put_f32s, put_grasps};
 use grasp_wire::messages::{ScoresHeader, WorkHeader, work_kind};
 use grasp_wire::{Receiver, Sender, Transport, topics};

@@ -4,8 +4,8 @@
 //! leaving no stale shared memory.
 
 use anyhow::{Context, Result, bail};
+use grasp_cell_config::{CellConfig, RestartPolicy, TransportKind};
 use grasp_transport::{CellView, Router};
-use grasp_wire::cell::{CellConfig, RestartPolicy, TransportKind};
 use grasp_wire::topics;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -269,6 +269,19 @@ impl Cell {
                 bail!("interrupted while cell {} was starting; it is being stopped", self.cfg.cell);
             }
             std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    /// Supervises the cell until SIGINT/SIGTERM (then stops it in order), or until a process
+    /// dies that the policy does not restart (the error names it).
+    pub fn supervise_until_interrupted(&mut self) -> Result<()> {
+        loop {
+            self.supervise()?;
+            if grasp_wire::signals::interrupted() {
+                self.stop();
+                return Ok(());
+            }
+            std::thread::sleep(Duration::from_millis(50));
         }
     }
 

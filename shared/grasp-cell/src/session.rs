@@ -3,9 +3,9 @@
 
 use crate::launcher::Cell;
 use anyhow::{Context, Result, bail};
+use grasp_cell_config::CellConfig;
 use grasp_core::outcome::{FrameOutcome, RunSummary};
 use grasp_transport::{AnyTransport, CellView};
-use grasp_wire::cell::CellConfig;
 use grasp_wire::job::JobSpec;
 use grasp_wire::messages::{JobHeader, ResultHeader, result_kind};
 use grasp_wire::{Receiver, Sender, Transport, topics};

@@ -1,7 +1,9 @@
 //! The `grasp eval` report: a JSON document other tools depend on (keys listed in the issue
 //! contract) and the same summary as a readable table.
 
+use grasp_core::config::DetectorConfig;
 use grasp_core::detect::Detected;
+use grasp_core::outcome::{FrameOutcome, RunSummary};
 use serde::Serialize;
 
 #[derive(Debug, Clone, Serialize)]
@@ -150,6 +152,36 @@ impl EvalReport {
             engine: None,
             per_image,
         }
+    }
+
+    /// The report of a run through a cell, from its frame outcomes (in frame order): the same
+    /// figures `grasp eval` gives in-process, with each frame's ingest-to-result latency as its
+    /// ms. A frame without labels (a plain image folder) counts as done and is not judged.
+    pub fn of_run(
+        dataset: String,
+        model: &std::path::Path,
+        summary: &RunSummary,
+        outcomes: Vec<FrameOutcome>,
+        det: &DetectorConfig,
+    ) -> anyhow::Result<Self> {
+        let mut rows = Vec::new();
+        let mut skipped = Vec::new();
+        for o in outcomes {
+            match (o.error, o.verdict) {
+                (Some(e), _) => skipped.push(Skipped { image: o.image, error: e }),
+                (None, Some(verdict)) => rows.push(PerImage {
+                    image: o.image,
+                    verdict,
+                    ms: Some(o.latency_ms),
+                    evaluations: Some(o.evaluations),
+                    iterations: Some(o.iterations),
+                    grasps: o.grasps,
+                }),
+                (None, None) => {}
+            }
+        }
+        let config = Some(serde_json::to_value(det)?);
+        Ok(EvalReport::new(dataset, format!("model:{}", model.display()), det.pso.top_k, rows, skipped, Some(summary.wall_s), config))
     }
 
     /// One report from several (the folds of a cross-validation): per-image rows concatenated,

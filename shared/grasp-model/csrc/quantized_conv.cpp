@@ -2,7 +2,7 @@
 // times s8 weights with int32 sums), which tch does not wrap: the weights are packed once
 // (`quantized::conv2d_prepack`, a TorchScript custom class held here as an IValue) and each
 // call runs `quantized::conv2d_relu` with the layer's calibrated output scale. On CPUs without
-// bf16 units this is the cheaper arithmetic the f32 path cannot reach (DESIGN.md, "int8").
+// bf16 units this is the cheaper arithmetic the f32 path cannot reach (DESIGN.md, "Speed").
 #include <ATen/ATen.h>
 #include <ATen/Context.h>
 #include <ATen/core/dispatch/Dispatcher.h>

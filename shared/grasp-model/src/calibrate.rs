@@ -16,7 +16,7 @@ use tch::Kind;
 /// Which per-patch maximum sets a layer's scale. On the shipped model and the sample, PSO
 /// seeds 0-3, the top-1 verdicts of int8 and f32 agreed on 253 of 264 images at 0.99, 249 at
 /// 0.999, 245 at 1.0 (the maximum) and 232-236 with 7-bit activations (weights at 127 levels;
-/// at the 63 that ship, `quantized.rs`, 250 at 0.99). DESIGN.md, "int8".
+/// at the 63 that ship, `quantized.rs`, 250 at 0.99). DESIGN.md, "Speed".
 pub const QUANTILE: f64 = 0.99;
 
 /// Particles kept per image (drawn at random from all the swarm scored there).

@@ -37,7 +37,7 @@ impl std::fmt::Display for Precision {
 
 /// What the user asks for: a precision, or `auto`: bf16 where the CPU has bf16 units; else
 /// int8 on x86 for a calibrated model (emulated bf16 is ~10x slower than f32 on an AVX2-only
-/// CPU, int8 faster: DESIGN.md, "int8"); else f32.
+/// CPU, int8 faster: DESIGN.md, "Speed"); else f32.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum PrecisionChoice {
     #[default]

@@ -40,8 +40,8 @@ impl Idle {
 
     /// How long this pause waits: the ceiling at once over a backend whose wait ends when a
     /// message arrives (spinning and short sleeps would only be wake-ups, each a context switch
-    /// on a scorer's core: 13-16% of a zenoh cell's switches per job, DESIGN.md "Idle services
-    /// wait in one sleep over zenoh"); else zero while spinning after work, then a sleep that
+    /// on a scorer's core: 13-16% of a zenoh cell's switches per job, BENCHMARKS.md "zenoh on
+    /// one host"); else zero while spinning after work, then a sleep that
     /// doubles.
     fn next_wait(&mut self, wakes_on_arrival: bool) -> Duration {
         if wakes_on_arrival {

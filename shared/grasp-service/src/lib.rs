@@ -5,7 +5,7 @@ pub mod idle;
 
 pub use idle::Idle;
 
-use grasp_wire::cell::CellConfig;
+use grasp_cell_config::CellConfig;
 use std::path::PathBuf;
 
 /// Flags every service takes.

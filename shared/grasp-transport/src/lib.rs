@@ -3,7 +3,7 @@
 //! client never name a backend. [`CellView`] watches a cell from outside and [`clean_stale`]
 //! tidies what crashed members left, for the launcher.
 
-use grasp_wire::cell::{CellConfig, TransportKind};
+use grasp_cell_config::{CellConfig, TransportKind};
 use grasp_wire::transport::{Peer, Qos, Receiver, Sender, Stop, Transport, WireError, WireHeader};
 use grasp_wire_iceoryx::Iceoryx;
 use grasp_wire_zenoh::Zenoh;
@@ -55,7 +55,7 @@ impl CellView {
     pub fn open(cfg: &CellConfig) -> Result<CellView, WireError> {
         Ok(match cfg.transport {
             TransportKind::Iceoryx2 => {
-                grasp_wire::cell::validate_cell_name(&cfg.cell).map_err(WireError::Transport)?;
+                grasp_cell_config::validate_cell_name(&cfg.cell).map_err(WireError::Transport)?;
                 CellView::Iceoryx(cfg.cell.clone())
             }
             TransportKind::Zenoh => Zenoh::observe(cfg)?.map_or(CellView::Down, CellView::Zenoh),

@@ -35,7 +35,7 @@ fn cell_prefix(cell: &str) -> String {
 }
 
 fn cell_config(cell: &str) -> Result<Config, WireError> {
-    grasp_wire::cell::validate_cell_name(cell).map_err(WireError::Transport)?;
+    grasp_cell_config::validate_cell_name(cell).map_err(WireError::Transport)?;
     let mut config = Config::default();
     config.global.prefix = FileName::new(cell_prefix(cell).as_bytes()).map_err(err)?;
     // Dead nodes are reclaimed at known points only: by the launcher before it starts and

@@ -4,8 +4,8 @@
 //! never by multicast, so parallel cells and tests stay apart.
 
 use crate::tls::{Forwarder, Terminator, tls_address};
+use grasp_cell_config::{CellConfig, ZenohConfig};
 use grasp_wire::WireError;
-use grasp_wire::cell::{CellConfig, ZenohConfig};
 use zenoh::Wait;
 
 pub struct Router {

@@ -4,8 +4,8 @@ use crate::credit::{ReceiverCredits, SenderCredits};
 use crate::keys;
 use crate::router::client_config;
 use crate::tls::Forwarder;
+use grasp_cell_config::CellConfig;
 use grasp_wire::bundle::{self, BundleWriter};
-use grasp_wire::cell::CellConfig;
 use grasp_wire::envelope;
 use grasp_wire::signals;
 use grasp_wire::transport::{Peer, Qos, Receiver, Sender, Stop, Transport, WireError, WireHeader};
@@ -33,8 +33,8 @@ const REGRANT_EVERY: Duration = Duration::from_millis(500);
 /// deeper, three more gave 42.0 / 42.9 images/s against 40.9 / 38.6 with one (2 scorers,
 /// through the router; direct links 45.5 / 47.3 against 43.5 / 44.5: `grasp bench pipeline
 /// --scorers 2 --config configs/zenoh-local.toml,ZPEER.toml`, each value twice, alternating;
-/// ZPEER as in DESIGN.md). The same deeper queue
-/// over shared memory cost iceoryx2 throughput, so it is zenoh's only (DESIGN.md, "zenoh on
+/// ZPEER as in BENCHMARKS.md). The same deeper queue
+/// over shared memory cost iceoryx2 throughput, so it is zenoh's only (BENCHMARKS.md, "zenoh on
 /// one host").
 const EXTRA_CREDIT: usize = 3;
 
@@ -101,7 +101,7 @@ impl Zenoh {
     /// Joins the cell of `cfg` as `name` (e.g. "cnn-scorer/3"): connects to its router, waiting
     /// up to `[zenoh] connect_timeout_ms`, and announces itself.
     pub fn join(cfg: &CellConfig, name: &str) -> Result<Self, WireError> {
-        grasp_wire::cell::validate_cell_name(&cfg.cell).map_err(WireError::Transport)?;
+        grasp_cell_config::validate_cell_name(&cfg.cell).map_err(WireError::Transport)?;
         let (config, tls) = client_config(&cfg.zenoh, cfg.zenoh.connect_timeout_ms)?;
         let session = zenoh::open(config).wait().map_err(|e| {
             // zenoh sees only a closed link when our TLS handshake fails: name the reason.
@@ -116,10 +116,10 @@ impl Zenoh {
     /// (the cell is not up). A configuration that cannot work (an unreadable password file, a
     /// bad endpoint) is an error naming it, never taken for a cell that is down.
     pub fn observe(cfg: &CellConfig) -> Result<Option<Self>, WireError> {
-        grasp_wire::cell::validate_cell_name(&cfg.cell).map_err(WireError::Transport)?;
+        grasp_cell_config::validate_cell_name(&cfg.cell).map_err(WireError::Transport)?;
         // A client of the router even in a cell of direct links: it only watches, and as a
         // peer it saw none of the members' tokens (a running cell read as down).
-        let watcher = grasp_wire::cell::ZenohConfig { peer_listen: Vec::new(), ..cfg.zenoh.clone() };
+        let watcher = grasp_cell_config::ZenohConfig { peer_listen: Vec::new(), ..cfg.zenoh.clone() };
         let (config, tls) = client_config(&watcher, 0)?;
         match zenoh::open(config).wait() {
             Ok(session) => Self::on(session, cfg, None, tls).map(Some),

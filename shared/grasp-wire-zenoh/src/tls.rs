@@ -13,8 +13,8 @@
 //! (`copy_bidirectional`), so a stream is never used from two tasks. zenoh's user/password
 //! authentication and access control still run inside the tunnel, at the router.
 
+use grasp_cell_config::ZenohConfig;
 use grasp_wire::WireError;
-use grasp_wire::cell::ZenohConfig;
 use rustls::pki_types::{CertificateDer, PrivateKeyDer, ServerName};
 use std::net::{SocketAddr, TcpListener as StdListener, ToSocketAddrs};
 use std::path::Path;
@@ -136,7 +136,7 @@ where
 
 /// Every socket of ours sends at once, as zenoh's own do: with Nagle's algorithm on, each small
 /// message (a batch, its scores, a credit grant) waited for the ACK of the one before, and a
-/// cell over TLS idled 41% of a job on one host (DESIGN.md, "Encrypted cells").
+/// cell over TLS idled 41% of a job on one host (BENCHMARKS.md, "Encrypted cells").
 fn no_delay(tcp: &TcpStream) {
     if let Err(e) = tcp.set_nodelay(true) {
         let peer = tcp.peer_addr().map_or_else(|_| "?".to_string(), |a| a.to_string());

@@ -12,7 +12,7 @@
 
 mod support;
 
-use grasp_wire::cell::{CellConfig, TransportKind, ZenohConfig};
+use grasp_cell_config::{CellConfig, TransportKind, ZenohConfig};
 use grasp_wire::messages::ResultHeader;
 use grasp_wire::{Qos, Receiver, Sender, Transport, topics};
 use grasp_wire_zenoh::{Router, Zenoh};

@@ -11,7 +11,7 @@
 
 mod support;
 
-use grasp_wire::cell::{CellConfig, TransportKind, ZenohConfig};
+use grasp_cell_config::{CellConfig, TransportKind, ZenohConfig};
 use grasp_wire::messages::{ScoresHeader, WorkHeader};
 use grasp_wire::{Qos, Receiver, Sender, Transport};
 use grasp_wire_zenoh::{Router, Zenoh, ZenohReceiver, ZenohSender};

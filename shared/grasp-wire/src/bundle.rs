@@ -1,7 +1,7 @@
 //! Several messages in one network send, for backends where each send is costly.
 //!
 //! Over zenoh every message costs a syscall, a wake-up and a routing step at each hop, about
-//! 100 us of CPU on one host (DESIGN.md, "zenoh on one host"), and a cell exchanges ~40 per
+//! 100 us of CPU on one host (BENCHMARKS.md, "zenoh on one host"), and a cell exchanges ~40 per
 //! image: a batch and its scores for every swarm iteration. A scorer answers a merged pass of up
 //! to eight batches at once, and the orchestrator dispatches several batches per loop, so those
 //! travel together. A bundle is records `[u32 little-endian length][message]`, one record for

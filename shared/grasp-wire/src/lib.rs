@@ -5,10 +5,11 @@
 //! sections whose lengths the header carries ([`sections`]). On every backend a message is one
 //! byte buffer ([`envelope`]): over iceoryx2 the receiving process gets a view straight into
 //! shared memory, over zenoh the same bytes cross the network. The backends live in their own
-//! crates beside this one; services only see [`Transport`].
+//! crates beside this one; services only see [`Transport`]. Its waits end with [`Stop`] once the
+//! process is asked to stop ([`signals`]): that flag is part of the trait's contract, so it lives
+//! here.
 
 pub mod bundle;
-pub mod cell;
 pub mod codec;
 pub mod envelope;
 pub mod job;

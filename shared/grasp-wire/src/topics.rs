@@ -16,7 +16,7 @@ pub const FRAMES_QOS: Qos = Qos { buffer: 1, max_senders: 2, max_receivers: 2, i
 /// Prepared frames, preprocess -> orchestrator. The one-frame buffers here and on FRAMES are
 /// the pipeline's back-pressure (a full orchestrator stops preprocessing, which stops ingest)
 /// and keep the queue short: buffers of 2 gave the same throughput and 0.3-0.5 s more latency
-/// (`grasp bench pipeline`, see DESIGN.md "Queue depth").
+/// (`grasp bench pipeline`, see BENCHMARKS.md "The distributed pipeline").
 pub const PREPARED: &str = "grasp/prepared";
 pub const PREPARED_QOS: Qos = Qos { buffer: 1, max_senders: 2, max_receivers: 2, initial_bytes: PREPARED_FRAME_BYTES + 4096 };
 

@@ -1,8 +1,8 @@
 //! What both backend test files need: waiting on a condition, and a plain zenoh client of a
 //! cell's router (no part of ours in its way) to watch or forge raw puts.
 
+use grasp_cell_config::CellConfig;
 use grasp_wire::Transport;
-use grasp_wire::cell::CellConfig;
 use grasp_wire_zenoh::Zenoh;
 use std::time::{Duration, Instant};
 use zenoh::Wait;

@@ -1,16 +1,11 @@
-//! A sweep's trials: what the sweep is (recorded in SWEEP_DIR/sweep.json so a repeated command
-//! can tell it continues the same search), running a wave of trials through the cell, and the
-//! rows of trials.parquet.
+//! What a sweep is: its search, space, base detector, objective and dataset (recorded in
+//! SWEEP_DIR/sweep.json, so that a repeated command can tell it continues the same search),
+//! the rows of trials.parquet it starts, and its table.
 
-use crate::progress::RunBar;
-use crate::run_cmd::JobSetup;
 use anyhow::{Context, Result, bail};
-use grasp_cell::{Session, new_run_name};
 use grasp_core::config::DetectorConfig;
-use grasp_core::outcome::{FrameOutcome, RunSummary};
 use grasp_store::trials::{PLAN_FILE, RUNNING, TrialRow};
 use grasp_sweep::{Objective, Search, Space};
-use grasp_wire::job::TrialRun;
 use std::path::{Path, PathBuf};
 
 /// What a sweep searches: a repeated command must describe the same one.
@@ -98,93 +93,8 @@ impl SweepPlan {
     }
 }
 
-/// A finished trial's figures.
-pub struct TrialFigures {
-    pub top1: f64,
-    pub topk: f64,
-    /// Mean preprocessing-plus-scoring time spent on each image: its cost, whatever else the
-    /// cell ran at the same time.
-    pub ms_per_image: Option<f64>,
-    pub images_per_second: Option<f64>,
-    pub evaluations_per_image: Option<f64>,
-    pub duration_s: f64,
-    /// Particles the trial's swarms evaluated, and how many of those another trial's identical
-    /// batch scored for it.
-    pub evaluations: u64,
-    pub evaluations_shared: u64,
-}
-
-pub enum TrialOutcome {
-    Complete(TrialFigures),
-    Failed(anyhow::Error),
-}
-
-fn figures(setup: &JobSetup, s: &RunSummary, outcomes: Vec<FrameOutcome>, det: &DetectorConfig) -> Result<TrialFigures> {
-    let compute: Vec<f64> = outcomes.iter().filter(|o| o.error.is_none()).map(|o| o.compute_ms).collect();
-    let ms_per_image = (!compute.is_empty()).then(|| compute.iter().sum::<f64>() / compute.len() as f64);
-    let evaluations = outcomes.iter().map(|o| o.evaluations as u64).sum();
-    let r = setup.report(s, outcomes, det)?;
-    if r.images == 0 {
-        bail!("no image of {} was judged (no labels, or every frame failed)", setup.source.display());
-    }
-    Ok(TrialFigures {
-        top1: r.accuracy_top1,
-        topk: r.accuracy_topk,
-        ms_per_image,
-        images_per_second: r.images_per_second,
-        evaluations_per_image: r.evaluations_per_image_mean,
-        duration_s: s.wall_s,
-        evaluations,
-        evaluations_shared: s.evaluations_shared,
-    })
-}
-
-/// Runs one wave of trials (index, values) as one job: its frames are read and prepared once,
-/// every trial searches each of them with its own swarm, and (with `share`) batches identical
-/// across trials are scored once. Returns each trial's outcome.
-pub fn run_wave(
-    session: &mut Session,
-    setup: &JobSetup,
-    plan: &SweepPlan,
-    out: &Path,
-    wave: &[(usize, Vec<f64>)],
-    share: bool,
-) -> Result<Vec<(usize, TrialOutcome)>> {
-    let mut done = Vec::new();
-    let mut trials = Vec::new();
-    let mut indices = Vec::new();
-    for (i, values) in wave {
-        let det = plan.detector(values);
-        if let Err(e) = det.pso.validate() {
-            done.push((*i, TrialOutcome::Failed(anyhow::anyhow!("invalid settings: {e}"))));
-            continue;
-        }
-        let (run, name) = new_run_name("trial")?;
-        // Distinct ids even within one clock tick.
-        let run = run ^ (*i as u64).rotate_left(20);
-        if !setup.quiet {
-            eprintln!("trial {i}: {}", describe(plan, values));
-        }
-        trials.push(TrialRun { run, name, out_dir: trial_dir(out, *i as u32).display().to_string(), detector: det });
-        indices.push(*i);
-    }
-    if trials.is_empty() {
-        return Ok(done);
-    }
-    let (stream, name) = new_run_name("wave")?;
-    let mut job = setup.job(stream, name, Path::new(&trials[0].out_dir), plan.base.clone(), 0.0);
-    job.trials = trials;
-    job.share_scores = share;
-    let bar = RunBar::new(setup.frames * indices.len() as u64, setup.quiet);
-    let results = session.run_runs(&job, &bar)?;
-    for ((i, result), det) in indices.into_iter().zip(results).zip(job.trials.iter().map(|t| &t.detector)) {
-        let outcome = result.and_then(|(summary, outcomes)| figures(setup, &summary, outcomes, det));
-        done.push((i, outcome.map_or_else(TrialOutcome::Failed, TrialOutcome::Complete)));
-    }
-    Ok(done)
-}
-
-fn describe(plan: &SweepPlan, values: &[f64]) -> String {
+/// The varied settings of one trial, as `name=value` pairs.
+pub fn describe(plan: &SweepPlan, values: &[f64]) -> String {
     plan.space.dims.iter().zip(values).map(|((p, _), v)| format!("{}={}", p.name(), p.format(*v))).collect::<Vec<_>>().join(" ")
 }
 

@@ -79,9 +79,9 @@ pub struct ZenohConfig {
     /// bypass the router's checks.
     pub peer_listen: Vec<String>,
     /// Small messages a service sends in one go (a scorer's answers to a merged pass, the
-    /// orchestrator's batches of one loop) travel as one zenoh put ([`crate::bundle`]): fewer
+    /// orchestrator's batches of one loop) travel as one zenoh put ((`grasp_wire::bundle`)): fewer
     /// sends and wake-ups per image: 1.07-1.08x over TCP, 1.00-1.03x with shared memory on one
-    /// host (DESIGN.md, "zenoh on one host").
+    /// host (BENCHMARKS.md, "zenoh on one host").
     pub coalesce: bool,
     /// zenoh shared memory between processes that share /dev/shm (one host): large messages
     /// (3 KB and more) travel as references instead of bytes; across hosts zenoh falls back to
@@ -279,7 +279,7 @@ impl CellConfig {
             // out) then hides behind other frames' forward passes, and each scorer's merged
             // passes stay full. With the faster forward pass, 4 + 4 left 1 scorer at 33-35
             // images/s against 38-40 with 24, and 2 scorers at 48-51 against 53-58 with 36-66
-            // (scripts/config_vs.sh, DESIGN.md "Frames in flight"). At most as many as
+            // (scripts/config_vs.sh, BENCHMARKS.md "The distributed pipeline"). At most as many as
             // a scorer caches, so a scorer that gets batches of every frame keeps them all.
             0 => (16 * scorers.max(1) + 8).min(self.scorer.cache_frames.max(1)),
             n => n,
