@@ -1,35 +1,45 @@
 # A zenoh cell as containers on a private network: a head (the router, camera-ingest,
-# preprocess, swarm-orchestrator), two scorer containers and a camera container (camera 1,
-# replaying /data). Set up, and what the variables are:
-#   bash scripts/docker_image.sh                      # base image (debootstrap) + grasp-pipeline:local
-#   export GRASP_TORCH_SITE=$(cd .libtorch/.. && pwd -P)  # torch and its nvidia libraries, mounted
-#                                                        # read-only at the same path
-#   GRASP_DATA=DIR GRASP_OUT=OUT docker compose up -d
-#   docker compose exec head grasp run --config configs/compose.toml --cameras 1 --dataset /data --out /out/run --json /out/run.json
-#   docker compose down
-# tests/compose.rs does exactly this, stops a scorer container mid-run, and checks the grasps
-# against `grasp eval`.
+# preprocess, swarm-orchestrator), scorer containers (one service, scaled) and a camera
+# container (camera 1, replaying /data). The image is self-contained (scripts/docker_image.sh);
+# only data and output are mounted, so GRASP_DATA and GRASP_OUT must be absolute paths.
+#   bash scripts/docker_image.sh
+#   GRASP_DATA=$PWD/datasets GRASP_OUT=$PWD/out/compose docker-compose up -d --scale scorer=2
+#   docker-compose exec head grasp run --config configs/compose.toml --cameras 1 --dataset /data --out /out/run
+#   docker-compose up -d --scale scorer=4      # more scorers, also during a job
+#   docker-compose down
+# The same file deploys on Docker Swarm (docs/deploy.md):
+#   docker stack deploy -c docker-compose.yml grasp
+# tests/compose.rs and tests/swarm.rs run both for real and check the grasps against `grasp eval`.
+version: "3.8"
 
 x-grasp: &grasp
   image: grasp-pipeline:local
   environment:
     RUST_LOG: info
   volumes:
-    - ${GRASP_TORCH_SITE:?set GRASP_TORCH_SITE to the site-packages folder of the set-up cache (see above)}:${GRASP_TORCH_SITE}:ro
-    - ${GRASP_DATA:-./datasets}:/data:ro
-    - ${GRASP_OUT:-./out/compose}:/out
+    - ${GRASP_DATA:-/srv/grasp/data}:/data:ro
+    - ${GRASP_OUT:-/srv/grasp/out}:/out
   networks: [cell]
+  stop_grace_period: 10s
 
 services:
   head:
     <<: *grasp
     command: ["up", "--config", "configs/compose.toml", "--role", "head", "--scorers", "0"]
-  scorer1:
+    deploy:
+      # Swarm: `head` resolves to the head task's own address. Through a virtual IP the
+      # members' zenoh links depend on IPVS, which not every kernel offers.
+      endpoint_mode: dnsrr
+  # Scorers are one service: `--scale scorer=N` (compose) or `docker service scale
+  # grasp_scorer=N` (Swarm). Each container's scorer id starts with its hostname, so replicas
+  # never share one.
+  scorer:
     <<: *grasp
     command: ["up", "--config", "configs/compose.toml", "--role", "scorers", "--scorers", "1"]
-  scorer2:
-    <<: *grasp
-    command: ["up", "--config", "configs/compose.toml", "--role", "scorers", "--scorers", "1"]
+    deploy:
+      replicas: 2
+  # Cameras have fixed ids (a job names the cameras it wants), so each camera is a service of
+  # its own: add camera2 with `--camera 2` and its own `--source`.
   camera:
     <<: *grasp
     command: ["up", "--config", "configs/compose.toml", "--role", "camera", "--camera", "1", "--source", "/data"]

@@ -1,9 +1,10 @@
-//! docker-compose.yml for real: the images are built here (scripts/docker_image.sh: a
-//! debootstrap base image, then the workspace's binaries), the compose cell comes up on its
-//! private network (a head, two scorer containers, a camera container), a job run from the
-//! head equals `grasp eval`, a scorer container stopped mid-run changes nothing, and the cell
-//! goes down leaving no container and no network behind. A machine without a working Docker
-//! engine fails this test with `docker info`'s message.
+//! The image and docker-compose.yml for real. The image is built here (scripts/docker_image.sh:
+//! a debootstrap base image, then the workspace's binaries and the libraries they load) and
+//! detects in a container that sees only its data, as on the host. The compose cell comes up on
+//! its private network (a head, four scorer containers of one service, a camera container), a
+//! job run from the head equals `grasp eval`, scaling the scorers down to one mid-run changes
+//! nothing, and the cell goes down leaving no container and no network behind. A machine
+//! without a working Docker engine fails these tests with `docker info`'s message.
 
 mod common;
 
@@ -64,40 +65,104 @@ fn docker(args: &[&str]) -> String {
     ok(&Command::new("docker").args(args).output().expect("run docker"))
 }
 
-#[test]
-fn the_compose_cell_runs_equals_eval_and_survives_a_stopped_scorer_container() {
+/// Fails the test with `docker info`'s message where no Docker engine runs.
+fn docker_ready() {
     let info = Command::new("docker").arg("info").output().expect("the docker CLI is needed for this test");
     assert!(info.status.success(), "docker info failed (this test needs a running Docker engine): {}", String::from_utf8_lossy(&info.stderr));
-    let o = Command::new("bash").arg(repo().join("scripts/docker_image.sh")).output().unwrap();
-    ok(&o);
+}
+
+/// grasp-pipeline:local from this checkout (scripts/docker_image.sh), built once per test
+/// process: the tests run in parallel threads, and one build's context would be another's.
+fn build_image() {
+    static BUILT: std::sync::OnceLock<()> = std::sync::OnceLock::new();
+    BUILT.get_or_init(|| {
+        ok(&Command::new("bash").arg(repo().join("scripts/docker_image.sh")).output().unwrap());
+    });
+}
+
+/// The compose project's containers' names for `service`, running ones only.
+fn containers(project: &str, service: &str) -> Vec<String> {
+    let out = docker(&[
+        "ps",
+        "-q",
+        "--filter",
+        &format!("label=com.docker.compose.project={project}"),
+        "--filter",
+        &format!("label=com.docker.compose.service={service}"),
+    ]);
+    out.lines().map(str::to_string).collect()
+}
+
+#[test]
+fn the_image_runs_without_the_setup_cache_and_detects_as_on_the_host() {
+    docker_ready();
+    build_image();
+    // The libraries the binaries load all come from the image, none from the build host.
+    let ldd = docker(&["run", "--rm", "--network", "none", "--entrypoint", "ldd", "grasp-pipeline:local", "/opt/grasp/bin/grasp"]);
+    assert!(!ldd.contains("not found"), "a library is missing in the image:\n{ldd}");
+    let torch = ldd.lines().find(|l| l.contains("libtorch_cpu.so")).unwrap_or_default();
+    assert!(torch.contains("=> /opt/grasp/bin/../lib/"), "libtorch comes from the image's lib folder:\n{ldd}");
+    assert!(!ldd.contains(".cache"), "a library resolves into a set-up cache:\n{ldd}");
+    // Detection in a container that sees only its data and output folders.
     let d = tempfile::tempdir().unwrap();
     let (data, out) = (d.path().join("data"), d.path().join("out"));
-    synth(&data, 30, 4);
+    synth(&data, 6, 2);
+    std::fs::create_dir_all(&out).unwrap();
+    let mut eval = eval_report(&data, &[], &d.path().join("eval.json"));
+    eval["scorer"] = "model:/opt/grasp/models/graspnet-default.gnet".into();
+    let (vd, vo) = (format!("{}:/data:ro", data.display()), format!("{}:/out", out.display()));
+    docker(&[
+        "run",
+        "--rm",
+        "--network",
+        "none",
+        "-v",
+        &vd,
+        "-v",
+        &vo,
+        "grasp-pipeline:local",
+        "eval",
+        "--dataset",
+        "/data",
+        "--quiet",
+        "--json",
+        "/out/eval.json",
+    ]);
+    assert_same_detections(&eval, &json(&out.join("eval.json")));
+}
+
+#[test]
+fn the_compose_cell_scales_its_scorers_mid_job_and_equals_eval() {
+    docker_ready();
+    build_image();
+    let d = tempfile::tempdir().unwrap();
+    let (data, out) = (d.path().join("data"), d.path().join("out"));
+    synth(&data, 40, 4);
     std::fs::create_dir_all(&out).unwrap();
     let mut eval = eval_report(&data, &[], &d.path().join("eval.json"));
     // The image carries a copy of the shipped model (same bytes, so the job's fingerprint
     // check passes) under its own path.
     eval["scorer"] = "model:/opt/grasp/models/graspnet-default.gnet".into();
-    let libtorch = repo().join(".libtorch").canonicalize().expect("the set-up cache's libtorch (.libtorch) for the containers to mount");
-    let site = libtorch.parent().expect("libtorch sits in a site-packages folder").to_path_buf();
     // Letters and digits only: compose v1 drops anything else from project names.
     let project = format!("grasptest{}", std::process::id());
     let compose = Compose {
         project: project.clone(),
-        env: vec![
-            ("GRASP_TORCH_SITE".into(), site.display().to_string()),
-            ("GRASP_DATA".into(), data.display().to_string()),
-            ("GRASP_OUT".into(), out.display().to_string()),
-        ],
+        env: vec![("GRASP_DATA".into(), data.display().to_string()), ("GRASP_OUT".into(), out.display().to_string())],
     };
-    ok(&compose.run(&["up", "-d"]));
-    for s in ["head", "scorer1", "scorer2", "camera"] {
+    let scale = |n: usize| {
+        let t0 = std::time::Instant::now();
+        ok(&compose.run(&["up", "-d", "--no-recreate", "--scale", &format!("scorer={n}")]));
+        t0.elapsed()
+    };
+    scale(4);
+    for s in ["head", "scorer", "camera"] {
         wait_for(180, &format!("compose service {s} to be up"), || {
             let logs = compose.logs(s);
             assert!(!logs.contains("error:"), "{s} failed:\n{logs}");
-            logs.contains(" up (")
+            logs.matches(" up (").count() >= if s == "scorer" { 4 } else { 1 }
         });
     }
+    assert_eq!(containers(&project, "scorer").len(), 4, "--scale scorer=4 runs four scorer containers");
     let job = |name: &str| {
         let mut c = compose.command();
         c.args(["exec", "-T", "head", "grasp", "run", "--config", "configs/compose.toml", "--cameras", "1", "--dataset", "/data"]).args([
@@ -110,25 +175,28 @@ fn the_compose_cell_runs_equals_eval_and_survives_a_stopped_scorer_container() {
         c
     };
 
-    // 1. A job through the containers equals eval.
+    // 1. A job through four scorer containers equals eval.
     ok(&job("run1").output().unwrap());
     assert_same_detections(&eval, &json(&out.join("run1.json")));
     let s = json(&out.join("run1/run.json"));
-    assert_eq!(s["batches_by_scorer"].as_object().unwrap().len(), 2, "both scorer containers worked: {s}");
+    assert_eq!(s["batches_by_scorer"].as_object().unwrap().len(), 4, "every scorer container worked: {s}");
 
-    // 2. A scorer container stopped mid-run (once the first results are on disk): same grasps.
-    // The camera replays at 8 frames/s, so the run lasts a few seconds.
-    let mut run = job("run2").args(["--rate", "8"]).spawn().unwrap();
+    // 2. Scaled down to one scorer mid-run, once the first results are on disk. The camera
+    // replays at 4 frames/s, so the run lasts 10 s whatever the CPU's speed: the scale-down
+    // lands inside it.
+    let mut run = job("run2").args(["--rate", "4"]).spawn().unwrap();
     wait_for(120, "the first results of run2", || {
         std::fs::read_dir(out.join("run2")).map(|r| r.flatten().any(|e| e.file_name().to_string_lossy().starts_with("results-"))).unwrap_or(false)
     });
-    assert!(!out.join("run2/run.json").exists(), "run2 ended before a scorer could be stopped");
-    ok(&compose.run(&["stop", "-t", "5", "scorer1"]));
+    assert!(!out.join("run2/run.json").exists(), "run2 ended before its scorers could be scaled down");
+    let took = scale(1);
+    eprintln!("scaling the scorers from 4 to 1 mid-job took {:.1} s", took.as_secs_f64());
+    assert_eq!(containers(&project, "scorer").len(), 1, "--scale scorer=1 leaves one scorer container");
     let status = run.wait().unwrap();
-    assert!(status.success(), "run2 failed after a scorer container was stopped: {status}");
+    assert!(status.success(), "run2 failed after its scorers were scaled down: {status}");
     assert_same_detections(&eval, &json(&out.join("run2.json")));
     let s = json(&out.join("run2/run.json"));
-    assert!(!s["scorers_lost"].as_array().unwrap().is_empty(), "the orchestrator noticed the stopped scorer: {s}");
+    assert_eq!(s["scorers_lost"].as_array().unwrap().len(), 3, "the orchestrator saw the three stopped scorers leave: {s}");
 
     // 3. Down: no container and no network of the project is left.
     ok(&compose.run(&["down", "-v", "--remove-orphans", "-t", "10"]));

@@ -1,0 +1,138 @@
+//! docker-compose.yml on Docker Swarm, for real, on a one-node swarm of this machine's daemon
+//! (initialised here when the daemon is in none, and left again at the end): the stack deploys
+//! from the local image without a registry, a job run from the head equals `grasp eval`,
+//! `docker service scale` mid-job and a scorer task killed with `docker kill` change no grasp,
+//! Swarm restarts the killed task, and `docker stack rm` leaves no container, network or volume.
+//! A machine without a working Docker engine fails this test with `docker info`'s message.
+
+mod common;
+
+use common::*;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").canonicalize().unwrap()
+}
+
+fn docker(args: &[&str]) -> String {
+    ok(&Command::new("docker").args(args).output().expect("run docker"))
+}
+
+/// A deployed stack: removed on drop (whatever failed), and the swarm left if this test made it.
+struct Stack {
+    name: String,
+    made_the_swarm: bool,
+}
+
+impl Stack {
+    fn label(&self) -> String {
+        format!("label=com.docker.stack.namespace={}", self.name)
+    }
+
+    /// Running containers of one of the stack's services.
+    fn containers(&self, service: &str) -> Vec<String> {
+        let svc = format!("label=com.docker.swarm.service.name={}_{service}", self.name);
+        docker(&["ps", "-q", "--filter", &self.label(), "--filter", &svc]).lines().map(str::to_string).collect()
+    }
+
+    fn logs(&self, service: &str) -> String {
+        let o = Command::new("docker").args(["service", "logs", "--raw", &format!("{}_{service}", self.name)]).output().unwrap();
+        String::from_utf8_lossy(&o.stdout).to_string() + &String::from_utf8_lossy(&o.stderr)
+    }
+
+    /// Whether nothing of the stack is left: containers, networks, volumes.
+    fn gone(&self) -> bool {
+        let l = self.label();
+        [docker(&["ps", "-aq", "--filter", &l]), docker(&["network", "ls", "-q", "--filter", &l]), docker(&["volume", "ls", "-q", "--filter", &l])]
+            .iter()
+            .all(|s| s.trim().is_empty())
+    }
+}
+
+impl Drop for Stack {
+    fn drop(&mut self) {
+        let _ = Command::new("docker").args(["stack", "rm", &self.name]).output();
+        let start = std::time::Instant::now();
+        while !self.gone() && start.elapsed().as_secs() < 60 {
+            std::thread::sleep(std::time::Duration::from_millis(500));
+        }
+        if self.made_the_swarm {
+            let _ = Command::new("docker").args(["swarm", "leave", "--force"]).output();
+        }
+    }
+}
+
+#[test]
+fn the_stack_deploys_scales_mid_job_survives_a_killed_task_and_leaves_nothing() {
+    let info = Command::new("docker").arg("info").output().expect("the docker CLI is needed for this test");
+    assert!(info.status.success(), "docker info failed (this test needs a running Docker engine): {}", String::from_utf8_lossy(&info.stderr));
+    ok(&Command::new("bash").arg(repo().join("scripts/docker_image.sh")).output().unwrap());
+    let state = docker(&["info", "--format", "{{.Swarm.LocalNodeState}}"]);
+    let made_the_swarm = state.trim() != "active";
+    if made_the_swarm {
+        docker(&["swarm", "init", "--advertise-addr", "127.0.0.1"]);
+    }
+    let d = tempfile::tempdir().unwrap();
+    let (data, out) = (d.path().join("data"), d.path().join("out"));
+    synth(&data, 40, 4);
+    std::fs::create_dir_all(&out).unwrap();
+    let mut eval = eval_report(&data, &[], &d.path().join("eval.json"));
+    eval["scorer"] = "model:/opt/grasp/models/graspnet-default.gnet".into();
+    let stack = Stack { name: format!("grasptest{}", std::process::id()), made_the_swarm };
+    let deploy = Command::new("docker")
+        .args(["stack", "deploy", "-c"])
+        .arg(repo().join("docker-compose.yml"))
+        .arg(&stack.name)
+        .env("GRASP_DATA", &data)
+        .env("GRASP_OUT", &out)
+        .current_dir(repo())
+        .output()
+        .unwrap();
+    ok(&deploy);
+    for (s, n) in [("head", 1), ("scorer", 2), ("camera", 1)] {
+        wait_for(240, &format!("{n} task(s) of {s} up"), || stack.logs(s).matches(" up (").count() >= n);
+    }
+    let head = stack.containers("head").pop().expect("the head's container runs");
+    let job = |name: &str| {
+        let mut c = Command::new("docker");
+        c.args(["exec", &head, "grasp", "run", "--config", "configs/compose.toml", "--cameras", "1", "--dataset", "/data", "--quiet"]).args([
+            "--out",
+            &format!("/out/{name}"),
+            "--json",
+            &format!("/out/{name}.json"),
+        ]);
+        c
+    };
+
+    // 1. A job run from the head equals eval.
+    ok(&job("run1").output().unwrap());
+    assert_same_detections(&eval, &json(&out.join("run1.json")));
+    assert_eq!(json(&out.join("run1/run.json"))["batches_by_scorer"].as_object().unwrap().len(), 2, "both scorer tasks worked");
+
+    // 2. Mid-job (the camera replays at 4 frames/s, so the run lasts 10 s): two more scorers,
+    // then one scorer task killed. The grasps do not change.
+    let mut run = job("run2").args(["--rate", "4"]).spawn().unwrap();
+    wait_for(120, "the first results of run2", || {
+        std::fs::read_dir(out.join("run2")).map(|r| r.flatten().any(|e| e.file_name().to_string_lossy().starts_with("results-"))).unwrap_or(false)
+    });
+    assert!(!out.join("run2/run.json").exists(), "run2 ended before the scorers could be scaled");
+    docker(&["service", "scale", "--detach", &format!("{}_scorer=4", stack.name)]);
+    let victim = stack.containers("scorer").first().cloned().expect("a scorer task runs");
+    docker(&["kill", &victim]);
+    let status = run.wait().unwrap();
+    assert!(status.success(), "run2 failed after scaling and a killed scorer task: {status}");
+    assert_same_detections(&eval, &json(&out.join("run2.json")));
+    let s = json(&out.join("run2/run.json"));
+    assert!(!s["scorers_lost"].as_array().unwrap().is_empty(), "the orchestrator saw the killed scorer go: {s}");
+
+    // 3. Swarm replaces the killed task: four scorer tasks run, none of them the killed one.
+    wait_for(120, "four scorer tasks running again", || {
+        let c = stack.containers("scorer");
+        c.len() == 4 && !c.contains(&victim)
+    });
+
+    // 4. stack rm leaves nothing.
+    docker(&["stack", "rm", &stack.name]);
+    wait_for(120, "the stack's containers, networks and volumes to go", || stack.gone());
+}
