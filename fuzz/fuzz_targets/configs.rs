@@ -3,7 +3,7 @@
 #![no_main]
 libfuzzer_sys::fuzz_target!(|data: &[u8]| {
     let text = String::from_utf8_lossy(data);
-    if let Ok(c) = toml::from_str::<grasp_wire::cell::CellConfig>(&text) {
+    if let Ok(c) = toml::from_str::<grasp_cell_config::CellConfig>(&text) {
         if c.validate().is_ok() {
             let _ = c.frames_in_flight(c.scorers);
         }
