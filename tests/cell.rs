@@ -258,7 +258,12 @@ fn a_service_left_half_created_by_a_killed_process_does_not_block_the_topic() {
     use grasp_wire::{Transport, topics};
     let cell = "e2e-halfmade";
     let mut ingest = Command::new(bin("camera-ingest")).args(["--cell", cell]).spawn().unwrap();
-    wait_for(30, "camera-ingest to join", || Iceoryx::live_nodes(cell).unwrap().iter().any(|p| p.name == topics::INGEST_NODE));
+    // Its node joins before it opens its topics: wait for both topics' service files (jobs in,
+    // frames out), whatever the machine's speed.
+    wait_for(30, "camera-ingest to join and open its two topics", || {
+        Iceoryx::live_nodes(cell).unwrap().iter().any(|p| p.name == topics::INGEST_NODE)
+            && cell_files(cell).iter().filter(|f| f.ends_with(".service")).count() >= 2
+    });
     kill(ingest.id() as i32, libc::SIGKILL);
     ingest.wait().unwrap();
     let services: Vec<String> = cell_files(cell).into_iter().filter(|f| f.ends_with(".service")).collect();

@@ -28,3 +28,9 @@ pub fn dataset_or_default(given: Option<PathBuf>) -> anyhow::Result<PathBuf> {
         anyhow::anyhow!("no --dataset given and the default {DEFAULT_DATASET} does not exist (use `grasp synth --out DIR` for synthetic data)")
     })
 }
+
+/// This build's git revision (build.rs), which every job records; "unknown" outside a checkout.
+pub const REVISION: &str = match option_env!("GRASP_REVISION") {
+    Some(r) => r,
+    None => "unknown",
+};

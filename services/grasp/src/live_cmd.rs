@@ -71,6 +71,7 @@ pub fn live(a: LiveArgs) -> Result<()> {
                 config_path: Some(path.clone()),
                 model,
                 runs,
+                revision: crate::defaults::REVISION.to_string(),
             };
             std::fs::create_dir_all(&o.runs).with_context(|| format!("cannot create {}", o.runs.display()))?;
             let through = grasp_live::through_cell::ThroughCell::open(&o, &cfg, scorers.input())?;

@@ -124,6 +124,7 @@ impl JobArgs {
             no_scorer_timeout: Duration::from_secs_f64(self.no_scorer_timeout.max(0.1)),
             quiet: self.quiet,
             cameras: self.cameras.clone(),
+            revision: crate::defaults::REVISION.to_string(),
         };
         JobSetup::new(cfg, self.cell.config.clone(), detector, model, &source, options)
     }

@@ -21,6 +21,8 @@ pub struct JobOptions {
     pub quiet: bool,
     /// The cameras whose frames make up each run (empty: camera 0, the head's).
     pub cameras: Vec<u32>,
+    /// The client build's git revision, recorded in every run's job and Parquet footers.
+    pub revision: String,
 }
 
 pub struct JobSetup {
@@ -83,7 +85,7 @@ impl JobSetup {
             model: self.model.display().to_string(),
             model_fingerprint: self.model_fingerprint.clone(),
             input: self.input,
-            revision: option_env!("GRASP_REVISION").unwrap_or("unknown").to_string(),
+            revision: self.options.revision.clone(),
             log_candidates: self.options.log_candidates,
             live: false,
             resume: false,

@@ -45,6 +45,8 @@ pub struct CellOptions {
     pub in_flight: usize,
     /// The cell's log when the live service starts the cell.
     pub log: PathBuf,
+    /// The client build's git revision, recorded in the session's run.
+    pub revision: String,
 }
 
 pub struct ThroughCell {
@@ -82,7 +84,7 @@ impl ThroughCell {
             model: o.model.display().to_string(),
             model_fingerprint: format!("{:016x}", grasp_core::rng::fnv1a64(&bytes)),
             input,
-            revision: option_env!("GRASP_REVISION").unwrap_or("unknown").to_string(),
+            revision: o.revision.clone(),
             log_candidates: false,
             live: true,
             resume: false,
