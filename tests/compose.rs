@@ -8,13 +8,9 @@
 
 mod common;
 
+use common::docker::*;
 use common::*;
-use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
-
-fn repo() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").canonicalize().unwrap()
-}
 
 /// `docker compose` for this test's project, with the variables docker-compose.yml reads.
 struct Compose {
@@ -61,25 +57,6 @@ impl Drop for Compose {
     }
 }
 
-fn docker(args: &[&str]) -> String {
-    ok(&Command::new("docker").args(args).output().expect("run docker"))
-}
-
-/// Fails the test with `docker info`'s message where no Docker engine runs.
-fn docker_ready() {
-    let info = Command::new("docker").arg("info").output().expect("the docker CLI is needed for this test");
-    assert!(info.status.success(), "docker info failed (this test needs a running Docker engine): {}", String::from_utf8_lossy(&info.stderr));
-}
-
-/// grasp-pipeline:local from this checkout (scripts/docker_image.sh), built once per test
-/// process: the tests run in parallel threads, and one build's context would be another's.
-fn build_image() {
-    static BUILT: std::sync::OnceLock<()> = std::sync::OnceLock::new();
-    BUILT.get_or_init(|| {
-        ok(&Command::new("bash").arg(repo().join("scripts/docker_image.sh")).output().unwrap());
-    });
-}
-
 /// The compose project's containers' names for `service`, running ones only.
 fn containers(project: &str, service: &str) -> Vec<String> {
     let out = docker(&[
@@ -105,11 +82,7 @@ fn the_image_runs_without_the_setup_cache_and_detects_as_on_the_host() {
     assert!(!ldd.contains(".cache"), "a library resolves into a set-up cache:\n{ldd}");
     // Detection in a container that sees only its data and output folders.
     let d = tempfile::tempdir().unwrap();
-    let (data, out) = (d.path().join("data"), d.path().join("out"));
-    synth(&data, 6, 2);
-    std::fs::create_dir_all(&out).unwrap();
-    let mut eval = eval_report(&data, &[], &d.path().join("eval.json"));
-    eval["scorer"] = "model:/opt/grasp/models/graspnet-default.gnet".into();
+    let (data, out, eval) = data_out_and_eval(d.path(), 6, 2);
     let (vd, vo) = (format!("{}:/data:ro", data.display()), format!("{}:/out", out.display()));
     docker(&[
         "run",
@@ -136,13 +109,7 @@ fn the_compose_cell_scales_its_scorers_mid_job_and_equals_eval() {
     docker_ready();
     build_image();
     let d = tempfile::tempdir().unwrap();
-    let (data, out) = (d.path().join("data"), d.path().join("out"));
-    synth(&data, 40, 4);
-    std::fs::create_dir_all(&out).unwrap();
-    let mut eval = eval_report(&data, &[], &d.path().join("eval.json"));
-    // The image carries a copy of the shipped model (same bytes, so the job's fingerprint
-    // check passes) under its own path.
-    eval["scorer"] = "model:/opt/grasp/models/graspnet-default.gnet".into();
+    let (data, out, eval) = data_out_and_eval(d.path(), 40, 4);
     // Letters and digits only: compose v1 drops anything else from project names.
     let project = format!("grasptest{}", std::process::id());
     let compose = Compose {

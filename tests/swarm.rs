@@ -7,17 +7,9 @@
 
 mod common;
 
+use common::docker::*;
 use common::*;
-use std::path::{Path, PathBuf};
 use std::process::Command;
-
-fn repo() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").canonicalize().unwrap()
-}
-
-fn docker(args: &[&str]) -> String {
-    ok(&Command::new("docker").args(args).output().expect("run docker"))
-}
 
 /// A deployed stack: removed on drop (whatever failed), and the swarm left if this test made it.
 struct Stack {
@@ -65,20 +57,15 @@ impl Drop for Stack {
 
 #[test]
 fn the_stack_deploys_scales_mid_job_survives_a_killed_task_and_leaves_nothing() {
-    let info = Command::new("docker").arg("info").output().expect("the docker CLI is needed for this test");
-    assert!(info.status.success(), "docker info failed (this test needs a running Docker engine): {}", String::from_utf8_lossy(&info.stderr));
-    ok(&Command::new("bash").arg(repo().join("scripts/docker_image.sh")).output().unwrap());
+    docker_ready();
+    build_image();
     let state = docker(&["info", "--format", "{{.Swarm.LocalNodeState}}"]);
     let made_the_swarm = state.trim() != "active";
     if made_the_swarm {
         docker(&["swarm", "init", "--advertise-addr", "127.0.0.1"]);
     }
     let d = tempfile::tempdir().unwrap();
-    let (data, out) = (d.path().join("data"), d.path().join("out"));
-    synth(&data, 40, 4);
-    std::fs::create_dir_all(&out).unwrap();
-    let mut eval = eval_report(&data, &[], &d.path().join("eval.json"));
-    eval["scorer"] = "model:/opt/grasp/models/graspnet-default.gnet".into();
+    let (data, out, eval) = data_out_and_eval(d.path(), 40, 4);
     let stack = Stack { name: format!("grasptest{}", std::process::id()), made_the_swarm };
     let deploy = Command::new("docker")
         .args(["stack", "deploy", "-c"])

@@ -172,7 +172,7 @@ pub fn run(a: RunArgs) -> Result<()> {
             let (dir, earlier) = resume::earlier_job(dir)?;
             let setup = a.job.resolve_with(&a.flags, Some(&earlier))?;
             let job = resume::resumed_job(&dir, earlier, &setup.model_fingerprint)?;
-            if !setup.quiet() {
+            if !setup.options.quiet {
                 eprintln!("resuming {}: {} frame(s) already done", dir.display(), job.skip_frames.len());
             }
             (setup, job, dir)
@@ -192,7 +192,7 @@ pub fn run(a: RunArgs) -> Result<()> {
         }
     };
     let mut session = setup.open_session(&out.join("cell.log"))?;
-    let outcome = session.run_job(&job, &RunBar::new(setup.frames.saturating_sub(job.skip_frames.len() as u64), setup.quiet()));
+    let outcome = session.run_job(&job, &RunBar::new(setup.frames.saturating_sub(job.skip_frames.len() as u64), setup.options.quiet));
     session.close();
     // Every frame's outcome, the earlier attempts' ones (a resumed run) read from its files.
     let (summary, outcomes) = outcome?;

@@ -66,10 +66,6 @@ impl JobSetup {
         Ok(s)
     }
 
-    pub fn quiet(&self) -> bool {
-        self.options.quiet
-    }
-
     /// The job for one run of `detector` into `out`.
     pub fn job(&self, run: u64, name: String, out: &Path, detector: DetectorConfig, rate_hz: f64) -> JobSpec {
         let cameras = &self.options.cameras;

@@ -43,7 +43,7 @@ pub fn run_sweep(setup: &JobSetup, plan: &SweepPlan, out: &Path, opts: &SweepOpt
     if opts.trials == 0 || opts.parallel == 0 {
         bail!("a sweep needs at least 1 trial and 1 trial in flight");
     }
-    let quiet = setup.quiet();
+    let quiet = setup.options.quiet;
     let mut rows = grasp_store::read_trials(out)?;
     for r in rows.iter_mut().filter(|r| r.state == RUNNING || r.state == FAILED) {
         if !quiet {
@@ -183,7 +183,7 @@ fn run_wave(
         let (run, name) = new_run_name("trial")?;
         // Distinct ids even within one clock tick.
         let run = run ^ (*i as u64).rotate_left(20);
-        if !setup.quiet() {
+        if !setup.options.quiet {
             eprintln!("trial {i}: {}", describe(plan, values));
         }
         trials.push(TrialRun { run, name, out_dir: trial_dir(out, *i as u32).display().to_string(), detector: det });
