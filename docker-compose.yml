@@ -6,6 +6,7 @@
 #   GRASP_DATA=$PWD/datasets GRASP_OUT=$PWD/out/compose docker-compose up -d --scale scorer=2
 #   docker-compose exec head grasp run --config configs/compose.toml --cameras 1 --dataset /data --out /out/run
 #   docker-compose up -d --scale scorer=4      # more scorers, also during a job
+#   docker-compose exec head grasp status --config configs/compose.toml   # members and work
 #   docker-compose down
 # The same file deploys on Docker Swarm (docs/deploy.md):
 #   docker stack deploy -c docker-compose.yml grasp
@@ -22,10 +23,22 @@ x-grasp: &grasp
   networks: [cell]
   stop_grace_period: 10s
 
+# Health: `grasp status --expect ROLE --here` reads the cell's member list (it joins nothing)
+# and fails unless this container's members are up.
+x-health: &health
+  interval: 10s
+  timeout: 10s
+  retries: 3
+  start_period: 60s
+
 services:
   head:
     <<: *grasp
     command: ["up", "--config", "configs/compose.toml", "--role", "head", "--scorers", "0"]
+    healthcheck:
+      <<: *health
+      test: ["CMD", "grasp", "status", "--config", "configs/compose.toml", "--here",
+             "--expect", "camera-ingest", "--expect", "preprocess", "--expect", "swarm-orchestrator"]
     deploy:
       # Swarm: `head` resolves to the head task's own address. Through a virtual IP the
       # members' zenoh links depend on IPVS, which not every kernel offers.
@@ -36,6 +49,9 @@ services:
   scorer:
     <<: *grasp
     command: ["up", "--config", "configs/compose.toml", "--role", "scorers", "--scorers", "1"]
+    healthcheck:
+      <<: *health
+      test: ["CMD", "grasp", "status", "--config", "configs/compose.toml", "--here", "--expect", "cnn-scorer"]
     deploy:
       replicas: 2
   # Cameras have fixed ids (a job names the cameras it wants), so each camera is a service of
@@ -43,6 +59,9 @@ services:
   camera:
     <<: *grasp
     command: ["up", "--config", "configs/compose.toml", "--role", "camera", "--camera", "1", "--source", "/data"]
+    healthcheck:
+      <<: *health
+      test: ["CMD", "grasp", "status", "--config", "configs/compose.toml", "--here", "--expect", "camera-ingest"]
 
 networks:
   cell:

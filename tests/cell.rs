@@ -261,7 +261,7 @@ fn a_service_left_half_created_by_a_killed_process_does_not_block_the_topic() {
     // Its node joins before it opens its topics: wait for both topics' service files (jobs in,
     // frames out), whatever the machine's speed.
     wait_for(30, "camera-ingest to join and open its two topics", || {
-        Iceoryx::live_nodes(cell).unwrap().iter().any(|p| p.name == topics::INGEST_NODE)
+        Iceoryx::live_nodes(cell).unwrap().iter().any(|p| p.name == topics::ingest_node(0))
             && cell_files(cell).iter().filter(|f| f.ends_with(".service")).count() >= 2
     });
     kill(ingest.id() as i32, libc::SIGKILL);

@@ -130,6 +130,30 @@ fn the_compose_cell_scales_its_scorers_mid_job_and_equals_eval() {
         });
     }
     assert_eq!(containers(&project, "scorer").len(), 4, "--scale scorer=4 runs four scorer containers");
+    // Every container's health check (`grasp status --expect ... --here`) passes.
+    let all: Vec<String> = ["head", "scorer", "camera"].iter().flat_map(|s| containers(&project, s)).collect();
+    wait_for(120, "every container to be healthy", || {
+        all.iter().all(|c| docker(&["inspect", "--format", "{{.State.Health.Status}}", c]).trim() == "healthy")
+    });
+    // `grasp status` in the head sees every member, each on its own container's host.
+    let status = ok(&compose.run(&["exec", "-T", "head", "grasp", "status", "--config", "configs/compose.toml", "--json"]));
+    let st: serde_json::Value = serde_json::from_str(&status).unwrap();
+    let members = st["members"].as_array().unwrap();
+    let hosts = |role: &str| -> Vec<String> {
+        let mut h: Vec<String> = members.iter().filter(|m| m["role"] == role).map(|m| m["host"].as_str().unwrap().to_string()).collect();
+        h.sort();
+        h
+    };
+    let short_ids = |service: &str| -> Vec<String> {
+        let mut h: Vec<String> = containers(&project, service).iter().map(|c| c[..12].to_string()).collect();
+        h.sort();
+        h
+    };
+    assert_eq!(hosts("cnn-scorer"), short_ids("scorer"), "one scorer per scorer container: {st:#}");
+    assert_eq!(hosts("swarm-orchestrator"), short_ids("head"), "{st:#}");
+    let mut cameras: Vec<String> = members.iter().filter(|m| m["role"] == "camera-ingest").map(|m| m["id"].as_str().unwrap().to_string()).collect();
+    cameras.sort();
+    assert_eq!(cameras, ["0", "1"], "the head's camera and the camera container's: {st:#}");
     let job = |name: &str| {
         let mut c = compose.command();
         c.args(["exec", "-T", "head", "grasp", "run", "--config", "configs/compose.toml", "--cameras", "1", "--dataset", "/data"]).args([
@@ -147,6 +171,12 @@ fn the_compose_cell_scales_its_scorers_mid_job_and_equals_eval() {
     assert_same_detections(&eval, &json(&out.join("run1.json")));
     let s = json(&out.join("run1/run.json"));
     assert_eq!(s["batches_by_scorer"].as_object().unwrap().len(), 4, "every scorer container worked: {s}");
+    // The head's metrics (configs/compose.toml listens on the cell's network), fetched inside
+    // the head with bash's /dev/tcp: camera 1's 40 frames, and a batch count per scorer.
+    let fetch = "exec 3<>/dev/tcp/127.0.0.1/9464; printf 'GET /metrics HTTP/1.0\\r\\n\\r\\n' >&3; cat <&3";
+    let metrics = ok(&compose.run(&["exec", "-T", "head", "bash", "-c", fetch]));
+    assert!(metrics.contains("grasp_frames_done_total{camera=\"1\"} 40"), "{metrics}");
+    assert_eq!(metrics.lines().filter(|l| l.starts_with("grasp_scorer_batches_total{")).count(), 4, "{metrics}");
 
     // 2. Scaled down to one scorer mid-run, once the first results are on disk. The camera
     // replays at 4 frames/s, so the run lasts 10 s whatever the CPU's speed: the scale-down
@@ -164,6 +194,7 @@ fn the_compose_cell_scales_its_scorers_mid_job_and_equals_eval() {
     assert_same_detections(&eval, &json(&out.join("run2.json")));
     let s = json(&out.join("run2/run.json"));
     assert_eq!(s["scorers_lost"].as_array().unwrap().len(), 3, "the orchestrator saw the three stopped scorers leave: {s}");
+    eprintln!("batches sent again after the scale-down: {}", s["batches_resent"]);
 
     // 3. Down: no container and no network of the project is left.
     ok(&compose.run(&["down", "-v", "--remove-orphans", "-t", "10"]));

@@ -185,7 +185,7 @@ fn frames_per_camera(run_dir: &Path) -> String {
 }
 
 #[test]
-fn two_camera_hosts_are_searched_at_once_and_each_cameras_grasps_equal_eval() {
+fn two_camera_hosts_are_searched_at_once_and_each_cameras_grasps_equal_eval_and_status_finds_every_member() {
     let d = tempfile::tempdir().unwrap();
     let (a, b) = (d.path().join("cam1"), d.path().join("cam2"));
     synth(&a, 6, 3);
@@ -225,5 +225,52 @@ fn two_camera_hosts_are_searched_at_once_and_each_cameras_grasps_equal_eval() {
         assert_eq!(got["grasps"], want["grasps"], "grasps of {}", want["image"]);
     }
     assert_eq!(frames_per_camera(&run_dir), "[(1, 6), (2, 5)]");
+
+    // `grasp status` from a scorer host lists every member on the host it runs on, with the
+    // pid of a child of that host's launcher, and each camera's frames.
+    let status = hosts.command("sa", &bin("grasp")).args(["status", "--config", config.to_str().unwrap(), "--json"]).output().unwrap();
+    let s: serde_json::Value = serde_json::from_str(&ok(&status)).unwrap();
+    let members = s["members"].as_array().unwrap();
+    let on = |m: &serde_json::Value| (m["role"].as_str().unwrap().to_string(), m["host"].as_str().unwrap().to_string());
+    let mut got: Vec<(String, String)> = members.iter().map(on).collect();
+    got.sort();
+    let mut want: Vec<(String, String)> = [
+        ("camera-ingest", "ca"),
+        ("camera-ingest", "cb"),
+        ("camera-ingest", "head"),
+        ("cnn-scorer", "sa"),
+        ("cnn-scorer", "sb"),
+        ("preprocess", "head"),
+        ("swarm-orchestrator", "head"),
+    ]
+    .iter()
+    .map(|(r, h)| (r.to_string(), h.to_string()))
+    .collect();
+    want.sort();
+    assert_eq!(got, want, "{s:#}");
+    let launcher_of = |host: &str| launchers[["head", "ca", "cb", "sa", "sb"].iter().position(|h| *h == host).unwrap()].pid();
+    for m in members {
+        let pid = m["pid"].as_i64().unwrap() as i32;
+        let host = m["host"].as_str().unwrap();
+        assert_eq!(parent_of(pid), Some(launcher_of(host)), "{m} is a child of {host}'s launcher");
+        if m["role"] == "camera-ingest" {
+            let id = m["id"].as_str().unwrap();
+            assert_eq!(
+                id,
+                match host {
+                    "ca" => "1",
+                    "cb" => "2",
+                    _ => "0",
+                },
+                "{m}"
+            );
+        }
+        if m["role"] == "cnn-scorer" {
+            assert!(m["id"].as_str().unwrap().starts_with(&format!("{host}-")), "a scorer's id starts with its host's name: {m}");
+        }
+    }
+    let cameras = &s["work"]["cameras"];
+    assert_eq!((cameras[0]["camera"].as_u64(), cameras[0]["frames_done"].as_u64()), (Some(1), Some(6)), "{s:#}");
+    assert_eq!((cameras[1]["camera"].as_u64(), cameras[1]["frames_done"].as_u64()), (Some(2), Some(5)), "{s:#}");
     drop(launchers);
 }

@@ -103,4 +103,12 @@ fn a_scrape_during_a_job_parses_and_the_frame_counters_equal_the_runs_frames() {
     assert!(after["grasp_batches_total{}"].as_f64().unwrap() >= rows, "at least one batch per frame: {after}");
     assert!(after["grasp_batch_round_trip_seconds_count{}"].as_f64().unwrap() >= rows);
     assert_eq!(after["grasp_scorers{}"].as_f64(), Some(1.0));
+    // Per scorer: its batches add up to all batches, and it was busy.
+    let per_scorer = |prefix: &str| -> Vec<f64> {
+        after.as_object().unwrap().iter().filter(|(k, _)| k.starts_with(prefix)).map(|(_, v)| v.as_f64().unwrap()).collect()
+    };
+    let batches = per_scorer("grasp_scorer_batches_total{\"scorer\"");
+    assert_eq!(batches.len(), 1, "one scorer: {after}");
+    assert_eq!(batches.iter().sum::<f64>(), after["grasp_batches_total{}"].as_f64().unwrap());
+    assert!(per_scorer("grasp_scorer_busy_seconds_total{\"scorer\"")[0] > 0.0, "{after}");
 }

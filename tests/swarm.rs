@@ -118,6 +118,25 @@ fn the_stack_deploys_scales_mid_job_survives_a_killed_task_and_leaves_nothing() 
         let c = stack.containers("scorer");
         c.len() == 4 && !c.contains(&victim)
     });
+    // ... and `grasp status` in the head lists the four, each on its task's container, and
+    // counts the killed one as gone; every task's health check passes.
+    let mut st = serde_json::Value::Null;
+    wait_for(120, "grasp status to list four scorers", || {
+        let out = Command::new("docker").args(["exec", &head, "grasp", "status", "--config", "configs/compose.toml", "--json"]).output().unwrap();
+        st = serde_json::from_slice(&out.stdout).unwrap_or_default();
+        st["members"].as_array().is_some_and(|m| m.iter().filter(|m| m["role"] == "cnn-scorer").count() == 4)
+    });
+    let mut hosts: Vec<String> =
+        st["members"].as_array().unwrap().iter().filter(|m| m["role"] == "cnn-scorer").map(|m| m["host"].as_str().unwrap().to_string()).collect();
+    hosts.sort();
+    let mut tasks: Vec<String> = stack.containers("scorer").iter().map(|c| c[..12].to_string()).collect();
+    tasks.sort();
+    assert_eq!(hosts, tasks, "{st:#}");
+    assert!(st["work"]["membership"]["left"].as_u64().unwrap() >= 1, "the killed scorer left: {st:#}");
+    let all: Vec<String> = ["head", "scorer", "camera"].iter().flat_map(|s| stack.containers(s)).collect();
+    wait_for(120, "every task to be healthy", || {
+        all.iter().all(|c| docker(&["inspect", "--format", "{{.State.Health.Status}}", c]).trim() == "healthy")
+    });
 
     // 4. stack rm leaves nothing.
     docker(&["stack", "rm", &stack.name]);

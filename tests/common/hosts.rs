@@ -1,7 +1,7 @@
 //! Hosts for multi-host tests: network namespaces joined by veth pairs to a bridge in a
 //! "switch" namespace, with addresses of the test's own (10.<a>.<b>.0/24, nothing outside
 //! the machine). Needs root and iproute2; a machine without them fails the test, naming why.
-//! Everything is removed on drop, also when the test fails.
+//! Each host has its own host name. Everything is removed on drop, also when the test fails.
 
 use std::process::{Command, Stdio};
 
@@ -72,10 +72,14 @@ impl Hosts {
         format!("{}.{}", self.subnet, i + 1)
     }
 
-    /// A command run on host `name`.
+    /// A command run on host `name`, whose host name is `name` too (a UTS namespace of its
+    /// own), as on a real machine. Every step execs the next, so the child's pid is the
+    /// program's.
     pub fn command(&self, name: &str, program: &std::path::Path) -> Command {
         let mut c = Command::new("ip");
-        c.args(["netns", "exec", &self.ns(name)]).arg(program).stdin(Stdio::null());
+        c.args(["netns", "exec", &self.ns(name), "unshare", "--uts", "sh", "-c", &format!("hostname {name} && exec \"$0\" \"$@\"")])
+            .arg(program)
+            .stdin(Stdio::null());
         c
     }
 

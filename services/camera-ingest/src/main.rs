@@ -34,7 +34,7 @@ fn main() {
 
 fn run(args: &Args) -> Result<(), ServiceError> {
     let cfg = args.service.cell_config().map_err(ServiceError::Config)?;
-    let t = grasp_transport::join(&cfg, topics::INGEST_NODE)?;
+    let t = grasp_transport::join(&cfg, &topics::ingest_node(args.camera))?;
     let mut jobs = t.receiver::<JobHeader>(topics::JOBS, topics::JOBS_QOS)?;
     let mut frames = t.sender::<FrameHeader>(topics::FRAMES, topics::FRAMES_QOS)?;
     tracing::info!(cell = cfg.cell, camera = args.camera, "camera-ingest ready");

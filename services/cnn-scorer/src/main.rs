@@ -84,8 +84,11 @@ fn run(args: &Args) -> Result<(), ServiceError> {
     let cutting = if threads > 1 { Cutting::Parallel } else { Cutting::Serial };
     let mut idle =
         Idle::new(Duration::from_micros(100), Duration::from_micros(cfg.scorer.idle_sleep_us), Duration::from_micros(cfg.scorer.idle_sleep_max_us));
+    // Asked to stop: no new work is taken, but the batches already taken are scored and
+    // answered before exiting, so stopping a scorer (scaling down) sends none of them elsewhere.
+    let mut stopping = false;
     loop {
-        while pending.len() < cfg.scorer.max_merged_batches {
+        while !stopping && pending.len() < cfg.scorer.max_merged_batches {
             let got = work.recv(|h, p| take(h, p, &mut cache, &mut pending, &mut replies, fingerprint))?;
             if got.is_none() {
                 break;
@@ -107,22 +110,22 @@ fn run(args: &Args) -> Result<(), ServiceError> {
             None => {}
         }
         if replies.is_empty() {
-            match workers.as_mut().filter(|w| !w.has_idle()) {
-                // Every worker computes: new work could only queue, so wait for a pass to end
-                // (new batches merge meanwhile), checking for a stop first.
+            match workers.as_mut().filter(|w| !w.has_idle() || (stopping && w.busy() > 0)) {
+                // Every worker computes (or, stopping, some still do): new work could only
+                // queue, so wait for a pass to end (new batches merge meanwhile), checking for a
+                // stop first.
                 Some(w) => {
-                    if t.wait(Duration::ZERO).is_err() {
-                        return Ok(());
-                    }
+                    stopping |= t.wait(Duration::ZERO).is_err();
                     if let Some(d) = w.next_done(Duration::from_micros(cfg.scorer.idle_sleep_max_us)) {
                         answer(d, &mut replies, fingerprint);
                     }
                 }
-                None => {
-                    if idle.pause(&t).is_err() {
+                None if stopping => {
+                    if pending.is_empty() {
                         return Ok(());
                     }
                 }
+                None => stopping = idle.pause(&t).is_err(),
             }
             if replies.is_empty() {
                 continue;
@@ -131,13 +134,15 @@ fn run(args: &Args) -> Result<(), ServiceError> {
         idle.worked();
         // A pass's replies travel together over a network (one bundle), sent before anything
         // waits on the orchestrator's next batches.
+        let held = replies.len();
         for (h, s) in replies.drain(..) {
-            if send_reply(&t, &mut scores, &h, &s).is_err() {
-                return Ok(());
-            }
+            send_reply(&t, &mut scores, &h, &s);
         }
         if let Err(e) = scores.flush() {
             tracing::error!("sending scores: {e}");
+        }
+        if stopping {
+            tracing::info!(batches = held, "stopping: answered the batches it held");
         }
     }
 }
@@ -218,18 +223,29 @@ fn reply_to(h: &WorkHeader, status: u32, n: usize, busy_ns: u64, model: u64) -> 
     ScoresHeader { status, n: n as u32, run: h.run, frame: h.frame, batch: h.batch, model, busy_ns }
 }
 
-fn send_reply(t: &impl Transport, out: &mut impl Sender<ScoresHeader>, h: &ScoresHeader, s: &[f32]) -> Result<(), grasp_wire::Stop> {
+/// Sends one reply, waiting while the orchestrator has no room. Once the process is asked to
+/// stop, it waits at most a second more: the orchestrator sends again what was not answered.
+fn send_reply(t: &impl Transport, out: &mut impl Sender<ScoresHeader>, h: &ScoresHeader, s: &[f32]) {
+    let mut deadline = None;
     loop {
         if out.receivers() == 0 {
             // The orchestrator is gone (or restarting): it resends what it still needs.
-            return Ok(());
+            return;
         }
         match out.send_coalesced(h, s.len() * 4, |buf| put_f32s(buf, s)) {
-            Ok(n) if n > 0 => return Ok(()),
-            Ok(_) => t.wait(Duration::from_micros(50))?,
+            Ok(n) if n > 0 => return,
+            Ok(_) => {
+                if t.wait(Duration::from_micros(50)).is_err() {
+                    let until = *deadline.get_or_insert_with(|| std::time::Instant::now() + Duration::from_secs(1));
+                    if std::time::Instant::now() > until {
+                        return;
+                    }
+                    std::thread::sleep(Duration::from_micros(50));
+                }
+            }
             Err(e) => {
                 tracing::error!("sending scores of batch {}: {e}", h.batch);
-                return Ok(());
+                return;
             }
         }
     }

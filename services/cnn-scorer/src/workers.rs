@@ -59,6 +59,11 @@ impl Workers {
         self.busy < self.threads.len()
     }
 
+    /// Workers computing a pass now.
+    pub fn busy(&self) -> usize {
+        self.busy
+    }
+
     pub fn submit(&mut self, batches: Vec<Batch>) {
         self.busy += 1;
         let jobs = self.jobs.as_ref().expect("the job channel closes only when the workers are dropped");

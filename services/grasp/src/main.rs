@@ -9,6 +9,7 @@ mod live_cmd;
 mod progress;
 mod report_cmd;
 mod run_cmd;
+mod status_cmd;
 mod sweep_cmd;
 mod train_cmd;
 
@@ -168,6 +169,10 @@ enum Cmd {
     /// Serve a live cell on public zenoh keys: any camera puts PNG/JPEG frames, any controller
     /// reads their grasps as JSON or queries detect (the in-process detector, on every core).
     Live(live_cmd::LiveArgs),
+    /// A running cell's members (role, id, host, pid, incarnation, up since) and its work (the
+    /// job, scorers' shares, rate per camera, drops, restarts), read over its transport;
+    /// `--expect ROLE` makes it a health check.
+    Status(status_cmd::StatusArgs),
     /// Run one batch job through a cell (starting one if none is up): every frame's candidates
     /// and results land in a Parquet run directory; prints the `grasp eval` summary.
     Run(run_cmd::RunArgs),
@@ -274,6 +279,7 @@ fn real_main() -> Result<()> {
         }
         Cmd::Up(args) => run_cmd::up(args),
         Cmd::Live(args) => live_cmd::live(args),
+        Cmd::Status(args) => status_cmd::status(args),
         Cmd::Run(args) => run_cmd::run(args),
         Cmd::Sweep(args) => sweep_cmd::sweep(args),
         Cmd::Report(args) => report_cmd::report(args),

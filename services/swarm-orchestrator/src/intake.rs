@@ -1,7 +1,6 @@
 //! Prepared frames in: each becomes a swarm in every run of the job that still wants it, or a
 //! failed frame; each camera's END tells how many frames the job has.
 
-use crate::metrics::Camera;
 use crate::orchestrator::Orchestrator;
 use crate::shared::{self, SharedFrame};
 use grasp_wire::codec::bytes_to_rects;
@@ -18,7 +17,7 @@ impl<T: Transport> Orchestrator<T> {
         let text = |i| sections::get(p, &h.sections, i).map(|b| String::from_utf8_lossy(b).to_string()).unwrap_or_default();
         if h.status == frame_status::END {
             if h.dropped > 0 {
-                self.metrics.frames_dropped.get_or_create(&Camera { camera: h.camera }).inc_by(u64::from(h.dropped));
+                self.metrics.frames_dropped(h.camera, u64::from(h.dropped));
             }
             // Each camera's END carries its frame count; the job's total is known once every
             // camera of the job has ended. Camera-ingest skipped the frames already on disk
@@ -34,7 +33,7 @@ impl<T: Transport> Orchestrator<T> {
             return;
         }
         if a.runs.values().any(|r| r.wants(h.seq)) {
-            self.metrics.frames_in.get_or_create(&Camera { camera: h.camera }).inc();
+            self.metrics.frame_in(h.camera);
         }
         let (id, path) = (text(PreparedHeader::SOURCE_ID), text(PreparedHeader::SOURCE_PATH));
         let image = sections::get(p, &h.sections, PreparedHeader::IMAGE)

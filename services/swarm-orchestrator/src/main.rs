@@ -31,6 +31,7 @@ mod run;
 mod schedule;
 mod scorer_pool;
 mod shared;
+mod status;
 mod store_retry;
 #[cfg(test)]
 mod tests;

@@ -1,6 +1,8 @@
 //! The cell's Prometheus metrics, kept by the orchestrator (the one process that sees every
 //! frame and batch) and served as OpenMetrics text on `GET /metrics` when `[metrics] listen`
 //! is set. The counters are atomics the loop bumps in place; the HTTP thread only encodes them.
+//! The per-camera and per-scorer counts are also kept as plain tallies, which the status
+//! message lists (a metric family cannot list its members).
 
 use prometheus_client::encoding::EncodeLabelSet;
 use prometheus_client::encoding::text::encode;
@@ -9,12 +11,41 @@ use prometheus_client::metrics::family::Family;
 use prometheus_client::metrics::gauge::Gauge;
 use prometheus_client::metrics::histogram::{Histogram, exponential_buckets};
 use prometheus_client::registry::Registry;
+use std::collections::BTreeMap;
 use std::io::{Read, Write};
-use std::sync::Arc;
+use std::sync::atomic::AtomicU64;
+use std::sync::{Arc, Mutex};
 
 #[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
 pub struct Camera {
     pub camera: u32,
+}
+
+#[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
+pub struct Scorer {
+    pub scorer: String,
+}
+
+/// One camera's counts, as the status message reports them.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct CameraTally {
+    pub frames_in: u64,
+    pub frames_done: u64,
+    pub frames_failed: u64,
+    pub frames_dropped: u64,
+}
+
+/// One scorer's counts.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct ScorerTally {
+    pub batches: u64,
+    pub busy_ns: u64,
+}
+
+#[derive(Default)]
+pub struct Tallies {
+    pub cameras: BTreeMap<u32, CameraTally>,
+    pub scorers: BTreeMap<String, ScorerTally>,
 }
 
 /// Every metric, cheap to clone (each is an `Arc` of atomics).
@@ -32,6 +63,10 @@ pub struct Metrics {
     pub frames_in_flight: Gauge,
     pub batches_out: Gauge,
     pub results_queued: Gauge,
+    pub scorer_batches: Family<Scorer, Counter>,
+    pub scorer_busy: Family<Scorer, Counter<f64, AtomicU64>>,
+    pub scorer_busy_cores: Family<Scorer, Gauge<f64, AtomicU64>>,
+    pub tallies: Arc<Mutex<Tallies>>,
 }
 
 impl Metrics {
@@ -52,6 +87,10 @@ impl Metrics {
             frames_in_flight: Gauge::default(),
             batches_out: Gauge::default(),
             results_queued: Gauge::default(),
+            scorer_batches: Family::default(),
+            scorer_busy: Family::default(),
+            scorer_busy_cores: Family::default(),
+            tallies: Arc::default(),
         };
         let mut r = Registry::with_prefix("grasp");
         r.register("frames_in", "Frames that reached the swarms, per camera", m.frames_in.clone());
@@ -66,7 +105,24 @@ impl Metrics {
         r.register("frames_in_flight", "Frames whose swarms are searching", m.frames_in_flight.clone());
         r.register("batches_out", "Batches sent and not yet answered", m.batches_out.clone());
         r.register("results_queued", "Results waiting for room on the results topic", m.results_queued.clone());
+        r.register("scorer_batches", "Particle batches sent to each scorer", m.scorer_batches.clone());
+        r.register("scorer_busy_seconds", "Time each scorer spent cutting patches and scoring them", m.scorer_busy.clone());
+        r.register("scorer_busy_cores", "Each scorer's busy seconds per second over the last status interval", m.scorer_busy_cores.clone());
         (m, r)
+    }
+
+    fn tally(&self) -> std::sync::MutexGuard<'_, Tallies> {
+        self.tallies.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    pub fn frame_in(&self, camera: u32) {
+        self.frames_in.get_or_create(&Camera { camera }).inc();
+        self.tally().cameras.entry(camera).or_default().frames_in += 1;
+    }
+
+    pub fn frames_dropped(&self, camera: u32, n: u64) {
+        self.frames_dropped.get_or_create(&Camera { camera }).inc_by(n);
+        self.tally().cameras.entry(camera).or_default().frames_dropped += n;
     }
 
     pub fn frame_result(&self, camera: u32, failed: bool, latency_ms: f64) {
@@ -76,6 +132,21 @@ impl Metrics {
             self.frames_failed.get_or_create(&c).inc();
         }
         self.frame_latency.observe(latency_ms / 1e3);
+        let mut t = self.tally();
+        let cam = t.cameras.entry(camera).or_default();
+        cam.frames_done += 1;
+        cam.frames_failed += u64::from(failed);
+    }
+
+    pub fn batch_sent(&self, scorer: &str) {
+        self.batches.inc();
+        self.scorer_batches.get_or_create(&Scorer { scorer: scorer.to_string() }).inc();
+        self.tally().scorers.entry(scorer.to_string()).or_default().batches += 1;
+    }
+
+    pub fn scored(&self, scorer: &str, busy_ns: u64) {
+        self.scorer_busy.get_or_create(&Scorer { scorer: scorer.to_string() }).inc_by(busy_ns as f64 / 1e9);
+        self.tally().scorers.entry(scorer.to_string()).or_default().busy_ns += busy_ns;
     }
 }
 

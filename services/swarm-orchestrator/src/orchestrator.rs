@@ -8,13 +8,15 @@ use crate::outbox::Outbox;
 use crate::run::Run;
 use crate::scorer_pool::ScorerPool;
 use crate::shared::SharedFrame;
+use crate::status::StatusBoard;
 use crate::{restart, store_retry};
 use grasp_cell_config::CellConfig;
 use grasp_store::Flush;
 use grasp_wire::job::JobSpec;
 use grasp_wire::messages::{JobHeader, PreparedHeader};
+use grasp_wire::status::{CellStatus, JobStatus};
 use grasp_wire::{Receiver, Transport, WireError};
-use std::collections::{BTreeMap, HashMap, VecDeque};
+use std::collections::{BTreeMap, HashMap, HashSet, VecDeque};
 use std::time::{Duration, Instant};
 
 /// Frames whose first batches are carried to later jobs (about 2 KB each per swarm size).
@@ -66,10 +68,11 @@ pub struct Orchestrator<T: Transport> {
     pub(crate) scores: Vec<f32>,
     pub(crate) carried: CarriedCache,
     /// Jobs already taken (a resumed job this orchestrator announced comes back to it).
-    pub(crate) taken: std::collections::HashSet<u64>,
+    pub(crate) taken: HashSet<u64>,
     pub(crate) metrics: Metrics,
     /// The metrics' registry, until `main` takes it to serve them.
     pub(crate) registry: Option<prometheus_client::registry::Registry>,
+    pub(crate) status: StatusBoard<T>,
     last_refresh: Option<Instant>,
 }
 
@@ -97,6 +100,7 @@ impl<T: Transport> Orchestrator<T> {
             taken: Default::default(),
             metrics,
             registry: Some(registry),
+            status: StatusBoard::new(t)?,
             last_refresh: None,
         })
     }
@@ -150,7 +154,36 @@ impl<T: Transport> Orchestrator<T> {
         worked |= self.close_finished();
         worked |= self.outbox.flush(t)?;
         self.update_gauges();
+        self.publish_status()?;
         Ok(worked)
+    }
+
+    /// Publishes the status once a second (see [`StatusBoard`]).
+    pub(crate) fn publish_status(&mut self) -> Result<(), WireError> {
+        if !self.status.due() {
+            return Ok(());
+        }
+        let job = self.active.as_ref().map(|a| {
+            let runs = a.runs.values();
+            JobStatus {
+                job: a.stream,
+                name: a.runs.values().next().map(|r| r.job.name.clone()).unwrap_or_default(),
+                runs: a.runs.len(),
+                frames_done: runs.clone().map(|r| r.finished).sum(),
+                frames_total: runs.map(|r| r.total).sum(),
+            }
+        });
+        let status = CellStatus {
+            job,
+            jobs_queued: self.jobs.len(),
+            frames_in_flight: self.active.as_ref().map_or(0, |a| a.frames.len()),
+            batches_out: self.inflight.len(),
+            batches: self.metrics.batches.get(),
+            batches_resent: self.metrics.batches_resent.get(),
+            ..Default::default()
+        };
+        let present: HashSet<String> = self.scorers.links.keys().cloned().collect();
+        self.status.publish(status, &self.metrics, &present)
     }
 
     pub(crate) fn start(&mut self, job: JobSpec) {
@@ -208,6 +241,7 @@ impl<T: Transport> Orchestrator<T> {
 
     pub(crate) fn refresh(&mut self, t: &T) -> Result<(), WireError> {
         let peers = t.peers()?;
+        self.status.members(&peers);
         let change = self.scorers.refresh(t, &peers)?;
         let runs = self.active.as_mut().map(|a| &mut a.runs);
         let mut runs = runs.into_iter().flat_map(|r| r.values_mut()).collect::<Vec<_>>();

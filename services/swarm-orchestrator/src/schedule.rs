@@ -67,7 +67,7 @@ impl<T: Transport> Orchestrator<T> {
                 continue;
             }
             self.next_batch += 1;
-            self.metrics.batches.inc();
+            self.metrics.batch_sent(&id);
             link.owed.insert(batch);
             slot.batch = Some(batch);
             self.inflight.insert(batch, BatchOut { run, seq, scorer: id, sent: Instant::now(), key });
@@ -140,6 +140,7 @@ impl<T: Transport> Orchestrator<T> {
             return Ok(());
         }
         *r.batches_by_scorer.entry(id.to_string()).or_default() += 1;
+        self.metrics.scored(id, h.busy_ns);
         let scores = std::mem::take(&mut self.scores);
         // The runs that waited for this batch get the same scores.
         let mut waiting = Vec::new();

@@ -367,3 +367,43 @@ fn a_run_whose_directory_goes_stops_taking_frames_retries_then_ends_with_the_err
     assert_eq!(s.frames_written + s.frames_unwritten, s.frames, "{s:?}");
     assert!(s.frames_written < FRAMES, "{s:?}");
 }
+
+#[test]
+fn the_status_counts_the_runs_frames_and_batches_and_a_scorer_that_restarted() {
+    use grasp_wire::messages::StatusHeader;
+    use grasp_wire::status::CellStatus;
+    let mut c = Cell::new("status", |_| {});
+    let mut status = c.t.receiver::<StatusHeader>(topics::STATUS, topics::STATUS_QOS).unwrap();
+    c.add_scorer("s0", Behaviour::Answers);
+    c.add_scorer("s1", Behaviour::Answers);
+    let job = c.job(1, &[], false);
+    c.submit(&job);
+    let s = c.summary(1);
+    // s1 dies and comes back under its id: a restart.
+    c.lose_scorer("s1");
+    c.until("s1 to be seen gone", |c| !c.o.scorers.links.contains_key("s1"));
+    c.add_scorer("s1", Behaviour::Answers);
+    // One status a second: the first that shows the restart.
+    let start = Instant::now();
+    let st = loop {
+        assert!(start.elapsed() < Duration::from_secs(60), "no status showed the restart");
+        c.round();
+        if let Some(st) = status.recv(|_, p| serde_json::from_slice::<CellStatus>(p).unwrap()).unwrap()
+            && st.membership.restarts > 0
+        {
+            break st;
+        }
+    };
+    assert!(st.job.is_none(), "{st:?}");
+    assert_eq!(st.cameras.len(), 1, "{st:?}");
+    assert_eq!((st.cameras[0].frames_in, st.cameras[0].frames_done, st.cameras[0].frames_failed), (FRAMES, FRAMES, 0));
+    let by_scorer: BTreeMap<String, u64> = st.scorers.iter().map(|s| (s.id.clone(), s.batches)).collect();
+    assert_eq!(by_scorer, s.batches_by_scorer, "the status's batches per scorer are the run's");
+    assert_eq!(st.batches, by_scorer.values().sum::<u64>());
+    assert!(st.scorers.iter().all(|s| s.busy_s > 0.0), "{st:?}");
+    assert!((st.scorers.iter().map(|s| s.share).sum::<f64>() - 1.0).abs() < 1e-9);
+    let m = &st.membership;
+    assert_eq!((m.joined, m.left, m.restarts), (1, 1, 1), "{m:?}");
+    let names: Vec<(&str, bool)> = m.recent.iter().map(|c| (c.name.as_str(), c.joined)).collect();
+    assert_eq!(names, [("cnn-scorer/s1", false), ("cnn-scorer/s1", true)]);
+}

@@ -258,7 +258,7 @@ impl Cell {
             let want_scorers = if self.role.runs_scorers() { self.cfg.scorers } else { 0 };
             // Every scorer this launcher started, not just one: a job sent while a scorer still
             // loads its model would start on fewer scorers than asked for.
-            if self.role.stages().iter().all(|s| has(stage_node(s))) && scorers >= want_scorers {
+            if self.role.stages().iter().all(|s| has(&stage_node(s, self.camera.id.unwrap_or(0)))) && scorers >= want_scorers {
                 return Ok(());
             }
             if start.elapsed() > timeout {
@@ -399,12 +399,12 @@ fn unclean_stop(status: std::process::ExitStatus) -> Option<String> {
     }
 }
 
-/// The member name a stage's binary joins as.
-fn stage_node(binary: &str) -> &'static str {
+/// The member name a stage's binary joins as (camera-ingest: as this host's camera).
+fn stage_node(binary: &str, camera: u32) -> String {
     match binary {
-        "camera-ingest" => topics::INGEST_NODE,
-        "preprocess" => topics::PREPROCESS_NODE,
-        _ => topics::ORCHESTRATOR_NODE,
+        "camera-ingest" => topics::ingest_node(camera),
+        "preprocess" => topics::PREPROCESS_NODE.to_string(),
+        _ => topics::ORCHESTRATOR_NODE.to_string(),
     }
 }
 

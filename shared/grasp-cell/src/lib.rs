@@ -5,6 +5,7 @@
 //!   end;
 //! - [`job_setup::JobSetup`]: what a command's jobs share (cell, dataset, model, detector), and
 //!   the eval report of a finished run (`grasp run`);
+//! - [`status`]: a running cell's members and work, read over its transport (`grasp status`);
 //! - [`resume`]: the job that continues a run whose cell died (`grasp run --resume`);
 //! - [`sweep_plan`] and [`sweep`]: a search over PSO's settings as waves of jobs (`grasp sweep`).
 //!
@@ -14,6 +15,7 @@ pub mod job_setup;
 pub mod launcher;
 pub mod resume;
 pub mod session;
+pub mod status;
 pub mod sweep;
 pub mod sweep_plan;
 

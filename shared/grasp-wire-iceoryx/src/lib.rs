@@ -104,7 +104,7 @@ fn scan(config: &Config, reclaim_dead: bool) -> Result<(Vec<Peer>, usize), WireE
         match state {
             NodeState::Alive(view) => {
                 if let Some(d) = view.details() {
-                    peers.push(Peer { name: d.name().as_str().to_string(), incarnation: fold(view.id().value()) });
+                    peers.push(peer(d.name().as_str(), view.id()));
                 }
             }
             NodeState::Dead(view) if reclaim_dead => dead.push(view),
@@ -144,6 +144,21 @@ fn purge(dir: &std::path::Path, prefix: &str) -> usize {
         }
     }
     removed
+}
+
+/// A live node as a [`Peer`]: its id holds the pid and the creation time of the process
+/// that made it, and shared memory never leaves this host.
+fn peer(name: &str, id: &iceoryx2::identifiers::UniqueNodeId) -> Peer {
+    let pid = id.pid::<ipc::Service>().map_or(0, |p| p.value() as u32);
+    let joined_ms = id.creation_time::<ipc::Service>().ok().map_or(0, |t| wall_ms(&t));
+    Peer { name: name.to_string(), incarnation: fold(id.value()), host: grasp_wire::host_name(), pid, joined_ms }
+}
+
+/// The wall-clock time of an iceoryx2 time stamp, which is taken on the monotonic clock where
+/// the host has one: now, less how long ago it was on its own clock.
+fn wall_ms(t: &iceoryx2_bb_posix::clock::Time) -> u64 {
+    let now = iceoryx2_bb_posix::clock::Time::now_with_clock(t.clock_type()).map_or(t.as_duration(), |n| n.as_duration());
+    grasp_wire::unix_ms().saturating_sub(now.saturating_sub(t.as_duration()).as_millis() as u64)
 }
 
 /// A node's 128-bit unique id as the 64-bit incarnation of [`Peer`].

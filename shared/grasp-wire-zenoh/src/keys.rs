@@ -1,6 +1,8 @@
 //! The key expressions of a cell. Topic names (`grasp/frames`, `grasp/scorer/3/work`) lose
 //! their `grasp/` and move under the cell's own prefix, so cells never see each other.
 
+use grasp_wire::transport::Peer;
+
 fn topic_rest(topic: &str) -> &str {
     topic.strip_prefix("grasp/").unwrap_or(topic)
 }
@@ -9,19 +11,27 @@ pub fn data(cell: &str, topic: &str) -> String {
     format!("grasp/{cell}/data/{}", topic_rest(topic))
 }
 
-pub fn peer(cell: &str, incarnation: u64, name: &str) -> String {
-    format!("grasp/{cell}/peer/{incarnation:016x}/{name}")
+/// A member's liveliness token. What an operator needs to find the process (host, pid, when
+/// it joined) travels in the key, since a token carries nothing else; the name comes last
+/// because it holds a `/` itself.
+pub fn peer(cell: &str, p: &Peer) -> String {
+    format!("grasp/{cell}/peer/{:016x}/{}/{}/{}/{}", p.incarnation, p.host, p.pid, p.joined_ms, p.name)
 }
 
 pub fn peers(cell: &str) -> String {
     format!("grasp/{cell}/peer/**")
 }
 
-/// (incarnation, name) of a peer token's key.
-pub fn parse_peer(cell: &str, key: &str) -> Option<(u64, String)> {
+/// The member a peer token's key names.
+pub fn parse_peer(cell: &str, key: &str) -> Option<Peer> {
     let rest = key.strip_prefix(&format!("grasp/{cell}/peer/"))?;
-    let (inc, name) = rest.split_once('/')?;
-    Some((u64::from_str_radix(inc, 16).ok()?, name.to_string()))
+    let mut chunks = rest.splitn(5, '/');
+    let incarnation = u64::from_str_radix(chunks.next()?, 16).ok()?;
+    let host = chunks.next()?.to_string();
+    let pid = chunks.next()?.parse().ok()?;
+    let joined_ms = chunks.next()?.parse().ok()?;
+    let name = chunks.next()?.to_string();
+    Some(Peer { name, incarnation, host, pid, joined_ms })
 }
 
 pub fn receiver(cell: &str, topic: &str, rx: u64) -> String {
@@ -53,8 +63,9 @@ mod tests {
 
     #[test]
     fn keys_parse_back() {
-        let k = peer("c1", 0xabc, "cnn-scorer/7");
-        assert_eq!(parse_peer("c1", &k), Some((0xabc, "cnn-scorer/7".into())));
+        let p = Peer { name: "cnn-scorer/7".into(), incarnation: 0xabc, host: "cell-a.lan".into(), pid: 41, joined_ms: 1_766_000_000_000 };
+        let k = peer("c1", &p);
+        assert_eq!(parse_peer("c1", &k), Some(p));
         assert_eq!(parse_peer("c2", &k), None);
         assert_eq!(data("c1", "grasp/scorer/7/work"), "grasp/c1/data/scorer/7/work");
         let c = credit("c1", "grasp/frames", 1, 2);

@@ -97,6 +97,11 @@ fn new_incarnation() -> u64 {
     grasp_core::rng::fnv1a64(&[t.to_le_bytes(), u64::from(std::process::id()).to_le_bytes()].concat())
 }
 
+/// This process as a member named `name`.
+fn this_process(name: &str, incarnation: u64) -> Peer {
+    Peer { name: name.to_string(), incarnation, host: grasp_wire::host_name(), pid: std::process::id(), joined_ms: grasp_wire::unix_ms() }
+}
+
 impl Zenoh {
     /// Joins the cell of `cfg` as `name` (e.g. "cnn-scorer/3"): connects to its router, waiting
     /// up to `[zenoh] connect_timeout_ms`, and announces itself.
@@ -140,11 +145,11 @@ impl Zenoh {
             .declare_subscriber(keys::peers(&cell))
             .history(true)
             .callback(move |s| {
-                let Some((incarnation, name)) = keys::parse_peer(&c, s.key_expr().as_str()) else { return };
+                let Some(peer) = keys::parse_peer(&c, s.key_expr().as_str()) else { return };
                 let mut peers = p.lock().expect("peers lock");
                 match s.kind() {
-                    SampleKind::Put => peers.insert(incarnation, Peer { name, incarnation }),
-                    SampleKind::Delete => peers.remove(&incarnation),
+                    SampleKind::Put => peers.insert(peer.incarnation, peer),
+                    SampleKind::Delete => peers.remove(&peer.incarnation),
                 };
                 w.notify();
             })
@@ -161,16 +166,16 @@ impl Zenoh {
             .map_err(|e| err("cannot list the cell's members", e))?;
         while let Ok(reply) = replies.recv() {
             if let Ok(s) = reply.result()
-                && let Some((incarnation, name)) = keys::parse_peer(&cell, s.key_expr().as_str())
+                && let Some(peer) = keys::parse_peer(&cell, s.key_expr().as_str())
             {
-                peers.lock().expect("peers lock").insert(incarnation, Peer { name, incarnation });
+                peers.lock().expect("peers lock").insert(peer.incarnation, peer);
             }
         }
         let token = match name {
             Some(n) => Some(
                 session
                     .liveliness()
-                    .declare_token(keys::peer(&cell, incarnation, n))
+                    .declare_token(keys::peer(&cell, &this_process(n, incarnation)))
                     .wait()
                     .map_err(|e| err(format!("cannot join cell {cell:?} as {n:?}"), e))?,
             ),

@@ -17,7 +17,8 @@ pub mod memory;
 pub mod messages;
 pub mod sections;
 pub mod signals;
+pub mod status;
 pub mod topics;
 pub mod transport;
 
-pub use transport::{Peer, Qos, Receiver, Sender, Stop, Transport, WireError, WireHeader};
+pub use transport::{Peer, Qos, Receiver, Sender, Stop, Transport, WireError, WireHeader, host_name, unix_ms};

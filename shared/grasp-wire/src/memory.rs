@@ -55,7 +55,7 @@ impl MemoryHub {
         let mut hub = self.hub.lock().expect("hub lock");
         hub.next_incarnation += 1;
         let incarnation = hub.next_incarnation;
-        hub.peers.push(Peer { name: name.to_string(), incarnation });
+        hub.peers.push(Peer { name: name.to_string(), incarnation, host: "memory".into(), pid: std::process::id(), joined_ms: incarnation });
         incarnation
     }
 
@@ -171,6 +171,7 @@ mod tests {
         hub.remove_peer("cnn-scorer/s0");
         let second = hub.add_peer("cnn-scorer/s0");
         assert_ne!(first, second, "a restart is a new incarnation");
-        assert_eq!(hub.connect().peers().unwrap(), vec![Peer { name: "cnn-scorer/s0".into(), incarnation: second }]);
+        let peers = hub.connect().peers().unwrap();
+        assert_eq!(peers.iter().map(|p| (p.name.as_str(), p.incarnation)).collect::<Vec<_>>(), vec![("cnn-scorer/s0", second)]);
     }
 }

@@ -158,6 +158,15 @@ pub struct ResultHeader {
     pub seq: u64,
 }
 
+/// swarm-orchestrator -> `grasp status`, once a second. Payload: [`crate::status::CellStatus`]
+/// as JSON.
+#[derive(Debug, Clone, Copy, Default)]
+#[repr(C)]
+pub struct StatusHeader {
+    /// Counts up from 1 per orchestrator start.
+    pub seq: u64,
+}
+
 // Sizes with no implicit padding: the sum of the fields, a multiple of their alignment.
 const _: () = assert!(size_of::<JobHeader>() == 8);
 const _: () = assert!(size_of::<FrameHeader>() == 3 * 8 + 4 * 4 + 7 * 4 + 4 + 8);
@@ -165,6 +174,7 @@ const _: () = assert!(size_of::<PreparedHeader>() == 3 * 8 + 4 * 4 + 2 * 8 + 8 +
 const _: () = assert!(size_of::<WorkHeader>() == 4 + 4 + 3 * 8 + 4 + 4);
 const _: () = assert!(size_of::<ScoresHeader>() == 4 + 4 + 5 * 8);
 const _: () = assert!(size_of::<ResultHeader>() == 4 + 4 + 2 * 8);
+const _: () = assert!(size_of::<StatusHeader>() == 8);
 
 crate::wire_header!(JobHeader, "grasp.JobHeader.v1");
 crate::wire_header!(FrameHeader, "grasp.FrameHeader.v4");
@@ -172,3 +182,4 @@ crate::wire_header!(PreparedHeader, "grasp.PreparedHeader.v3");
 crate::wire_header!(WorkHeader, "grasp.WorkHeader.v1");
 crate::wire_header!(ScoresHeader, "grasp.ScoresHeader.v1");
 crate::wire_header!(ResultHeader, "grasp.ResultHeader.v3");
+crate::wire_header!(StatusHeader, "grasp.StatusHeader.v1");

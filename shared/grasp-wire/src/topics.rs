@@ -24,6 +24,14 @@ pub const PREPARED_QOS: Qos = Qos { buffer: 1, max_senders: 2, max_receivers: 2,
 pub const RESULTS: &str = "grasp/results";
 pub const RESULTS_QOS: Qos = Qos { buffer: 256, max_senders: 2, max_receivers: 4, initial_bytes: 8192 };
 
+/// The orchestrator's view of the cell's work, once a second, for `grasp status`. Best effort:
+/// a reader with no room left misses one. Several operators may look at once.
+pub const STATUS: &str = "grasp/status";
+/// `grasp status` joins as `grasp-status/<pid>` while it reads; the orchestrator does not
+/// count it as a member coming and going.
+pub const STATUS_CLIENT_PREFIX: &str = "grasp-status/";
+pub const STATUS_QOS: Qos = Qos { buffer: 2, max_senders: 2, max_receivers: 16, initial_bytes: 16384 };
+
 /// One camera's frame results (the FRAME messages of [`RESULTS`] whose frame came from
 /// `camera`), for whoever follows a single camera. Best effort: the run's files and RESULTS
 /// carry everything.
@@ -48,4 +56,9 @@ pub const SCORES_QOS: Qos = Qos { buffer: 256, max_senders: 1, max_receivers: 1,
 pub const SCORER_NODE_PREFIX: &str = "cnn-scorer/";
 pub const ORCHESTRATOR_NODE: &str = "swarm-orchestrator";
 pub const PREPROCESS_NODE: &str = "preprocess";
-pub const INGEST_NODE: &str = "camera-ingest";
+/// Camera-ingests by camera id: a cell has one per camera.
+pub const INGEST_NODE_PREFIX: &str = "camera-ingest/";
+
+pub fn ingest_node(camera: u32) -> String {
+    format!("{INGEST_NODE_PREFIX}{camera}")
+}

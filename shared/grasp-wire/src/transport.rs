@@ -69,6 +69,27 @@ pub struct Peer {
     /// Unique per process start: a peer that restarts under the same name is a new peer (a pid
     /// would not do across hosts, and can be reused).
     pub incarnation: u64,
+    /// Where an operator finds the process: its host's name, its pid there, and when it
+    /// joined the cell (ms since the Unix epoch, by that host's clock).
+    pub host: String,
+    pub pid: u32,
+    pub joined_ms: u64,
+}
+
+/// This machine's host name (a container's is its own), `localhost` when it has none. Only
+/// the characters a host name may hold are kept, so it can travel inside a key.
+pub fn host_name() -> String {
+    let mut buf = [0u8; 256];
+    // SAFETY: the buffer is valid for its length, and gethostname writes at most that much.
+    let ok = unsafe { libc::gethostname(buf.as_mut_ptr().cast(), buf.len()) } == 0;
+    let raw = if ok { String::from_utf8_lossy(&buf[..buf.iter().position(|&b| b == 0).unwrap_or(buf.len())]).into_owned() } else { String::new() };
+    let name: String = raw.chars().filter(|c| c.is_ascii_alphanumeric() || *c == '-' || *c == '.').collect();
+    if name.is_empty() { "localhost".into() } else { name }
+}
+
+/// Milliseconds since the Unix epoch now.
+pub fn unix_ms() -> u64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_millis() as u64)
 }
 
 /// Sends messages on one topic.
