@@ -37,7 +37,8 @@ services:
     command: ["up", "--config", "configs/compose.toml", "--role", "head", "--scorers", "0"]
     healthcheck:
       <<: *health
-      test: ["CMD", "grasp", "status", "--config", "configs/compose.toml", "--here",
+      # Through its own router on loopback: Swarm publishes `head` by DNS only once healthy.
+      test: ["CMD", "grasp", "status", "--config", "configs/compose.toml", "--connect", "tcp/127.0.0.1:7447", "--here",
              "--expect", "camera-ingest", "--expect", "preprocess", "--expect", "swarm-orchestrator"]
     deploy:
       # Swarm: `head` resolves to the head task's own address. Through a virtual IP the

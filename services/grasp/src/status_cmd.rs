@@ -15,6 +15,10 @@ pub struct StatusArgs {
     /// Cell name (overrides the config's `cell`).
     #[arg(long)]
     pub cell: Option<String>,
+    /// zenoh router endpoint to connect to, instead of the config's `[zenoh] connect` (a
+    /// head's health check reaches its own router on loopback).
+    #[arg(long, value_name = "ENDPOINT")]
+    pub connect: Option<String>,
     /// Print JSON (members, and the orchestrator's view of the work) instead of a table.
     #[arg(long)]
     pub json: bool,
@@ -31,7 +35,10 @@ pub struct StatusArgs {
 }
 
 pub fn status(args: StatusArgs) -> Result<()> {
-    let cfg = cell_config(args.config.as_deref(), args.cell.as_deref(), None)?;
+    let mut cfg = cell_config(args.config.as_deref(), args.cell.as_deref(), None)?;
+    if let Some(c) = args.connect {
+        cfg.zenoh.connect = vec![c];
+    }
     let report = status::read(&cfg, args.expect.is_empty(), Duration::from_millis(args.wait_ms))?;
     if !args.expect.is_empty() {
         let missing = report.missing(&args.expect, args.here);

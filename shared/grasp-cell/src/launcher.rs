@@ -106,7 +106,7 @@ impl Cell {
 
     /// Starts this host's part of the cell.
     pub fn start_role(
-        cfg: CellConfig,
+        mut cfg: CellConfig,
         role: Role,
         camera: CameraArgs,
         config_path: Option<PathBuf>,
@@ -136,6 +136,10 @@ impl Cell {
             TransportKind::Zenoh if role.is_head() => Some(Router::start(&cfg)?),
             _ => None,
         };
+        // The head watches its members through its own router, as they connect to it.
+        if let Some(local) = router.as_ref().and_then(Router::local_endpoint) {
+            cfg.zenoh.connect = vec![local];
+        }
         let scorer_prefix = match role {
             Role::All | Role::Head => "s".to_string(),
             _ => {
@@ -192,6 +196,9 @@ impl Cell {
             cmd.arg("--config").arg(c);
         }
         cmd.arg("--cell").arg(&self.cfg.cell);
+        if let Some(local) = self.router.as_ref().and_then(Router::local_endpoint) {
+            cmd.arg("--connect").arg(local);
+        }
         if role == "camera-ingest" {
             if let Some(id) = self.camera.id {
                 cmd.arg("--camera").arg(id.to_string());

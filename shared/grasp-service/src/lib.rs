@@ -17,6 +17,10 @@ pub struct ServiceArgs {
     /// Cell to join (overrides the config's `cell`).
     #[arg(long)]
     pub cell: Option<String>,
+    /// zenoh router endpoint to connect to, instead of `[zenoh] connect` (the head's launcher
+    /// points its own members at its router's local address).
+    #[arg(long, value_name = "ENDPOINT")]
+    pub connect: Option<String>,
 }
 
 impl ServiceArgs {
@@ -27,6 +31,9 @@ impl ServiceArgs {
         };
         if let Some(c) = &self.cell {
             cfg.cell = c.clone();
+        }
+        if let Some(c) = &self.connect {
+            cfg.zenoh.connect = vec![c.clone()];
         }
         cfg.validate()?;
         Ok(cfg)

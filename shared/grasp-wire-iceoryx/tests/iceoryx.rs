@@ -59,6 +59,12 @@ fn peers_are_listed_by_name_and_leave_when_dropped() {
     // Every node is its own incarnation, even in one process.
     let inc: std::collections::HashSet<u64> = me.peers().unwrap().iter().map(|p| p.incarnation).collect();
     assert_eq!(inc.len(), 2);
+    // Each names where it runs: this host, this process, joined just now.
+    let now = grasp_wire::unix_ms();
+    for p in me.peers().unwrap() {
+        assert_eq!((p.host.as_str(), p.pid), (grasp_wire::host_name().as_str(), std::process::id()), "{p:?}");
+        assert!(p.joined_ms <= now && p.joined_ms + 60_000 > now, "{p:?} joined at {}, now {now}", p.joined_ms);
+    }
     drop(other);
     assert_eq!(names(&me), ["swarm-orchestrator"]);
     // Cells are separate worlds.

@@ -9,6 +9,8 @@ use grasp_wire::WireError;
 use zenoh::Wait;
 
 pub struct Router {
+    /// Where members on the router's own host reach it (see [`Router::local_endpoint`]).
+    local: Option<String>,
     _session: zenoh::Session,
     /// TLS for the `tls/` endpoints (dropped after the session).
     _tls: Vec<Terminator>,
@@ -145,6 +147,45 @@ impl Router {
             set(&mut c, "access_control", &access_control(&cfg.cell, &members))?;
         }
         let session = zenoh::open(c).wait().map_err(|e| WireError::Transport(format!("cannot start the cell's zenoh router on {list}: {e}")))?;
-        Ok(Router { _session: session, _tls: tls })
+        Ok(Router { local: local_endpoint(&z.listen), _session: session, _tls: tls })
+    }
+
+    /// The endpoint members on this host connect to instead of `[zenoh] connect`: the first
+    /// plain TCP listen endpoint, on loopback when it listens on every address. The head's own
+    /// members then never depend on the name other hosts use for it, which an engine may
+    /// publish only once the head is healthy (Docker Swarm's DNS does). `None` for TLS
+    /// endpoints, which the head's members keep going through, and for port 0.
+    pub fn local_endpoint(&self) -> Option<String> {
+        self.local.clone()
+    }
+}
+
+fn local_endpoint(listen: &[String]) -> Option<String> {
+    let first = listen.first()?.strip_prefix("tcp/")?;
+    let (host, port) = first.rsplit_once(':')?;
+    if port == "0" {
+        return None;
+    }
+    let host = match host {
+        "0.0.0.0" => "127.0.0.1",
+        "[::]" => "[::1]",
+        h => h,
+    };
+    Some(format!("tcp/{host}:{port}"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::local_endpoint;
+
+    #[test]
+    fn the_heads_members_reach_the_router_on_loopback() {
+        let l = |e: &[&str]| local_endpoint(&e.iter().map(|s| s.to_string()).collect::<Vec<_>>());
+        assert_eq!(l(&["tcp/0.0.0.0:7447"]), Some("tcp/127.0.0.1:7447".into()));
+        assert_eq!(l(&["tcp/[::]:7447"]), Some("tcp/[::1]:7447".into()));
+        assert_eq!(l(&["tcp/10.0.0.1:7447", "tcp/0.0.0.0:7448"]), Some("tcp/10.0.0.1:7447".into()));
+        assert_eq!(l(&["tls/0.0.0.0:7447"]), None);
+        assert_eq!(l(&["tcp/0.0.0.0:0"]), None);
+        assert_eq!(l(&[]), None);
     }
 }

@@ -143,6 +143,12 @@ fn peers_come_and_go_with_their_sessions_and_cells_stay_apart() {
     let inc: std::collections::HashSet<u64> = me.peers().unwrap().iter().map(|p| p.incarnation).collect();
     assert_eq!(inc.len(), 2, "each member is its own incarnation");
     assert!(inc.contains(&other.incarnation()));
+    // Each names where it runs: this host, this process, joined just now.
+    let now = grasp_wire::unix_ms();
+    for p in me.peers().unwrap() {
+        assert_eq!((p.host.as_str(), p.pid), (grasp_wire::host_name().as_str(), std::process::id()), "{p:?}");
+        assert!(p.joined_ms <= now && p.joined_ms + 60_000 > now, "{p:?} joined at {}, now {now}", p.joined_ms);
+    }
     // An observer sees the members without being one, from its first look (a client that
     // decides whether to start a cell must not see an empty cell that is not empty).
     let view = Zenoh::observe(&cfg).unwrap().expect("the router is up");
