@@ -43,5 +43,5 @@ pub fn replay_live(t: &impl Transport, out: &mut impl Sender<FrameHeader>, job: 
         t.wait(due.saturating_duration_since(Instant::now()).clamp(Duration::from_micros(100), Duration::from_millis(2)))?;
     }
     tracing::info!(run = job.run, camera = job.camera, sent, dropped, "live replay done");
-    deliver(t, out, &FrameMessage::end(job, sent, dropped), Instant::now(), &mut sent_backgrounds)
+    deliver(t, out, &FrameMessage::end(job, sent, dropped), Instant::now(), &mut sent_backgrounds).map(|_| ())
 }

@@ -83,6 +83,8 @@ fn replay(t: &impl Transport, out: &mut impl Sender<FrameHeader>, job: &JobSpec)
     let start = Instant::now();
     let backgrounds = grasp_data::BackgroundCache::default();
     let mut sent = SentBackgrounds::new();
+    // Sends preprocess refused for want of room: how often back-pressure made this replay wait.
+    let mut refused = 0u64;
     // A resumed run: frames already on disk are not sent again.
     let skip: std::collections::HashSet<u64> = job.skip_frames.iter().copied().collect();
     for (seq, item) in items.iter().enumerate() {
@@ -97,21 +99,25 @@ fn replay(t: &impl Transport, out: &mut impl Sender<FrameHeader>, job: &JobSpec)
         }
         let born = Instant::now();
         let frame = FrameMessage::load(job, frame_key(job.camera, seq as u64), item, &backgrounds);
-        deliver(t, out, &frame, born, &mut sent)?;
+        refused += deliver(t, out, &frame, born, &mut sent)?;
     }
-    deliver(t, out, &FrameMessage::end(job, items.len() as u64, 0), Instant::now(), &mut sent)
+    refused += deliver(t, out, &FrameMessage::end(job, items.len() as u64, 0), Instant::now(), &mut sent)?;
+    tracing::info!(run = job.run, frames = items.len(), refused, "replayed");
+    Ok(())
 }
 
 /// Sends once preprocess is connected and has room: its full buffer is the back-pressure that
 /// paces the replay.
 /// The frame's age is what this process held it, from `born` (before it was read) to the send.
+/// Returns how many sends were refused (preprocess had no room) before one went through.
 fn deliver(
     t: &impl Transport,
     out: &mut impl Sender<FrameHeader>,
     frame: &FrameMessage,
     born: Instant,
     sent: &mut SentBackgrounds,
-) -> Result<(), Stop> {
+) -> Result<u64, Stop> {
+    let mut refused = 0;
     let seq = frame.header.seq;
     let mut warned = Instant::now();
     // Waiting on a full buffer is most of a replay: back off instead of polling hot.
@@ -119,8 +125,8 @@ fn deliver(
     loop {
         if out.receivers() > 0 {
             match frame.send(out, born.elapsed().as_nanos() as u64, sent) {
-                Ok(n) if n > 0 => return Ok(()),
-                Ok(_) => {}
+                Ok(n) if n > 0 => return Ok(refused),
+                Ok(_) => refused += 1,
                 Err(e) => tracing::error!("sending frame {seq}: {e}"),
             }
         } else if warned.elapsed() > Duration::from_secs(5) {
