@@ -77,6 +77,11 @@ pub struct SamplingConfig {
     /// (0 = off): new objects come in colours the training objects did not have. Purely
     /// multiplicative, so the zero rows outside the jaw stay zero.
     pub colour_jitter: f64,
+    /// Train toward graded targets instead of 1 for the jittered copies of the positives:
+    /// 0.5 + 0.5 x the copy's best gated IoU with the image's labels, so a rectangle closer to
+    /// what people label scores higher (the ranking top-1 needs), not only "graspable". (The
+    /// IoU alone as the target, down to 0.25 for a passing copy, lost 2 points of top-1.)
+    pub graded_positives: bool,
 }
 
 impl Default for SamplingConfig {
@@ -94,16 +99,21 @@ impl Default for SamplingConfig {
             // 66.2% -> 66.4% (top-5 88.1% -> 89.9%); colour jitter did not add to it.
             flip: true,
             colour_jitter: 0.0,
+            // Graded positives: leave-category-out CV 71.5% -> 75.7% top-1, 89.1% -> 92.5%
+            // top-5 (two trainings x PSO seeds 1-6; models/MODEL_CARD.md).
+            graded_positives: true,
         }
     }
 }
 
-/// Patches with their size features and class labels (1 = graspable).
+/// Patches with their size features, class labels (1 = graspable) and the probability of
+/// "graspable" training aims at (the label, or a graded one: [`SamplingConfig::graded_positives`]).
 #[derive(Debug, Default, Clone)]
 pub struct PatchSet {
     pub patches: Vec<f32>,
     pub sizes: Vec<f32>,
     pub labels: Vec<i64>,
+    pub targets: Vec<f32>,
 }
 
 impl PatchSet {
@@ -120,11 +130,21 @@ impl PatchSet {
     }
 
     fn push(&mut self, img: &TrainImage, g: &Grasp, label: i64) {
+        self.push_with_target(img, g, label, label as f32);
+    }
+
+    fn push_with_target(&mut self, img: &TrainImage, g: &Grasp, label: i64, target: f32) {
         let at = self.patches.len();
         self.patches.resize(at + PATCH_LEN, 0.0);
         cut_patch_as(img.input, &img.frame.image, g, &mut self.patches[at..]);
         self.sizes.extend(GraspNet::size_features(std::slice::from_ref(g)));
         self.labels.push(label);
+        self.targets.push(target);
+    }
+
+    /// Whether any target differs from its label (training then needs the graded loss).
+    pub fn graded(&self) -> bool {
+        self.targets.iter().zip(&self.labels).any(|(&t, &l)| t != l as f32)
     }
 }
 
@@ -184,7 +204,9 @@ pub fn epoch_set(images: &[TrainImage], c: &SamplingConfig, rng: &mut Rng) -> Pa
         for g in &img.positives {
             set.push(img, g, 1);
             for _ in 1..c.positive_copies.max(1) {
-                set.push(img, &jitter(g, c, rng), 1);
+                let j = jitter(g, c, rng);
+                let target = if c.graded_positives { 0.5 + 0.5 * img.labels.max_iou(&j).clamp(0.0, 1.0) as f32 } else { 1.0 };
+                set.push_with_target(img, &j, 1, target);
             }
         }
         for g in &img.negatives {

@@ -80,22 +80,36 @@ pub struct TrainReport {
     pub seconds: f64,
 }
 
-fn batch_tensors(set: &PatchSet, idx: &[usize], dev: Device) -> (Tensor, Tensor, Tensor) {
+/// A batch's patches, size features, labels and targets as tensors.
+fn batch_tensors(set: &PatchSet, idx: &[usize], dev: Device) -> (Tensor, Tensor, Tensor, Tensor) {
     let s = PATCH as i64;
     let mut p = Vec::with_capacity(idx.len() * PATCH_LEN);
     let mut sz = Vec::with_capacity(idx.len() * 2);
     let mut l = Vec::with_capacity(idx.len());
+    let mut t = Vec::with_capacity(idx.len());
     for &i in idx {
         p.extend_from_slice(&set.patches[i * PATCH_LEN..(i + 1) * PATCH_LEN]);
         sz.extend_from_slice(&set.sizes[i * 2..i * 2 + 2]);
         l.push(set.labels[i]);
+        t.push(set.targets[i]);
     }
     let n = idx.len() as i64;
     (
         crate::net::patches_tensor(&p, idx.len(), s).to_device(dev),
         Tensor::from_slice(&sz).view([n, 2]).to_device(dev),
         Tensor::from_slice(&l).to_device(dev),
+        Tensor::from_slice(&t).to_device(dev),
     )
+}
+
+/// Cross-entropy toward graded targets `t` (the probability of "graspable"), label-smoothed as
+/// `cross_entropy_loss` smooths hard labels: with 0/1 targets the two are the same loss.
+fn graded_loss(logits: &Tensor, t: &Tensor, smoothing: f64) -> Tensor {
+    let t = t.to_kind(Kind::Float) * (1.0 - smoothing) + smoothing / 2.0;
+    let logp = logits.log_softmax(-1, Kind::Float);
+    let (neg, pos) = (logp.select(1, 0), logp.select(1, 1));
+    let per_patch: Tensor = &t * &pos + (1.0 - &t) * &neg;
+    -per_patch.mean(Kind::Float)
 }
 
 /// Scores of every patch of a set (eval mode), in chunks of 512.
@@ -164,6 +178,7 @@ pub fn train(train: &mut [TrainImage], val: &[TrainImage], cfg: &TrainConfig, ps
             let lr = cfg.lr * cfg.lr_decay.powi((epoch / cfg.lr_step_epochs.max(1)) as i32);
             opt.set_lr(lr);
             let set = epoch_set(train, &cfg.sampling, &mut rng);
+            let graded = set.graded();
             let mut order: Vec<usize> = (0..set.len()).collect();
             rng.shuffle(&mut order);
             let (mut loss_sum, mut correct, mut seen) = (0.0, 0i64, 0usize);
@@ -171,11 +186,15 @@ pub fn train(train: &mut [TrainImage], val: &[TrainImage], cfg: &TrainConfig, ps
                 if idx.len() < 2 {
                     continue; // BatchNorm needs two samples
                 }
-                let (x, s, y) = batch_tensors(&set, idx, dev);
+                let (x, s, y, t) = batch_tensors(&set, idx, dev);
                 let logits = net.net.forward(&x, Some(&s), true);
                 // Label smoothing keeps the logits bounded, so good rectangles do not all
                 // saturate at p = 1.0 and the swarm can still rank them.
-                let loss = logits.cross_entropy_loss(&y, None::<Tensor>, tch::Reduction::Mean, -100, cfg.label_smoothing);
+                let loss = if graded {
+                    graded_loss(&logits, &t, cfg.label_smoothing)
+                } else {
+                    logits.cross_entropy_loss(&y, None::<Tensor>, tch::Reduction::Mean, -100, cfg.label_smoothing)
+                };
                 opt.backward_step(&loss);
                 loss_sum += loss.double_value(&[]) * idx.len() as f64;
                 correct += logits.argmax(-1, false).eq_tensor(&y).sum(Kind::Int64).int64_value(&[]);
@@ -254,4 +273,21 @@ fn mine_hard_negatives(net: &GraspNet, images: &mut [TrainImage], cfg: &TrainCon
         added += kept;
     }
     added
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_graded_loss_with_hard_targets_is_label_smoothed_cross_entropy() {
+        let logits = Tensor::from_slice(&[0.3f32, -1.2, 2.0, 0.5, -0.7, 0.1]).view([3, 2]);
+        let labels = Tensor::from_slice(&[1i64, 0, 1]);
+        let ce = logits.cross_entropy_loss(&labels, None::<Tensor>, tch::Reduction::Mean, -100, 0.1).double_value(&[]);
+        let graded = graded_loss(&logits, &Tensor::from_slice(&[1f32, 0.0, 1.0]), 0.1).double_value(&[]);
+        assert!((ce - graded).abs() < 1e-6, "{ce} against {graded}");
+        // The first patch scores p = 0.18: a target of 0.4 is nearer than 1, so the loss is lower.
+        let soft = graded_loss(&logits, &Tensor::from_slice(&[0.4f32, 0.0, 1.0]), 0.1).double_value(&[]);
+        assert!(soft < graded, "{soft} against {graded}");
+    }
 }
