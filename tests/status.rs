@@ -17,6 +17,12 @@ fn status(config: &Path) -> Value {
     serde_json::from_str(&ok(&grasp(&["status", "--config", config.to_str().unwrap(), "--json"]))).unwrap()
 }
 
+/// `grasp status --json` once the cell answers: `Null` while a zenoh cell's router is not up yet.
+fn status_once_up(config: &Path) -> Value {
+    let out = grasp(&["status", "--config", config.to_str().unwrap(), "--json"]);
+    if out.status.success() { serde_json::from_slice(&out.stdout).unwrap() } else { Value::Null }
+}
+
 fn this_host() -> String {
     std::fs::read_to_string("/proc/sys/kernel/hostname").unwrap().trim().to_string()
 }
@@ -36,8 +42,8 @@ fn check_a_cell(config: &Path, cell: &str, dir: &Path) -> KillOnDrop {
     let up = KillOnDrop(Command::new(bin("grasp")).args(["up", "--config", config.to_str().unwrap(), "--scorers", "2"]).stderr(log).spawn().unwrap());
     let mut s = Value::Null;
     wait_for(120, "every member of the cell in grasp status", || {
-        s = status(config);
-        s["members"].as_array().unwrap().len() == 5 && !s["work"].is_null()
+        s = status_once_up(config);
+        s["members"].as_array().is_some_and(|m| m.len() == 5) && !s["work"].is_null()
     });
 
     // 1. The members, idle.
@@ -109,11 +115,16 @@ fn check_a_cell(config: &Path, cell: &str, dir: &Path) -> KillOnDrop {
     assert_eq!(w["cameras"][0]["frames_failed"], 0, "{w}");
     let summary = json(&run.join("run.json"));
     let scorers = w["scorers"].as_array().unwrap();
-    assert_eq!(scorers.len(), 2, "both scorers took work: {w}");
+    // Which scorers take work is up to the dispatch (at 8 frames/s a fast one may take it all):
+    // the status lists exactly those the run counted.
+    let mut listed: Vec<&str> = scorers.iter().map(|sc| sc["id"].as_str().unwrap()).collect();
+    listed.sort();
+    let counted: Vec<&str> = summary["batches_by_scorer"].as_object().unwrap().keys().map(String::as_str).collect();
+    assert_eq!(listed, counted, "status {w}, run {summary}");
     let mut shares = 0.0;
     for sc in scorers {
         let id = sc["id"].as_str().unwrap();
-        assert_eq!(sc["present"], true);
+        assert_eq!(sc["present"], true, "{sc}");
         assert_eq!(sc["batches"], summary["batches_by_scorer"][id], "scorer {id}'s batches: status {w}, run {summary}");
         assert!(s["members"].as_array().unwrap().iter().any(|m| m["role"] == "cnn-scorer" && m["id"] == id), "scorer {id} is a member");
         assert!(sc["busy_s"].as_f64().unwrap() > 0.0, "{sc}");
