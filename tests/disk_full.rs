@@ -155,14 +155,6 @@ fn a_full_disk_fails_the_run_truthfully_and_resume_completes_it_with_the_grasps_
     assert_complete(&python, &run);
 }
 
-/// `grasp run --config CONFIG --dataset DATA --out RUN EXTRA... --quiet`, to be spawned.
-fn grasp_run(config: &Path, data: &Path, run: &Path, extra: &[&str]) -> Command {
-    let mut c = Command::new(bin("grasp"));
-    c.args(["run", "--config", config.to_str().unwrap(), "--dataset", data.to_str().unwrap(), "--out", run.to_str().unwrap()]);
-    c.args(extra).arg("--quiet");
-    c
-}
-
 /// `grasp up` with its log (the services' logs) in `log`, outside the small disk; stopped when
 /// dropped, so that a failed test leaves no cell behind.
 struct Cell(Child);

@@ -56,22 +56,7 @@ fn a_scrape_during_a_job_parses_and_the_frame_counters_equal_the_runs_frames() {
 
     // Paced, so that the job is still going when its first result is counted.
     let run = d.path().join("run");
-    let mut job = Command::new(bin("grasp"))
-        .args([
-            "run",
-            "--config",
-            config.to_str().unwrap(),
-            "--dataset",
-            data.to_str().unwrap(),
-            "--out",
-            run.to_str().unwrap(),
-            "--rate",
-            "8",
-            "--quiet",
-        ])
-        .stdout(Stdio::null())
-        .spawn()
-        .unwrap();
+    let mut job = grasp_run(&config, &data, &run, &["--rate", "8"]).stdout(Stdio::null()).spawn().unwrap();
     let done = "grasp_frames_done_total{camera=\"0\"}";
     let mut during = String::new();
     wait_for(120, "a frame result in the metrics", || {
@@ -90,12 +75,7 @@ fn a_scrape_during_a_job_parses_and_the_frame_counters_equal_the_runs_frames() {
     let (during, after) = (&parsed[0], &parsed[1]);
     let camera0 = |m: &serde_json::Value, name: &str| m[format!("{name}{{\"camera\": \"0\"}}")].as_f64().unwrap_or(-1.0);
     assert!(camera0(during, "grasp_frames_done_total") >= 1.0, "{during}");
-    let rows = python_script(
-        &python,
-        "import duckdb, sys; print(duckdb.sql(f\"select count(distinct frame) from read_parquet('{sys.argv[1]}/results*.parquet')\").fetchall()[0][0])",
-        &[run.as_os_str()],
-    );
-    let rows: f64 = rows.trim().parse().unwrap();
+    let rows = result_frames(&run) as f64;
     assert_eq!(rows, 24.0);
     assert_eq!(camera0(after, "grasp_frames_done_total"), rows, "{after}");
     assert_eq!(camera0(after, "grasp_frames_in_total"), rows, "{after}");

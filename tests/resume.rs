@@ -35,21 +35,7 @@ fn a_run_whose_orchestrator_was_killed_resumes_to_the_same_grasps_with_every_fra
     std::fs::write(&config, format!("{CELL_CONFIG}{NO_RESTART}")).unwrap();
     let run_dir = d.path().join("run");
     // Replayed at 8 frames/s so that the kill lands mid-run.
-    let mut child = Command::new(bin("grasp"))
-        .args([
-            "run",
-            "--config",
-            config.to_str().unwrap(),
-            "--dataset",
-            data.to_str().unwrap(),
-            "--rate",
-            "8",
-            "--out",
-            run_dir.to_str().unwrap(),
-            "--quiet",
-        ])
-        .spawn()
-        .unwrap();
+    let mut child = grasp_run(&config, &data, &run_dir, &["--rate", "8"]).spawn().unwrap();
     wait_for(120, "frames on disk", || result_parts(&run_dir) >= 1);
     let orchestrator = pids_of("swarm-orchestrator", "e2e-resume");
     assert_eq!(orchestrator.len(), 1, "one orchestrator in the cell");

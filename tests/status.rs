@@ -68,22 +68,7 @@ fn check_a_cell(config: &Path, cell: &str, dir: &Path) -> KillOnDrop {
 
     // 2. During a paced job (8 frames/s): the job, the run's client, the camera's rate.
     let run = dir.join("run");
-    let mut job = Command::new(bin("grasp"))
-        .args([
-            "run",
-            "--config",
-            config.to_str().unwrap(),
-            "--dataset",
-            data.to_str().unwrap(),
-            "--out",
-            run.to_str().unwrap(),
-            "--rate",
-            "8",
-            "--quiet",
-        ])
-        .stdout(Stdio::null())
-        .spawn()
-        .unwrap();
+    let mut job = grasp_run(config, &data, &run, &["--rate", "8"]).stdout(Stdio::null()).spawn().unwrap();
     wait_for(120, "the job's frames in grasp status", || {
         s = status(config);
         s["work"]["job"]["frames_done"].as_u64().unwrap_or(0) >= 2 && s["work"]["cameras"][0]["rate_hz"].as_f64().unwrap_or(0.0) > 0.0
@@ -104,12 +89,7 @@ fn check_a_cell(config: &Path, cell: &str, dir: &Path) -> KillOnDrop {
         s["work"]["job"].is_null()
     });
     let w = &s["work"];
-    let rows = python_script(
-        &python(),
-        "import duckdb, sys; print(duckdb.sql(f\"select count(distinct frame) from read_parquet('{sys.argv[1]}/results*.parquet')\").fetchall()[0][0])",
-        &[run.as_os_str()],
-    );
-    assert_eq!(rows.trim(), "24");
+    assert_eq!(result_frames(&run), 24);
     assert_eq!(w["cameras"][0]["frames_done"], 24, "{w}");
     assert_eq!(w["cameras"][0]["frames_in"], 24, "{w}");
     assert_eq!(w["cameras"][0]["frames_failed"], 0, "{w}");

@@ -225,3 +225,19 @@ impl Drop for KillOnDrop {
         }
     }
 }
+
+/// `grasp run` of `config` over `data` into `run`, quiet, with `extra` flags (e.g. `--rate 8`,
+/// so that a test can act mid-run whatever the machine's speed).
+pub fn grasp_run(config: &std::path::Path, data: &std::path::Path, run: &std::path::Path, extra: &[&str]) -> Command {
+    let mut c = Command::new(bin("grasp"));
+    c.args(["run", "--config", config.to_str().unwrap(), "--dataset", data.to_str().unwrap(), "--out", run.to_str().unwrap()]);
+    c.args(extra).arg("--quiet");
+    c
+}
+
+/// Distinct frames in a run's results files, as DuckDB counts them.
+pub fn result_frames(run: &std::path::Path) -> u64 {
+    let script = "import duckdb, sys; print(duckdb.sql(f\"select count(distinct frame) from read_parquet('{sys.argv[1]}/results*.parquet')\").fetchall()[0][0])";
+    let out = python_script(&python(), script, &[run.as_os_str()]);
+    out.trim().parse().unwrap_or_else(|e| panic!("DuckDB's count of {}: {out:?}: {e}", run.display()))
+}

@@ -2,23 +2,16 @@
 //! or as JSON; with `--expect` it is the containers' health check.
 
 use anyhow::{Result, bail};
-use grasp_cell::cell_config;
 use grasp_cell::status::{self, CellReport};
-use std::path::PathBuf;
+use grasp_service::ServiceArgs;
 use std::time::Duration;
 
 #[derive(Debug, clap::Args)]
 pub struct StatusArgs {
-    /// Cell config (see configs/local.toml); built-in defaults without it.
-    #[arg(long, value_name = "FILE")]
-    pub config: Option<PathBuf>,
-    /// Cell name (overrides the config's `cell`).
-    #[arg(long)]
-    pub cell: Option<String>,
-    /// zenoh router endpoint to connect to, instead of the config's `[zenoh] connect` (a
-    /// head's health check reaches its own router on loopback).
-    #[arg(long, value_name = "ENDPOINT")]
-    pub connect: Option<String>,
+    /// `--config`, `--cell` and `--connect`, as every service takes them (a head's health
+    /// check reaches its own router on loopback with `--connect`).
+    #[command(flatten)]
+    pub cell: ServiceArgs,
     /// Print JSON (members, and the orchestrator's view of the work) instead of a table.
     #[arg(long)]
     pub json: bool,
@@ -35,10 +28,7 @@ pub struct StatusArgs {
 }
 
 pub fn status(args: StatusArgs) -> Result<()> {
-    let mut cfg = cell_config(args.config.as_deref(), args.cell.as_deref(), None)?;
-    if let Some(c) = args.connect {
-        cfg.zenoh.connect = vec![c];
-    }
+    let cfg = args.cell.cell_config().map_err(anyhow::Error::msg)?;
     let report = status::read(&cfg, args.expect.is_empty(), Duration::from_millis(args.wait_ms))?;
     if !args.expect.is_empty() {
         let missing = report.missing(&args.expect, args.here);

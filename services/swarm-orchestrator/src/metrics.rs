@@ -1,8 +1,8 @@
 //! The cell's Prometheus metrics, kept by the orchestrator (the one process that sees every
 //! frame and batch) and served as OpenMetrics text on `GET /metrics` when `[metrics] listen`
 //! is set. The counters are atomics the loop bumps in place; the HTTP thread only encodes them.
-//! The per-camera and per-scorer counts are also kept as plain tallies, which the status
-//! message lists (a metric family cannot list its members).
+//! The per-camera and per-scorer counters are also listed by label ([`Members`]), for the
+//! status message.
 
 use prometheus_client::encoding::EncodeLabelSet;
 use prometheus_client::encoding::text::encode;
@@ -26,26 +26,29 @@ pub struct Scorer {
     pub scorer: String,
 }
 
-/// One camera's counts, as the status message reports them.
-#[derive(Clone, Debug, Default, PartialEq)]
-pub struct CameraTally {
-    pub frames_in: u64,
-    pub frames_done: u64,
-    pub frames_failed: u64,
-    pub frames_dropped: u64,
+/// One camera's counters: the atomics its metric families hold, shared.
+#[derive(Clone, Default)]
+pub struct CameraCounters {
+    pub frames_in: Counter,
+    pub frames_done: Counter,
+    pub frames_failed: Counter,
+    pub frames_dropped: Counter,
 }
 
-/// One scorer's counts.
-#[derive(Clone, Debug, Default, PartialEq)]
-pub struct ScorerTally {
-    pub batches: u64,
-    pub busy_ns: u64,
+/// One scorer's counters, shared with their families likewise.
+#[derive(Clone, Default)]
+pub struct ScorerCounters {
+    pub batches: Counter,
+    pub busy_s: Counter<f64, AtomicU64>,
+    pub busy_cores: Gauge<f64, AtomicU64>,
 }
 
+/// The families' members by label, for the status message (a family cannot list its
+/// members). Looked up by label on the hot path, so a batch allocates no label.
 #[derive(Default)]
-pub struct Tallies {
-    pub cameras: BTreeMap<u32, CameraTally>,
-    pub scorers: BTreeMap<String, ScorerTally>,
+pub struct Members {
+    pub cameras: BTreeMap<u32, CameraCounters>,
+    pub scorers: BTreeMap<String, ScorerCounters>,
 }
 
 /// Every metric, cheap to clone (each is an `Arc` of atomics).
@@ -66,7 +69,7 @@ pub struct Metrics {
     pub scorer_batches: Family<Scorer, Counter>,
     pub scorer_busy: Family<Scorer, Counter<f64, AtomicU64>>,
     pub scorer_busy_cores: Family<Scorer, Gauge<f64, AtomicU64>>,
-    pub tallies: Arc<Mutex<Tallies>>,
+    pub members: Arc<Mutex<Members>>,
 }
 
 impl Metrics {
@@ -90,7 +93,7 @@ impl Metrics {
             scorer_batches: Family::default(),
             scorer_busy: Family::default(),
             scorer_busy_cores: Family::default(),
-            tallies: Arc::default(),
+            members: Arc::default(),
         };
         let mut r = Registry::with_prefix("grasp");
         r.register("frames_in", "Frames that reached the swarms, per camera", m.frames_in.clone());
@@ -111,42 +114,66 @@ impl Metrics {
         (m, r)
     }
 
-    fn tally(&self) -> std::sync::MutexGuard<'_, Tallies> {
-        self.tallies.lock().unwrap_or_else(|p| p.into_inner())
+    /// The members' list, also after a panic elsewhere (it holds only counter handles).
+    pub fn members(&self) -> std::sync::MutexGuard<'_, Members> {
+        self.members.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    fn camera(&self, camera: u32) -> CameraCounters {
+        let mut m = self.members();
+        m.cameras
+            .entry(camera)
+            .or_insert_with(|| {
+                let c = Camera { camera };
+                CameraCounters {
+                    frames_in: self.frames_in.get_or_create(&c).clone(),
+                    frames_done: self.frames_done.get_or_create(&c).clone(),
+                    frames_failed: self.frames_failed.get_or_create(&c).clone(),
+                    frames_dropped: self.frames_dropped.get_or_create(&c).clone(),
+                }
+            })
+            .clone()
+    }
+
+    fn scorer(&self, id: &str) -> ScorerCounters {
+        let mut m = self.members();
+        if let Some(s) = m.scorers.get(id) {
+            return s.clone();
+        }
+        let l = Scorer { scorer: id.to_string() };
+        let s = ScorerCounters {
+            batches: self.scorer_batches.get_or_create(&l).clone(),
+            busy_s: self.scorer_busy.get_or_create(&l).clone(),
+            busy_cores: self.scorer_busy_cores.get_or_create(&l).clone(),
+        };
+        m.scorers.insert(l.scorer, s.clone());
+        s
     }
 
     pub fn frame_in(&self, camera: u32) {
-        self.frames_in.get_or_create(&Camera { camera }).inc();
-        self.tally().cameras.entry(camera).or_default().frames_in += 1;
+        self.camera(camera).frames_in.inc();
     }
 
     pub fn frames_dropped(&self, camera: u32, n: u64) {
-        self.frames_dropped.get_or_create(&Camera { camera }).inc_by(n);
-        self.tally().cameras.entry(camera).or_default().frames_dropped += n;
+        self.camera(camera).frames_dropped.inc_by(n);
     }
 
     pub fn frame_result(&self, camera: u32, failed: bool, latency_ms: f64) {
-        let c = Camera { camera };
-        self.frames_done.get_or_create(&c).inc();
+        let c = self.camera(camera);
+        c.frames_done.inc();
         if failed {
-            self.frames_failed.get_or_create(&c).inc();
+            c.frames_failed.inc();
         }
         self.frame_latency.observe(latency_ms / 1e3);
-        let mut t = self.tally();
-        let cam = t.cameras.entry(camera).or_default();
-        cam.frames_done += 1;
-        cam.frames_failed += u64::from(failed);
     }
 
     pub fn batch_sent(&self, scorer: &str) {
         self.batches.inc();
-        self.scorer_batches.get_or_create(&Scorer { scorer: scorer.to_string() }).inc();
-        self.tally().scorers.entry(scorer.to_string()).or_default().batches += 1;
+        self.scorer(scorer).batches.inc();
     }
 
     pub fn scored(&self, scorer: &str, busy_ns: u64) {
-        self.scorer_busy.get_or_create(&Scorer { scorer: scorer.to_string() }).inc_by(busy_ns as f64 / 1e9);
-        self.tally().scorers.entry(scorer.to_string()).or_default().busy_ns += busy_ns;
+        self.scorer(scorer).busy_s.inc_by(busy_ns as f64 / 1e9);
     }
 }
 

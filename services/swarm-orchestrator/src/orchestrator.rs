@@ -182,8 +182,8 @@ impl<T: Transport> Orchestrator<T> {
             batches_resent: self.metrics.batches_resent.get(),
             ..Default::default()
         };
-        let present: HashSet<String> = self.scorers.links.keys().cloned().collect();
-        self.status.publish(status, &self.metrics, &present)
+        let links = &self.scorers.links;
+        self.status.publish(status, &self.metrics, |id| links.contains_key(id))
     }
 
     pub(crate) fn start(&mut self, job: JobSpec) {

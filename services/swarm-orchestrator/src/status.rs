@@ -4,7 +4,6 @@
 //! from, so an operator sees restarts without reading logs.
 
 use crate::metrics::Metrics;
-use crate::metrics::Scorer;
 use grasp_wire::messages::StatusHeader;
 use grasp_wire::status::{CameraStatus, CellStatus, MemberChange, Membership, ScorerStatus};
 use grasp_wire::{Peer, Sender, Transport, WireError, topics, unix_ms};
@@ -23,8 +22,8 @@ pub(crate) struct StatusBoard<T: Transport> {
     seq: u64,
     since_ms: u64,
     last: Option<Instant>,
-    /// Busy ns per scorer at the last sample (busy cores are the difference over time).
-    busy_before: BTreeMap<String, u64>,
+    /// Busy seconds per scorer at the last sample (busy cores are the difference over time).
+    busy_before: BTreeMap<String, f64>,
     /// Frames in per camera, sampled once a second over the rate window.
     frames_in: VecDeque<(Instant, BTreeMap<u32, u64>)>,
     /// Members by incarnation, from the last peer list; `None` before the first.
@@ -53,7 +52,8 @@ impl<T: Transport> StatusBoard<T> {
     pub fn members(&mut self, peers: &[Peer]) {
         let now: BTreeMap<u64, String> =
             peers.iter().filter(|p| !p.name.starts_with(topics::STATUS_CLIENT_PREFIX)).map(|p| (p.incarnation, p.name.clone())).collect();
-        let Some(before) = self.members.replace(now.clone()) else { return };
+        let Some(before) = self.members.replace(now) else { return };
+        let now = self.members.as_ref().expect("just set");
         let at_ms = unix_ms();
         let m = &mut self.membership;
         for (&incarnation, name) in before.iter().filter(|(i, _)| !now.contains_key(i)) {
@@ -74,50 +74,50 @@ impl<T: Transport> StatusBoard<T> {
         self.last.is_none_or(|l| l.elapsed() >= EVERY)
     }
 
-    /// Samples the tallies into `status` (scorers, cameras, membership) and sends it when
-    /// anyone listens. `present`: the scorers that are members now.
-    pub fn publish(&mut self, mut status: CellStatus, metrics: &Metrics, present: &HashSet<String>) -> Result<(), WireError> {
+    /// Samples the counters into `status` (scorers, cameras, membership) and sends it when
+    /// anyone listens. `present`: whether a scorer is a member now.
+    pub fn publish(&mut self, mut status: CellStatus, metrics: &Metrics, present: impl Fn(&str) -> bool) -> Result<(), WireError> {
         let now = Instant::now();
         let interval = self.last.map_or(0.0, |l| now.duration_since(l).as_secs_f64());
         self.last = Some(now);
-        let tallies = metrics.tallies.lock().unwrap_or_else(|p| p.into_inner());
-        let total: u64 = tallies.scorers.values().map(|s| s.batches).sum();
-        for (id, s) in &tallies.scorers {
-            let before = self.busy_before.insert(id.clone(), s.busy_ns).unwrap_or(s.busy_ns);
-            let busy_cores = if interval > 0.0 { (s.busy_ns - before) as f64 / 1e9 / interval } else { 0.0 };
-            metrics.scorer_busy_cores.get_or_create(&Scorer { scorer: id.clone() }).set(busy_cores);
+        let members = metrics.members();
+        let total: u64 = members.scorers.values().map(|s| s.batches.get()).sum();
+        for (id, s) in &members.scorers {
+            let (batches, busy_s) = (s.batches.get(), s.busy_s.get());
+            let before = self.busy_before.insert(id.clone(), busy_s).unwrap_or(busy_s);
+            let busy_cores = if interval > 0.0 { (busy_s - before) / interval } else { 0.0 };
+            s.busy_cores.set(busy_cores);
             status.scorers.push(ScorerStatus {
                 id: id.clone(),
-                present: present.contains(id),
-                batches: s.batches,
-                share: if total > 0 { s.batches as f64 / total as f64 } else { 0.0 },
-                busy_s: s.busy_ns as f64 / 1e9,
+                present: present(id),
+                batches,
+                share: if total > 0 { batches as f64 / total as f64 } else { 0.0 },
+                busy_s,
                 busy_cores,
             });
         }
-        let counts: BTreeMap<u32, u64> = tallies.cameras.iter().map(|(&c, t)| (c, t.frames_in)).collect();
+        let counts: BTreeMap<u32, u64> = members.cameras.iter().map(|(&c, t)| (c, t.frames_in.get())).collect();
         while self.frames_in.front().is_some_and(|(t, _)| now.duration_since(*t) > RATE_WINDOW) {
             self.frames_in.pop_front();
         }
         let oldest = self.frames_in.front().cloned();
-        self.frames_in.push_back((now, counts));
-        for (&camera, t) in &tallies.cameras {
+        for (&camera, t) in &members.cameras {
+            let frames_in = counts[&camera];
             let rate_hz = match &oldest {
-                Some((at, then)) if now > *at => {
-                    (t.frames_in - then.get(&camera).copied().unwrap_or(0)) as f64 / now.duration_since(*at).as_secs_f64()
-                }
+                Some((at, then)) if now > *at => (frames_in - then.get(&camera).copied().unwrap_or(0)) as f64 / now.duration_since(*at).as_secs_f64(),
                 _ => 0.0,
             };
             status.cameras.push(CameraStatus {
                 camera,
-                frames_in: t.frames_in,
+                frames_in,
                 rate_hz,
-                frames_done: t.frames_done,
-                frames_failed: t.frames_failed,
-                frames_dropped: t.frames_dropped,
+                frames_done: t.frames_done.get(),
+                frames_failed: t.frames_failed.get(),
+                frames_dropped: t.frames_dropped.get(),
             });
         }
-        drop(tallies);
+        drop(members);
+        self.frames_in.push_back((now, counts));
         if self.sender.receivers() == 0 {
             return Ok(());
         }

@@ -66,6 +66,8 @@ pub fn read(cfg: &CellConfig, work: bool, wait: Duration) -> Result<CellReport> 
     let orchestrator_up = view.live()?.iter().any(|p| p.name == topics::ORCHESTRATOR_NODE);
     let latest = if work && orchestrator_up { read_work(cfg, wait)? } else { None };
     let now = unix_ms();
+    // Listed again after the wait, so the members are never older than the work they did (a
+    // job's client that joined during the wait is in both).
     let mut members: Vec<Member> = view
         .live()?
         .into_iter()

@@ -141,11 +141,6 @@ impl PatchSet {
         self.labels.push(label);
         self.targets.push(target);
     }
-
-    /// Whether any target differs from its label (training then needs the graded loss).
-    pub fn graded(&self) -> bool {
-        self.targets.iter().zip(&self.labels).any(|(&t, &l)| t != l as f32)
-    }
 }
 
 fn jitter(g: &Grasp, c: &SamplingConfig, rng: &mut Rng) -> Grasp {

@@ -178,7 +178,6 @@ pub fn train(train: &mut [TrainImage], val: &[TrainImage], cfg: &TrainConfig, ps
             let lr = cfg.lr * cfg.lr_decay.powi((epoch / cfg.lr_step_epochs.max(1)) as i32);
             opt.set_lr(lr);
             let set = epoch_set(train, &cfg.sampling, &mut rng);
-            let graded = set.graded();
             let mut order: Vec<usize> = (0..set.len()).collect();
             rng.shuffle(&mut order);
             let (mut loss_sum, mut correct, mut seen) = (0.0, 0i64, 0usize);
@@ -190,7 +189,7 @@ pub fn train(train: &mut [TrainImage], val: &[TrainImage], cfg: &TrainConfig, ps
                 let logits = net.net.forward(&x, Some(&s), true);
                 // Label smoothing keeps the logits bounded, so good rectangles do not all
                 // saturate at p = 1.0 and the swarm can still rank them.
-                let loss = if graded {
+                let loss = if cfg.sampling.graded_positives {
                     graded_loss(&logits, &t, cfg.label_smoothing)
                 } else {
                     logits.cross_entropy_loss(&y, None::<Tensor>, tch::Reduction::Mean, -100, cfg.label_smoothing)

@@ -100,11 +100,13 @@ impl Iceoryx {
 fn scan(config: &Config, reclaim_dead: bool) -> Result<(Vec<Peer>, usize), WireError> {
     let mut peers = Vec::new();
     let mut dead = Vec::new();
+    // Shared memory never leaves this host: every node is on it.
+    let host = grasp_wire::host_name();
     Node::<ipc::Service>::list(config, |state| {
         match state {
             NodeState::Alive(view) => {
                 if let Some(d) = view.details() {
-                    peers.push(peer(d.name().as_str(), view.id()));
+                    peers.push(peer(d.name().as_str(), view.id(), &host));
                 }
             }
             NodeState::Dead(view) if reclaim_dead => dead.push(view),
@@ -146,12 +148,12 @@ fn purge(dir: &std::path::Path, prefix: &str) -> usize {
     removed
 }
 
-/// A live node as a [`Peer`]: its id holds the pid and the creation time of the process
-/// that made it, and shared memory never leaves this host.
-fn peer(name: &str, id: &iceoryx2::identifiers::UniqueNodeId) -> Peer {
+/// A live node on `host` as a [`Peer`]: its id holds the pid and the creation time of the
+/// process that made it.
+fn peer(name: &str, id: &iceoryx2::identifiers::UniqueNodeId, host: &str) -> Peer {
     let pid = id.pid::<ipc::Service>().map_or(0, |p| p.value() as u32);
     let joined_ms = id.creation_time::<ipc::Service>().ok().map_or(0, |t| wall_ms(&t));
-    Peer { name: name.to_string(), incarnation: fold(id.value()), host: grasp_wire::host_name(), pid, joined_ms }
+    Peer { name: name.to_string(), incarnation: fold(id.value()), host: host.to_string(), pid, joined_ms }
 }
 
 /// The wall-clock time of an iceoryx2 time stamp, which is taken on the monotonic clock where
