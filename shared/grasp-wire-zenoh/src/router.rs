@@ -6,7 +6,6 @@
 use crate::tls::{Forwarder, Terminator, tls_address};
 use grasp_cell_config::{CellConfig, ZenohConfig};
 use grasp_wire::WireError;
-use zenoh::Wait;
 
 pub struct Router {
     /// Where members on the router's own host reach it (see [`Router::local_endpoint`]).
@@ -146,7 +145,7 @@ impl Router {
             let members = if z.members.is_empty() { vec![z.user.clone()] } else { z.members.clone() };
             set(&mut c, "access_control", &access_control(&cfg.cell, &members))?;
         }
-        let session = zenoh::open(c).wait().map_err(|e| WireError::Transport(format!("cannot start the cell's zenoh router on {list}: {e}")))?;
+        let session = crate::runtime::open(c).map_err(|e| WireError::Transport(format!("cannot start the cell's zenoh router on {list}: {e}")))?;
         Ok(Router { local: local_endpoint(&z.listen), _session: session, _tls: tls })
     }
 

@@ -108,7 +108,7 @@ impl Zenoh {
     pub fn join(cfg: &CellConfig, name: &str) -> Result<Self, WireError> {
         grasp_cell_config::validate_cell_name(&cfg.cell).map_err(WireError::Transport)?;
         let (config, tls) = client_config(&cfg.zenoh, cfg.zenoh.connect_timeout_ms)?;
-        let session = zenoh::open(config).wait().map_err(|e| {
+        let session = crate::runtime::open(config).map_err(|e| {
             // zenoh sees only a closed link when our TLS handshake fails: name the reason.
             let tls_error = tls.iter().find_map(|f| f.last_error.lock().unwrap_or_else(|p| p.into_inner()).clone());
             let why = tls_error.map_or(String::new(), |t| format!(" (TLS: {t})"));
@@ -126,7 +126,7 @@ impl Zenoh {
         // peer it saw none of the members' tokens (a running cell read as down).
         let watcher = grasp_cell_config::ZenohConfig { peer_listen: Vec::new(), ..cfg.zenoh.clone() };
         let (config, tls) = client_config(&watcher, 0)?;
-        match zenoh::open(config).wait() {
+        match crate::runtime::open(config) {
             Ok(session) => Self::on(session, cfg, None, tls).map(Some),
             Err(_) => Ok(None),
         }
