@@ -36,6 +36,12 @@ pub struct TrainConfig {
     pub hard_negatives_per_image: usize,
     /// Only rectangles scoring above this are mined.
     pub hard_negative_min_score: f32,
+    /// Stochastic weight averaging: the model is the mean of the weights at the end of each of
+    /// the last this many epochs (0 = off, the last epoch's weights), with BatchNorm's
+    /// statistics then measured afresh for the mean weights on one more epoch of patches.
+    /// Off: the last 8 epochs' mean was level with the last epoch's weights in
+    /// leave-category-out CV (models/MODEL_CARD.md, "Levers tried after graded positives").
+    pub average_epochs: usize,
 }
 
 impl Default for TrainConfig {
@@ -56,6 +62,7 @@ impl Default for TrainConfig {
             hard_negative_epochs: 8,
             hard_negatives_per_image: 8,
             hard_negative_min_score: 0.5,
+            average_epochs: 0,
         }
     }
 }
@@ -168,6 +175,7 @@ pub fn train(train: &mut [TrainImage], val: &[TrainImage], cfg: &TrainConfig, ps
     let mut stats = Vec::new();
     let mut mined_total = 0;
     let mut epoch = 0;
+    let mut average = WeightAverage::default();
     for round in 0..=cfg.hard_negative_rounds {
         if round > 0 {
             pb.set_message(format!("mining hard negatives (round {round})"));
@@ -199,6 +207,9 @@ pub fn train(train: &mut [TrainImage], val: &[TrainImage], cfg: &TrainConfig, ps
                 correct += logits.argmax(-1, false).eq_tensor(&y).sum(Kind::Int64).int64_value(&[]);
                 seen += idx.len();
             }
+            if cfg.average_epochs > 0 && epoch + cfg.average_epochs >= total {
+                average.add(&net.vs);
+            }
             net.weights_changed();
             let val_accuracy = (!val_set.is_empty()).then(|| accuracy(&net, &val_set));
             let st = EpochStats {
@@ -220,6 +231,11 @@ pub fn train(train: &mut [TrainImage], val: &[TrainImage], cfg: &TrainConfig, ps
             epoch += 1;
         }
     }
+    if average.count > 1 {
+        average.load_into(&mut net.vs);
+        refresh_batch_norm(&net, &epoch_set(train, &cfg.sampling, &mut rng), cfg.batch_size, dev);
+        net.weights_changed();
+    }
     pb.finish_and_clear();
     let report = TrainReport {
         epochs: stats,
@@ -229,6 +245,52 @@ pub fn train(train: &mut [TrainImage], val: &[TrainImage], cfg: &TrainConfig, ps
         seconds: t0.elapsed().as_secs_f64(),
     };
     (net, report)
+}
+
+/// The running sum of a network's trainable weights over the epochs averaged.
+#[derive(Default)]
+struct WeightAverage {
+    sums: Vec<(String, Tensor)>,
+    count: usize,
+}
+
+impl WeightAverage {
+    fn add(&mut self, vs: &nn::VarStore) {
+        let _guard = tch::no_grad_guard();
+        // BatchNorm's running statistics do not train; they are measured afresh instead.
+        let mut vars: Vec<(String, Tensor)> = vs.variables().into_iter().filter(|(_, t)| t.requires_grad()).collect();
+        vars.sort_by(|a, b| a.0.cmp(&b.0));
+        if self.sums.is_empty() {
+            self.sums = vars.into_iter().map(|(n, t)| (n, t.detach().copy())).collect();
+        } else {
+            for ((name, sum), (n, t)) in self.sums.iter_mut().zip(&vars) {
+                debug_assert_eq!(name, n);
+                *sum += t;
+            }
+        }
+        self.count += 1;
+    }
+
+    /// Writes the mean weights into `vs`.
+    fn load_into(&self, vs: &mut nn::VarStore) {
+        let _guard = tch::no_grad_guard();
+        let vars = vs.variables();
+        for (name, sum) in &self.sums {
+            vars[name].shallow_clone().copy_(&(sum / self.count as f64));
+        }
+    }
+}
+
+/// BatchNorm's running statistics belong to the weights they were measured with: after
+/// averaging, they are measured again by forward passes in training mode (no gradients,
+/// nothing else changes) over `set`.
+fn refresh_batch_norm(net: &GraspNet, set: &PatchSet, batch_size: usize, dev: Device) {
+    let _guard = tch::no_grad_guard();
+    let order: Vec<usize> = (0..set.len()).collect();
+    for idx in order.chunks(batch_size.max(2)).filter(|idx| idx.len() >= 2) {
+        let (x, s, _, _) = batch_tensors(set, idx, dev);
+        let _ = net.net.forward(&x, Some(&s), true);
+    }
 }
 
 /// Runs the swarm with the current model on each training image and keeps its high-scoring
@@ -277,6 +339,23 @@ fn mine_hard_negatives(net: &GraspNet, images: &mut [TrainImage], cfg: &TrainCon
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn weight_averaging_loads_the_mean_of_the_snapshots_and_leaves_batch_norm_to_the_refresh() {
+        let mut vs = nn::VarStore::new(Device::Cpu);
+        let w = vs.root().var("w", &[2], nn::Init::Const(1.0));
+        let stat = vs.root().zeros_no_train("running_mean", &[2]);
+        let mut average = WeightAverage::default();
+        average.add(&vs);
+        tch::no_grad(|| {
+            w.shallow_clone().copy_(&Tensor::from_slice(&[3f32, 5.0]));
+            let _ = stat.shallow_clone().fill_(7.0);
+        });
+        average.add(&vs);
+        average.load_into(&mut vs);
+        assert_eq!(Vec::<f32>::try_from(&w).unwrap(), vec![2.0, 3.0]);
+        assert_eq!(Vec::<f32>::try_from(&stat).unwrap(), vec![7.0, 7.0], "statistics are not averaged");
+    }
 
     #[test]
     fn the_graded_loss_with_hard_targets_is_label_smoothed_cross_entropy() {
