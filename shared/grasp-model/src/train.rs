@@ -257,15 +257,13 @@ struct WeightAverage {
 impl WeightAverage {
     fn add(&mut self, vs: &nn::VarStore) {
         let _guard = tch::no_grad_guard();
-        // BatchNorm's running statistics do not train; they are measured afresh instead.
-        let mut vars: Vec<(String, Tensor)> = vs.variables().into_iter().filter(|(_, t)| t.requires_grad()).collect();
-        vars.sort_by(|a, b| a.0.cmp(&b.0));
+        let vars = vs.variables();
         if self.sums.is_empty() {
-            self.sums = vars.into_iter().map(|(n, t)| (n, t.detach().copy())).collect();
+            // BatchNorm's running statistics do not train; they are measured afresh instead.
+            self.sums = vars.into_iter().filter(|(_, t)| t.requires_grad()).map(|(n, t)| (n, t.detach().copy())).collect();
         } else {
-            for ((name, sum), (n, t)) in self.sums.iter_mut().zip(&vars) {
-                debug_assert_eq!(name, n);
-                *sum += t;
+            for (name, sum) in &mut self.sums {
+                *sum += &vars[name];
             }
         }
         self.count += 1;

@@ -55,12 +55,17 @@ pub fn stop_runtime() {
     });
 }
 
+/// Tasks alive on the runtimes of [`RUNTIMES`].
+fn alive_tasks() -> usize {
+    RUNTIMES.iter().map(|rt| rt.metrics().num_alive_tasks()).sum()
+}
+
 /// Waits until no runtime of [`RUNTIMES`] has a task alive, or `limit` has passed. Returns
 /// whether they went quiet.
 fn wait_for_quiet(limit: Duration) -> bool {
     let deadline = Instant::now() + limit;
     loop {
-        let alive: usize = RUNTIMES.iter().map(|rt| rt.metrics().num_alive_tasks()).sum();
+        let alive = alive_tasks();
         if alive == 0 {
             return true;
         }
@@ -92,10 +97,9 @@ mod tests {
         let router = zenoh::open(config("router", "listen/endpoints")).wait().unwrap();
         let client = zenoh::open(config("client", "connect/endpoints")).wait().unwrap();
         let _token = client.liveliness().declare_token("grasp/quiet/peer").wait().unwrap();
-        let alive = || RUNTIMES.iter().map(|rt| rt.metrics().num_alive_tasks()).sum::<usize>();
-        assert!(alive() > 0, "a router and its client run tasks on zenoh's runtimes");
+        assert!(alive_tasks() > 0, "a router and its client run tasks on zenoh's runtimes");
         drop(client);
         drop(router);
-        assert!(wait_for_quiet(Duration::from_secs(10)), "{} zenoh tasks outlived their sessions", alive());
+        assert!(wait_for_quiet(Duration::from_secs(10)), "{} zenoh tasks outlived their sessions", alive_tasks());
     }
 }
