@@ -132,6 +132,12 @@ fn access_control(cell: &str, members: &[String]) -> String {
 impl Router {
     /// Starts the cell's router on `[zenoh] listen`; with `[zenoh] users_file`, it admits only
     /// peers with valid credentials and lets only the cell's members touch its keys.
+    ///
+    /// Keep members that move data out of the router's process (the launcher holds only a
+    /// watcher): zenoh forwards on the process's two receive threads and blocks there while a
+    /// link's queue is full, so with large messages queued both ways the router's forwards can
+    /// hold both threads while the in-process members' receive tasks, which would empty those
+    /// queues, wait for one; zenoh then drops the link with messages in it.
     pub fn start(cfg: &CellConfig) -> Result<Router, WireError> {
         let z = &cfg.zenoh;
         let mut c = base("router", z)?;

@@ -264,14 +264,72 @@ fn over_mutual_tls_a_member_still_needs_its_password() {
     }
 }
 
+/// The environment variable that hands [`router_for_another_test_process`] its cell (JSON).
+const ROUTER_CELL_ENV: &str = "GRASP_TEST_ROUTER_CELL";
+/// The line that process prints once its router listens.
+const ROUTER_UP: &str = "test router up";
+
+/// A cell's router in a process of its own, as every real cell runs it (the head's launcher
+/// holds no member that moves data). In one process with its members it can stall: zenoh's
+/// router forwards on the process's receive threads (two), and a forward into a full link
+/// queue blocks its thread, so with messages queued both ways the router's two forwards can
+/// hold both threads while the members' own receive tasks, which would empty those queues,
+/// wait for one (zenoh's tx.rs names the same starvation, eclipse-zenoh/zenoh#1876 and #2581).
+/// After `wait_before_close` zenoh drops the link with messages in it. With the router in the
+/// test process this test failed with `sent 150, got 146 of 150 after 60 s` now and then.
+struct RouterProcess(std::process::Child);
+
+impl RouterProcess {
+    fn start(cfg: &CellConfig) -> Self {
+        use std::io::BufRead;
+        let mut child = std::process::Command::new(std::env::current_exe().unwrap())
+            .args(["--exact", "router_for_another_test_process", "--ignored", "--nocapture", "--test-threads", "1"])
+            .env(ROUTER_CELL_ENV, serde_json::to_string(cfg).unwrap())
+            .stdin(std::process::Stdio::piped())
+            .stdout(std::process::Stdio::piped())
+            .spawn()
+            .expect("the test binary starts again as the router");
+        let mut out = std::io::BufReader::new(child.stdout.take().unwrap());
+        let mut line = String::new();
+        // The harness writes "test router_for_another_test_process ... " on the same line.
+        while !line.trim_end().ends_with(ROUTER_UP) {
+            line.clear();
+            assert!(out.read_line(&mut line).unwrap() > 0, "the router process ended before its router was up: {:?}", child.wait());
+        }
+        RouterProcess(child)
+    }
+}
+
+impl Drop for RouterProcess {
+    fn drop(&mut self) {
+        // Its stdin closing ends it; a kill in case it is stuck.
+        drop(self.0.stdin.take());
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// Not a test of its own: [`RouterProcess`] runs the test binary again with only this, which
+/// starts the router of the cell it is given and keeps it up until its stdin closes.
+#[test]
+#[ignore = "the router process of RouterProcess, started by other tests"]
+fn router_for_another_test_process() {
+    use std::io::{Read, Write};
+    let cell = std::env::var(ROUTER_CELL_ENV).expect("started by RouterProcess, which sets GRASP_TEST_ROUTER_CELL");
+    let _router = Router::start(&serde_json::from_str(&cell).unwrap()).unwrap();
+    println!("{ROUTER_UP}");
+    std::io::stdout().flush().unwrap();
+    let _ = std::io::stdin().read_to_end(&mut Vec::new());
+}
+
 /// Large messages both ways at once through the router, as a loaded cell sends frames one way
 /// and results the other, under the credits: every message arrives whole and in order, and
 /// none is dropped. Over plain TCP and over TLS (ours: zenoh 1.10's own `tls/` link reads and
 /// writes one rustls stream from two tasks at once, eclipse-zenoh/zenoh#2557, which corrupted
-/// this traffic).
+/// this traffic). The router runs in a process of its own ([`RouterProcess`]).
 fn large_messages_both_ways(name: &str, router: ZenohConfig, member: ZenohConfig) {
     let cell = |zenoh| CellConfig { cell: name.into(), transport: TransportKind::Zenoh, zenoh, ..Default::default() };
-    let _router = Router::start(&cell(router)).unwrap();
+    let _router = RouterProcess::start(&cell(router));
     let member = cell(member);
     const N: u64 = 150;
     const LEN: usize = 600_000;
