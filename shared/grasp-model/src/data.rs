@@ -114,6 +114,8 @@ pub struct PatchSet {
     pub sizes: Vec<f32>,
     pub labels: Vec<i64>,
     pub targets: Vec<f32>,
+    /// The index of the image each patch was cut from (for ranking within an image).
+    pub images: Vec<u32>,
 }
 
 impl PatchSet {
@@ -195,7 +197,7 @@ fn perturb(g: &Grasp, c: &SamplingConfig, rng: &mut Rng) -> Grasp {
 /// One epoch's patches (freshly jittered) from `images`.
 pub fn epoch_set(images: &[TrainImage], c: &SamplingConfig, rng: &mut Rng) -> PatchSet {
     let mut set = PatchSet::default();
-    for img in images {
+    for (i, img) in images.iter().enumerate() {
         for g in &img.positives {
             set.push(img, g, 1);
             for _ in 1..c.positive_copies.max(1) {
@@ -215,6 +217,7 @@ pub fn epoch_set(images: &[TrainImage], c: &SamplingConfig, rng: &mut Rng) -> Pa
             set.push(img, &jitter(g, c, rng), 0);
         }
         push_generated_negatives(&mut set, img, c, rng);
+        set.images.resize(set.len(), i as u32);
     }
     augment(&mut set, c, rng);
     set
@@ -289,7 +292,7 @@ fn push_generated_negatives(set: &mut PatchSet, img: &TrainImage, c: &SamplingCo
 pub fn validation_set(images: &[TrainImage], c: &SamplingConfig, seed: u64) -> PatchSet {
     let mut rng = Rng::new(seed ^ 0x005e_ed0f_5a11);
     let mut set = PatchSet::default();
-    for img in images {
+    for (i, img) in images.iter().enumerate() {
         for g in &img.positives {
             set.push(img, g, 1);
         }
@@ -297,6 +300,7 @@ pub fn validation_set(images: &[TrainImage], c: &SamplingConfig, seed: u64) -> P
             set.push(img, g, 0);
         }
         push_generated_negatives(&mut set, img, c, &mut rng);
+        set.images.resize(set.len(), i as u32);
     }
     set
 }

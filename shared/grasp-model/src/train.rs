@@ -42,6 +42,11 @@ pub struct TrainConfig {
     /// Off: the last 8 epochs' mean was level with the last epoch's weights in
     /// leave-category-out CV (models/MODEL_CARD.md, "Levers tried after graded positives").
     pub average_epochs: usize,
+    /// Weight of a pairwise ranking term added to the loss (0 = off): for every two patches of
+    /// one image in a batch whose targets differ by more than [`PAIR_MARGIN`], the logistic
+    /// loss of the better one not outscoring the other. Top-1 is a ranking within an image:
+    /// the cross-entropy alone judges each patch on its own.
+    pub pairwise_weight: f64,
 }
 
 impl Default for TrainConfig {
@@ -63,6 +68,7 @@ impl Default for TrainConfig {
             hard_negatives_per_image: 8,
             hard_negative_min_score: 0.5,
             average_epochs: 0,
+            pairwise_weight: 0.0,
         }
     }
 }
@@ -87,8 +93,8 @@ pub struct TrainReport {
     pub seconds: f64,
 }
 
-/// A batch's patches, size features, labels and targets as tensors.
-fn batch_tensors(set: &PatchSet, idx: &[usize], dev: Device) -> (Tensor, Tensor, Tensor, Tensor) {
+/// A batch's patches, size features, labels, targets and image indices as tensors.
+fn batch_tensors(set: &PatchSet, idx: &[usize], dev: Device) -> (Tensor, Tensor, Tensor, Tensor, Tensor) {
     let s = PATCH as i64;
     let mut p = Vec::with_capacity(idx.len() * PATCH_LEN);
     let mut sz = Vec::with_capacity(idx.len() * 2);
@@ -100,12 +106,14 @@ fn batch_tensors(set: &PatchSet, idx: &[usize], dev: Device) -> (Tensor, Tensor,
         l.push(set.labels[i]);
         t.push(set.targets[i]);
     }
+    let images: Vec<i64> = idx.iter().map(|&i| set.images.get(i).map_or(-1, |&g| i64::from(g))).collect();
     let n = idx.len() as i64;
     (
         crate::net::patches_tensor(&p, idx.len(), s).to_device(dev),
         Tensor::from_slice(&sz).view([n, 2]).to_device(dev),
         Tensor::from_slice(&l).to_device(dev),
         Tensor::from_slice(&t).to_device(dev),
+        Tensor::from_slice(&images).to_device(dev),
     )
 }
 
@@ -117,6 +125,27 @@ fn graded_loss(logits: &Tensor, t: &Tensor, smoothing: f64) -> Tensor {
     let (neg, pos) = (logp.select(1, 0), logp.select(1, 1));
     let per_patch: Tensor = &t * &pos + (1.0 - &t) * &neg;
     -per_patch.mean(Kind::Float)
+}
+
+/// Targets closer than this make no pair for [`pairwise_loss`]: two jittered copies of one
+/// label differ by a few hundredths of IoU, which says nothing about which is the better grasp.
+pub const PAIR_MARGIN: f64 = 0.1;
+
+/// The mean, over the pairs (i, j) of a batch from one image (`images[i] == images[j]`) with
+/// `t[i] > t[j] + PAIR_MARGIN`, of log(1 + exp(-(z[i] - z[j]))), where z is a patch's logit
+/// margin (graspable minus not): a RankNet loss, near zero only when every better patch
+/// outscores every worse one of its image by far. 0 when the batch has no such pair.
+fn pairwise_loss(logits: &Tensor, t: &Tensor, images: &Tensor) -> Tensor {
+    let z = logits.select(1, 1) - logits.select(1, 0);
+    let t = t.to_kind(Kind::Float);
+    let same = images.unsqueeze(1).eq_tensor(&images.unsqueeze(0));
+    let better = ((t.unsqueeze(1) - t.unsqueeze(0)).gt(PAIR_MARGIN).logical_and(&same)).to_kind(Kind::Float);
+    let pairs = better.sum(Kind::Float);
+    if pairs.double_value(&[]) == 0.0 {
+        return Tensor::zeros([], (Kind::Float, logits.device()));
+    }
+    let per_pair = (z.unsqueeze(0) - z.unsqueeze(1)).softplus();
+    (per_pair * better).sum(Kind::Float) / pairs
 }
 
 /// Scores of every patch of a set (eval mode), in chunks of 512.
@@ -193,15 +222,18 @@ pub fn train(train: &mut [TrainImage], val: &[TrainImage], cfg: &TrainConfig, ps
                 if idx.len() < 2 {
                     continue; // BatchNorm needs two samples
                 }
-                let (x, s, y, t) = batch_tensors(&set, idx, dev);
+                let (x, s, y, t, images) = batch_tensors(&set, idx, dev);
                 let logits = net.net.forward(&x, Some(&s), true);
                 // Label smoothing keeps the logits bounded, so good rectangles do not all
                 // saturate at p = 1.0 and the swarm can still rank them.
-                let loss = if cfg.sampling.graded_positives {
+                let mut loss = if cfg.sampling.graded_positives {
                     graded_loss(&logits, &t, cfg.label_smoothing)
                 } else {
                     logits.cross_entropy_loss(&y, None::<Tensor>, tch::Reduction::Mean, -100, cfg.label_smoothing)
                 };
+                if cfg.pairwise_weight > 0.0 {
+                    loss += pairwise_loss(&logits, &t, &images) * cfg.pairwise_weight;
+                }
                 opt.backward_step(&loss);
                 loss_sum += loss.double_value(&[]) * idx.len() as f64;
                 correct += logits.argmax(-1, false).eq_tensor(&y).sum(Kind::Int64).int64_value(&[]);
@@ -286,7 +318,7 @@ fn refresh_batch_norm(net: &GraspNet, set: &PatchSet, batch_size: usize, dev: De
     let _guard = tch::no_grad_guard();
     let order: Vec<usize> = (0..set.len()).collect();
     for idx in order.chunks(batch_size.max(2)).filter(|idx| idx.len() >= 2) {
-        let (x, s, _, _) = batch_tensors(set, idx, dev);
+        let (x, s, ..) = batch_tensors(set, idx, dev);
         let _ = net.net.forward(&x, Some(&s), true);
     }
 }
@@ -353,6 +385,25 @@ mod tests {
         average.load_into(&mut vs);
         assert_eq!(Vec::<f32>::try_from(&w).unwrap(), vec![2.0, 3.0]);
         assert_eq!(Vec::<f32>::try_from(&stat).unwrap(), vec![7.0, 7.0], "statistics are not averaged");
+    }
+
+    #[test]
+    fn the_pairwise_loss_counts_only_pairs_in_the_wrong_order_or_close() {
+        // Targets 1, 0.95 and 0 on one image, and a 0 of another image: the first two are too
+        // close to make a pair, and the last is of another image, so the pairs are (0, 2) and
+        // (1, 2).
+        let t = Tensor::from_slice(&[1f32, 0.95, 0.0, 0.0]);
+        let images = Tensor::from_slice(&[3i64, 3, 3, 4]);
+        let margins = |z: [f32; 3]| Tensor::from_slice(&[0.0, z[0], 0.0, z[1], 0.0, z[2], 0.0, 9.0]).view([4, 2]);
+        let loss = |z| pairwise_loss(&margins(z), &t, &images).double_value(&[]);
+        let softplus = |x: f64| (1.0 + x.exp()).ln();
+        let expected = 0.5 * (softplus(-(2.0 - -1.0)) + softplus(-(0.5 - -1.0)));
+        assert!((loss([2.0, 0.5, -1.0]) - expected).abs() < 1e-6, "{} against {expected}", loss([2.0, 0.5, -1.0]));
+        // The order of the two close patches does not matter; a worse patch on top does.
+        assert!((loss([0.5, 2.0, -1.0]) - expected).abs() < 1e-6);
+        assert!(loss([-1.0, 0.5, 2.0]) > 1.0);
+        let flat = pairwise_loss(&margins([1.0, 1.0, 1.0]), &Tensor::from_slice(&[0.5f32, 0.5, 0.5, 0.0]), &images).double_value(&[]);
+        assert_eq!(flat, 0.0, "no pair, no loss");
     }
 
     #[test]
