@@ -233,6 +233,23 @@ fn train_then_eval_with_the_checkpoint() {
     let r = json(&report);
     assert_eq!(r["scorer"].as_str().unwrap(), format!("model:{}", model.display()));
     assert!(r["images"].as_u64().unwrap() >= 1 && r["images"].as_u64().unwrap() < 6, "held-out fold only");
+
+    // The same checkpoint twice is an ensemble whose mean is each score itself: the same grasps.
+    let twice = format!("{0},{0}", model.display());
+    let ensemble = d.path().join("e.json");
+    let eval = |models: &str, out: &std::path::Path| {
+        let (m, o) = (models.to_string(), out.to_str().unwrap().to_string());
+        let args = ["eval", "--dataset", data.to_str().unwrap(), "--model", &m, "--folds", "3", "--fold", "0", "--swarm-size", "16"];
+        grasp(&[&args[..], &["--max-iter", "3", "--json", &o, "--quiet"]].concat())
+    };
+    ok(&eval(&twice, &ensemble));
+    let e = json(&ensemble);
+    assert_eq!(e["scorer"].as_str().unwrap(), format!("model:{0}+{0}", model.display()));
+    let grasps = |r: &serde_json::Value| r["per_image"].as_array().unwrap().iter().map(|i| i["grasps"].clone()).collect::<Vec<_>>();
+    assert!(!grasps(&r).is_empty());
+    assert_eq!(grasps(&e), grasps(&r), "an ensemble of one network twice changed the grasps");
+    let missing = eval(&format!("{},/no/such/model.gnet", model.display()), &ensemble);
+    assert!(!missing.status.success() && String::from_utf8_lossy(&missing.stderr).contains("/no/such/model.gnet"), "{missing:?}");
 }
 
 #[test]

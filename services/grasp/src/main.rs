@@ -41,9 +41,10 @@ pub(crate) struct ScorerOpts {
     /// Scorer: the CNN (default) or the label oracle.
     #[arg(long, value_enum)]
     scorer: Option<ScorerArg>,
-    /// GraspingNet checkpoint (default: models/graspnet-default.gnet).
-    #[arg(long, value_name = "FILE")]
-    model: Option<PathBuf>,
+    /// GraspingNet checkpoint (default: models/graspnet-default.gnet). Several, comma-separated
+    /// (A.gnet,B.gnet): an ensemble that averages their scores, one forward pass per model.
+    #[arg(long, value_name = "FILE", value_delimiter = ',')]
+    model: Vec<PathBuf>,
     /// Inference precision of the CNN: auto (bf16 where the CPU has bf16 units, AMX or
     /// AVX512-BF16; else int8 on x86 for a calibrated model; else f32), f32, bf16 or int8.
     #[arg(long, default_value = "auto")]
@@ -56,20 +57,20 @@ pub(crate) struct ScorerOpts {
 
 impl ScorerOpts {
     pub(crate) fn build(&self) -> Result<scorers::Scorers> {
-        match (self.scorer, &self.model) {
-            (Some(ScorerArg::Oracle), Some(_)) => anyhow::bail!("--scorer oracle and --model exclude each other"),
-            (Some(ScorerArg::Oracle), None) => Ok(scorers::Scorers::oracle()),
+        match (self.scorer, self.model.as_slice()) {
+            (Some(ScorerArg::Oracle), [_, ..]) => anyhow::bail!("--scorer oracle and --model exclude each other"),
+            (Some(ScorerArg::Oracle), []) => Ok(scorers::Scorers::oracle()),
             (_, m) => {
-                let path = match m {
-                    Some(p) => p.clone(),
-                    None => defaults::default_model().with_context(|| {
+                let paths = match m {
+                    [] => vec![defaults::default_model().with_context(|| {
                         format!(
                             "no --model given and the shipped {} is missing (train one with `grasp train`, or use --scorer oracle)",
                             defaults::DEFAULT_MODEL
                         )
-                    })?,
+                    })?],
+                    m => m.to_vec(),
                 };
-                let mut s = scorers::Scorers::model(&path)?;
+                let mut s = scorers::Scorers::ensemble(&paths)?;
                 s.set_precision(self.precision)?;
                 s.set_flip_tta(self.tta);
                 Ok(s)
@@ -123,9 +124,10 @@ enum Cmd {
         #[arg(long, value_name = "I", requires = "folds", conflicts_with = "fold_models")]
         fold: Option<usize>,
         /// Cross-validated evaluation with the models `grasp crossval` wrote: fold I's images
-        /// are scored by DIR/foldI.gnet, and all folds are pooled into one report.
-        #[arg(long = "fold-models", value_name = "DIR", requires = "folds")]
-        fold_models: Option<PathBuf>,
+        /// are scored by DIR/foldI.gnet, and all folds are pooled into one report. Several
+        /// folders, comma-separated: each fold's models as an ensemble (see --model).
+        #[arg(long = "fold-models", value_name = "DIR", requires = "folds", value_delimiter = ',')]
+        fold_models: Vec<PathBuf>,
         /// Fold kind: object (unseen objects), category (unseen categories: the honest proxy for
         /// new objects) or image.
         #[arg(long, default_value = "object")]
@@ -237,24 +239,24 @@ fn real_main() -> Result<()> {
             let cfg = overrides.resolve()?;
             let report = match predictions {
                 Some(p) => eval::evaluate_predictions(&ds, &p, cfg.pso.top_k)?,
-                None => match (folds, fold, fold_models) {
-                    (Some(k), None, Some(dir)) => grasp_eval::crossval::evaluate_folds(
+                None => match (folds, fold, fold_models.as_slice()) {
+                    (Some(k), None, dirs @ [_, ..]) => grasp_eval::crossval::evaluate_folds(
                         &ds,
                         k,
                         split,
                         fold_seed,
-                        &dir,
+                        dirs,
                         &cfg,
                         (scorer.precision, scorer.tta),
                         engine,
                         annotate.as_deref(),
                         quiet,
                     )?,
-                    (Some(k), Some(i), None) => {
+                    (Some(k), Some(i), []) => {
                         let held_out = grasp_eval::crossval::fold_indices(&ds, k, i, split, fold_seed)?.1;
                         eval::evaluate_detector_with(&ds, Some(&held_out), &cfg, &scorer.build()?, engine, annotate.as_deref(), quiet)?
                     }
-                    (None, None, None) => eval::evaluate_detector_with(&ds, None, &cfg, &scorer.build()?, engine, annotate.as_deref(), quiet)?,
+                    (None, None, []) => eval::evaluate_detector_with(&ds, None, &cfg, &scorer.build()?, engine, annotate.as_deref(), quiet)?,
                     _ => anyhow::bail!("--folds K needs --fold I or --fold-models DIR"),
                 },
             };

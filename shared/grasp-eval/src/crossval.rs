@@ -102,14 +102,15 @@ pub fn train_model(
     Ok((net, report))
 }
 
-/// Pooled cross-validated evaluation: fold i's held-out images scored by `dir/fold{i}.gnet`.
+/// Pooled cross-validated evaluation: fold i's held-out images scored by `dir/fold{i}.gnet`
+/// (by the mean of every `dirs[j]/fold{i}.gnet` for several folders: an ensemble).
 #[allow(clippy::too_many_arguments)]
 pub fn evaluate_folds(
     ds: &Dataset,
     k: usize,
     split: SplitKind,
     seed: u64,
-    dir: &std::path::Path,
+    dirs: &[std::path::PathBuf],
     det: &DetectorConfig,
     (precision, tta): (grasp_model::PrecisionChoice, bool),
     engine: EngineOpts,
@@ -119,15 +120,16 @@ pub fn evaluate_folds(
     let mut parts = Vec::new();
     for i in 0..k {
         let (_, held_out) = fold_indices(ds, k, i, split, seed)?;
-        let path = dir.join(format!("fold{i}.gnet"));
-        let mut scorers = Scorers::model(&path)?;
+        let paths: Vec<_> = dirs.iter().map(|d| d.join(format!("fold{i}.gnet"))).collect();
+        let mut scorers = Scorers::ensemble(&paths)?;
         scorers.set_precision(precision)?;
         scorers.set_flip_tta(tta);
         parts.push(evaluate_detector_with(ds, Some(&held_out), det, &scorers, engine, annotate, quiet)?);
     }
     let mut config = serde_json::to_value(det)?;
-    config["crossval"] = serde_json::json!({"folds": k, "split": format!("{split:?}"), "fold_seed": seed, "models": dir.display().to_string()});
-    Ok(EvalReport::pooled(parts, format!("crossval:{}", dir.display()), Some(config)))
+    let models = dirs.iter().map(|d| d.display().to_string()).collect::<Vec<_>>().join("+");
+    config["crossval"] = serde_json::json!({"folds": k, "split": format!("{split:?}"), "fold_seed": seed, "models": models});
+    Ok(EvalReport::pooled(parts, format!("crossval:{models}"), Some(config)))
 }
 
 /// What `grasp crossval` asks for: `k` folds of `split` kind drawn with `fold_seed`.

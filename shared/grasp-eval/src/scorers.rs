@@ -43,8 +43,19 @@ impl Scorers {
     }
 
     pub fn model(path: &Path) -> Result<Self> {
-        let net = GraspNet::load(path)?;
-        Ok(Scorers::Cnn { net: Box::new(net), path: path.to_path_buf() })
+        Self::ensemble(std::slice::from_ref(&path.to_path_buf()))
+    }
+
+    /// The mean score of several checkpoints (an ensemble: one forward pass per model), or
+    /// of one; the error names the file that does not fit.
+    pub fn ensemble(paths: &[PathBuf]) -> Result<Self> {
+        let (first, rest) = paths.split_first().context("no model given")?;
+        let mut net = GraspNet::load(first)?;
+        for p in rest {
+            net.add_to_ensemble(GraspNet::load(p)?).map_err(|e| anyhow::anyhow!("{} beside {}: {e}", p.display(), first.display()))?;
+        }
+        let names: Vec<String> = paths.iter().map(|p| p.display().to_string()).collect();
+        Ok(Scorers::Cnn { net: Box::new(net), path: PathBuf::from(names.join("+")) })
     }
 
     /// A scorer around a network already in memory (cross-validation).
@@ -91,11 +102,15 @@ impl Scorers {
         }
     }
 
-    /// The CNN's FLOP per scored particle: its forward pass, twice with test-time flips.
+    /// The CNN's FLOP per scored particle: its forward pass, twice with test-time flips, once
+    /// per network of an ensemble.
     pub fn flop_per_patch(&self) -> Option<f64> {
         match self {
             Scorers::Oracle => None,
-            Scorers::Cnn { net, .. } => Some(grasp_model::arch::flop_per_patch(&net.meta.spec) * if net.flip_tta() { 2.0 } else { 1.0 }),
+            Scorers::Cnn { net, .. } => {
+                let passes = net.ensemble_size() as f64 * if net.flip_tta() { 2.0 } else { 1.0 };
+                Some(grasp_model::arch::flop_per_patch(&net.meta.spec) * passes)
+            }
         }
     }
 

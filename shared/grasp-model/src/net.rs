@@ -128,6 +128,9 @@ pub struct GraspNet {
     /// long axis and averages the two (training mirrors patches the same way). 2x the
     /// forward-pass cost.
     pub(crate) flip_tta: bool,
+    /// Further networks (an ensemble, e.g. trained with other seeds) whose scores of every
+    /// patch are averaged with this one's: each is a full forward pass more.
+    ensemble: Vec<GraspNet>,
 }
 
 impl std::fmt::Debug for GraspNet {
@@ -152,7 +155,7 @@ impl GraspNet {
     }
 
     pub(crate) fn from_parts(vs: nn::VarStore, net: Net, meta: ModelMeta) -> Self {
-        let mut n = GraspNet { vs, net, meta, precision: Precision::F32, half: None, fused: None, flip_tta: false };
+        let mut n = GraspNet { vs, net, meta, precision: Precision::F32, half: None, fused: None, flip_tta: false, ensemble: Vec::new() };
         n.set_precision(Precision::F32).expect("f32 always builds");
         n
     }
@@ -197,7 +200,31 @@ impl GraspNet {
     pub fn choose_precision(&mut self, choice: PrecisionChoice) -> Result<Precision, String> {
         let p = choice.resolve(self.device(), self.meta.int8.is_some());
         self.set_precision(p)?;
+        for (i, m) in self.ensemble.iter_mut().enumerate() {
+            // The first network decides; the others must run the same (int8 needs each
+            // member's own calibration).
+            m.set_precision(p).map_err(|e| format!("ensemble member {}: {e}", i + 2))?;
+        }
         Ok(p)
+    }
+
+    /// Averages the scores of `other` with this network's from now on (an ensemble). It must
+    /// read the same patches: the same input channels and size features.
+    pub fn add_to_ensemble(&mut self, other: GraspNet) -> Result<(), String> {
+        let (a, b) = (&self.meta.spec, &other.meta.spec);
+        if (a.input, a.input_size, a.size_features) != (b.input, b.input_size, b.size_features) {
+            return Err(format!(
+                "an ensemble's networks must read the same patches: input {:?} / {:?}, size {} / {}, size features {} / {}",
+                a.input, b.input, a.input_size, b.input_size, a.size_features, b.size_features
+            ));
+        }
+        self.ensemble.push(other);
+        Ok(())
+    }
+
+    /// How many networks score each patch: 1, or more for an ensemble.
+    pub fn ensemble_size(&self) -> usize {
+        1 + self.ensemble.len()
     }
 
     /// Replaces the int8 calibration (the int8 network is rebuilt when it runs).
@@ -236,6 +263,7 @@ impl GraspNet {
         let mut out = GraspNet::from_parts(vs, net, self.meta.clone());
         out.set_precision(self.precision).expect("the precision built for the original");
         out.flip_tta = self.flip_tta;
+        out.ensemble = self.ensemble.iter().map(GraspNet::try_clone).collect::<Result<_, _>>()?;
         Ok(out)
     }
 
@@ -249,8 +277,24 @@ impl GraspNet {
     }
 
     /// Graspable probabilities of `n` patches (`n * PATCH_LEN` values, see grasp_core::patch)
-    /// with their size features (`n * 2` values), in one forward pass.
+    /// with their size features (`n * 2` values), in one forward pass (one per network of an
+    /// ensemble, whose probabilities are averaged).
     pub fn score_patches(&self, patches: &[f32], sizes: &[f32]) -> Vec<f32> {
+        let mut scores = self.score_patches_alone(patches, sizes);
+        if !self.ensemble.is_empty() {
+            for m in &self.ensemble {
+                for (s, o) in scores.iter_mut().zip(m.score_patches_alone(patches, sizes)) {
+                    *s += o;
+                }
+            }
+            let k = self.ensemble_size() as f32;
+            scores.iter_mut().for_each(|s| *s /= k);
+        }
+        scores
+    }
+
+    /// [`GraspNet::score_patches`] by this network alone.
+    fn score_patches_alone(&self, patches: &[f32], sizes: &[f32]) -> Vec<f32> {
         let n = patches.len() / PATCH_LEN;
         assert_eq!(patches.len(), n * PATCH_LEN, "patch buffer is not a whole number of patches");
         if n == 0 {
@@ -262,7 +306,7 @@ impl GraspNet {
             p.resize(MIN_PASS * PATCH_LEN, 0.0);
             let mut sz = sizes.to_vec();
             sz.resize(sizes.len() / n * MIN_PASS, 0.0);
-            let mut scores = self.score_patches(&p, &sz);
+            let mut scores = self.score_patches_alone(&p, &sz);
             scores.truncate(n);
             return scores;
         }

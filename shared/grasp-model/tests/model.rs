@@ -238,3 +238,33 @@ fn test_time_flips_average_each_patch_with_its_mirror_across_the_long_axis() {
     }
     assert!(plain.iter().zip(&m).any(|(a, b)| (a - b).abs() > 1e-4), "mirrors score differently from the originals");
 }
+
+#[test]
+fn an_ensemble_scores_each_patch_as_the_mean_of_its_networks_and_refuses_other_inputs() {
+    let _g = lock();
+    tch::manual_seed(11);
+    let spec = ModelSpec { width: 0.25, hidden: 32, ..ModelSpec::default() };
+    let (a, b) = (GraspNet::new(spec.clone(), tch::Device::Cpu), GraspNet::new(spec.clone(), tch::Device::Cpu));
+    let mut rng = Rng::new(5);
+    let n = 20;
+    let patches: Vec<f32> = (0..n * PATCH_LEN).map(|_| rng.f64() as f32).collect();
+    let sizes: Vec<f32> = (0..n * 2).map(|_| rng.f64() as f32).collect();
+    let (sa, sb) = (a.score_patches(&patches, &sizes), b.score_patches(&patches, &sizes));
+    assert_ne!(sa, sb, "two initialisations score differently");
+    let mut both = a.try_clone().unwrap();
+    both.add_to_ensemble(b.try_clone().unwrap()).unwrap();
+    assert_eq!(both.ensemble_size(), 2);
+    // A copy for another worker keeps its members.
+    let copy = both.try_clone().unwrap();
+    for scores in [both.score_patches(&patches, &sizes), copy.score_patches(&patches, &sizes)] {
+        for ((s, x), y) in scores.iter().zip(&sa).zip(&sb) {
+            assert!((s - 0.5 * (x + y)).abs() < 1e-6, "{s} is not the mean of {x} and {y}");
+        }
+    }
+    let rgb = GraspNet::new(ModelSpec { input: grasp_core::InputChannels::Rgb, ..spec.clone() }, tch::Device::Cpu);
+    let rgd = GraspNet::new(ModelSpec { input: grasp_core::InputChannels::Rgd, ..spec }, tch::Device::Cpu);
+    let mut mixed = rgb;
+    let e = mixed.add_to_ensemble(rgd).expect_err("RGB and RG-D read different patches");
+    assert!(e.contains("same patches"), "{e}");
+    assert_eq!(mixed.ensemble_size(), 1);
+}
