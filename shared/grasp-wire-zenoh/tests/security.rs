@@ -302,15 +302,16 @@ impl RouterProcess {
 
 impl Drop for RouterProcess {
     fn drop(&mut self) {
-        // Its stdin closing ends it; a kill in case it is stuck.
-        drop(self.0.stdin.take());
+        // Killed: a router holds nothing to flush. Its stdin pipe only matters when this
+        // process dies first: the pipe closes and the router exits instead of lingering.
         let _ = self.0.kill();
         let _ = self.0.wait();
     }
 }
 
 /// Not a test of its own: [`RouterProcess`] runs the test binary again with only this, which
-/// starts the router of the cell it is given and keeps it up until its stdin closes.
+/// starts the router of the cell it is given and keeps it up until it is killed or its stdin
+/// closes (the test process is gone).
 #[test]
 #[ignore = "the router process of RouterProcess, started by other tests"]
 fn router_for_another_test_process() {
