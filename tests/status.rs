@@ -66,9 +66,12 @@ fn check_a_cell(config: &Path, cell: &str, dir: &Path) -> KillOnDrop {
     assert!(w["job"].is_null(), "no job yet: {w}");
     assert_eq!(w["batches"], 0);
 
-    // 2. During a paced job (8 frames/s): the job, the run's client, the camera's rate.
+    // 2. During a paced job (2 frames/s, so 12 s long): the job, the run's client, the camera's
+    // rate. Each `grasp status` is a process that starts libtorch and joins the cell; on a
+    // loaded machine one took long enough that a 3 s job (8 frames/s) was over before any call
+    // saw it running.
     let run = dir.join("run");
-    let mut job = grasp_run(config, &data, &run, &["--rate", "8"]).stdout(Stdio::null()).spawn().unwrap();
+    let mut job = grasp_run(config, &data, &run, &["--rate", "2"]).stdout(Stdio::null()).spawn().unwrap();
     wait_for(120, "the job's frames in grasp status", || {
         s = status(config);
         s["work"]["job"]["frames_done"].as_u64().unwrap_or(0) >= 2 && s["work"]["cameras"][0]["rate_hz"].as_f64().unwrap_or(0.0) > 0.0
@@ -78,7 +81,7 @@ fn check_a_cell(config: &Path, cell: &str, dir: &Path) -> KillOnDrop {
     assert!(w["job"]["frames_done"].as_u64().unwrap() < 24, "the job was over before the status was read: {w}");
     assert_eq!(w["cameras"][0]["camera"], 0);
     let rate = w["cameras"][0]["rate_hz"].as_f64().unwrap();
-    assert!(rate > 0.0 && rate < 12.0, "the camera replays at 8 frames/s, the status says {rate}: {w}");
+    assert!(rate > 0.0 && rate < 3.0, "the camera replays at 2 frames/s, the status says {rate}: {w}");
     let client = s["members"].as_array().unwrap().iter().find(|m| m["role"] == "grasp-run").unwrap_or_else(|| panic!("the job's client: {s:#}"));
     assert_eq!(client["pid"].as_u64(), Some(u64::from(job.id())));
     assert!(job.wait().unwrap().success());
@@ -95,7 +98,7 @@ fn check_a_cell(config: &Path, cell: &str, dir: &Path) -> KillOnDrop {
     assert_eq!(w["cameras"][0]["frames_failed"], 0, "{w}");
     let summary = json(&run.join("run.json"));
     let scorers = w["scorers"].as_array().unwrap();
-    // Which scorers take work is up to the dispatch (at 8 frames/s a fast one may take it all):
+    // Which scorers take work is up to the dispatch (at 2 frames/s a fast one may take it all):
     // the status lists exactly those the run counted.
     let mut listed: Vec<&str> = scorers.iter().map(|sc| sc["id"].as_str().unwrap()).collect();
     listed.sort();
