@@ -140,10 +140,8 @@ fn pairwise_loss(logits: &Tensor, t: &Tensor, images: &Tensor) -> Tensor {
     let t = t.to_kind(Kind::Float);
     let same = images.unsqueeze(1).eq_tensor(&images.unsqueeze(0));
     let better = ((t.unsqueeze(1) - t.unsqueeze(0)).gt(PAIR_MARGIN).logical_and(&same)).to_kind(Kind::Float);
-    let pairs = better.sum(Kind::Float);
-    if pairs.double_value(&[]) == 0.0 {
-        return Tensor::zeros([], (Kind::Float, logits.device()));
-    }
+    // No pair: a zero sum over at least one, without reading the count back every batch.
+    let pairs = better.sum(Kind::Float).clamp_min(1.0);
     let per_pair = (z.unsqueeze(0) - z.unsqueeze(1)).softplus();
     (per_pair * better).sum(Kind::Float) / pairs
 }
