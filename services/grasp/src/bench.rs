@@ -64,7 +64,8 @@ pub struct BenchArgs {
     /// Detector bench: another `grasp` binary (e.g. an older build) run alternately with this one.
     #[arg(long, value_name = "PATH_TO_OTHER_GRASP_BINARY")]
     baseline: Option<PathBuf>,
-    /// Detector bench: rounds (each runs the baseline, then this binary).
+    /// Detector bench: rounds (each runs the baseline, then this binary). Pipeline bench:
+    /// rounds of eval then every run, each run set against the evals either side of it.
     #[arg(long, default_value_t = 3)]
     rounds: usize,
     /// Detector bench: extra `grasp eval` arguments for this binary only (e.g. --eval-arg=--workers=1).
@@ -97,7 +98,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
     }
     match a.what {
         What::Transport => grasp_bench::pipeline::transports(a.trips, &a.config, a.echo_netns.as_deref())?,
-        What::Pipeline => grasp_bench::pipeline::pipeline(defaults::dataset_or_default(a.dataset.clone())?, &a.scorers, &a.config)?,
+        What::Pipeline => grasp_bench::pipeline::pipeline(defaults::dataset_or_default(a.dataset.clone())?, &a.scorers, &a.config, a.rounds)?,
         What::Detector => grasp_bench::detector::run(defaults::dataset_or_default(a.dataset.clone())?, a.baseline.clone(), a.rounds, &a.eval_args)?,
         What::Store => grasp_bench::store::run_bench(a.frames, a.rate, &a.fsync_ms)?,
         _ => {}

@@ -199,6 +199,7 @@ enum Cmd {
 }
 
 fn main() {
+    grasp_service::allocator::keep_frame_buffers();
     let result = real_main();
     // Every cell session, view and router of the command is dropped by now.
     grasp_transport::before_exit();

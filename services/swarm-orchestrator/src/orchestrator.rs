@@ -22,8 +22,11 @@ use std::time::{Duration, Instant};
 /// Frames whose first batches are carried to later jobs (about 2 KB each per swarm size).
 const CARRIED_FRAMES: usize = 4096;
 
-/// How often the scorer set is matched against the transport's peers.
-const REFRESH: Duration = Duration::from_millis(20);
+/// How often the scorer set is matched against the transport's peers. Over iceoryx2 each look
+/// is a directory scan with a TOML parse per node: at 20 ms that was 15-20% of this process's
+/// CPU in a busy job, on the cores the scorers need. 100 ms still sees a scorer join or die
+/// within a fraction of one frame's time through the cell.
+const REFRESH: Duration = Duration::from_millis(100);
 
 /// A batch out for scoring.
 pub(crate) struct BatchOut {

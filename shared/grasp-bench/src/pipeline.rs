@@ -173,12 +173,13 @@ fn grasp_json(args: &[&str], json: &Path) -> Result<serde_json::Value> {
 }
 
 /// In-process `grasp eval` and `grasp run` with each scorer count, side by side on the same
-/// images (eval first and last, to show the machine's drift).
-pub fn pipeline(data: PathBuf, scorer_counts: &[usize], configs: &[PathBuf]) -> Result<()> {
+/// images: `rounds` rounds of eval, then every run, with a last eval after them. Each run is
+/// set against the mean of the evals either side of its round, so a machine that drifts
+/// (shared, throttled) shifts both figures of a ratio alike; the medians over the rounds end it.
+pub fn pipeline(data: PathBuf, scorer_counts: &[usize], configs: &[PathBuf], rounds: usize) -> Result<()> {
     let data = data.to_str().context("utf-8 dataset path")?.to_string();
     let tmp = std::env::temp_dir().join(format!("grasp-bench-pipeline-{}", std::process::id()));
     std::fs::create_dir_all(&tmp)?;
-    let mut rows = Vec::new();
     let eval = |n: usize| -> Result<Measured> {
         Ok(measured(
             &format!("eval (in-process) #{n}"),
@@ -186,9 +187,9 @@ pub fn pipeline(data: PathBuf, scorer_counts: &[usize], configs: &[PathBuf]) -> 
             String::new(),
         ))
     };
-    rows.push(eval(1)?);
     let configs: Vec<Option<&PathBuf>> = if configs.is_empty() { vec![None] } else { configs.iter().map(Some).collect() };
-    for (c, config) in configs.iter().enumerate() {
+    let mut labels = Vec::new();
+    for config in &configs {
         // The label names the config file too: two zenoh configs can differ (shared memory).
         let transport = match config {
             Some(p) => {
@@ -200,30 +201,41 @@ pub fn pipeline(data: PathBuf, scorer_counts: &[usize], configs: &[PathBuf]) -> 
             }
             None => "iceoryx2".to_string(),
         };
-        for &n in scorer_counts {
-            let run_dir = tmp.join(format!("run{c}-{n}"));
-            let n_text = n.to_string();
-            let mut args =
-                vec!["run", "--dataset", &data, "--cell", "bench-pipeline", "--scorers", &n_text, "--out", run_dir.to_str().context("utf-8")?];
-            if let Some(p) = config {
-                args.extend(["--config", p.to_str().context("utf-8 config path")?]);
-            }
-            let doc = grasp_json(&args, &tmp.join(format!("run{c}-{n}.json")))?;
-            let s = {
-                let p = run_dir.join(grasp_store::SUMMARY_FILE);
-                let bytes = std::fs::read(&p).with_context(|| format!("cannot read {}", p.display()))?;
-                serde_json::from_slice::<serde_json::Value>(&bytes).with_context(|| format!("{} is not a run summary", p.display()))?
-            };
-            let extra =
-                format!("{:.1} Parquet bytes/candidate ({} rows)", s["bytes_per_candidate"].as_f64().unwrap_or(f64::NAN), s["candidate_rows"]);
-            rows.push(measured(&format!("run {transport}, {n} scorer(s)"), &doc, extra));
-        }
+        labels.extend(scorer_counts.iter().map(|n| format!("run {transport}, {n} scorer(s)")));
     }
-    rows.push(eval(2)?);
-    let base = (rows[0].images_per_s + rows[rows.len() - 1].images_per_s) / 2.0;
-    println!("pipeline vs in-process on {data} (same detector, model, seed):");
+    let rounds = rounds.max(1);
+    let mut evals = vec![eval(1)?];
+    // runs[round][i]: the i-th (config, scorer count) of that round.
+    let mut runs: Vec<Vec<Measured>> = Vec::new();
+    for round in 0..rounds {
+        let mut row = Vec::new();
+        for (c, config) in configs.iter().enumerate() {
+            for &n in scorer_counts {
+                let run_dir = tmp.join(format!("run{round}-{c}-{n}"));
+                let n_text = n.to_string();
+                let mut args =
+                    vec!["run", "--dataset", &data, "--cell", "bench-pipeline", "--scorers", &n_text, "--out", run_dir.to_str().context("utf-8")?];
+                if let Some(p) = config {
+                    args.extend(["--config", p.to_str().context("utf-8 config path")?]);
+                }
+                let doc = grasp_json(&args, &tmp.join(format!("run{round}-{c}-{n}.json")))?;
+                let s = {
+                    let p = run_dir.join(grasp_store::SUMMARY_FILE);
+                    let bytes = std::fs::read(&p).with_context(|| format!("cannot read {}", p.display()))?;
+                    serde_json::from_slice::<serde_json::Value>(&bytes).with_context(|| format!("{} is not a run summary", p.display()))?
+                };
+                let extra =
+                    format!("{:.1} Parquet bytes/candidate ({} rows)", s["bytes_per_candidate"].as_f64().unwrap_or(f64::NAN), s["candidate_rows"]);
+                row.push(measured(&labels[row.len()], &doc, extra));
+                let _ = std::fs::remove_dir_all(&run_dir);
+            }
+        }
+        runs.push(row);
+        evals.push(eval(round + 2)?);
+    }
+    println!("pipeline vs in-process on {data} (same detector, model, seed), {rounds} round(s):");
     println!("  {:<44} {:>9} {:>12} {:>9} {:>10}", "", "images/s", "ms/image", "top-1", "vs eval");
-    for r in &rows {
+    let print = |r: &Measured, base: f64| {
         println!(
             "  {:<44} {:>9.2} {:>12.1} {:>8.1}% {:>9.1}%  {}",
             r.label,
@@ -233,8 +245,31 @@ pub fn pipeline(data: PathBuf, scorer_counts: &[usize], configs: &[PathBuf]) -> 
             100.0 * r.images_per_s / base,
             r.extra
         );
+    };
+    let eval_mean = evals.iter().map(|e| e.images_per_s).sum::<f64>() / evals.len() as f64;
+    let mut shares: Vec<Vec<f64>> = vec![Vec::new(); labels.len()];
+    for (round, row) in runs.iter().enumerate() {
+        print(&evals[round], eval_mean);
+        let base = (evals[round].images_per_s + evals[round + 1].images_per_s) / 2.0;
+        for (i, r) in row.iter().enumerate() {
+            print(r, base);
+            shares[i].push(r.images_per_s / base);
+        }
     }
-    println!("  (eval ms/image is one image's compute; run ms/image is ingest-to-result latency with frames queued)");
+    print(&evals[rounds], eval_mean);
+    println!("  (eval ms/image is one image's compute; run ms/image is ingest-to-result latency with frames queued;");
+    println!("   an eval's share is of the mean eval, a run's of the two evals around its round)");
+    println!("median share of eval over the rounds:");
+    for (label, s) in labels.iter().zip(&mut shares) {
+        s.sort_by(f64::total_cmp);
+        println!("  {:<44} {:>6.3}  (range {:.3}-{:.3})", label, median(s), s[0], s[s.len() - 1]);
+    }
     let _ = std::fs::remove_dir_all(&tmp);
     Ok(())
+}
+
+/// The median of sorted values.
+fn median(sorted: &[f64]) -> f64 {
+    let n = sorted.len();
+    if n % 2 == 1 { sorted[n / 2] } else { (sorted[n / 2 - 1] + sorted[n / 2]) / 2.0 }
 }

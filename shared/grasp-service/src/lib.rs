@@ -1,6 +1,7 @@
 //! The frame of every pipeline service: the flags they all take, how they find the cell
 //! config, how they log, how they idle and how they fail.
 
+pub mod allocator;
 pub mod idle;
 
 pub use idle::Idle;
@@ -53,6 +54,7 @@ pub fn init_logging_at(default: &str) {
 
 /// A service binary's whole `main`: logging, flags, the body, the exit code.
 pub fn main<A: clap::Parser>(service: &str, body: impl FnOnce(&A) -> Result<(), ServiceError>) -> ! {
+    allocator::keep_frame_buffers();
     init_logging();
     let args = A::parse();
     exit_with(service, body(&args))
