@@ -68,6 +68,30 @@ const MIN_DIFF: u8 = 18;
 /// in the central region count, and blobs touching that region's border (table edge, a
 /// robot's foot) are penalised.
 pub fn estimate_object(img: &RgbImage, background: Option<&RgbImage>) -> ObjectEstimate {
+    estimate_object_on(img, background, Threads::One)
+}
+
+/// Where preprocessing runs. A search of one frame at a time (single-image latency, a live
+/// cell) leaves a core idle while it preprocesses, so it splits the independent halves of the
+/// work (image and background downsampling; the crop and the depth heights) over rayon's pool.
+/// Batch work keeps one thread per image: its other cores are busy with other images. The
+/// result is the same either way.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Threads {
+    One,
+    Pool,
+}
+
+impl Threads {
+    fn join<A: Send, B: Send>(self, a: impl FnOnce() -> A + Send, b: impl FnOnce() -> B + Send) -> (A, B) {
+        match self {
+            Threads::One => (a(), b()),
+            Threads::Pool => rayon::join(a, b),
+        }
+    }
+}
+
+fn estimate_object_on(img: &RgbImage, background: Option<&RgbImage>, threads: Threads) -> ObjectEstimate {
     let (dw, dh) = (img.width / DOWN, img.height / DOWN);
     let fallback = ObjectEstimate {
         center: Point::new(img.width as f64 / 2.0, img.height as f64 / 2.0),
@@ -81,8 +105,7 @@ pub fn estimate_object(img: &RgbImage, background: Option<&RgbImage>) -> ObjectE
         return fallback;
     }
     let bg = background.filter(|b| b.width == img.width && b.height == img.height);
-    let small = downsample(img, dw, dh);
-    let small_bg = bg.map(|b| downsample(b, dw, dh));
+    let (small, small_bg) = threads.join(|| downsample(img, dw, dh), || bg.map(|b| downsample(b, dw, dh)));
     let border = border_colour(&small, dw, dh);
     let diff: Vec<u8> = (0..dw * dh)
         .map(|i| {
@@ -271,12 +294,17 @@ pub enum CenterSource {
 /// The whole preprocessing of one image.
 pub fn prepare(img: &RgbImage, background: Option<&RgbImage>, center: CenterSource) -> PreparedFrame {
     let object = estimate_object(img, background);
+    let (transform, prior) = placement(img, &object, center);
+    PreparedFrame { image: crop_and_scale(img, &transform, FRAME_SIZE), transform, object, prior }
+}
+
+/// The crop around the chosen centre and the swarm's prior in the frame.
+fn placement(img: &RgbImage, object: &ObjectEstimate, center: CenterSource) -> (CropTransform, SwarmPrior) {
     let c = match center {
         CenterSource::Image => object.center,
         CenterSource::Given(p) => p,
     };
     let transform = crop_transform(img.width, img.height, c, CROP_SIZE, FRAME_SIZE);
-    let image = crop_and_scale(img, &transform, FRAME_SIZE);
     let f = FRAME_SIZE as f64;
     // The object's centre in the frame (clamped: the crop may have been shifted at a border).
     let oc = Point::new(
@@ -286,7 +314,7 @@ pub fn prepare(img: &RgbImage, background: Option<&RgbImage>, center: CenterSour
     let major = (object.major / transform.scale).clamp(16.0, f * 0.8);
     let minor = (object.minor / transform.scale).clamp(8.0, f * 0.5);
     let prior = SwarmPrior { center: oc, radius: (major / 2.0).clamp(10.0, 60.0), size: minor, frame_width: f, frame_height: f };
-    PreparedFrame { image, transform, object, prior }
+    (transform, prior)
 }
 
 /// [`prepare`] for a model's input: RG-D frames get the depth map's heights in place of blue
@@ -298,15 +326,34 @@ pub fn prepare_input(
     background: Option<&RgbImage>,
     center: CenterSource,
 ) -> Result<PreparedFrame, String> {
-    let mut frame = prepare(img, background, center);
-    if input.needs_depth() {
-        let d = depth.ok_or("the model reads depth (input rgd) but this image has no depth map")?;
-        if (d.width, d.height) != (img.width, img.height) {
+    prepare_input_on(img, depth, input, background, center, Threads::One)
+}
+
+/// [`prepare_input`] on `threads`.
+pub fn prepare_input_on(
+    img: &RgbImage,
+    depth: Option<&crate::depth::DepthMap>,
+    input: crate::depth::InputChannels,
+    background: Option<&RgbImage>,
+    center: CenterSource,
+    threads: Threads,
+) -> Result<PreparedFrame, String> {
+    let depth = match (input.needs_depth(), depth) {
+        (false, _) => None,
+        (true, None) => return Err("the model reads depth (input rgd) but this image has no depth map".into()),
+        (true, Some(d)) if (d.width, d.height) != (img.width, img.height) => {
             return Err(format!("depth map is {}x{} but the image is {}x{}", d.width, d.height, img.width, img.height));
         }
-        crate::depth::replace_blue(&mut frame.image, &d.encode_heights(&frame.transform, FRAME_SIZE));
+        (true, Some(d)) => Some(d),
+    };
+    let object = estimate_object_on(img, background, threads);
+    let (transform, prior) = placement(img, &object, center);
+    let (mut image, heights) =
+        threads.join(|| crop_and_scale(img, &transform, FRAME_SIZE), || depth.map(|d| d.encode_heights(&transform, FRAME_SIZE)));
+    if let Some(h) = heights {
+        crate::depth::replace_blue(&mut image, &h);
     }
-    Ok(frame)
+    Ok(PreparedFrame { image, transform, object, prior })
 }
 
 #[cfg(test)]
@@ -387,6 +434,19 @@ mod tests {
         assert_eq!(rgd.transform, rgb.transform);
         for (a, b) in rgd.image.data.chunks_exact(3).zip(rgb.image.data.chunks_exact(3)) {
             assert_eq!((a[0], a[1], a[2]), (b[0], b[1], TABLE_LEVEL as u8), "red and green kept, blue is the (flat) table");
+        }
+    }
+
+    #[test]
+    fn preprocessing_on_the_pool_gives_the_same_frame_as_on_one_thread() {
+        use crate::depth::{DepthMap, InputChannels};
+        let bg = scene(320, 240, (0, 0, 0, 0), [0, 0, 0]);
+        let img = scene(320, 240, (100, 160, 80, 120), [40, 90, 200]);
+        let depth = DepthMap { width: 320, height: 240, data: (0..320 * 240).map(|i| 0.6 + (i % 97) as f32 * 1e-3).collect() };
+        for (input, bg) in [(InputChannels::Rgd, Some(&bg)), (InputChannels::Rgb, None)] {
+            let one = prepare_input_on(&img, Some(&depth), input, bg, CenterSource::Image, Threads::One).unwrap();
+            let pool = prepare_input_on(&img, Some(&depth), input, bg, CenterSource::Image, Threads::Pool).unwrap();
+            assert_eq!((pool.image, pool.transform, pool.prior), (one.image, one.transform, one.prior));
         }
     }
 

@@ -8,7 +8,7 @@ use anyhow::{Context, Result};
 use grasp_core::config::DetectorConfig;
 use grasp_core::detect::{Detected, Detection, detect};
 use grasp_core::metric::{ImageVerdict, Labels, judge};
-use grasp_core::preprocess::prepare_input;
+use grasp_core::preprocess::{Threads, prepare_input_on};
 use grasp_core::pso::Swarm;
 use grasp_core::rng::frame_seed;
 use grasp_core::search::{InFlight, MergedScorer, StageTimes};
@@ -36,7 +36,9 @@ pub fn run_image(s: &LoadedSample, cfg: &DetectorConfig, scorers: &Scorers) -> R
     let t0 = Instant::now();
     let center = cfg.center_source(&s.positives).map_err(|e| anyhow::anyhow!("{}: {e}", s.id))?;
     let bg = if cfg.use_backgrounds { s.background.as_deref() } else { None };
-    let frame = prepare_input(&s.image, s.depth.as_ref(), scorers.input(), bg, center).map_err(|e| anyhow::anyhow!("{}: {e}", s.id))?;
+    // One image at a time (detect, a live frame): its preprocessing may use every core.
+    let frame =
+        prepare_input_on(&s.image, s.depth.as_ref(), scorers.input(), bg, center, Threads::Pool).map_err(|e| anyhow::anyhow!("{}: {e}", s.id))?;
     let labels_in_frame = if scorers.needs_labels() { s.positives.iter().map(|r| frame.transform.rect_to_frame(r)).collect() } else { Vec::new() };
     let mut scorer = scorers.for_frame(&frame, labels_in_frame);
     let det = detect(&frame, &cfg.pso, frame_seed(cfg.seed, &s.id), scorer.as_mut(), |_| {})?;
@@ -139,6 +141,8 @@ pub fn evaluate_detector_with(
     let indices = indices.unwrap_or(&all);
     let (workers, threads) = engine.resolve(indices.len());
     let cutting = if workers > 1 { Cutting::Serial } else { Cutting::Parallel };
+    // A lone worker owns every core, so its preprocessing may too (the single-image latency).
+    let prep_threads = if workers > 1 { Threads::One } else { Threads::Pool };
     let worker_scorers = scorers.for_workers(workers, cutting)?;
     let needs_labels = scorers.needs_labels();
     let input = scorers.input();
@@ -182,7 +186,7 @@ pub fn evaluate_detector_with(
                         rows_by_slot.lock().expect("no worker panics holding the lock")[slot] = Some(row);
                         pb.inc(1);
                     };
-                    search_worker(cfg, needs_labels, input, engine.in_flight.max(1), &mut scorer, take, report)
+                    search_worker(cfg, needs_labels, (input, prep_threads), engine.in_flight.max(1), &mut scorer, take, report)
                 })
             })
             .collect();
@@ -217,7 +221,7 @@ pub fn evaluate_detector_with(
 fn search_worker(
     cfg: &DetectorConfig,
     needs_labels: bool,
-    input: grasp_core::InputChannels,
+    (input, prep_threads): (grasp_core::InputChannels, Threads),
     in_flight: usize,
     scorer: &mut WorkerScorer,
     mut take: impl FnMut() -> Option<(usize, Result<LoadedSample, grasp_data::DataError>)>,
@@ -246,7 +250,7 @@ fn search_worker(
                 }
             };
             let bg = if cfg.use_backgrounds { s.background.as_deref() } else { None };
-            let frame = match prepare_input(&s.image, s.depth.as_ref(), input, bg, center) {
+            let frame = match prepare_input_on(&s.image, s.depth.as_ref(), input, bg, center, prep_threads) {
                 Ok(f) => f,
                 Err(e) => {
                     report(slot, Outcome::Failed(format!("{}: {e}", s.id)));
