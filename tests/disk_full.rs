@@ -233,7 +233,10 @@ fn a_run_directory_deleted_mid_run_is_a_clear_error_and_the_cell_takes_the_next_
     // Paced at 8 frames/s, so that the directory goes while the run is under way.
     let job = grasp_run(&config, &data, &run, &["--rate", "8"]).stderr(Stdio::piped()).spawn().unwrap();
     wait_for(120, "a first part on disk", || run.join("results-00000.parquet").exists());
-    std::fs::remove_dir_all(&run).unwrap();
+    // Gone from its path at once: a rename is atomic, where remove_dir_all races the
+    // orchestrator's next file (ENOTEMPTY when one lands between the unlinks and the rmdir).
+    // The moved folder is the temp dir's to clean up.
+    std::fs::rename(&run, d.path().join("doomed-moved-away")).unwrap();
     let o = job.wait_with_output().unwrap();
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success(), "a run whose directory is gone fails: {err}");
