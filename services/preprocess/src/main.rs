@@ -4,7 +4,7 @@
 
 use clap::Parser;
 use grasp_core::config::DetectorConfig;
-use grasp_core::preprocess::prepare_input;
+use grasp_core::preprocess::{Threads, prepare_input};
 use grasp_core::{InputChannels, RgbImage};
 use grasp_service::{Idle, ServiceArgs, ServiceError};
 use grasp_wire::codec::bytes_to_rects;
@@ -157,7 +157,8 @@ fn prepare_frame(
             None => return fail(out, format!("frame {} ({id}): depth section of {} bytes is not {w}x{hgt} f32", h.seq, b.len())),
         },
     };
-    let frame = match prepare_input(&image, depth.as_ref(), *input, background.as_deref(), center) {
+    // One thread: in a cell the other cores are the scorers'.
+    let frame = match prepare_input(&image, depth.as_ref(), *input, background.as_deref(), center, Threads::One) {
         Ok(f) => f,
         Err(e) => return fail(out, format!("{id}: {e}")),
     };

@@ -317,20 +317,9 @@ fn placement(img: &RgbImage, object: &ObjectEstimate, center: CenterSource) -> (
     (transform, prior)
 }
 
-/// [`prepare`] for a model's input: RG-D frames get the depth map's heights in place of blue
-/// (see [`crate::depth`]). Errors say what is missing; the caller names the image.
+/// [`prepare`] for a model's input, on `threads`: RG-D frames get the depth map's heights in
+/// place of blue (see [`crate::depth`]). Errors say what is missing; the caller names the image.
 pub fn prepare_input(
-    img: &RgbImage,
-    depth: Option<&crate::depth::DepthMap>,
-    input: crate::depth::InputChannels,
-    background: Option<&RgbImage>,
-    center: CenterSource,
-) -> Result<PreparedFrame, String> {
-    prepare_input_on(img, depth, input, background, center, Threads::One)
-}
-
-/// [`prepare_input`] on `threads`.
-pub fn prepare_input_on(
     img: &RgbImage,
     depth: Option<&crate::depth::DepthMap>,
     input: crate::depth::InputChannels,
@@ -422,15 +411,15 @@ mod tests {
     fn rgd_frames_carry_heights_in_blue_and_need_a_matching_depth_map() {
         use crate::depth::{DepthMap, InputChannels, TABLE_LEVEL};
         let img = scene(320, 240, (100, 60, 80, 40), [40, 90, 200]);
-        let e = prepare_input(&img, None, InputChannels::Rgd, None, CenterSource::Image).unwrap_err();
+        let e = prepare_input(&img, None, InputChannels::Rgd, None, CenterSource::Image, Threads::One).unwrap_err();
         assert!(e.contains("no depth map"), "{e}");
         let small = DepthMap { width: 10, height: 10, data: vec![0.7; 100] };
-        let e = prepare_input(&img, Some(&small), InputChannels::Rgd, None, CenterSource::Image).unwrap_err();
+        let e = prepare_input(&img, Some(&small), InputChannels::Rgd, None, CenterSource::Image, Threads::One).unwrap_err();
         assert!(e.contains("10x10") && e.contains("320x240"), "{e}");
         let flat = DepthMap { width: 320, height: 240, data: vec![0.7; 320 * 240] };
-        let rgb = prepare_input(&img, Some(&flat), InputChannels::Rgb, None, CenterSource::Image).unwrap();
+        let rgb = prepare_input(&img, Some(&flat), InputChannels::Rgb, None, CenterSource::Image, Threads::One).unwrap();
         assert_eq!(rgb.image, prepare(&img, None, CenterSource::Image).image, "RGB models ignore depth");
-        let rgd = prepare_input(&img, Some(&flat), InputChannels::Rgd, None, CenterSource::Image).unwrap();
+        let rgd = prepare_input(&img, Some(&flat), InputChannels::Rgd, None, CenterSource::Image, Threads::One).unwrap();
         assert_eq!(rgd.transform, rgb.transform);
         for (a, b) in rgd.image.data.chunks_exact(3).zip(rgb.image.data.chunks_exact(3)) {
             assert_eq!((a[0], a[1], a[2]), (b[0], b[1], TABLE_LEVEL as u8), "red and green kept, blue is the (flat) table");
@@ -444,8 +433,8 @@ mod tests {
         let img = scene(320, 240, (100, 160, 80, 120), [40, 90, 200]);
         let depth = DepthMap { width: 320, height: 240, data: (0..320 * 240).map(|i| 0.6 + (i % 97) as f32 * 1e-3).collect() };
         for (input, bg) in [(InputChannels::Rgd, Some(&bg)), (InputChannels::Rgb, None)] {
-            let one = prepare_input_on(&img, Some(&depth), input, bg, CenterSource::Image, Threads::One).unwrap();
-            let pool = prepare_input_on(&img, Some(&depth), input, bg, CenterSource::Image, Threads::Pool).unwrap();
+            let one = prepare_input(&img, Some(&depth), input, bg, CenterSource::Image, Threads::One).unwrap();
+            let pool = prepare_input(&img, Some(&depth), input, bg, CenterSource::Image, Threads::Pool).unwrap();
             assert_eq!((pool.image, pool.transform, pool.prior), (one.image, one.transform, one.prior));
         }
     }

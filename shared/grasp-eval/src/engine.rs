@@ -8,7 +8,7 @@ use anyhow::{Context, Result};
 use grasp_core::config::DetectorConfig;
 use grasp_core::detect::{Detected, Detection, detect};
 use grasp_core::metric::{ImageVerdict, Labels, judge};
-use grasp_core::preprocess::{Threads, prepare_input_on};
+use grasp_core::preprocess::{Threads, prepare_input};
 use grasp_core::pso::Swarm;
 use grasp_core::rng::frame_seed;
 use grasp_core::search::{InFlight, MergedScorer, StageTimes};
@@ -38,7 +38,7 @@ pub fn run_image(s: &LoadedSample, cfg: &DetectorConfig, scorers: &Scorers) -> R
     let bg = if cfg.use_backgrounds { s.background.as_deref() } else { None };
     // One image at a time (detect, a live frame): its preprocessing may use every core.
     let frame =
-        prepare_input_on(&s.image, s.depth.as_ref(), scorers.input(), bg, center, Threads::Pool).map_err(|e| anyhow::anyhow!("{}: {e}", s.id))?;
+        prepare_input(&s.image, s.depth.as_ref(), scorers.input(), bg, center, Threads::Pool).map_err(|e| anyhow::anyhow!("{}: {e}", s.id))?;
     let labels_in_frame = if scorers.needs_labels() { s.positives.iter().map(|r| frame.transform.rect_to_frame(r)).collect() } else { Vec::new() };
     let mut scorer = scorers.for_frame(&frame, labels_in_frame);
     let det = detect(&frame, &cfg.pso, frame_seed(cfg.seed, &s.id), scorer.as_mut(), |_| {})?;
@@ -140,9 +140,9 @@ pub fn evaluate_detector_with(
     let all: Vec<usize> = (0..ds.samples.len()).collect();
     let indices = indices.unwrap_or(&all);
     let (workers, threads) = engine.resolve(indices.len());
-    let cutting = if workers > 1 { Cutting::Serial } else { Cutting::Parallel };
-    // A lone worker owns every core, so its preprocessing may too (the single-image latency).
-    let prep_threads = if workers > 1 { Threads::One } else { Threads::Pool };
+    // A lone worker owns every core, so its patch cutting and preprocessing may use them all
+    // (the single-image latency); several keep to their own thread.
+    let (cutting, prep_threads) = if workers > 1 { (Cutting::Serial, Threads::One) } else { (Cutting::Parallel, Threads::Pool) };
     let worker_scorers = scorers.for_workers(workers, cutting)?;
     let needs_labels = scorers.needs_labels();
     let input = scorers.input();
@@ -250,7 +250,7 @@ fn search_worker(
                 }
             };
             let bg = if cfg.use_backgrounds { s.background.as_deref() } else { None };
-            let frame = match prepare_input_on(&s.image, s.depth.as_ref(), input, bg, center, prep_threads) {
+            let frame = match prepare_input(&s.image, s.depth.as_ref(), input, bg, center, prep_threads) {
                 Ok(f) => f,
                 Err(e) => {
                     report(slot, Outcome::Failed(format!("{}: {e}", s.id)));

@@ -7,7 +7,7 @@ use crate::net::GraspNet;
 use grasp_core::InputChannels;
 use grasp_core::metric::Labels;
 use grasp_core::patch::{PATCH, PATCH_LEN, cut_patch_as};
-use grasp_core::preprocess::{CenterSource, PreparedFrame, prepare_input};
+use grasp_core::preprocess::{CenterSource, PreparedFrame, Threads, prepare_input};
 use grasp_core::pso::SizeLimits;
 use grasp_core::rng::Rng;
 use grasp_core::{Grasp, wrap_angle};
@@ -33,7 +33,8 @@ impl TrainImage {
     /// image.
     pub fn new(s: &LoadedSample, center: CenterSource, use_background: bool, input: InputChannels) -> Result<Self, String> {
         let bg = if use_background { s.background.as_deref() } else { None };
-        let frame = prepare_input(&s.image, s.depth.as_ref(), input, bg, center).map_err(|e| format!("{}: {e}", s.id))?;
+        // Once per image before training starts: not a latency path.
+        let frame = prepare_input(&s.image, s.depth.as_ref(), input, bg, center, Threads::One).map_err(|e| format!("{}: {e}", s.id))?;
         let to_frame = |r: &grasp_core::Rectangle| frame.transform.rect_to_frame(r);
         let pos_rects: Vec<_> = s.positives.iter().map(to_frame).collect();
         Ok(TrainImage {
