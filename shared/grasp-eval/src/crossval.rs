@@ -63,12 +63,15 @@ pub fn train_model(
     let mut train_images = load_train_images(ds, train_idx, det, input)?;
     let val_images = load_train_images(ds, val_idx, det, input)?;
     anyhow::ensure!(!train_images.is_empty(), "no training images could be loaded from {}", ds.root.display());
+    let photographed = train_images.len();
+    let composites = grasp_model::copy_paste::add_composites(&mut train_images, cfg.sampling.copy_paste, cfg.seed);
     if !quiet {
         eprintln!(
-            "training {} (width {}) on {} images (validation: {}), {} epochs",
+            "training {} (width {}) on {} images{} (validation: {}), {} epochs",
             cfg.spec.arch,
             cfg.spec.width,
-            train_images.len(),
+            photographed,
+            if composites > 0 { format!(" and {composites} copy-paste composites") } else { String::new() },
             val_images.len(),
             cfg.epochs
         );
@@ -79,7 +82,8 @@ pub fn train_model(
     net.meta.int8 = match grasp_model::arch::conv_plan(&cfg.spec).is_empty() {
         true => None,
         false => Some(
-            grasp_model::calibrate::calibrate_on(&net, &train_images, &det.pso, cfg.seed).map_err(|e| anyhow::anyhow!("int8 calibration: {e}"))?,
+            grasp_model::calibrate::calibrate_on(&net, &train_images[..photographed], &det.pso, cfg.seed)
+                .map_err(|e| anyhow::anyhow!("int8 calibration: {e}"))?,
         ),
     };
     let last = report.epochs.last();

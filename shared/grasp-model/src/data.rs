@@ -5,9 +5,10 @@
 
 use crate::net::GraspNet;
 use grasp_core::InputChannels;
+use grasp_core::RgbImage;
 use grasp_core::metric::Labels;
 use grasp_core::patch::{PATCH, PATCH_LEN, cut_patch_as};
-use grasp_core::preprocess::{CenterSource, PreparedFrame, Threads, prepare_input};
+use grasp_core::preprocess::{CenterSource, FRAME_SIZE, PreparedFrame, Threads, crop_and_scale, prepare_input};
 use grasp_core::pso::SizeLimits;
 use grasp_core::rng::Rng;
 use grasp_core::{Grasp, wrap_angle};
@@ -26,6 +27,10 @@ pub struct TrainImage {
     pub mined: Vec<Grasp>,
     /// What the model reads from the frame (how patches are cut for it).
     pub input: InputChannels,
+    /// The image's background (its table without the object) cropped as the frame is: where
+    /// copy-paste augmentation finds the object. `None` for images without one, and for
+    /// composites.
+    pub background: Option<RgbImage>,
 }
 
 impl TrainImage {
@@ -44,6 +49,7 @@ impl TrainImage {
             labels: Labels::new(&pos_rects),
             mined: Vec::new(),
             input,
+            background: s.background.as_deref().map(|b| crop_and_scale(b, &frame.transform, FRAME_SIZE)),
             frame,
         })
     }
@@ -83,6 +89,10 @@ pub struct SamplingConfig {
     /// what people label scores higher (the ranking top-1 needs), not only "graspable". (The
     /// IoU alone as the target, down to 0.25 for a passing copy, lost 2 points of top-1.)
     pub graded_positives: bool,
+    /// Copy-paste augmentation: this many composites of each training image with a background,
+    /// its object cut out and pasted at a new pose onto another training image's table, its
+    /// labels moved with it (0 = off; [`crate::copy_paste`]).
+    pub copy_paste: usize,
 }
 
 impl Default for SamplingConfig {
@@ -103,6 +113,7 @@ impl Default for SamplingConfig {
             // Graded positives: leave-category-out CV 71.5% -> 75.7% top-1, 89.1% -> 92.5%
             // top-5 (two trainings x PSO seeds 1-6; models/MODEL_CARD.md).
             graded_positives: true,
+            copy_paste: 0,
         }
     }
 }

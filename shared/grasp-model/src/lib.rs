@@ -6,6 +6,7 @@ pub mod arch;
 pub mod calibrate;
 pub mod checkpoint;
 mod conv_relu;
+pub mod copy_paste;
 pub mod cpu;
 pub mod data;
 mod fused;

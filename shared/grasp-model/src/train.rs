@@ -47,6 +47,14 @@ pub struct TrainConfig {
     /// loss of the better one not outscoring the other. Top-1 is a ranking within an image:
     /// the cross-entropy alone judges each patch on its own.
     pub pairwise_weight: f64,
+    /// Distillation (0 = off): first train this many teachers by the same recipe with the
+    /// training seeds `seed + 1 ..= seed + N`, then train the model toward a blend of each
+    /// patch's own target and the teachers' mean score ([`TrainConfig::distill_weight`]). An
+    /// ensemble of two trainings beats each of them by about 3 points of top-1 at twice the
+    /// forward pass; a student pays the ensemble's price once, in training.
+    pub distill_teachers: usize,
+    /// The teachers' share of a patch's target in distillation (the rest is its own target).
+    pub distill_weight: f64,
 }
 
 impl Default for TrainConfig {
@@ -69,6 +77,8 @@ impl Default for TrainConfig {
             hard_negative_min_score: 0.5,
             average_epochs: 0,
             pairwise_weight: 0.0,
+            distill_teachers: 0,
+            distill_weight: 0.5,
         }
     }
 }
@@ -188,8 +198,44 @@ fn style(what: &str) -> ProgressStyle {
     ProgressStyle::with_template(&format!("{what} [{{elapsed_precise}}] {{bar:30}} {{pos}}/{{len}} {{msg}}")).expect("valid template")
 }
 
-/// Trains a network on `train` images, validating on `val` (may be empty).
+/// Trains a network on `train` images, validating on `val` (may be empty); with
+/// [`TrainConfig::distill_teachers`], its teachers first.
 pub fn train(train: &mut [TrainImage], val: &[TrainImage], cfg: &TrainConfig, pso: &PsoConfig, quiet: bool) -> (GraspNet, TrainReport) {
+    let t0 = std::time::Instant::now();
+    let mut teachers = Vec::with_capacity(cfg.distill_teachers);
+    for k in 1..=cfg.distill_teachers as u64 {
+        // Each teacher mines its own hard negatives; the student starts from the images as
+        // they were given.
+        let given: Vec<Vec<grasp_core::Grasp>> = train.iter().map(|i| i.mined.clone()).collect();
+        let teacher_cfg = TrainConfig { seed: cfg.seed.wrapping_add(k), distill_teachers: 0, ..cfg.clone() };
+        teachers.push(train_one(train, val, &teacher_cfg, pso, quiet, &[]).0);
+        train.iter_mut().zip(given).for_each(|(i, m)| i.mined = m);
+    }
+    let (net, mut report) = train_one(train, val, cfg, pso, quiet, &teachers);
+    report.seconds = t0.elapsed().as_secs_f64();
+    (net, report)
+}
+
+/// Blends each patch's target with the teachers' mean score of it (see
+/// [`TrainConfig::distill_weight`]).
+pub fn distill_targets(set: &mut PatchSet, teachers: &[GraspNet], weight: f64) {
+    let mut mean = vec![0f32; set.len()];
+    for t in teachers {
+        mean.iter_mut().zip(score_set(t, set)).for_each(|(m, s)| *m += s / teachers.len() as f32);
+    }
+    let w = weight.clamp(0.0, 1.0) as f32;
+    set.targets.iter_mut().zip(mean).for_each(|(t, m)| *t = (1.0 - w) * *t + w * m);
+}
+
+/// One training: the model itself, toward its teachers' scores where there are any.
+fn train_one(
+    train: &mut [TrainImage],
+    val: &[TrainImage],
+    cfg: &TrainConfig,
+    pso: &PsoConfig,
+    quiet: bool,
+    teachers: &[GraspNet],
+) -> (GraspNet, TrainReport) {
     let t0 = std::time::Instant::now();
     tch::manual_seed(cfg.seed as i64);
     let dev = Device::cuda_if_available();
@@ -212,7 +258,10 @@ pub fn train(train: &mut [TrainImage], val: &[TrainImage], cfg: &TrainConfig, ps
         for _ in 0..epochs {
             let lr = cfg.lr * cfg.lr_decay.powi((epoch / cfg.lr_step_epochs.max(1)) as i32);
             opt.set_lr(lr);
-            let set = epoch_set(train, &cfg.sampling, &mut rng);
+            let mut set = epoch_set(train, &cfg.sampling, &mut rng);
+            if !teachers.is_empty() {
+                distill_targets(&mut set, teachers, cfg.distill_weight);
+            }
             let mut order: Vec<usize> = (0..set.len()).collect();
             rng.shuffle(&mut order);
             let (mut loss_sum, mut correct, mut seen) = (0.0, 0i64, 0usize);
@@ -224,7 +273,7 @@ pub fn train(train: &mut [TrainImage], val: &[TrainImage], cfg: &TrainConfig, ps
                 let logits = net.net.forward(&x, Some(&s), true);
                 // Label smoothing keeps the logits bounded, so good rectangles do not all
                 // saturate at p = 1.0 and the swarm can still rank them.
-                let mut loss = if cfg.sampling.graded_positives {
+                let mut loss = if cfg.sampling.graded_positives || !teachers.is_empty() {
                     graded_loss(&logits, &t, cfg.label_smoothing)
                 } else {
                     logits.cross_entropy_loss(&y, None::<Tensor>, tch::Reduction::Mean, -100, cfg.label_smoothing)

@@ -6,7 +6,7 @@ use grasp_core::rng::Rng;
 use grasp_data::Dataset;
 use grasp_data::synthetic::{SyntheticSpec, generate};
 use grasp_model::data::{SamplingConfig, TrainImage, validation_set};
-use grasp_model::train::{TrainConfig, balanced_accuracy, score_set, train};
+use grasp_model::train::{TrainConfig, balanced_accuracy, distill_targets, score_set, train};
 use grasp_model::{Architecture, CheckpointError, GraspNet, ModelSpec, Precision};
 
 fn images(dir: &std::path::Path, n: usize, objects: usize, seed: u64) -> Vec<TrainImage> {
@@ -267,4 +267,52 @@ fn an_ensemble_scores_each_patch_as_the_mean_of_its_networks_and_refuses_other_i
     let e = mixed.add_to_ensemble(rgd).expect_err("RGB and RG-D read different patches");
     assert!(e.contains("same patches"), "{e}");
     assert_eq!(mixed.ensemble_size(), 1);
+}
+
+#[test]
+fn distillation_trains_its_teachers_first_and_keeps_only_the_students_mined_negatives() {
+    let _g = lock();
+    let d = tempfile::tempdir().unwrap();
+    let imgs = || images(&d.path().join("data"), 4, 2, 21);
+    let plain = TrainConfig { epochs: 2, hard_negative_rounds: 1, hard_negative_epochs: 1, hard_negative_min_score: 0.0, ..tiny() };
+    let pso = grasp_core::pso::PsoConfig { swarm_size: 16, max_iter: 3, ..Default::default() };
+    let (alone, _) = train(&mut imgs(), &[], &plain, &pso, true);
+    let mut student_imgs = imgs();
+    let (student, report) = train(&mut student_imgs, &[], &TrainConfig { distill_teachers: 2, ..plain.clone() }, &pso, true);
+    assert_eq!(report.epochs.len(), 3, "the report is the student's");
+    let mined: usize = student_imgs.iter().map(|i| i.mined.len()).sum();
+    assert_eq!(mined, report.mined_negatives, "the teachers' mined negatives are not left in the images");
+    let set = validation_set(&student_imgs, &SamplingConfig::default(), 1);
+    // The same seed and draws: only the teachers' targets make the student differ.
+    assert_ne!(score_set(&alone, &set), score_set(&student, &set));
+}
+
+#[test]
+fn distilled_targets_blend_the_own_target_with_the_teachers_mean() {
+    let _g = lock();
+    let spec = ModelSpec { width: 0.25, hidden: 16, ..ModelSpec::default() };
+    let teachers: Vec<GraspNet> = (0..2)
+        .map(|k| {
+            tch::manual_seed(k);
+            GraspNet::new(spec.clone(), tch::Device::Cpu)
+        })
+        .collect();
+    let mut rng = Rng::new(3);
+    let n = 5;
+    let mut set = grasp_model::data::PatchSet {
+        patches: (0..n * PATCH_LEN).map(|_| rng.f64() as f32).collect(),
+        sizes: (0..n * 2).map(|_| rng.f64() as f32).collect(),
+        labels: vec![1, 0, 1, 0, 0],
+        targets: vec![1.0, 0.0, 0.75, 0.0, 0.0],
+        images: vec![0; n],
+    };
+    let (a, b) = (score_set(&teachers[0], &set), score_set(&teachers[1], &set));
+    assert_ne!(a, b, "two different teachers");
+    let own = set.targets.clone();
+    distill_targets(&mut set, &teachers, 0.25);
+    for i in 0..n {
+        let expected = 0.75 * own[i] + 0.25 * (a[i] + b[i]) / 2.0;
+        assert!((set.targets[i] - expected).abs() < 1e-6, "patch {i}: {} against {expected}", set.targets[i]);
+    }
+    assert_eq!(set.labels, vec![1, 0, 1, 0, 0], "labels stay");
 }
