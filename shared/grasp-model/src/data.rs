@@ -91,7 +91,8 @@ pub struct SamplingConfig {
     pub graded_positives: bool,
     /// Copy-paste augmentation: this many composites of each training image with a background,
     /// its object cut out and pasted at a new pose onto another training image's table, its
-    /// labels moved with it (0 = off; [`crate::copy_paste`]).
+    /// labels moved with it (0 = off; [`crate::copy_paste`]). Off: one composite per image
+    /// lost 1.0 and 5.4 points of top-1 in leave-category-out CV (models/MODEL_CARD.md).
     pub copy_paste: usize,
 }
 

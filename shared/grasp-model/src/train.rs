@@ -51,7 +51,8 @@ pub struct TrainConfig {
     /// training seeds `seed + 1 ..= seed + N`, then train the model toward a blend of each
     /// patch's own target and the teachers' mean score ([`TrainConfig::distill_weight`]). An
     /// ensemble of two trainings beats each of them by about 3 points of top-1 at twice the
-    /// forward pass; a student pays the ensemble's price once, in training.
+    /// forward pass; a student would pay that price once, in training. Off: two teachers lost
+    /// 3.3 and 8.4 points of top-1 in leave-category-out CV (models/MODEL_CARD.md).
     pub distill_teachers: usize,
     /// The teachers' share of a patch's target in distillation (the rest is its own target).
     pub distill_weight: f64,
