@@ -93,12 +93,21 @@ mod tests {
     use super::*;
     use tch::{Device, Kind};
 
+    /// Uniform values in [lo, hi) from a generator of the test's own: libtorch's is
+    /// process-wide, and tests that draw from it in parallel threads change each other's data.
+    fn uniform(shape: &[i64], lo: f64, hi: f64, rng: &mut grasp_core::rng::Rng) -> Tensor {
+        let n: i64 = shape.iter().product();
+        let v: Vec<f32> = (0..n).map(|_| rng.range(lo, hi) as f32).collect();
+        Tensor::from_slice(&v).view(shape)
+    }
+
     #[test]
     fn an_int8_convolution_stays_close_to_f32_and_ignores_its_batch() {
-        tch::manual_seed(4);
-        let x = Tensor::rand([40, 12, 12, 8], (Kind::Float, Device::Cpu)).permute([0, 3, 1, 2]);
-        let w = Tensor::randn([16, 8, 3, 3], (Kind::Float, Device::Cpu)) * 0.2;
-        let b = Tensor::randn([16], (Kind::Float, Device::Cpu)) * 0.1;
+        let mut rng = grasp_core::rng::Rng::new(4);
+        let x = uniform(&[40, 12, 12, 8], 0.0, 1.0, &mut rng).permute([0, 3, 1, 2]);
+        // Spreads of 0.2 and 0.1, as randn x 0.2 and x 0.1 would give.
+        let w = uniform(&[16, 8, 3, 3], -0.35, 0.35, &mut rng);
+        let b = uniform(&[16], -0.17, 0.17, &mut rng);
         let f32s = x.conv2d(&w, Some(&b), [2, 2], [1, 1], [1, 1], 1).relu();
         let scale = f32s.max().double_value(&[]) / 255.0;
         let packed = PackedConv::new(&w, &b, 2, 1).expect("libtorch ships fbgemm on x86-64");
