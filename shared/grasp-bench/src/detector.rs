@@ -128,11 +128,7 @@ pub fn run(dataset: PathBuf, baseline: Option<PathBuf>, rounds: usize, extra: &[
         row("this", r, &f);
         ours.push(f);
     }
-    let median = |v: &[Figures]| {
-        let mut x: Vec<f64> = v.iter().map(|f| 1000.0 / f.images_per_second).collect();
-        x.sort_by(f64::total_cmp);
-        x[x.len() / 2]
-    };
+    let median = |v: &[Figures]| crate::median(&mut v.iter().map(|f| 1000.0 / f.images_per_second).collect::<Vec<f64>>());
     let m = median(&ours);
     println!("this binary: median {m:.2} wall ms per image");
     if let Some(f) = ours.last() {

@@ -261,15 +261,9 @@ pub fn pipeline(data: PathBuf, scorer_counts: &[usize], configs: &[PathBuf], rou
     println!("   an eval's share is of the mean eval, a run's of the two evals around its round)");
     println!("median share of eval over the rounds:");
     for (label, s) in labels.iter().zip(&mut shares) {
-        s.sort_by(f64::total_cmp);
-        println!("  {:<44} {:>6.3}  (range {:.3}-{:.3})", label, median(s), s[0], s[s.len() - 1]);
+        let m = crate::median(s);
+        println!("  {:<44} {:>6.3}  (range {:.3}-{:.3})", label, m, s[0], s[s.len() - 1]);
     }
     let _ = std::fs::remove_dir_all(&tmp);
     Ok(())
-}
-
-/// The median of sorted values.
-fn median(sorted: &[f64]) -> f64 {
-    let n = sorted.len();
-    if n % 2 == 1 { sorted[n / 2] } else { (sorted[n / 2 - 1] + sorted[n / 2]) / 2.0 }
 }
