@@ -60,7 +60,7 @@ pub fn otsu_threshold(hist: &[u32; 256]) -> u8 {
 /// makes the estimate cost well under a millisecond.
 const DOWN: usize = 4;
 /// Differences below this are noise whatever Otsu says (a plain, object-free image).
-const MIN_DIFF: u8 = 18;
+pub const MIN_DIFF: u8 = 18;
 
 /// Estimates the object's centre and size. With `background` (the same scene without the
 /// object, e.g. Cornell's pcdb images) the difference to it is thresholded; without, the

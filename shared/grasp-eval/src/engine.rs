@@ -186,7 +186,7 @@ pub fn evaluate_detector_with(
                         rows_by_slot.lock().expect("no worker panics holding the lock")[slot] = Some(row);
                         pb.inc(1);
                     };
-                    search_worker(cfg, needs_labels, (input, prep_threads), engine.in_flight.max(1), &mut scorer, take, report)
+                    search_worker(cfg, needs_labels, input, prep_threads, engine.in_flight.max(1), &mut scorer, take, report)
                 })
             })
             .collect();
@@ -218,10 +218,12 @@ pub fn evaluate_detector_with(
 /// finishes, and hands each image's outcome to `report`. Returns where its time went.
 /// `take` hands out the next image (its slot and the sample, loaded when it is called: the
 /// decode is timed here).
+#[allow(clippy::too_many_arguments)]
 fn search_worker(
     cfg: &DetectorConfig,
     needs_labels: bool,
-    (input, prep_threads): (grasp_core::InputChannels, Threads),
+    input: grasp_core::InputChannels,
+    prep_threads: Threads,
     in_flight: usize,
     scorer: &mut WorkerScorer,
     mut take: impl FnMut() -> Option<(usize, Result<LoadedSample, grasp_data::DataError>)>,

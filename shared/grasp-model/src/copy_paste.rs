@@ -13,14 +13,12 @@
 use crate::data::TrainImage;
 use grasp_core::depth::InputChannels;
 use grasp_core::metric::Labels;
-use grasp_core::preprocess::{PreparedFrame, otsu_threshold};
+use grasp_core::preprocess::{MIN_DIFF, PreparedFrame, crop_and_scale, otsu_threshold};
 use grasp_core::pso::SwarmPrior;
 use grasp_core::rng::Rng;
 use grasp_core::{Grasp, Point, Rectangle, RgbImage};
 use std::f64::consts::PI;
 
-/// Colour differences below this are sensor noise, whatever Otsu says.
-const MIN_DIFF: u8 = 18;
 /// How far a pasted object may move from where it was, in frame pixels: it stays where the
 /// swarm's prior (estimated from the image at test time) would look, near the crop's centre.
 const MAX_SHIFT: f64 = 40.0;
@@ -33,7 +31,7 @@ const LABEL_SLACK_PX: usize = 3;
 const MAX_SCALE: f64 = 0.1;
 
 /// Where an image's object is in its frame, and its table plane.
-pub struct ObjectCut {
+struct ObjectCut {
     /// Frame-sized, row-major: true on the object (and its shadow).
     mask: Vec<bool>,
     /// `mask` grown by [`LABEL_SLACK_PX`]: where a label's centre must be.
@@ -68,9 +66,9 @@ fn colour_differs(frame: &RgbImage, background: &RgbImage, input: InputChannels)
 
 impl ObjectCut {
     /// The cut of `img`, `None` without a background image or when no object pixels differ.
-    pub fn new(img: &TrainImage) -> Option<Self> {
-        let background = img.background.clone()?;
+    fn new(img: &TrainImage) -> Option<Self> {
         let (f, (w, h)) = (&img.frame, (img.frame.image.width, img.frame.image.height));
+        let background = crop_and_scale(img.background.as_deref()?, &f.transform, w);
         // Only near where the detector's estimate put the object: the table's far edge and
         // clutter also differ from a background taken at another moment.
         let reach = f.prior.radius * 1.5 + 24.0;
@@ -105,7 +103,7 @@ impl ObjectCut {
     }
 
     /// Whether a label centred at this frame point is on the cut (within its slack).
-    pub fn holds_label_at(&self, x: f64, y: f64) -> bool {
+    fn holds_label_at(&self, x: f64, y: f64) -> bool {
         self.at(&self.near_mask, x, y)
     }
 
@@ -196,10 +194,10 @@ fn morph(m: &[bool], w: usize, h: usize, any: bool) -> Vec<bool> {
 /// Where a pasted object goes: turned by `angle` (radians, counter-clockwise on screen) and
 /// scaled by `scale` about its centre, which lands at `centre`.
 #[derive(Debug, Clone, Copy)]
-pub struct Pose {
-    pub angle: f64,
-    pub scale: f64,
-    pub centre: Point,
+struct Pose {
+    angle: f64,
+    scale: f64,
+    centre: Point,
 }
 
 impl Pose {
@@ -233,7 +231,7 @@ impl Pose {
 
 /// `src`'s object pasted at `pose` onto `dst`'s table. `None` when no labelled grasp of it is
 /// on the cut, or one of those leaves the frame.
-pub fn paste(src: &TrainImage, src_cut: &ObjectCut, dst: &TrainImage, dst_cut: &ObjectCut, pose: Pose, id: String) -> Option<TrainImage> {
+fn paste(src: &TrainImage, src_cut: &ObjectCut, dst: &TrainImage, dst_cut: &ObjectCut, pose: Pose, id: String) -> Option<TrainImage> {
     let (w, h) = (dst_cut.background.width, dst_cut.background.height);
     let inside = |g: &Grasp| g.inside(w as f64, h as f64);
     // A label whose centre (between the jaws) is not on the cut would teach a grasp on bare
@@ -273,7 +271,7 @@ pub fn paste(src: &TrainImage, src_cut: &ObjectCut, dst: &TrainImage, dst_cut: &
     let rects: Vec<Rectangle> = positives.iter().map(Grasp::rectangle).collect();
     Some(TrainImage {
         id,
-        frame: PreparedFrame { image, prior, ..src.frame.clone() },
+        frame: PreparedFrame { image, prior, transform: src.frame.transform, object: src.frame.object },
         positives,
         negatives,
         labels: Labels::new(&rects),
@@ -284,7 +282,8 @@ pub fn paste(src: &TrainImage, src_cut: &ObjectCut, dst: &TrainImage, dst_cut: &
 }
 
 /// Appends `per_image` composites of every training image that has a background (each pasted
-/// onto a randomly chosen other one's table) and returns how many were made. Deterministic for
+/// onto the table of a training image drawn at random, its own included) and returns how many
+/// were made. Deterministic for
 /// a seed.
 pub fn add_composites(images: &mut Vec<TrainImage>, per_image: usize, seed: u64) -> usize {
     if per_image == 0 || images.len() < 2 {

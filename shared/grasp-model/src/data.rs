@@ -8,12 +8,13 @@ use grasp_core::InputChannels;
 use grasp_core::RgbImage;
 use grasp_core::metric::Labels;
 use grasp_core::patch::{PATCH, PATCH_LEN, cut_patch_as};
-use grasp_core::preprocess::{CenterSource, FRAME_SIZE, PreparedFrame, Threads, crop_and_scale, prepare_input};
+use grasp_core::preprocess::{CenterSource, PreparedFrame, Threads, prepare_input};
 use grasp_core::pso::SizeLimits;
 use grasp_core::rng::Rng;
 use grasp_core::{Grasp, wrap_angle};
 use grasp_data::LoadedSample;
 use std::f64::consts::{FRAC_PI_2, PI};
+use std::sync::Arc;
 
 /// A training image in frame coordinates.
 pub struct TrainImage {
@@ -27,10 +28,10 @@ pub struct TrainImage {
     pub mined: Vec<Grasp>,
     /// What the model reads from the frame (how patches are cut for it).
     pub input: InputChannels,
-    /// The image's background (its table without the object) cropped as the frame is: where
-    /// copy-paste augmentation finds the object. `None` for images without one, and for
-    /// composites.
-    pub background: Option<RgbImage>,
+    /// The image's background (its table without the object), shared with the other images
+    /// of that background: where copy-paste augmentation finds the object (it crops it as the
+    /// frame is, only when it runs). `None` for images without one, and for composites.
+    pub background: Option<Arc<RgbImage>>,
 }
 
 impl TrainImage {
@@ -49,7 +50,7 @@ impl TrainImage {
             labels: Labels::new(&pos_rects),
             mined: Vec::new(),
             input,
-            background: s.background.as_deref().map(|b| crop_and_scale(b, &frame.transform, FRAME_SIZE)),
+            background: s.background.clone(),
             frame,
         })
     }
