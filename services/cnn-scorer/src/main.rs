@@ -54,6 +54,10 @@ fn run(args: &Args) -> Result<(), ServiceError> {
     let bytes = std::fs::read(&model).map_err(|e| ServiceError::Config(format!("cannot read model {}: {e}", model.display())))?;
     let fingerprint = grasp_core::rng::fnv1a64(&bytes);
     let mut net = GraspNet::load(&model).map_err(|e| ServiceError::Config(e.to_string()))?;
+    if net.refines() {
+        // The cell's scorer protocol carries scores only.
+        tracing::warn!(model = %model.display(), "the model has a refinement head: a cell does not apply it (grasp eval, detect and an in-process live do)");
+    }
     let choice: PrecisionChoice = cfg.scorer.precision.parse().map_err(|e| ServiceError::Config(format!("[scorer] precision: {e}")))?;
     net.choose_precision(choice).map_err(|e| ServiceError::Config(format!("{}: {e}", model.display())))?;
     let threads = match args.threads.unwrap_or(cfg.scorer.threads) {

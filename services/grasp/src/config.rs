@@ -78,6 +78,10 @@ pub struct DetectorFlags {
     /// Particles a shrinking swarm keeps [default: 24].
     #[arg(long = "shrink-to", value_name = "N")]
     pub shrink_to: Option<usize>,
+    /// Move the best grasps by the model's refinement head N times after the search (0 = off;
+    /// a model without the head ignores it) [default: 1].
+    #[arg(long = "refine-steps", value_name = "N")]
+    pub refine_steps: Option<usize>,
 }
 
 impl Overrides {
@@ -99,6 +103,9 @@ impl DetectorFlags {
         }
         if let Some(v) = c.center {
             cfg.center = v;
+        }
+        if let Some(v) = self.refine_steps {
+            cfg.refine_steps = v;
         }
         let p = &mut cfg.pso;
         macro_rules! set {

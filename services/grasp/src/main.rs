@@ -53,6 +53,10 @@ pub(crate) struct ScorerOpts {
     /// (2x the forward-pass cost).
     #[arg(long)]
     pub(crate) tta: bool,
+    /// Move the grasps by this checkpoint's refinement head (a model trained with
+    /// `refine = true`) instead of the model's own; it scores nothing.
+    #[arg(long, value_name = "FILE")]
+    refiner: Option<PathBuf>,
 }
 
 impl ScorerOpts {
@@ -73,6 +77,9 @@ impl ScorerOpts {
                 let mut s = scorers::Scorers::ensemble(&paths)?;
                 s.set_precision(self.precision)?;
                 s.set_flip_tta(self.tta);
+                if let Some(r) = &self.refiner {
+                    s.set_refiner(r)?;
+                }
                 Ok(s)
             }
         }
@@ -128,6 +135,10 @@ enum Cmd {
         /// folders, comma-separated: each fold's models as an ensemble (see --model).
         #[arg(long = "fold-models", value_name = "DIR", requires = "folds", value_delimiter = ',')]
         fold_models: Vec<PathBuf>,
+        /// With --fold-models: fold I's grasps are moved by DIR/foldI.gnet's refinement head
+        /// (see --refiner).
+        #[arg(long = "refiner-fold-models", value_name = "DIR", requires = "fold_models")]
+        refiner_fold_models: Option<PathBuf>,
         /// Fold kind: object (unseen objects), category (unseen categories: the honest proxy for
         /// new objects) or image.
         #[arg(long, default_value = "object")]
@@ -234,10 +245,28 @@ fn real_main() -> Result<()> {
             }
             Ok(())
         }
-        Cmd::Eval { dataset, predictions, scorer, overrides, json, annotate, folds, fold, fold_models, split, fold_seed, engine, quiet } => {
+        Cmd::Eval {
+            dataset,
+            predictions,
+            scorer,
+            overrides,
+            json,
+            annotate,
+            folds,
+            fold,
+            fold_models,
+            refiner_fold_models,
+            split,
+            fold_seed,
+            engine,
+            quiet,
+        } => {
             let root = defaults::dataset_or_default(dataset)?;
             let ds = grasp_data::Dataset::open(&root)?;
             let cfg = overrides.resolve()?;
+            if scorer.refiner.is_some() && !fold_models.is_empty() {
+                anyhow::bail!("--refiner takes one model; with --fold-models use --refiner-fold-models DIR");
+            }
             let report = match predictions {
                 Some(p) => eval::evaluate_predictions(&ds, &p, cfg.pso.top_k)?,
                 None => match (folds, fold, fold_models.as_slice()) {
@@ -246,7 +275,7 @@ fn real_main() -> Result<()> {
                         k,
                         split,
                         fold_seed,
-                        dirs,
+                        (dirs, refiner_fold_models.as_deref()),
                         &cfg,
                         (scorer.precision, scorer.tta),
                         engine,

@@ -36,11 +36,15 @@ pub struct DetectorConfig {
     /// estimate.
     pub use_backgrounds: bool,
     pub pso: PsoConfig,
+    /// Refinement steps after the search: the best grasps are moved by the model's refinement
+    /// head (see [`crate::refine`]) this many times, each step cut afresh; 0 = off. A model
+    /// without the head ignores it.
+    pub refine_steps: usize,
 }
 
 impl Default for DetectorConfig {
     fn default() -> Self {
-        Self { seed: 0, center: CenterMode::Image, use_backgrounds: true, pso: PsoConfig::default() }
+        Self { seed: 0, center: CenterMode::Image, use_backgrounds: true, pso: PsoConfig::default(), refine_steps: 1 }
     }
 }
 

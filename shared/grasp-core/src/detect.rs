@@ -1,9 +1,10 @@
 //! One image through the whole in-process detector: the prepared frame's swarm, scored by any
 //! [`BatchScorer`], its grasps mapped back to original pixels.
 
+use crate::config::DetectorConfig;
 use crate::geometry::Grasp;
 use crate::preprocess::{CropTransform, PreparedFrame};
-use crate::pso::{BatchScorer, PsoConfig, ScoreError, StepRecord, SwarmResult, run};
+use crate::pso::{BatchScorer, ScoreError, StepRecord, SwarmResult, run};
 
 /// A grasp with its score, in original image pixels.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -32,15 +33,19 @@ pub struct Detection {
     pub converged: bool,
 }
 
-/// Runs the swarm on a prepared frame and maps the result back to original pixels.
+/// Runs the swarm on a prepared frame, refines its grasps `cfg.refine_steps` times where the
+/// scorer can, and maps the result back to original pixels.
 pub fn detect(
     frame: &PreparedFrame,
-    cfg: &PsoConfig,
+    cfg: &DetectorConfig,
     seed: u64,
     scorer: &mut dyn BatchScorer,
     observe: impl FnMut(&StepRecord<'_>),
 ) -> Result<Detection, ScoreError> {
-    let res = run(cfg, frame.prior, seed, scorer, observe)?;
+    let mut res = run(&cfg.pso, frame.prior, seed, scorer, observe)?;
+    if cfg.refine_steps > 0 {
+        res.refine_with(|g| scorer.refine(g, cfg.refine_steps));
+    }
     Ok(Detection::from_swarm(&res, &frame.transform))
 }
 

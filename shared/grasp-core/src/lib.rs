@@ -16,6 +16,7 @@ pub mod outcome;
 pub mod patch;
 pub mod preprocess;
 pub mod pso;
+pub mod refine;
 pub mod rerank;
 pub mod rng;
 pub mod search;

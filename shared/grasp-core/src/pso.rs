@@ -15,6 +15,12 @@ use std::f64::consts::{FRAC_PI_2, PI};
 /// for grasps in the coordinates of the prepared (224 x 224) frame.
 pub trait BatchScorer {
     fn score(&mut self, grasps: &[Grasp]) -> Result<Vec<f32>, ScoreError>;
+
+    /// `grasps` moved `steps` times by a learned correction (see [`crate::refine`]), or `None`
+    /// when the scorer has no refinement (the default).
+    fn refine(&mut self, _grasps: &[Grasp], _steps: usize) -> Option<Vec<Grasp>> {
+        None
+    }
 }
 
 /// Why a batch could not be scored.
@@ -221,6 +227,17 @@ pub struct SwarmResult {
     pub evaluations: usize,
     /// Whether the search stopped on `prob_threshold` rather than on `max_iter`.
     pub converged: bool,
+}
+
+impl SwarmResult {
+    /// Moves the grasps where `refine` (a scorer's refinement, given the grasps best first)
+    /// puts them; their scores and order stay. Nothing moves when it gives `None`.
+    pub fn refine_with(&mut self, refine: impl FnOnce(&[Grasp]) -> Option<Vec<Grasp>>) {
+        let grasps: Vec<Grasp> = self.grasps.iter().map(|s| s.grasp).collect();
+        if let Some(moved) = refine(&grasps) {
+            self.grasps.iter_mut().zip(moved).for_each(|(s, g)| s.grasp = g);
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]

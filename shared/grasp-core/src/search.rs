@@ -23,6 +23,12 @@ pub struct FrameBatch<'a> {
 pub trait MergedScorer {
     fn score_merged(&mut self, batches: &[FrameBatch<'_>]) -> Result<Vec<f32>, ScoreError>;
 
+    /// `grasps` on `image` moved `steps` times by a learned correction (see [`crate::refine`]),
+    /// or `None` when the scorer has no refinement (the default).
+    fn refine(&mut self, _image: &RgbImage, _grasps: &[Grasp], _steps: usize) -> Option<Vec<Grasp>> {
+        None
+    }
+
     /// Time spent so far cutting patches and in the forward pass, when the scorer keeps it.
     fn stage_times(&self) -> StageTimes {
         StageTimes::default()
@@ -67,6 +73,8 @@ struct Slot<J> {
 pub struct Finished<J> {
     pub job: J,
     pub result: SwarmResult,
+    /// The prepared frame it searched (for a refinement step after the search).
+    pub image: RgbImage,
     /// From [`InFlight::push`] to the last batch's scores: the image's latency in the batch.
     pub latency: Duration,
 }
@@ -144,7 +152,7 @@ impl<J> InFlight<J> {
                 continue;
             }
             if s.swarm.is_done() {
-                finished.push(Finished { latency: s.started.elapsed(), result: s.swarm.result(), job: s.job });
+                finished.push(Finished { latency: s.started.elapsed(), result: s.swarm.result(), job: s.job, image: s.image });
             } else {
                 kept.push(s);
             }

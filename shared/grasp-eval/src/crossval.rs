@@ -54,6 +54,9 @@ pub fn train_model(
     split: Option<(usize, usize, SplitKind, u64)>,
     quiet: bool,
 ) -> Result<(GraspNet, TrainReport)> {
+    if cfg.spec.refine && grasp_model::arch::refine_tap(&cfg.spec).is_none() {
+        anyhow::bail!("spec.refine: {} has no refinement head (use final-s2 or final-block)", cfg.spec.arch);
+    }
     let input = cfg.spec.input;
     if input.needs_depth()
         && let Some(s) = train_idx.iter().chain(val_idx).map(|&i| &ds.samples[i]).find(|s| s.depth.is_none())
@@ -101,20 +104,22 @@ pub fn train_model(
         "patch_accuracy": last.and_then(|e| e.val_accuracy),
         "train_patch_accuracy": last.map(|e| e.train_accuracy),
         "mined_negatives": report.mined_negatives,
+        "refinement": report.refine,
     });
     net.meta.created_unix = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
     Ok((net, report))
 }
 
 /// Pooled cross-validated evaluation: fold i's held-out images scored by `dir/fold{i}.gnet`
-/// (by the mean of every `dirs[j]/fold{i}.gnet` for several folders: an ensemble).
+/// (by the mean of every `dirs[j]/fold{i}.gnet` for several folders: an ensemble), its grasps
+/// refined by `refiners/fold{i}.gnet` when given.
 #[allow(clippy::too_many_arguments)]
 pub fn evaluate_folds(
     ds: &Dataset,
     k: usize,
     split: SplitKind,
     seed: u64,
-    dirs: &[std::path::PathBuf],
+    (dirs, refiners): (&[std::path::PathBuf], Option<&Path>),
     det: &DetectorConfig,
     (precision, tta): (grasp_model::PrecisionChoice, bool),
     engine: EngineOpts,
@@ -128,11 +133,14 @@ pub fn evaluate_folds(
         let mut scorers = Scorers::ensemble(&paths)?;
         scorers.set_precision(precision)?;
         scorers.set_flip_tta(tta);
+        if let Some(r) = refiners {
+            scorers.set_refiner(&r.join(format!("fold{i}.gnet")))?;
+        }
         parts.push(evaluate_detector_with(ds, Some(&held_out), det, &scorers, engine, annotate, quiet)?);
     }
     let mut config = serde_json::to_value(det)?;
     let models = dirs.iter().map(|d| d.display().to_string()).collect::<Vec<_>>().join("+");
-    config["crossval"] = serde_json::json!({"folds": k, "split": format!("{split:?}"), "fold_seed": seed, "models": models});
+    config["crossval"] = serde_json::json!({"folds": k, "split": format!("{split:?}"), "fold_seed": seed, "models": models, "refiners": refiners});
     Ok(EvalReport::pooled(parts, format!("crossval:{models}"), Some(config)))
 }
 

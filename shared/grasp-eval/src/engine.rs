@@ -41,7 +41,7 @@ pub fn run_image(s: &LoadedSample, cfg: &DetectorConfig, scorers: &Scorers) -> R
         prepare_input(&s.image, s.depth.as_ref(), scorers.input(), bg, center, Threads::Pool).map_err(|e| anyhow::anyhow!("{}: {e}", s.id))?;
     let labels_in_frame = if scorers.needs_labels() { s.positives.iter().map(|r| frame.transform.rect_to_frame(r)).collect() } else { Vec::new() };
     let mut scorer = scorers.for_frame(&frame, labels_in_frame);
-    let det = detect(&frame, &cfg.pso, frame_seed(cfg.seed, &s.id), scorer.as_mut(), |_| {})?;
+    let det = detect(&frame, cfg, frame_seed(cfg.seed, &s.id), scorer.as_mut(), |_| {})?;
     Ok(ImageRun { grasps: det.grasps, iterations: det.iterations, evaluations: det.evaluations, ms: t0.elapsed().as_secs_f64() * 1e3 })
 }
 
@@ -270,7 +270,10 @@ fn search_worker(
         }
         match set.step(scorer) {
             Ok(done) => {
-                for f in done {
+                for mut f in done {
+                    if cfg.refine_steps > 0 {
+                        f.result.refine_with(|g| scorer.refine(&f.image, g, cfg.refine_steps));
+                    }
                     let t0 = Instant::now();
                     let det = Detection::from_swarm(&f.result, &f.job.transform);
                     t.pso_s += t0.elapsed().as_secs_f64();

@@ -29,6 +29,13 @@ impl MergedScorer for WorkerScorer {
         }
     }
 
+    fn refine(&mut self, image: &grasp_core::RgbImage, grasps: &[grasp_core::Grasp], steps: usize) -> Option<Vec<grasp_core::Grasp>> {
+        match self {
+            WorkerScorer::Oracle => None,
+            WorkerScorer::Cnn(s) => s.refine(image, grasps, steps),
+        }
+    }
+
     fn stage_times(&self) -> StageTimes {
         match self {
             WorkerScorer::Oracle => StageTimes::default(),
@@ -64,6 +71,15 @@ impl Scorers {
     }
 
     /// The CNN's checkpoint (`None` for the oracle).
+    /// Moves the CNN's grasps by the refinement head of the checkpoint at `path` (see
+    /// [`GraspNet::set_refiner`]); the oracle has nothing to refine.
+    pub fn set_refiner(&mut self, path: &Path) -> Result<()> {
+        match self {
+            Scorers::Oracle => anyhow::bail!("the oracle scorer takes no refiner"),
+            Scorers::Cnn { net, .. } => net.set_refiner(GraspNet::load(path)?).map_err(|e| anyhow::anyhow!("{}: {e}", path.display())),
+        }
+    }
+
     pub fn model_path(&self) -> Option<&Path> {
         match self {
             Scorers::Oracle => None,

@@ -14,6 +14,7 @@
 //! prototype's failures were mostly rectangles of the right angle but the wrong size.
 //! DESIGN.md records which one ships and why.
 
+use grasp_core::refine::CORRECTION_LEN;
 use tch::Tensor;
 use tch::nn;
 
@@ -65,6 +66,13 @@ pub struct ModelSpec {
     /// the default; it needs depth maps). Checkpoints from before RG-D read as `rgb`.
     #[serde(default)]
     pub input: grasp_core::InputChannels,
+    /// A refinement head beside the classifier: two layers of its own on a convolution's map
+    /// ([`refine_tap`]) regress the correction ([`grasp_core::refine`]) that would move the patch's rectangle
+    /// onto the nearest labelled grasp. Trained after the classifier, on its frozen features
+    /// ([`crate::refine_train`]); scoring never runs it. Checkpoints from before it read as
+    /// `false`.
+    #[serde(default)]
+    pub refine: bool,
 }
 
 fn one() -> f64 {
@@ -81,6 +89,7 @@ impl Default for ModelSpec {
             input_size: 24,
             width: 1.0,
             input: grasp_core::InputChannels::Rgd,
+            refine: false,
         }
     }
 }
@@ -89,9 +98,14 @@ impl Default for ModelSpec {
 pub const SIZE_SCALE: [f32; 2] = [72.0, 32.0];
 
 pub struct Net {
+    /// The convolutions up to the refinement head's tap ([`refine_tap`]; all of `alexnet`).
     features: nn::SequentialT,
+    /// The rest, and the pooling.
+    tail: nn::SequentialT,
     head_up: nn::Linear,
     head_down: nn::Linear,
+    /// The refinement head's two layers (`refine_up`, `refine_down`), with `spec.refine`.
+    refine: Option<(nn::Linear, nn::Linear)>,
     spec: ModelSpec,
     pooled: i64,
 }
@@ -160,6 +174,35 @@ pub fn flop_per_patch(spec: &ModelSpec) -> f64 {
     flop + 2.0 * ((pooled + extra) * spec.hidden as f64 + spec.hidden as f64 * 2.0)
 }
 
+/// Where the refinement head reads, for `final-*`: the output of the last convolution whose map
+/// is larger than one pixel, as (the convolutions up to it, its flattened size). Its layout
+/// still says where in the patch things lie, which the pooled features no longer do: a head on
+/// those, trained on the frozen network, moved grasps no closer to the labels
+/// (models/MODEL_CARD.md). `None` for `alexnet`, which has no refinement head.
+pub fn refine_tap(spec: &ModelSpec) -> Option<(usize, i64)> {
+    let mut side = spec.input_size;
+    let mut tap = None;
+    for (k, l) in conv_plan(spec).iter().enumerate() {
+        side = (side + 2 * l.padding - 3) / l.stride + 1;
+        if side > 1 {
+            tap = Some((k + 1, l.output * side * side));
+        }
+    }
+    tap
+}
+
+/// The refinement head's input width: the tapped map and the size features.
+fn refine_input(spec: &ModelSpec) -> i64 {
+    let (_, map) = refine_tap(spec).expect("the refinement head needs final-s2 or final-block");
+    map + if spec.size_features { 2 } else { 0 }
+}
+
+/// The refinement head's layers: `refine_up` on the tapped map (and the size features), ReLU,
+/// then `refine_down` to the correction.
+fn refine_layers(p: &nn::Path, input: i64, hidden: i64) -> (nn::Linear, nn::Linear) {
+    (nn::linear(p / "refine_up", input, hidden, Default::default()), nn::linear(p / "refine_down", hidden, CORRECTION_LEN as i64, Default::default()))
+}
+
 fn conv_bn(p: &nn::Path, name: &str, i: i64, o: i64, stride: i64, padding: i64) -> nn::SequentialT {
     let c = nn::ConvConfig { stride, padding, bias: false, ..Default::default() };
     nn::seq_t()
@@ -171,15 +214,21 @@ fn conv_bn(p: &nn::Path, name: &str, i: i64, o: i64, stride: i64, padding: i64) 
 impl Net {
     pub fn new(p: &nn::Path, spec: &ModelSpec) -> Net {
         let c = |n: i64| ((n as f64 * spec.width).round() as i64).max(4);
-        let (features, pooled) = match spec.arch {
+        let (features, tail, pooled) = match spec.arch {
             Architecture::FinalS2 | Architecture::FinalBlock => {
                 let plan = conv_plan(spec);
-                let mut s = nn::seq_t();
-                for l in &plan {
-                    s = s.add(conv_bn(p, &l.name(), l.input, l.output, l.stride, l.padding));
+                let tap = refine_tap(spec).map_or(plan.len(), |t| t.0);
+                let (mut s, mut t) = (nn::seq_t(), nn::seq_t());
+                for (k, l) in plan.iter().enumerate() {
+                    let layer = conv_bn(p, &l.name(), l.input, l.output, l.stride, l.padding);
+                    if k < tap {
+                        s = s.add(layer);
+                    } else {
+                        t = t.add(layer);
+                    }
                 }
                 let pooled = plan.last().expect("eight layers").output;
-                (s.add_fn(|x| x.mean_dim(&[2i64, 3][..], false, x.kind())), pooled)
+                (s, t.add_fn(|x| x.mean_dim(&[2i64, 3][..], false, x.kind())), pooled)
             }
             Architecture::Alexnet => {
                 let pad = |pad: i64| nn::ConvConfig { padding: pad, ..Default::default() };
@@ -191,14 +240,16 @@ impl Net {
                     .add(nn::conv2d(p / "conv3", c(64), c(128), 3, pad(1)))
                     .add_fn(|x| x.relu().max_pool2d_default(2).flatten(1, -1));
                 let side = spec.input_size / 8;
-                (s, c(128) * side * side)
+                (s, nn::seq_t(), c(128) * side * side)
             }
         };
         let extra = if spec.size_features { 2 } else { 0 };
         Net {
             head_up: nn::linear(p / "head_up", pooled + extra, spec.hidden, Default::default()),
             head_down: nn::linear(p / "head_down", spec.hidden, 2, Default::default()),
+            refine: spec.refine.then(|| refine_layers(p, refine_input(spec), spec.hidden)),
             features,
+            tail,
             spec: spec.clone(),
             pooled,
         }
@@ -206,13 +257,45 @@ impl Net {
 
     /// Logits [N, 2] for patches [N, 3, S, S] in [0, 1] and sizes [N, 2] (already scaled).
     pub fn forward(&self, patches: &Tensor, sizes: Option<&Tensor>, train: bool) -> Tensor {
-        let x = (patches * 2.0 - 1.0).apply_t(&self.features, train);
+        self.classify(&self.pooled_features(patches, sizes, train), train)
+    }
+
+    /// Adds an untrained refinement head (see [`ModelSpec::refine`]) under `p`, the path the
+    /// network was built on; panics for `alexnet`.
+    pub fn add_refinement_head(&mut self, p: &nn::Path) {
+        self.refine = Some(refine_layers(p, refine_input(&self.spec), self.spec.hidden));
+        self.spec.refine = true;
+    }
+
+    /// What the refinement head reads ([`refine_tap`]), flattened, with the size features.
+    pub fn refine_input(&self, patches: &Tensor, sizes: Option<&Tensor>, train: bool) -> Tensor {
+        let x = (patches * 2.0 - 1.0).apply_t(&self.features, train).flatten(1, -1);
+        self.with_sizes(x, sizes, patches.kind())
+    }
+
+    /// The refinement head's corrections [N, 5] from [`Net::refine_input`]; panics for a network
+    /// without the head.
+    pub fn refine_from(&self, input: &Tensor) -> Tensor {
+        let (up, down) = self.refine.as_ref().expect("this network has no refinement head");
+        input.apply(up).relu().apply(down)
+    }
+
+    /// The pooled convolution features, with the size features beside them.
+    fn pooled_features(&self, patches: &Tensor, sizes: Option<&Tensor>, train: bool) -> Tensor {
+        let x = (patches * 2.0 - 1.0).apply_t(&self.features, train).apply_t(&self.tail, train);
         debug_assert_eq!(x.size()[1], self.pooled);
-        let x = match (self.spec.size_features, sizes) {
-            (true, Some(s)) => Tensor::cat(&[x, s.to_kind(patches.kind())], 1),
+        self.with_sizes(x, sizes, patches.kind())
+    }
+
+    fn with_sizes(&self, x: Tensor, sizes: Option<&Tensor>, kind: tch::Kind) -> Tensor {
+        match (self.spec.size_features, sizes) {
+            (true, Some(s)) => Tensor::cat(&[x, s.to_kind(kind)], 1),
             (true, None) => panic!("this model needs the rectangle sizes"),
             (false, _) => x,
-        };
+        }
+    }
+
+    fn classify(&self, x: &Tensor, train: bool) -> Tensor {
         x.dropout(self.spec.dropout, train).apply(&self.head_up).relu().dropout(self.spec.dropout, train).apply(&self.head_down)
     }
 }

@@ -75,6 +75,10 @@ pub(crate) struct FusedNet {
     layers: Vec<Layer>,
     head_up: (Tensor, Tensor),
     head_down: (Tensor, Tensor),
+    /// The refinement head's two layers (f32), with `spec.refine`, and how many layers run
+    /// before it reads.
+    refine: Option<((Tensor, Tensor), (Tensor, Tensor))>,
+    refine_tap: usize,
     /// The kind of the patches it takes and of its f32/bf16 convolutions.
     kind: Kind,
     /// Whether each convolution runs with its ReLU fused ([`conv2d_relu`]): checked once when
@@ -151,7 +155,9 @@ impl FusedNet {
                 layers.push(Layer { op, stride: l.stride, padding: l.padding });
             }
             let lin = |n: &str| (get(format!("{n}.weight")).to_kind(Kind::Float), get(format!("{n}.bias")).to_kind(Kind::Float));
-            let mut net = FusedNet { layers, head_up: lin("head_up"), head_down: lin("head_down"), kind, fused_relu: false };
+            let refine = spec.refine.then(|| (lin("refine_up"), lin("refine_down")));
+            let refine_tap = crate::arch::refine_tap(spec).map_or(0, |t| t.0);
+            let mut net = FusedNet { layers, head_up: lin("head_up"), head_down: lin("head_down"), refine, refine_tap, kind, fused_relu: false };
             net.fused_relu = net.fused_relu_works();
             Ok(Some(net))
         })
@@ -215,19 +221,34 @@ impl FusedNet {
 
     /// Logits [N, 2] (f32) for patches [N, 3, S, S] in [0, 1] (already in `kind`) and sizes [N, 2].
     pub(crate) fn forward(&self, patches: &Tensor, sizes: Option<&Tensor>) -> Tensor {
-        let mut x = patches.shallow_clone();
-        for l in &self.layers {
+        let mut x = self.run_layers(patches.shallow_clone(), 0..self.layers.len());
+        // Global average pooling; a network that ends in single-pixel layers is pooled already.
+        x = if x.dim() == 4 { x.mean_dim(&[2i64, 3][..], false, x.kind()).to_kind(Kind::Float) } else { x };
+        with_sizes(x, sizes).linear(&self.head_up.0, Some(&self.head_up.1)).relu_().linear(&self.head_down.0, Some(&self.head_down.1))
+    }
+
+    /// The refinement head's corrections [N, 5] (f32) for the same inputs as [`FusedNet::forward`],
+    /// read off the tapped map ([`crate::arch::refine_tap`]); `None` without the head.
+    pub(crate) fn corrections(&self, patches: &Tensor, sizes: Option<&Tensor>) -> Option<Tensor> {
+        let (up, down) = self.refine.as_ref()?;
+        let x = self.run_layers(patches.shallow_clone(), 0..self.refine_tap).to_kind(Kind::Float).flatten(1, -1);
+        Some(with_sizes(x, sizes).linear(&up.0, Some(&up.1)).relu_().linear(&down.0, Some(&down.1)))
+    }
+
+    /// `layers` on `x`, dequantized after the last int8 one.
+    fn run_layers(&self, mut x: Tensor, layers: std::ops::Range<usize>) -> Tensor {
+        for l in &self.layers[layers] {
             x = self.layer(l, x);
         }
-        if x.kind() == Kind::QUInt8 {
-            x = x.dequantize();
-        }
-        // Global average pooling; a network that ends in single-pixel layers is pooled already.
-        let mut x = if x.dim() == 4 { x.mean_dim(&[2i64, 3][..], false, x.kind()).to_kind(Kind::Float) } else { x };
-        if let Some(s) = sizes {
-            x = Tensor::cat(&[x, s.to_kind(Kind::Float)], 1);
-        }
-        x.linear(&self.head_up.0, Some(&self.head_up.1)).relu_().linear(&self.head_down.0, Some(&self.head_down.1))
+        if x.kind() == Kind::QUInt8 { x.dequantize() } else { x }
+    }
+}
+
+/// `x` with the size features (f32) beside it, when there are any.
+fn with_sizes(x: Tensor, sizes: Option<&Tensor>) -> Tensor {
+    match sizes {
+        Some(s) => Tensor::cat(&[x, s.to_kind(Kind::Float)], 1),
+        None => x,
     }
 }
 

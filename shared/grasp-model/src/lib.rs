@@ -1,6 +1,7 @@
 //! GraspingNet in tch: the second stage of the detector. Architectures ([`arch`]), the scored
 //! network with its metadata ([`net`]), single-file checkpoints ([`checkpoint`]), the CNN
-//! batch scorer the PSO engine asks ([`scorer`]) and training ([`train`]).
+//! batch scorer the PSO engine asks ([`scorer`]), training ([`train`]) and the refinement
+//! head's training ([`refine_train`]).
 
 pub mod arch;
 pub mod calibrate;
@@ -12,6 +13,7 @@ pub mod data;
 mod fused;
 pub mod net;
 mod quantized;
+pub mod refine_train;
 pub mod scorer;
 pub mod train;
 

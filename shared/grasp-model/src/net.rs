@@ -4,6 +4,7 @@ use crate::arch::{ModelSpec, Net, SIZE_SCALE};
 use crate::fused::{FusedNet, Numeric};
 use grasp_core::Grasp;
 use grasp_core::patch::{PATCH, PATCH_LEN};
+use grasp_core::refine::{CORRECTION_LEN, Correction};
 use tch::{Device, Kind, Tensor, nn};
 
 /// `n` HWC patches as an [n, 3, s, s] tensor with channels-last strides (a permuted view, no
@@ -131,12 +132,22 @@ pub struct GraspNet {
     /// Further networks (an ensemble, e.g. trained with other seeds) whose scores of every
     /// patch are averaged with this one's: each is a full forward pass more.
     ensemble: Vec<GraspNet>,
+    /// Another network whose refinement head moves this one's grasps (see
+    /// [`GraspNet::set_refiner`]); it scores nothing.
+    refiner: Option<Box<GraspNet>>,
 }
 
 impl std::fmt::Debug for GraspNet {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(f, "GraspNet({:?}, {:?}, {:?})", self.meta.spec, self.vs.device(), self.precision)
     }
+}
+
+/// What one forward pass computes.
+#[derive(Debug, Clone, Copy)]
+enum Output {
+    Logits,
+    Corrections,
 }
 
 /// The fewest patches one forward pass takes. Below 16 rows libtorch's f32 CPU kernels take
@@ -155,7 +166,8 @@ impl GraspNet {
     }
 
     pub(crate) fn from_parts(vs: nn::VarStore, net: Net, meta: ModelMeta) -> Self {
-        let mut n = GraspNet { vs, net, meta, precision: Precision::F32, half: None, fused: None, flip_tta: false, ensemble: Vec::new() };
+        let mut n =
+            GraspNet { vs, net, meta, precision: Precision::F32, half: None, fused: None, flip_tta: false, ensemble: Vec::new(), refiner: None };
         n.set_precision(Precision::F32).expect("f32 always builds");
         n
     }
@@ -205,6 +217,11 @@ impl GraspNet {
             // member's own calibration).
             m.set_precision(p).map_err(|e| format!("ensemble member {}: {e}", i + 2))?;
         }
+        if let Some(r) = &mut self.refiner
+            && r.set_precision(p).is_err()
+        {
+            r.set_precision(Precision::F32)?;
+        }
         Ok(p)
     }
 
@@ -222,6 +239,28 @@ impl GraspNet {
         Ok(())
     }
 
+    /// Refines this network's grasps with `other`'s refinement head instead of its own (a head
+    /// trained with its own classifier moves grasps better than one trained on a frozen
+    /// network, but that classifier ranks worse: models/MODEL_CARD.md). It must read the same
+    /// patches; its precision follows this network's where it can, else f32.
+    pub fn set_refiner(&mut self, mut other: GraspNet) -> Result<(), String> {
+        let (a, b) = (&self.meta.spec, &other.meta.spec);
+        if !b.refine {
+            return Err("the refiner has no refinement head".into());
+        }
+        if (a.input, a.input_size, a.size_features) != (b.input, b.input_size, b.size_features) {
+            return Err(format!(
+                "the refiner must read the same patches: input {:?} / {:?}, size {} / {}",
+                a.input, b.input, a.input_size, b.input_size
+            ));
+        }
+        if other.set_precision(self.precision).is_err() {
+            other.set_precision(Precision::F32)?;
+        }
+        self.refiner = Some(Box::new(other));
+        Ok(())
+    }
+
     /// How many networks score each patch: 1, or more for an ensemble.
     pub fn ensemble_size(&self) -> usize {
         1 + self.ensemble.len()
@@ -231,6 +270,13 @@ impl GraspNet {
     pub fn set_int8_calibration(&mut self, c: Int8Calibration) -> Result<(), String> {
         self.meta.int8 = Some(c);
         self.set_precision(self.precision)
+    }
+
+    /// Adds an untrained refinement head (see [`crate::refine_train`]).
+    pub(crate) fn add_refinement_head(&mut self) {
+        self.net.add_refinement_head(&self.vs.root());
+        self.meta.spec.refine = true;
+        self.weights_changed();
     }
 
     /// Rebuilds the inference copies (after training changed the weights).
@@ -264,6 +310,7 @@ impl GraspNet {
         out.set_precision(self.precision).expect("the precision built for the original");
         out.flip_tta = self.flip_tta;
         out.ensemble = self.ensemble.iter().map(GraspNet::try_clone).collect::<Result<_, _>>()?;
+        out.refiner = self.refiner.as_deref().map(GraspNet::try_clone).transpose()?.map(Box::new);
         Ok(out)
     }
 
@@ -295,20 +342,56 @@ impl GraspNet {
 
     /// [`GraspNet::score_patches`] by this network alone.
     fn score_patches_alone(&self, patches: &[f32], sizes: &[f32]) -> Vec<f32> {
+        let Some(logits) = self.pass_alone(patches, sizes, Output::Logits) else { return Vec::new() };
+        let p = logits.softmax(-1, Kind::Float).select(1, 1);
+        Vec::<f32>::try_from(&p).expect("1-D float tensor")
+    }
+
+    /// Whether the network regresses corrections beside its scores (see [`ModelSpec::refine`])
+    /// or has a refiner; an ensemble refines when its first network does.
+    ///
+    /// [`ModelSpec::refine`]: crate::arch::ModelSpec::refine
+    pub fn refines(&self) -> bool {
+        self.meta.spec.refine || self.refiner.is_some()
+    }
+
+    /// The corrections the refinement head reads from `n` patches (as [`GraspNet::score_patches`]
+    /// takes them): the refiner's, or the mean over the ensemble's networks that have the head;
+    /// `None` without one.
+    pub fn correct_patches(&self, patches: &[f32], sizes: &[f32]) -> Option<Vec<Correction>> {
+        if let Some(r) = &self.refiner {
+            return r.correct_patches(patches, sizes);
+        }
+        if !self.refines() {
+            return None;
+        }
+        let heads: Vec<&GraspNet> = std::iter::once(self).chain(self.ensemble.iter().filter(|m| m.refines())).collect();
+        let mut sum = vec![[0f32; CORRECTION_LEN]; patches.len() / PATCH_LEN];
+        for m in &heads {
+            let Some(out) = m.pass_alone(patches, sizes, Output::Corrections) else { return Some(Vec::new()) };
+            let flat = Vec::<f32>::try_from(&out.contiguous().view([-1])).expect("float tensor");
+            for (s, c) in sum.iter_mut().zip(flat.chunks_exact(CORRECTION_LEN)) {
+                s.iter_mut().zip(c).for_each(|(a, b)| *a += b / heads.len() as f32);
+            }
+        }
+        Some(sum)
+    }
+
+    /// One forward pass of this network alone over `n` patches: [n, 2] logits or [n, 5]
+    /// corrections in f32 on the CPU; `None` for no patch.
+    fn pass_alone(&self, patches: &[f32], sizes: &[f32], what: Output) -> Option<Tensor> {
         let n = patches.len() / PATCH_LEN;
         assert_eq!(patches.len(), n * PATCH_LEN, "patch buffer is not a whole number of patches");
         if n == 0 {
-            return Vec::new();
+            return None;
         }
         if n < MIN_PASS {
-            // Zero patches fill the pass up; their scores are dropped.
+            // Zero patches fill the pass up; their outputs are dropped.
             let mut p = patches.to_vec();
             p.resize(MIN_PASS * PATCH_LEN, 0.0);
             let mut sz = sizes.to_vec();
             sz.resize(sizes.len() / n * MIN_PASS, 0.0);
-            let mut scores = self.score_patches_alone(&p, &sz);
-            scores.truncate(n);
-            return scores;
+            return self.pass_alone(&p, &sz, what).map(|t| t.narrow(0, 0, n as i64));
         }
         let dev = self.vs.device();
         let s = PATCH as i64;
@@ -316,8 +399,11 @@ impl GraspNet {
             return tch::no_grad(|| {
                 let x = patches_tensor(patches, n, s).to_device(dev).to_kind(f.kind());
                 let sz = self.meta.spec.size_features.then(|| Tensor::from_slice(sizes).view([n as i64, 2]).to_device(dev));
-                let p = f.forward(&x, sz.as_ref()).to_kind(Kind::Float).softmax(-1, Kind::Float).select(1, 1).to_device(Device::Cpu);
-                Vec::<f32>::try_from(&p).expect("1-D float tensor")
+                let out = match what {
+                    Output::Logits => f.forward(&x, sz.as_ref()),
+                    Output::Corrections => f.corrections(&x, sz.as_ref())?,
+                };
+                Some(out.to_kind(Kind::Float).to_device(Device::Cpu))
             });
         }
         let (net, kind) = match (&self.precision, &self.half) {
@@ -327,8 +413,12 @@ impl GraspNet {
         tch::no_grad(|| {
             let x = patches_tensor(patches, n, s).to_device(dev).to_kind(kind);
             let sz = self.meta.spec.size_features.then(|| Tensor::from_slice(sizes).view([n as i64, 2]).to_device(dev).to_kind(kind));
-            let p = net.forward(&x, sz.as_ref(), false).to_kind(Kind::Float).softmax(-1, Kind::Float).select(1, 1).to_device(Device::Cpu);
-            Vec::<f32>::try_from(&p).expect("1-D float tensor")
+            let out = match what {
+                Output::Logits => net.forward(&x, sz.as_ref(), false),
+                Output::Corrections if self.meta.spec.refine => net.refine_from(&net.refine_input(&x, sz.as_ref(), false)),
+                Output::Corrections => return None,
+            };
+            Some(out.to_kind(Kind::Float).to_device(Device::Cpu))
         })
     }
 

@@ -6,6 +6,7 @@
 use crate::net::GraspNet;
 use grasp_core::patch::{PATCH, PATCH_LEN, cut_patch_as, cut_patches_into_as};
 use grasp_core::pso::{BatchScorer, ScoreError};
+use grasp_core::refine;
 use grasp_core::search::{FrameBatch, MergedScorer, StageTimes};
 use grasp_core::{Grasp, RgbImage};
 use std::time::Instant;
@@ -77,6 +78,33 @@ impl GraspNet {
     }
 }
 
+impl GraspNet {
+    /// `grasps` on `frame` moved by the refinement head's corrections, `steps` times (each step
+    /// cuts the moved rectangles afresh); `None` for a network without the head. One forward
+    /// pass of `grasps.len()` patches per step, timed into `buf`.
+    pub fn refine_frame(&self, frame: &RgbImage, grasps: &[Grasp], steps: usize, buf: &mut ScoreBuffers) -> Option<Vec<Grasp>> {
+        if !self.refines() {
+            return None;
+        }
+        let mut moved = grasps.to_vec();
+        for _ in 0..steps {
+            let t0 = Instant::now();
+            buf.patches.resize(moved.len() * PATCH_LEN, 0.0);
+            for (o, g) in buf.patches.chunks_exact_mut(PATCH_LEN).zip(&moved) {
+                cut_patch_as(self.meta.spec.input, frame, g, o);
+            }
+            buf.sizes.clear();
+            buf.sizes.extend(moved.iter().flat_map(Self::size_feature));
+            let t1 = Instant::now();
+            let corrections = self.correct_patches(&buf.patches, &buf.sizes)?;
+            buf.cut_s += (t1 - t0).as_secs_f64();
+            buf.forward_s += t1.elapsed().as_secs_f64();
+            moved = moved.iter().zip(&corrections).map(|(g, c)| refine::apply(g, c)).collect();
+        }
+        Some(moved)
+    }
+}
+
 /// One swarm's scorer over one frame (the single-image path: `grasp detect`, training's
 /// hard-negative mining).
 pub struct CnnScorer<'a> {
@@ -94,6 +122,10 @@ impl<'a> CnnScorer<'a> {
 impl BatchScorer for CnnScorer<'_> {
     fn score(&mut self, grasps: &[Grasp]) -> Result<Vec<f32>, ScoreError> {
         Ok(self.net.score_frames(&[(self.frame, grasps)], Cutting::Parallel, &mut self.buf))
+    }
+
+    fn refine(&mut self, grasps: &[Grasp], steps: usize) -> Option<Vec<Grasp>> {
+        self.net.refine_frame(self.frame, grasps, steps, &mut self.buf)
     }
 }
 
@@ -115,6 +147,10 @@ impl MergedScorer for MergedCnnScorer {
     fn score_merged(&mut self, batches: &[FrameBatch<'_>]) -> Result<Vec<f32>, ScoreError> {
         let pairs: Vec<(&RgbImage, &[Grasp])> = batches.iter().map(|b| (b.image, b.grasps)).collect();
         Ok(self.net.score_frames(&pairs, self.cutting, &mut self.buf))
+    }
+
+    fn refine(&mut self, image: &RgbImage, grasps: &[Grasp], steps: usize) -> Option<Vec<Grasp>> {
+        self.net.refine_frame(image, grasps, steps, &mut self.buf)
     }
 
     fn stage_times(&self) -> StageTimes {

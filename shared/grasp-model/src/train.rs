@@ -6,6 +6,7 @@
 use crate::arch::ModelSpec;
 use crate::data::{PatchSet, SamplingConfig, TrainImage, epoch_set, validation_set};
 use crate::net::GraspNet;
+use crate::refine_train::{JointBatches, RefineConfig, RefineReport, train_refinement_head};
 use crate::scorer::CnnScorer;
 use grasp_core::patch::{PATCH, PATCH_LEN};
 use grasp_core::pso::{PsoConfig, run};
@@ -56,6 +57,8 @@ pub struct TrainConfig {
     pub distill_teachers: usize,
     /// The teachers' share of a patch's target in distillation (the rest is its own target).
     pub distill_weight: f64,
+    /// How the refinement head is trained, with `spec.refine` (see [`crate::refine_train`]).
+    pub refine: RefineConfig,
 }
 
 impl Default for TrainConfig {
@@ -80,6 +83,7 @@ impl Default for TrainConfig {
             pairwise_weight: 0.0,
             distill_teachers: 0,
             distill_weight: 0.5,
+            refine: RefineConfig::default(),
         }
     }
 }
@@ -102,6 +106,9 @@ pub struct TrainReport {
     pub val_images: usize,
     pub mined_negatives: usize,
     pub seconds: f64,
+    /// The refinement head's training, when the model has one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub refine: Option<RefineReport>,
 }
 
 /// A batch's patches, size features, labels, targets and image indices as tensors.
@@ -208,7 +215,8 @@ pub fn train(train: &mut [TrainImage], val: &[TrainImage], cfg: &TrainConfig, ps
         // Each teacher mines its own hard negatives; the student starts from the images as
         // they were given.
         let given: Vec<Vec<grasp_core::Grasp>> = train.iter().map(|i| i.mined.clone()).collect();
-        let teacher_cfg = TrainConfig { seed: cfg.seed.wrapping_add(k), distill_teachers: 0, ..cfg.clone() };
+        let teacher_cfg =
+            TrainConfig { seed: cfg.seed.wrapping_add(k), distill_teachers: 0, spec: ModelSpec { refine: false, ..cfg.spec.clone() }, ..cfg.clone() };
         teachers.push(train_one(train, val, &teacher_cfg, pso, quiet, &[]).0);
         train.iter_mut().zip(given).for_each(|(i, m)| i.mined = m);
     }
@@ -240,7 +248,11 @@ fn train_one(
     let t0 = std::time::Instant::now();
     tch::manual_seed(cfg.seed as i64);
     let dev = Device::cuda_if_available();
-    let mut net = GraspNet::new(cfg.spec.clone(), dev);
+    // The refinement head is added and trained once the classifier is done, unless it trains
+    // with it (`refine.joint`).
+    let joint = cfg.spec.refine && cfg.refine.joint;
+    let mut net = GraspNet::new(ModelSpec { refine: joint, ..cfg.spec.clone() }, dev);
+    let mut refine_rng = Rng::new(cfg.seed ^ 0x10_1e7);
     let val_set = validation_set(val, &cfg.sampling, cfg.seed);
     let mut rng = Rng::new(cfg.seed);
     let mut opt = nn::Sgd { momentum: cfg.momentum, dampening: 0.0, wd: cfg.weight_decay, nesterov: true }.build(&net.vs, cfg.lr).expect("optimizer");
@@ -266,7 +278,11 @@ fn train_one(
             let mut order: Vec<usize> = (0..set.len()).collect();
             rng.shuffle(&mut order);
             let (mut loss_sum, mut correct, mut seen) = (0.0, 0i64, 0usize);
-            for idx in order.chunks(cfg.batch_size.max(2)) {
+            // With a jointly trained head, each batch of the classifier's comes with a batch of
+            // the head's, the same share of an epoch of near copies.
+            let near =
+                joint.then(|| JointBatches::new(train, &cfg.sampling, &cfg.refine, set.len().div_ceil(cfg.batch_size.max(2)), &mut refine_rng));
+            for (b, idx) in order.chunks(cfg.batch_size.max(2)).enumerate() {
                 if idx.len() < 2 {
                     continue; // BatchNorm needs two samples
                 }
@@ -281,6 +297,9 @@ fn train_one(
                 };
                 if cfg.pairwise_weight > 0.0 {
                     loss += pairwise_loss(&logits, &t, &images) * cfg.pairwise_weight;
+                }
+                if let Some(n) = &near {
+                    loss += n.loss(&net, b, dev) * cfg.refine.joint_weight;
                 }
                 opt.backward_step(&loss);
                 loss_sum += loss.double_value(&[]) * idx.len() as f64;
@@ -316,6 +335,10 @@ fn train_one(
         refresh_batch_norm(&net, &epoch_set(train, &cfg.sampling, &mut rng), cfg.batch_size, dev);
         net.weights_changed();
     }
+    let refine = (cfg.spec.refine && !joint).then(|| {
+        pb.set_message("training the refinement head");
+        train_refinement_head(&mut net, train, val, &cfg.sampling, &cfg.refine, cfg.seed)
+    });
     pb.finish_and_clear();
     let report = TrainReport {
         epochs: stats,
@@ -323,6 +346,7 @@ fn train_one(
         val_images: val.len(),
         mined_negatives: mined_total,
         seconds: t0.elapsed().as_secs_f64(),
+        refine,
     };
     (net, report)
 }

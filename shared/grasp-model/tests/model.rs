@@ -28,7 +28,8 @@ fn tiny() -> TrainConfig {
 }
 
 /// libtorch's default generator (weight init, dropout) is process-wide: tests that train in
-/// parallel threads would draw from each other's stream. Training tests take this lock.
+/// parallel threads would draw from each other's stream. Every test that draws from it (a
+/// training, a new or loaded network: building one initialises its weights) takes this lock.
 static TORCH_RNG: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 fn lock() -> std::sync::MutexGuard<'static, ()> {
@@ -76,6 +77,7 @@ fn save_load_round_trip_gives_identical_scores() {
 
 #[test]
 fn corrupt_truncated_and_foreign_files_are_rejected_clearly() {
+    let _g = lock();
     let d = tempfile::tempdir().unwrap();
     let net = GraspNet::new(ModelSpec { width: 0.25, ..ModelSpec::default() }, tch::Device::Cpu);
     let path = d.path().join("m.gnet");
@@ -103,6 +105,7 @@ fn corrupt_truncated_and_foreign_files_are_rejected_clearly() {
 
 #[test]
 fn every_architecture_scores_a_batch() {
+    let _g = lock();
     let mut rng = Rng::new(2);
     let patches: Vec<f32> = (0..5 * grasp_core::patch::PATCH_LEN).map(|_| rng.f64() as f32).collect();
     let sizes = vec![0.5f32; 10];
@@ -154,6 +157,7 @@ fn hard_negative_mining_adds_only_clear_negatives_and_trains_on() {
 /// depend on what else shares its pass, at any precision.
 #[test]
 fn a_patch_scores_the_same_alone_or_merged_with_other_frames_batches() {
+    let _g = lock();
     let model = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/graspnet-default.gnet");
     let mut net = GraspNet::load(&model).unwrap();
     let d = tempfile::tempdir().unwrap();
@@ -213,6 +217,7 @@ fn a_patch_scores_the_same_alone_or_merged_with_other_frames_batches() {
 
 #[test]
 fn test_time_flips_average_each_patch_with_its_mirror_across_the_long_axis() {
+    let _g = lock();
     use grasp_core::patch::{PATCH, PATCH_LEN};
     let mut rng = Rng::new(12);
     let mut frame = grasp_core::RgbImage::new(224, 224);
@@ -315,4 +320,57 @@ fn distilled_targets_blend_the_own_target_with_the_teachers_mean() {
         assert!((set.targets[i] - expected).abs() < 1e-6, "patch {i}: {} against {expected}", set.targets[i]);
     }
     assert_eq!(set.labels, vec![1, 0, 1, 0, 0], "labels stay");
+}
+
+#[test]
+fn a_refinement_head_learns_to_move_rectangles_onto_the_labels_and_leaves_the_scores_alone() {
+    let _g = lock();
+    let d = tempfile::tempdir().unwrap();
+    let mut train_imgs = images(&d.path().join("train"), 12, 5, 11);
+    let val = images(&d.path().join("val"), 4, 4, 99);
+    let base = TrainConfig { epochs: 4, ..tiny() };
+    let (plain, _) = train(&mut train_imgs, &val, &base, &Default::default(), true);
+    let cfg = TrainConfig { spec: ModelSpec { refine: true, ..base.spec.clone() }, ..base };
+    let (net, report) = train(&mut train_imgs, &val, &cfg, &Default::default(), true);
+    assert!(net.refines() && !plain.refines());
+    let set = validation_set(&val, &SamplingConfig::default(), 7);
+    assert_eq!(score_set(&net, &set), score_set(&plain, &set), "the head is trained on the frozen classifier");
+    let r = report.refine.expect("the head's training is reported");
+    assert_eq!(r.losses.len(), cfg.refine.epochs);
+    assert!(r.losses.last() < r.losses.first(), "the head's loss falls: {:?}", r.losses);
+    // Each training label moved off its place as the swarm's near misses are (fresh draws, not
+    // the head's training patches): the head's corrections should lie closer to the ones that
+    // bring the rectangles back than no move does. Flipped patches with wrongly mirrored
+    // targets would teach it contradictions, and it would not.
+    let mut rng = Rng::new(5);
+    let (mut head_err, mut still_err) = (0.0, 0.0);
+    let mut buf = grasp_model::ScoreBuffers::default();
+    for img in &train_imgs {
+        for g in &img.positives {
+            let mut s = |r: f64| rng.range(-r, r) as f32;
+            let m = grasp_core::refine::apply(g, &[s(0.3), s(0.4), s(0.6), s(0.3), s(0.3)]);
+            let want = grasp_core::refine::correction(&m, g);
+            let mut p = vec![0f32; PATCH_LEN];
+            grasp_core::patch::cut_patch_as(img.input, &img.frame.image, &m, &mut p);
+            let got = net.correct_patches(&p, &GraspNet::size_features(&[m])).expect("the model has the head")[0];
+            head_err += want.iter().zip(got).map(|(w, g)| f64::from((w - g).abs())).sum::<f64>();
+            still_err += want.iter().map(|w| f64::from(w.abs())).sum::<f64>();
+        }
+    }
+    assert!(head_err < 0.8 * still_err, "summed correction error: {head_err:.2} with the head, {still_err:.2} without a move");
+    assert!(r.val_iou_before.is_some() && r.val_iou_after.is_some(), "measured on the validation images: {r:?}");
+    assert!(plain.refine_frame(&val[0].frame.image, &[], 1, &mut buf).is_none(), "no head, no refinement");
+    // The head survives a checkpoint.
+    let path = d.path().join("r.gnet");
+    net.save(&path).unwrap();
+    let back = GraspNet::load(&path).unwrap();
+    let g = val[0].positives[0];
+    assert_eq!(back.refine_frame(&val[0].frame.image, &[g], 1, &mut buf), net.refine_frame(&val[0].frame.image, &[g], 1, &mut buf));
+    // Another network's head can refine a model without one, and scores nothing.
+    let mut hybrid = plain.try_clone().unwrap();
+    assert!(hybrid.set_refiner(plain.try_clone().unwrap()).is_err(), "a refiner needs a head");
+    hybrid.set_refiner(back).unwrap();
+    assert!(hybrid.refines());
+    assert_eq!(hybrid.refine_frame(&val[0].frame.image, &[g], 2, &mut buf), net.refine_frame(&val[0].frame.image, &[g], 2, &mut buf));
+    assert_eq!(score_set(&hybrid, &set), score_set(&plain, &set), "the refiner scores nothing");
 }
