@@ -79,7 +79,7 @@ pub struct DetectorFlags {
     #[arg(long = "shrink-to", value_name = "N")]
     pub shrink_to: Option<usize>,
     /// Move the best grasps by the model's refinement head N times after the search (0 = off;
-    /// a model without the head ignores it) [default: 1].
+    /// a model without the head ignores it) [default: 2].
     #[arg(long = "refine-steps", value_name = "N")]
     pub refine_steps: Option<usize>,
 }

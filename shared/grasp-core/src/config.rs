@@ -38,13 +38,14 @@ pub struct DetectorConfig {
     pub pso: PsoConfig,
     /// Refinement steps after the search: the best grasps are moved by the model's refinement
     /// head (see [`crate::refine`]) this many times, each step cut afresh; 0 = off. A model
-    /// without the head ignores it.
+    /// without the head ignores it. Two: in leave-category-out CV a second step added -0.3 to
+    /// 2.1 points of top-1 to the first, a third -0.2 to 0.7 (models/MODEL_CARD.md).
     pub refine_steps: usize,
 }
 
 impl Default for DetectorConfig {
     fn default() -> Self {
-        Self { seed: 0, center: CenterMode::Image, use_backgrounds: true, pso: PsoConfig::default(), refine_steps: 1 }
+        Self { seed: 0, center: CenterMode::Image, use_backgrounds: true, pso: PsoConfig::default(), refine_steps: 2 }
     }
 }
 
