@@ -76,9 +76,7 @@ impl GraspNet {
         buf.forward_s += t1.elapsed().as_secs_f64();
         scores
     }
-}
 
-impl GraspNet {
     /// `grasps` on `frame` moved by the refinement head's corrections, `steps` times (each step
     /// cuts the moved rectangles afresh); `None` for a network without the head. One forward
     /// pass of `grasps.len()` patches per step, timed into `buf`.
