@@ -27,7 +27,7 @@ const QOS: Qos = Qos { buffer: 8, max_senders: 2, max_receivers: 2, initial_byte
 fn secured_cell(dir: &Path) -> (CellConfig, Router) {
     std::fs::write(dir.join("users"), "member:s3cret-m\nguest:s3cret-g\n").unwrap();
     std::fs::write(dir.join("member.pwd"), "s3cret-m\n").unwrap();
-    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let port = support::listen_port();
     let ep = format!("tcp/127.0.0.1:{port}");
     let zenoh = ZenohConfig {
         listen: vec![ep.clone()],
@@ -186,7 +186,7 @@ fn make_ca(dir: &Path, ca: &str, names: &[&str]) {
 }
 
 fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+    support::listen_port()
 }
 
 /// Certificates of a cell's CA at endpoint `ep`, for the member whose certificate is `cert`.

@@ -33,7 +33,7 @@ fn cell(name: &str) -> (CellConfig, Router) {
 
 /// The same, with `[zenoh]` settings changed first.
 fn cell_with(name: &str, change: impl FnOnce(&mut ZenohConfig)) -> (CellConfig, Router) {
-    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let port = support::listen_port();
     let ep = format!("tcp/127.0.0.1:{port}");
     let mut zenoh = ZenohConfig {
         listen: vec![ep.clone()],
@@ -180,7 +180,7 @@ fn a_message_of_another_layout_is_counted_and_dropped() {
 
 #[test]
 fn no_router_means_the_cell_is_down_and_joining_names_the_endpoint() {
-    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let port = support::listen_port();
     let ep = format!("tcp/127.0.0.1:{port}");
     let zenoh =
         ZenohConfig { listen: vec![ep.clone()], connect: vec![ep.clone()], connect_timeout_ms: 200, shared_memory: false, ..Default::default() };
