@@ -126,6 +126,16 @@ impl ConvLayer {
     pub fn name(&self) -> String {
         format!("conv{}", self.index)
     }
+
+    /// The side of its output map for an input map of side `side`.
+    pub fn output_side(&self, side: i64) -> i64 {
+        conv_out(side, self.stride, self.padding)
+    }
+}
+
+/// Output side of a 3x3 convolution.
+pub(crate) fn conv_out(side: i64, stride: i64, padding: i64) -> i64 {
+    (side + 2 * padding - 3) / stride + 1
 }
 
 /// The conv layers of `final-s2` / `final-block` (none for `alexnet`): one plan for the
@@ -164,7 +174,7 @@ pub fn flop_per_patch(spec: &ModelSpec) -> f64 {
         _ => {
             let plan = conv_plan(spec);
             for l in &plan {
-                side = (side + 2 * l.padding - 3) / l.stride + 1;
+                side = l.output_side(side);
                 flop += 2.0 * (side * side * l.output * l.input * 9) as f64;
             }
             plan.last().map_or(0.0, |l| l.output as f64)
@@ -183,7 +193,7 @@ pub fn refine_tap(spec: &ModelSpec) -> Option<(usize, i64)> {
     let mut side = spec.input_size;
     let mut tap = None;
     for (k, l) in conv_plan(spec).iter().enumerate() {
-        side = (side + 2 * l.padding - 3) / l.stride + 1;
+        side = l.output_side(side);
         if side > 1 {
             tap = Some((k + 1, l.output * side * side));
         }
@@ -192,7 +202,7 @@ pub fn refine_tap(spec: &ModelSpec) -> Option<(usize, i64)> {
 }
 
 /// The refinement head's input width: the tapped map and the size features.
-fn refine_input(spec: &ModelSpec) -> i64 {
+fn refine_input_width(spec: &ModelSpec) -> i64 {
     let (_, map) = refine_tap(spec).expect("the refinement head needs final-s2 or final-block");
     map + if spec.size_features { 2 } else { 0 }
 }
@@ -247,7 +257,7 @@ impl Net {
         Net {
             head_up: nn::linear(p / "head_up", pooled + extra, spec.hidden, Default::default()),
             head_down: nn::linear(p / "head_down", spec.hidden, 2, Default::default()),
-            refine: spec.refine.then(|| refine_layers(p, refine_input(spec), spec.hidden)),
+            refine: spec.refine.then(|| refine_layers(p, refine_input_width(spec), spec.hidden)),
             features,
             tail,
             spec: spec.clone(),
@@ -263,7 +273,7 @@ impl Net {
     /// Adds an untrained refinement head (see [`ModelSpec::refine`]) under `p`, the path the
     /// network was built on; panics for `alexnet`.
     pub fn add_refinement_head(&mut self, p: &nn::Path) {
-        self.refine = Some(refine_layers(p, refine_input(&self.spec), self.spec.hidden));
+        self.refine = Some(refine_layers(p, refine_input_width(&self.spec), self.spec.hidden));
         self.spec.refine = true;
     }
 

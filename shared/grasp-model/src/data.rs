@@ -237,6 +237,21 @@ pub fn epoch_set(images: &[TrainImage], c: &SamplingConfig, rng: &mut Rng) -> Pa
     set
 }
 
+/// Reverses a patch's rows (`across`: mirrored across its long axis) and/or its columns
+/// (`along`); `tmp` is a patch-sized scratch buffer.
+pub(crate) fn mirror_patch(p: &mut [f32], tmp: &mut [f32], across: bool, along: bool) {
+    if !across && !along {
+        return;
+    }
+    tmp.copy_from_slice(p);
+    for v in 0..PATCH {
+        for u in 0..PATCH {
+            let (sv, su) = (if across { PATCH - 1 - v } else { v }, if along { PATCH - 1 - u } else { u });
+            p[(v * PATCH + u) * 3..(v * PATCH + u) * 3 + 3].copy_from_slice(&tmp[(sv * PATCH + su) * 3..(sv * PATCH + su) * 3 + 3]);
+        }
+    }
+}
+
 /// Flips and colour jitter of an epoch's patches (see [`SamplingConfig`]); validation patches
 /// are never augmented.
 fn augment(set: &mut PatchSet, c: &SamplingConfig, rng: &mut Rng) {
@@ -247,15 +262,7 @@ fn augment(set: &mut PatchSet, c: &SamplingConfig, rng: &mut Rng) {
     for p in set.patches.chunks_exact_mut(PATCH_LEN) {
         if c.flip {
             let (across, along) = (rng.f64() < 0.5, rng.f64() < 0.5);
-            if across || along {
-                tmp.copy_from_slice(p);
-                for v in 0..PATCH {
-                    for u in 0..PATCH {
-                        let (sv, su) = (if across { PATCH - 1 - v } else { v }, if along { PATCH - 1 - u } else { u });
-                        p[(v * PATCH + u) * 3..(v * PATCH + u) * 3 + 3].copy_from_slice(&tmp[(sv * PATCH + su) * 3..(sv * PATCH + su) * 3 + 3]);
-                    }
-                }
-            }
+            mirror_patch(p, &mut tmp, across, along);
         }
         if c.colour_jitter > 0.0 {
             let j = c.colour_jitter;

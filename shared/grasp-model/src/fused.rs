@@ -58,11 +58,6 @@ struct Layer {
     padding: i64,
 }
 
-/// Output side of a 3x3 convolution.
-fn conv_out(side: i64, stride: i64, padding: i64) -> i64 {
-    (side + 2 * padding - 3) / stride + 1
-}
-
 /// For a layer with a one-pixel output: the weights of the taps that see the `side`x`side`
 /// input (padded rows and columns `padding..padding + side`), laid out [out, h, w, in] to
 /// match a channels-last input flattened per patch.
@@ -123,7 +118,7 @@ impl FusedNet {
             let mut quantized = false;
             for (k, l) in plan.iter().enumerate() {
                 let input_side = side;
-                side = conv_out(side, l.stride, l.padding);
+                side = l.output_side(side);
                 // Only where every tap that sees input lies inside the 3x3 kernel, and not in
                 // f32: there the products gained 2-8% (scripts/forward_layers.py), too little to
                 // give up f32's values, which stay bit for bit those of the build before (an
@@ -310,7 +305,8 @@ mod tests {
 
     #[test]
     fn a_one_pixel_convolution_equals_its_matrix_product() {
-        use super::{as_matrix, channels_last, conv_out};
+        use super::{as_matrix, channels_last};
+        use crate::arch::conv_out;
         tch::manual_seed(5);
         for (side, stride, padding) in [(2, 2, 1), (1, 2, 1), (1, 1, 1)] {
             assert_eq!(conv_out(side, stride, padding), 1);

@@ -250,8 +250,8 @@ impl GraspNet {
         }
         if (a.input, a.input_size, a.size_features) != (b.input, b.input_size, b.size_features) {
             return Err(format!(
-                "the refiner must read the same patches: input {:?} / {:?}, size {} / {}",
-                a.input, b.input, a.input_size, b.input_size
+                "the refiner must read the same patches: input {:?} / {:?}, size {} / {}, size features {} / {}",
+                a.input, b.input, a.input_size, b.input_size, a.size_features, b.size_features
             ));
         }
         if other.set_precision(self.precision).is_err() {

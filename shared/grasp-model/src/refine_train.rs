@@ -7,7 +7,7 @@
 //! move grasps, never change what the swarm finds. [`RefineConfig::joint`] trains the head
 //! with the classifier instead.
 
-use crate::data::{SamplingConfig, TrainImage};
+use crate::data::{SamplingConfig, TrainImage, mirror_patch};
 use crate::net::{GraspNet, patches_tensor};
 use grasp_core::Grasp;
 use grasp_core::metric::gated_iou;
@@ -81,8 +81,6 @@ struct RefineSet {
     patches: Vec<f32>,
     sizes: Vec<f32>,
     corrections: Vec<Correction>,
-    /// Each rectangle, for the validation's IoU.
-    grasps: Vec<(usize, Grasp)>,
 }
 
 impl RefineSet {
@@ -117,8 +115,8 @@ fn nearest_label<'a>(img: &'a TrainImage, g: &Grasp, source: &'a Grasp) -> &'a G
 /// random (its correction with it), as the classifier's patches are.
 fn refine_set(images: &[TrainImage], c: &SamplingConfig, copies: usize, flip: bool, rng: &mut Rng) -> RefineSet {
     let mut set = RefineSet::default();
-    let mut patch = vec![0f32; PATCH_LEN];
-    for (i, img) in images.iter().enumerate() {
+    let (mut patch, mut tmp) = (vec![0f32; PATCH_LEN], vec![0f32; PATCH_LEN]);
+    for img in images {
         for g in &img.positives {
             for _ in 0..copies {
                 let n = near_copy(g, c, rng);
@@ -126,31 +124,16 @@ fn refine_set(images: &[TrainImage], c: &SamplingConfig, copies: usize, flip: bo
                 let mut corr = refine::correction(&n, nearest_label(img, &n, g));
                 if flip {
                     let (across, along) = (rng.f64() < 0.5, rng.f64() < 0.5);
-                    mirror_patch(&mut patch, across, along);
+                    mirror_patch(&mut patch, &mut tmp, across, along);
                     corr = refine::mirrored(&corr, across, along, refine::jaw_is_long(&n));
                 }
                 set.patches.extend_from_slice(&patch);
                 set.sizes.extend(GraspNet::size_feature(&n));
                 set.corrections.push(corr);
-                set.grasps.push((i, n));
             }
         }
     }
     set
-}
-
-/// Reverses a patch's rows (`across`) and/or columns (`along`).
-fn mirror_patch(p: &mut [f32], across: bool, along: bool) {
-    if !across && !along {
-        return;
-    }
-    let src = p.to_vec();
-    for v in 0..PATCH {
-        for u in 0..PATCH {
-            let (sv, su) = (if across { PATCH - 1 - v } else { v }, if along { PATCH - 1 - u } else { u });
-            p[(v * PATCH + u) * 3..(v * PATCH + u) * 3 + 3].copy_from_slice(&src[(sv * PATCH + su) * 3..(sv * PATCH + su) * 3 + 3]);
-        }
-    }
 }
 
 /// The mean over a batch of the smooth L1 distance (beta 0.05: about 1 px on a 20 px side),
@@ -220,22 +203,20 @@ fn batch(set: &RefineSet, idx: &[usize], dev: Device) -> (Tensor, Tensor, Tensor
     )
 }
 
-/// The mean gated IoU with the labels of `val`'s near copies (two per label, unmirrored),
-/// before and after one refinement step; `None` without validation labels.
+/// The mean gated IoU with the labels of `val`'s near copies (two per label), before and
+/// after one refinement step; `None` without validation labels.
 fn validate(net: &GraspNet, val: &[TrainImage], sampling: &SamplingConfig, seed: u64) -> Option<(f64, f64)> {
-    let set = refine_set(val, sampling, 2, false, &mut Rng::new(seed ^ 0xa11d));
-    if set.len() == 0 {
-        return None;
-    }
+    let mut rng = Rng::new(seed ^ 0xa11d);
     let mut buf = crate::ScoreBuffers::default();
-    let (mut before, mut after) = (0.0, 0.0);
-    for (i, img) in val.iter().enumerate() {
-        let grasps: Vec<Grasp> = set.grasps.iter().filter(|(k, _)| *k == i).map(|(_, g)| *g).collect();
+    let (mut before, mut after, mut n) = (0.0, 0.0, 0usize);
+    for img in val {
+        let grasps: Vec<Grasp> = img.positives.iter().flat_map(|g| [near_copy(g, sampling, &mut rng), near_copy(g, sampling, &mut rng)]).collect();
         let moved = net.refine_frame(&img.frame.image, &grasps, 1, &mut buf)?;
         before += grasps.iter().map(|g| img.labels.max_iou(g)).sum::<f64>();
         after += moved.iter().map(|g| img.labels.max_iou(g)).sum::<f64>();
+        n += grasps.len();
     }
-    Some((before / set.len() as f64, after / set.len() as f64))
+    (n > 0).then(|| (before / n as f64, after / n as f64))
 }
 
 #[cfg(test)]
@@ -246,12 +227,13 @@ mod tests {
     fn a_mirrored_patch_is_its_rows_or_columns_reversed() {
         let mut p: Vec<f32> = (0..PATCH_LEN).map(|i| i as f32).collect();
         let orig = p.clone();
-        mirror_patch(&mut p, true, false);
+        let mut tmp = vec![0f32; PATCH_LEN];
+        mirror_patch(&mut p, &mut tmp, true, false);
         // Row 0 of the mirror is the last row of the original.
         assert_eq!(p[..PATCH * 3], orig[(PATCH - 1) * PATCH * 3..]);
-        mirror_patch(&mut p, true, false);
+        mirror_patch(&mut p, &mut tmp, true, false);
         assert_eq!(p, orig, "a mirror twice is no mirror");
-        mirror_patch(&mut p, false, true);
+        mirror_patch(&mut p, &mut tmp, false, true);
         assert_eq!(p[..3], orig[(PATCH - 1) * 3..PATCH * 3], "column 0 is the last column");
     }
 
