@@ -14,11 +14,6 @@ fn repo(rel: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(rel)
 }
 
-/// A free TCP port on the loopback (the live cell listens there).
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
-}
-
 /// `grasp detect` on `images` with `extra` flags: its JSON.
 fn detect(images: &[PathBuf], extra: &[&str], dir: &Path) -> serde_json::Value {
     let out = dir.join("detect.json");
@@ -31,7 +26,7 @@ fn detect(images: &[PathBuf], extra: &[&str], dir: &Path) -> serde_json::Value {
 
 /// `grasp live` on a free port with `extra` flags, once it serves; its endpoint and cell.
 fn start_live(extra: &[&str], log: &Path) -> (KillOnDrop, String, String) {
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let endpoint = format!("tcp/127.0.0.1:{}", grasp_test_ports::listen_port());
     let cell = format!("e2e-live-{}-{}", std::process::id(), log.file_stem().unwrap().to_string_lossy());
     let child = Command::new(bin("grasp"))
         .args(["live", "--cell", &cell, "--listen", &endpoint])
@@ -344,6 +339,7 @@ fn two_and_four_cameras_above_capacity_each_get_results_every_frame_is_served_or
             assert!(!results.is_empty(), "camera {camera} got no results");
             let last = results.last().unwrap();
             assert_eq!(last["image"], format!("{camera}-39"), "camera {camera}: its last frame is served last");
+            assert_eq!(last["seq"], 40, "camera {camera}: the cell received every frame put");
             assert_eq!(results.len() as u64 + last["dropped"].as_u64().unwrap(), 40, "camera {camera}: served + dropped = put");
             for m in results {
                 assert!(m["error"].is_null(), "{m}");

@@ -40,7 +40,7 @@ fn a_scrape_during_a_job_parses_and_the_frame_counters_equal_the_runs_frames() {
     let d = tempfile::tempdir().unwrap();
     let data = d.path().join("data");
     synth(&data, 24, 4);
-    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let port = grasp_test_ports::listen_port();
     let cell = format!("e2e-metrics-{}", std::process::id());
     let config = shipped_config(
         "local.toml",

@@ -139,7 +139,7 @@ fn status_reports_every_member_and_the_work_of_an_iceoryx2_cell() {
 fn status_reports_every_member_and_the_work_of_a_zenoh_cell_and_names_a_router_that_is_down() {
     let d = tempfile::tempdir().unwrap();
     let cell = format!("e2e-zstatus-{}", std::process::id());
-    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let port = grasp_test_ports::listen_port();
     let config = zenoh_local_config(
         &d.path().join("cell.toml"),
         &[

@@ -16,7 +16,7 @@ fn repo() -> PathBuf {
 /// The shipped zenoh config under another cell name, on a free port (tests run in parallel),
 /// with `more` lines replaced too.
 fn zenoh_config(dir: &Path, cell: &str, more: &[(&str, String)]) -> PathBuf {
-    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let port = grasp_test_ports::listen_port();
     let mut replace = vec![("127.0.0.1:7447", format!("127.0.0.1:{port}")), ("cell = \"zlocal\"", format!("cell = \"{cell}\""))];
     replace.extend_from_slice(more);
     zenoh_local_config(&dir.join(format!("{cell}.toml")), &replace)

@@ -85,7 +85,7 @@ mod tests {
     #[test]
     fn closed_sessions_with_shared_memory_leave_no_task_behind() {
         use zenoh::Wait;
-        let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+        let port = grasp_test_ports::listen_port();
         let config = |mode: &str, endpoints: &str| {
             let mut c = zenoh::Config::default();
             c.insert_json5("mode", &format!("{mode:?}")).unwrap();
