@@ -23,7 +23,16 @@ def camera(c):
     for i in range(frames):
         # Paced by the clock: a camera's rate does not depend on the cell.
         time.sleep(max(0.0, start + i / rate - time.monotonic()))
-        session.put(f"grasp/{cell}/camera/{c}/image", payloads[i % len(payloads)], encoding=zenoh.Encoding.IMAGE_PNG, attachment=f"{c}-{i}")
+        # BLOCK: a put's default congestion control drops the frame when the link's queue is
+        # full (four cameras at 40 Hz on a loaded machine fill it), and a frame the cell never
+        # receives is neither served nor counted.
+        session.put(
+            f"grasp/{cell}/camera/{c}/image",
+            payloads[i % len(payloads)],
+            encoding=zenoh.Encoding.IMAGE_PNG,
+            attachment=f"{c}-{i}",
+            congestion_control=zenoh.CongestionControl.BLOCK,
+        )
 
 
 threads = [threading.Thread(target=camera, args=(c,)) for c in cameras]
