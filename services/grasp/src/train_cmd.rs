@@ -40,8 +40,9 @@ pub struct TrainArgs {
     /// Channel multiplier (1.0 = the paper's filters, 0.5 = half of each).
     #[arg(long)]
     width: Option<f64>,
-    /// Input channels: rgb, or rgd (red, green and height above the table from each image's
-    /// pcdNNNNd.tiff in place of blue).
+    /// Input channels: rgb, rgd (red, green and height above the table from each image's
+    /// pcdNNNNd.tiff in place of blue), rgd-frame, or rgd-context (rgd, and beside it the same
+    /// three channels of a view twice the rectangle's size).
     #[arg(long)]
     input: Option<grasp_core::InputChannels>,
     /// Turn the rectangle-size input off (the paper's plain patch classifier).

@@ -2,7 +2,7 @@
 //! iteration, and CNN scorer throughput per batch size and precision.
 
 use anyhow::Result;
-use grasp_core::patch::{PATCH_LEN, cut_patches_into};
+use grasp_core::patch::{PATCH_LEN, cut_patches_into, cut_patches_into_as, patch_len};
 use grasp_core::pso::{self, BatchScorer, PsoConfig, ScoreError, SwarmPrior};
 use grasp_core::rng::Rng;
 use grasp_core::{Grasp, Point, RgbImage};
@@ -130,15 +130,16 @@ pub fn scorer(net: Net, batches: &[usize], seconds: f64) -> Result<()> {
         }
         for &b in batches {
             let grasps = random_grasps(&mut rng, b);
-            let mut buf = vec![0f32; b * PATCH_LEN];
-            cut_patches_into(&frame, &grasps, &mut buf);
+            let input = net.meta.spec.input;
+            let mut buf = vec![0f32; b * patch_len(input)];
+            cut_patches_into_as(input, &frame, &grasps, &mut buf);
             let sizes = GraspNet::size_features(&grasps);
             let (n, t) = timed(seconds, || {
                 let _ = net.score_patches(&buf, &sizes);
             });
             let fwd = (n * b) as f64 / t.as_secs_f64();
             let (n2, t2) = timed(seconds, || {
-                cut_patches_into(&frame, &grasps, &mut buf);
+                cut_patches_into_as(input, &frame, &grasps, &mut buf);
                 let _ = net.score_patches(&buf, &sizes);
             });
             let e2e = (n2 * b) as f64 / t2.as_secs_f64();

@@ -36,11 +36,23 @@ pub enum InputChannels {
     Rgd,
     /// As `rgd`, but the heights above the table as the frame has them.
     RgdFrame,
+    /// As `rgd`, plus a second view of the same rectangle: the square of twice its long side
+    /// on the same axes, not zero-filled (`patch::CONTEXT_SCALE`), so that the scorer sees
+    /// where the object ends beyond the jaws and the opening. Six channels per pixel.
+    RgdContext,
 }
 
 impl InputChannels {
     pub fn needs_depth(self) -> bool {
-        self != Self::Rgb
+        !matches!(self, Self::Rgb)
+    }
+
+    /// Values per patch pixel: three, or six with the context view.
+    pub const fn channels(self) -> usize {
+        match self {
+            Self::RgdContext => 6,
+            _ => 3,
+        }
     }
 }
 
@@ -51,7 +63,10 @@ impl std::str::FromStr for InputChannels {
             "rgb" => Ok(Self::Rgb),
             "rgd" => Ok(Self::Rgd),
             "rgd-frame" => Ok(Self::RgdFrame),
-            _ => Err(format!("unknown input {s:?}: expected rgb, rgd (red, green, depth per patch) or rgd-frame")),
+            "rgd-context" => Ok(Self::RgdContext),
+            _ => Err(format!(
+                "unknown input {s:?}: expected rgb, rgd (red, green, depth per patch), rgd-frame or rgd-context (rgd and a view twice the size)"
+            )),
         }
     }
 }
@@ -62,6 +77,7 @@ impl std::fmt::Display for InputChannels {
             Self::Rgb => "rgb",
             Self::Rgd => "rgd",
             Self::RgdFrame => "rgd-frame",
+            Self::RgdContext => "rgd-context",
         })
     }
 }

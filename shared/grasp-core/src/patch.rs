@@ -25,12 +25,19 @@ fn long_axis(g: &Grasp) -> ((f64, f64), f64, f64) {
 /// so theta = 0 gives the unrotated image); each output pixel samples the frame bilinearly at
 /// its centre.
 pub fn cut_patch(frame: &RgbImage, g: &Grasp, out: &mut [f32]) {
+    let (_, long, short) = long_axis(g);
+    cut_view(frame, g, long, short / 2.0, out);
+}
+
+/// The square of side `side` around the rectangle, on its axes, sampled 24 x 24; rows farther
+/// than `half_keep` from the long axis are zero. A patch is `side` = the long side and
+/// `half_keep` = half the short side; the context view ([`CONTEXT_SCALE`]) keeps every row.
+fn cut_view(frame: &RgbImage, g: &Grasp, side: f64, half_keep: f64, out: &mut [f32]) {
     assert_eq!(out.len(), PATCH_LEN, "patch buffer must hold 3 x 24 x 24 values");
-    let ((ex, ey), long, short) = long_axis(g);
+    let ((ex, ey), _, _) = long_axis(g);
     let (px, py) = (-ey, ex);
-    let step = long / PATCH as f64;
-    let half_short = short / 2.0;
-    let offset = |i: usize| (i as f64 + 0.5) * step - long / 2.0;
+    let step = side / PATCH as f64;
+    let offset = |i: usize| (i as f64 + 0.5) * step - side / 2.0;
     // Every tap of every sample inside the frame (the usual case): no bounds checks per tap.
     // The sample grid is affine, so its extremes are at its corners.
     let (lo, hi) = (offset(0), offset(PATCH - 1));
@@ -45,7 +52,7 @@ pub fn cut_patch(frame: &RgbImage, g: &Grasp, out: &mut [f32]) {
     for v in 0..PATCH {
         let b = offset(v);
         let row = &mut out[v * PATCH * 3..(v + 1) * PATCH * 3];
-        if b.abs() > half_short {
+        if b.abs() > half_keep {
             row.fill(0.0);
             continue;
         }
@@ -61,12 +68,44 @@ pub fn cut_patch(frame: &RgbImage, g: &Grasp, out: &mut [f32]) {
     }
 }
 
-/// [`cut_patch`] as a model with `input` reads it: RG-D per-patch models see the depth channel
-/// relative to the patch (see [`InputChannels::Rgd`]).
+/// Side of the context view ([`InputChannels::RgdContext`]) in units of the rectangle's long
+/// side: twice it, so that the view reaches half a rectangle past each jaw and each end of
+/// the opening, where the object ends or goes on.
+pub const CONTEXT_SCALE: f64 = 2.0;
+
+/// f32 values of one patch as a model with `input` reads it: [`PATCH_LEN`], or twice that
+/// with the context view.
+pub const fn patch_len(input: InputChannels) -> usize {
+    input.channels() * PATCH * PATCH
+}
+
+/// [`cut_patch`] as a model with `input` reads it (`out`: [`patch_len`] values): RG-D
+/// per-patch models see the depth channel relative to the patch (see [`InputChannels::Rgd`]);
+/// `rgd-context` adds, pixel by pixel, the three channels of the context view, its depth
+/// relative to the same mean as the patch's.
 pub fn cut_patch_as(input: InputChannels, frame: &RgbImage, g: &Grasp, out: &mut [f32]) {
-    cut_patch(frame, g, out);
-    if input == InputChannels::Rgd {
-        relative_depth(g, out);
+    match input {
+        InputChannels::Rgb | InputChannels::RgdFrame => cut_patch(frame, g, out),
+        InputChannels::Rgd => {
+            cut_patch(frame, g, out);
+            relative_depth(g, out);
+        }
+        InputChannels::RgdContext => {
+            assert_eq!(out.len(), 2 * PATCH_LEN, "an rgd-context patch holds 6 x 24 x 24 values");
+            let (mut near, mut wide) = ([0f32; PATCH_LEN], [0f32; PATCH_LEN]);
+            cut_patch(frame, g, &mut near);
+            let (_, long, _) = long_axis(g);
+            cut_view(frame, g, CONTEXT_SCALE * long, f64::INFINITY, &mut wide);
+            if let Some(mean) = relative_depth(g, &mut near) {
+                for px in wide.chunks_exact_mut(3) {
+                    px[2] = (px[2] - mean) * RELATIVE_DEPTH_GAIN + 0.5;
+                }
+            }
+            for (o, (a, b)) in out.chunks_exact_mut(6).zip(near.chunks_exact(3).zip(wide.chunks_exact(3))) {
+                o[..3].copy_from_slice(a);
+                o[3..].copy_from_slice(b);
+            }
+        }
     }
 }
 
@@ -75,8 +114,8 @@ pub fn cut_patch_as(input: InputChannels, frame: &RgbImage, g: &Grasp, out: &mut
 const RELATIVE_DEPTH_GAIN: f32 = 4.0;
 
 /// The depth channel of the rows inside the jaw, as offsets from their mean around 0.5; the
-/// zero-filled rows outside stay zero.
-fn relative_depth(g: &Grasp, out: &mut [f32]) {
+/// zero-filled rows outside stay zero. Returns the mean (none for a patch without such rows).
+fn relative_depth(g: &Grasp, out: &mut [f32]) -> Option<f32> {
     let (_, long, short) = long_axis(g);
     let step = long / PATCH as f64;
     let inside = |v: &usize| ((*v as f64 + 0.5) * step - long / 2.0).abs() <= short / 2.0;
@@ -88,7 +127,7 @@ fn relative_depth(g: &Grasp, out: &mut [f32]) {
         }
     }
     if n == 0 {
-        return;
+        return None;
     }
     let mean = sum / n as f32;
     for v in (0..PATCH).filter(inside) {
@@ -97,6 +136,7 @@ fn relative_depth(g: &Grasp, out: &mut [f32]) {
             *d = (*d - mean) * RELATIVE_DEPTH_GAIN + 0.5;
         }
     }
+    Some(mean)
 }
 
 /// Pixel value to [0, 1]: a multiply, not a division (three divisions per sample were a
@@ -163,8 +203,8 @@ unsafe fn taps_sse2(p: *const u8, row: usize, w: [f32; 4]) -> [f32; 3] {
 
 /// [`cut_patches_into`] as a model with `input` reads the patches.
 pub fn cut_patches_into_as(input: InputChannels, frame: &RgbImage, grasps: &[Grasp], out: &mut [f32]) {
-    assert_eq!(out.len(), grasps.len() * PATCH_LEN);
-    out.par_chunks_mut(PATCH_LEN).zip(grasps.par_iter()).for_each(|(o, g)| cut_patch_as(input, frame, g, o));
+    assert_eq!(out.len(), grasps.len() * patch_len(input));
+    out.par_chunks_mut(patch_len(input)).zip(grasps.par_iter()).for_each(|(o, g)| cut_patch_as(input, frame, g, o));
 }
 
 /// Cuts the patches of a whole batch in parallel: `grasps.len() * PATCH_LEN` values.
@@ -286,16 +326,22 @@ mod tests {
         }
     }
 
-    #[test]
-    fn per_patch_depth_is_relative_to_the_jaw_area_and_leaves_colour_alone() {
-        // Blue = 100 + column / 2: a slope. The patch (w 24 along the columns, h 12) keeps it
-        // as offsets from the jaw area's mean, x4, around 0.5.
+    /// Red the column, green the row, blue (the depth channel) = 100 + column / 2: a slope.
+    fn depth_slope() -> RgbImage {
         let mut img = RgbImage::new(224, 224);
         for y in 0..224 {
             for x in 0..224 {
                 img.put(x, y, [x as u8, y as u8, (100 + x / 2) as u8]);
             }
         }
+        img
+    }
+
+    #[test]
+    fn per_patch_depth_is_relative_to_the_jaw_area_and_leaves_colour_alone() {
+        // Blue = 100 + column / 2: a slope. The patch (w 24 along the columns, h 12) keeps it
+        // as offsets from the jaw area's mean, x4, around 0.5.
+        let img = depth_slope();
         let g = Grasp::new(50.5, 60.5, 0.0, 12.0, 24.0);
         let (mut rgb, mut rgd) = (vec![0f32; PATCH_LEN], vec![0f32; PATCH_LEN]);
         cut_patch_as(InputChannels::Rgb, &img, &g, &mut rgb);
@@ -319,6 +365,36 @@ mod tests {
             }
         }
         assert!((sum / n as f32 - 0.5).abs() < 1e-5, "centred on 0.5");
+    }
+
+    #[test]
+    fn the_context_view_is_the_square_twice_the_long_side_unzeroed_beside_the_rgd_patch() {
+        // Blue = 100 + column / 2, as above. w 24 (long), h 12, centred at (100.5, 100.5):
+        // the view's step is 2 px, its samples (100.5 + 2u + 1 - 24, 100.5 + 2v + 1 - 24).
+        let img = depth_slope();
+        let g = Grasp::new(100.5, 100.5, 0.0, 12.0, 24.0);
+        let mut rgd = vec![0f32; PATCH_LEN];
+        cut_patch_as(InputChannels::Rgd, &img, &g, &mut rgd);
+        let mut both = vec![0f32; patch_len(InputChannels::RgdContext)];
+        assert_eq!(both.len(), 2 * PATCH_LEN);
+        cut_patch_as(InputChannels::RgdContext, &img, &g, &mut both);
+        // The patch's own mean level: its samples are the pixel columns 89-112, every jaw row alike.
+        let mean_level = (0..PATCH).map(|u| (100 + (89 + u) / 2) as f32).sum::<f32>() / PATCH as f32;
+        for v in 0..PATCH {
+            for u in 0..PATCH {
+                let (px, o) = (v * PATCH + u, &both[(v * PATCH + u) * 6..(v * PATCH + u) * 6 + 6]);
+                assert_eq!(o[..3], rgd[px * 3..px * 3 + 3], "channels 0-2 are the rgd patch");
+                let (x, y) = (100.5 + 2.0 * u as f32 + 1.0 - 24.0, 100.5 + 2.0 * v as f32 + 1.0 - 24.0);
+                assert!((o[3] * 255.0 - x).abs() < 1e-3, "red of the view u{u} v{v}: {}", o[3] * 255.0);
+                assert!((o[4] * 255.0 - y).abs() < 1e-3, "green of the view, every row kept: v{v}");
+                // Depth relative to the patch's mean, x4, around 0.5: at the integer column
+                // x - 0.5 and x + 0.5 the level is 100 + floor(col / 2); bilinear between them.
+                let level = |c: f32| 100.0 + (c / 2.0).floor();
+                let expect = 0.5 * (level(x - 0.5) + level(x + 0.5));
+                let want = (expect - mean_level) / 255.0 * RELATIVE_DEPTH_GAIN + 0.5;
+                assert!((o[5] - want).abs() < 1e-4, "depth of the view u{u}: {} vs {want}", o[5]);
+            }
+        }
     }
 
     #[test]

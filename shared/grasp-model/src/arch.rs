@@ -62,8 +62,9 @@ pub struct ModelSpec {
     /// Channel multiplier (1.0 = the paper's 32/64/128 filters; 0.5 = 16/32/64, ~4x cheaper).
     #[serde(default = "one")]
     pub width: f64,
-    /// What the patch's three channels hold: colour, or red, green and depth (`rgd`, the
-    /// the default; it needs depth maps). Checkpoints from before RG-D read as `rgb`.
+    /// What the patch's channels hold: colour, or red, green and depth (`rgd`, the default; it
+    /// needs depth maps), and with `rgd-context` the same three of a view twice the size
+    /// beside them (conv1 then reads six). Checkpoints from before RG-D read as `rgb`.
     #[serde(default)]
     pub input: grasp_core::InputChannels,
     /// A refinement head beside the classifier: two layers of its own on a convolution's map
@@ -98,8 +99,9 @@ impl Default for ModelSpec {
 pub const SIZE_SCALE: [f32; 2] = [72.0, 32.0];
 
 pub struct Net {
-    /// The convolutions up to the refinement head's tap ([`refine_tap`]; all of `alexnet`).
-    features: nn::SequentialT,
+    /// The convolutions up to the refinement head's tap ([`refine_tap`]; all of `alexnet`),
+    /// one entry per layer, so that a jointly trained head's gradient can stop below any of them.
+    features: Vec<nn::SequentialT>,
     /// The rest, and the pooling.
     tail: nn::SequentialT,
     head_up: nn::Linear,
@@ -147,7 +149,7 @@ pub fn conv_plan(spec: &ModelSpec) -> Vec<ConvLayer> {
         Architecture::FinalBlock => [(c(64), 2), (c(64), 1), (c(64), 1), (c(128), 2), (c(128), 1), (c(128), 1), (c(128), 1)],
         Architecture::FinalS2 => [(c(64), 2), (c(64), 2), (c(64), 2), (c(128), 2), (c(128), 2), (c(128), 2), (c(128), 2)],
     };
-    let mut plan = vec![ConvLayer { index: 1, input: 3, output: c(32), stride: 1, padding: 0 }];
+    let mut plan = vec![ConvLayer { index: 1, input: spec.input.channels() as i64, output: c(32), stride: 1, padding: 0 }];
     for (k, (o, st)) in rest.into_iter().enumerate() {
         let input = plan[k].output;
         plan.push(ConvLayer { index: k + 2, input, output: o, stride: st, padding: 1 });
@@ -228,11 +230,11 @@ impl Net {
             Architecture::FinalS2 | Architecture::FinalBlock => {
                 let plan = conv_plan(spec);
                 let tap = refine_tap(spec).map_or(plan.len(), |t| t.0);
-                let (mut s, mut t) = (nn::seq_t(), nn::seq_t());
+                let (mut s, mut t) = (Vec::new(), nn::seq_t());
                 for (k, l) in plan.iter().enumerate() {
                     let layer = conv_bn(p, &l.name(), l.input, l.output, l.stride, l.padding);
                     if k < tap {
-                        s = s.add(layer);
+                        s.push(layer);
                     } else {
                         t = t.add(layer);
                     }
@@ -243,14 +245,14 @@ impl Net {
             Architecture::Alexnet => {
                 let pad = |pad: i64| nn::ConvConfig { padding: pad, ..Default::default() };
                 let s = nn::seq_t()
-                    .add(nn::conv2d(p / "conv1", 3, c(32), 5, pad(2)))
+                    .add(nn::conv2d(p / "conv1", spec.input.channels() as i64, c(32), 5, pad(2)))
                     .add_fn(|x| x.relu().max_pool2d_default(2))
                     .add(nn::conv2d(p / "conv2", c(32), c(64), 3, pad(1)))
                     .add_fn(|x| x.relu().max_pool2d_default(2))
                     .add(nn::conv2d(p / "conv3", c(64), c(128), 3, pad(1)))
                     .add_fn(|x| x.relu().max_pool2d_default(2).flatten(1, -1));
                 let side = spec.input_size / 8;
-                (s, nn::seq_t(), c(128) * side * side)
+                (vec![s], nn::seq_t(), c(128) * side * side)
             }
         };
         let extra = if spec.size_features { 2 } else { 0 };
@@ -279,8 +281,26 @@ impl Net {
 
     /// What the refinement head reads ([`refine_tap`]), flattened, with the size features.
     pub fn refine_input(&self, patches: &Tensor, sizes: Option<&Tensor>, train: bool) -> Tensor {
-        let x = (patches * 2.0 - 1.0).apply_t(&self.features, train).flatten(1, -1);
+        self.refine_input_training(patches, sizes, train, None)
+    }
+
+    /// [`Net::refine_input`] whose gradient reaches only the last `trained_layers` convolutions
+    /// up to the tap (`None`: all of them): the rest run on a detached input.
+    pub fn refine_input_training(&self, patches: &Tensor, sizes: Option<&Tensor>, train: bool, trained_layers: Option<usize>) -> Tensor {
+        let first_trained = trained_layers.map_or(0, |n| self.features.len().saturating_sub(n));
+        let x = self.run_features(patches * 2.0 - 1.0, train, first_trained).flatten(1, -1);
         self.with_sizes(x, sizes, patches.kind())
+    }
+
+    /// The convolutions up to the tap; the input of layer `first_trained` is detached (0: none is).
+    fn run_features(&self, mut x: Tensor, train: bool, first_trained: usize) -> Tensor {
+        for (k, layer) in self.features.iter().enumerate() {
+            if k == first_trained && k > 0 {
+                x = x.detach();
+            }
+            x = x.apply_t(layer, train);
+        }
+        x
     }
 
     /// The refinement head's corrections [N, 5] from [`Net::refine_input`]; panics for a network
@@ -292,7 +312,7 @@ impl Net {
 
     /// The pooled convolution features, with the size features beside them.
     fn pooled_features(&self, patches: &Tensor, sizes: Option<&Tensor>, train: bool) -> Tensor {
-        let x = (patches * 2.0 - 1.0).apply_t(&self.features, train).apply_t(&self.tail, train);
+        let x = self.run_features(patches * 2.0 - 1.0, train, 0).apply_t(&self.tail, train);
         debug_assert_eq!(x.size()[1], self.pooled);
         self.with_sizes(x, sizes, patches.kind())
     }
@@ -313,5 +333,50 @@ impl Net {
 impl std::fmt::Debug for Net {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(f, "Net({:?})", self.spec)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::{Device, Kind, Tensor};
+
+    #[test]
+    fn a_joint_heads_gradient_reaches_only_the_layers_it_may_train() {
+        let spec = ModelSpec { width: 0.25, hidden: 16, refine: true, ..ModelSpec::default() };
+        assert_eq!(refine_tap(&spec).map(|t| t.0), Some(5), "final-s2's head reads conv5");
+        // (trained layers, conv1-4 get a gradient, conv5 gets one)
+        for (layers, lower, tapped) in [(None, true, true), (Some(1), false, true), (Some(2), false, true)] {
+            let vs = nn::VarStore::new(Device::Cpu);
+            let net = Net::new(&vs.root(), &spec);
+            let x = Tensor::rand([4, 3, 24, 24], (Kind::Float, Device::Cpu));
+            let s = Tensor::rand([4, 2], (Kind::Float, Device::Cpu));
+            net.refine_from(&net.refine_input_training(&x, Some(&s), true, layers)).sum(Kind::Float).backward();
+            let vars = vs.variables();
+            let moved = |n: &str| {
+                let g = vars[n].grad();
+                g.defined() && g.abs().sum(Kind::Float).double_value(&[]) > 0.0
+            };
+            assert_eq!(moved("conv1_conv.weight"), lower, "conv1 with {layers:?}");
+            assert_eq!(moved("conv3_conv.weight"), lower, "conv3 with {layers:?}");
+            assert_eq!(moved("conv4_conv.weight"), lower || layers == Some(2), "conv4 with {layers:?}");
+            assert_eq!(moved("conv5_conv.weight"), tapped, "conv5 with {layers:?}");
+        }
+    }
+
+    #[test]
+    fn a_head_pass_on_the_running_statistics_trains_the_convolutions_and_leaves_the_statistics_alone() {
+        let spec = ModelSpec { width: 0.25, hidden: 16, refine: true, ..ModelSpec::default() };
+        let vs = nn::VarStore::new(Device::Cpu);
+        let net = Net::new(&vs.root(), &spec);
+        let x = Tensor::rand([4, 3, 24, 24], (Kind::Float, Device::Cpu));
+        let s = Tensor::rand([4, 2], (Kind::Float, Device::Cpu));
+        let stats = || vs.variables()["conv3_bn.running_mean"].copy();
+        let before = stats();
+        net.refine_from(&net.refine_input_training(&x, Some(&s), false, None)).sum(Kind::Float).backward();
+        assert!(stats().equal(&before), "the running statistics moved");
+        assert!(vs.variables()["conv1_conv.weight"].grad().abs().sum(Kind::Float).double_value(&[]) > 0.0, "conv1 got no gradient");
+        let _ = net.refine_input_training(&x, Some(&s), true, None);
+        assert!(!stats().equal(&before), "a training-mode pass updates them");
     }
 }

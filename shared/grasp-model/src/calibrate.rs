@@ -8,7 +8,7 @@
 use crate::data::TrainImage;
 use crate::fused::{FusedNet, Numeric};
 use crate::net::{GraspNet, patches_tensor};
-use grasp_core::patch::{PATCH, PATCH_LEN, cut_patch_as};
+use grasp_core::patch::{PATCH, cut_patch_as, patch_len};
 use grasp_core::pso::{PsoConfig, run};
 use grasp_core::rng::{Rng, frame_seed};
 use tch::Kind;
@@ -31,7 +31,7 @@ pub fn swarm_patches(net: &GraspNet, images: &[TrainImage], pso: &PsoConfig, see
     let mut f32_net = net.try_clone().expect("a network on the CPU clones");
     f32_net.set_precision(crate::Precision::F32).expect("f32 always builds");
     let mut rng = Rng::new(seed);
-    let mut patches = Vec::with_capacity(images.len() * PATCHES_PER_IMAGE * PATCH_LEN);
+    let mut patches = Vec::with_capacity(images.len() * PATCHES_PER_IMAGE * net.patch_len());
     for img in images {
         let mut seen = Vec::new();
         let mut scorer = crate::scorer::CnnScorer::new(&f32_net, &img.frame.image);
@@ -40,7 +40,7 @@ pub fn swarm_patches(net: &GraspNet, images: &[TrainImage], pso: &PsoConfig, see
         rng.shuffle(&mut seen);
         for g in seen.iter().take(PATCHES_PER_IMAGE) {
             let at = patches.len();
-            patches.resize(at + PATCH_LEN, 0.0);
+            patches.resize(at + patch_len(img.input), 0.0);
             cut_patch_as(img.input, &img.frame.image, g, &mut patches[at..]);
         }
     }
@@ -51,7 +51,8 @@ pub fn swarm_patches(net: &GraspNet, images: &[TrainImage], pso: &PsoConfig, see
 /// An error for architectures without a fused form (`alexnet` has no int8 path).
 pub fn calibrate(net: &GraspNet, patches: &[f32], images: usize) -> Result<Int8Calibration, String> {
     let f32_net = FusedNet::build(&net.vs, &net.meta.spec, Numeric::F32)?.ok_or_else(|| format!("{} has no int8 form", net.meta.spec.arch))?;
-    let n = patches.len() / PATCH_LEN;
+    let len = net.patch_len();
+    let n = patches.len() / len;
     if n == 0 {
         return Err("no calibration patches".into());
     }
@@ -60,7 +61,7 @@ pub fn calibrate(net: &GraspNet, patches: &[f32], images: usize) -> Result<Int8C
     tch::no_grad(|| {
         for lo in (0..n).step_by(512) {
             let hi = (lo + 512).min(n);
-            let x = patches_tensor(&patches[lo * PATCH_LEN..hi * PATCH_LEN], hi - lo, PATCH as i64).to_device(net.device());
+            let x = patches_tensor(&patches[lo * len..hi * len], hi - lo, PATCH as i64).to_device(net.device());
             for (k, a) in f32_net.activations(&x).into_iter().enumerate() {
                 let m = a.flatten(1, -1).amax([1i64].as_slice(), false).to_kind(Kind::Float).to_device(tch::Device::Cpu);
                 if maxima.len() <= k {

@@ -7,7 +7,7 @@ use crate::net::GraspNet;
 use grasp_core::InputChannels;
 use grasp_core::RgbImage;
 use grasp_core::metric::Labels;
-use grasp_core::patch::{PATCH, PATCH_LEN, cut_patch_as};
+use grasp_core::patch::{PATCH, PATCH_LEN, cut_patch_as, patch_len};
 use grasp_core::preprocess::{CenterSource, PreparedFrame, Threads, prepare_input};
 use grasp_core::pso::SizeLimits;
 use grasp_core::rng::Rng;
@@ -141,6 +141,11 @@ impl PatchSet {
         self.labels.is_empty()
     }
 
+    /// f32 values per patch (3 or 6 channels of 24 x 24; see [`patch_len`]).
+    pub fn patch_len(&self) -> usize {
+        if self.is_empty() { PATCH_LEN } else { self.patches.len() / self.len() }
+    }
+
     pub fn positives(&self) -> usize {
         self.labels.iter().filter(|&&l| l == 1).count()
     }
@@ -151,7 +156,7 @@ impl PatchSet {
 
     fn push_with_target(&mut self, img: &TrainImage, g: &Grasp, label: i64, target: f32) {
         let at = self.patches.len();
-        self.patches.resize(at + PATCH_LEN, 0.0);
+        self.patches.resize(at + patch_len(img.input), 0.0);
         cut_patch_as(img.input, &img.frame.image, g, &mut self.patches[at..]);
         self.sizes.extend(GraspNet::size_features(std::slice::from_ref(g)));
         self.labels.push(label);
@@ -238,16 +243,18 @@ pub fn epoch_set(images: &[TrainImage], c: &SamplingConfig, rng: &mut Rng) -> Pa
 }
 
 /// Reverses a patch's rows (`across`: mirrored across its long axis) and/or its columns
-/// (`along`); `tmp` is a patch-sized scratch buffer.
+/// (`along`); `tmp` is a patch-sized scratch buffer. A context view shares the patch's axes
+/// and centre, so its channels mirror with the patch's.
 pub(crate) fn mirror_patch(p: &mut [f32], tmp: &mut [f32], across: bool, along: bool) {
     if !across && !along {
         return;
     }
+    let c = p.len() / (PATCH * PATCH);
     tmp.copy_from_slice(p);
     for v in 0..PATCH {
         for u in 0..PATCH {
             let (sv, su) = (if across { PATCH - 1 - v } else { v }, if along { PATCH - 1 - u } else { u });
-            p[(v * PATCH + u) * 3..(v * PATCH + u) * 3 + 3].copy_from_slice(&tmp[(sv * PATCH + su) * 3..(sv * PATCH + su) * 3 + 3]);
+            p[(v * PATCH + u) * c..(v * PATCH + u) * c + c].copy_from_slice(&tmp[(sv * PATCH + su) * c..(sv * PATCH + su) * c + c]);
         }
     }
 }
@@ -258,8 +265,9 @@ fn augment(set: &mut PatchSet, c: &SamplingConfig, rng: &mut Rng) {
     if !c.flip && c.colour_jitter <= 0.0 {
         return;
     }
-    let mut tmp = vec![0f32; PATCH_LEN];
-    for p in set.patches.chunks_exact_mut(PATCH_LEN) {
+    let len = set.patch_len();
+    let mut tmp = vec![0f32; len];
+    for p in set.patches.chunks_exact_mut(len) {
         if c.flip {
             let (across, along) = (rng.f64() < 0.5, rng.f64() < 0.5);
             mirror_patch(p, &mut tmp, across, along);

@@ -3,14 +3,16 @@
 use crate::arch::{ModelSpec, Net, SIZE_SCALE};
 use crate::fused::{FusedNet, Numeric};
 use grasp_core::Grasp;
-use grasp_core::patch::{PATCH, PATCH_LEN};
+use grasp_core::patch::{PATCH, patch_len};
 use grasp_core::refine::{CORRECTION_LEN, Correction};
 use tch::{Device, Kind, Tensor, nn};
 
-/// `n` HWC patches as an [n, 3, s, s] tensor with channels-last strides (a permuted view, no
-/// copy): libtorch's CPU convolutions run about 1.5x faster on that layout.
+/// `n` HWC patches as an [n, c, s, s] tensor with channels-last strides (a permuted view, no
+/// copy): libtorch's CPU convolutions run about 1.5x faster on that layout. The channels c
+/// (3, or 6 with the context view) follow from the buffer's length.
 pub fn patches_tensor(patches: &[f32], n: usize, s: i64) -> Tensor {
-    Tensor::from_slice(patches).view([n as i64, s, s, 3]).permute([0, 3, 1, 2])
+    let c = if n == 0 { 3 } else { patches.len() / (n * (s * s) as usize) };
+    Tensor::from_slice(patches).view([n as i64, s, s, c as i64]).permute([0, 3, 1, 2])
 }
 
 /// Numeric precision of inference.
@@ -355,6 +357,11 @@ impl GraspNet {
         self.meta.spec.refine || self.refiner.is_some()
     }
 
+    /// f32 values per patch this network reads ([`patch_len`] of its input).
+    pub fn patch_len(&self) -> usize {
+        patch_len(self.meta.spec.input)
+    }
+
     /// The corrections the refinement head reads from `n` patches (as [`GraspNet::score_patches`]
     /// takes them): the refiner's, or the mean over the ensemble's networks that have the head;
     /// `None` without one.
@@ -366,7 +373,7 @@ impl GraspNet {
             return None;
         }
         let heads: Vec<&GraspNet> = std::iter::once(self).chain(self.ensemble.iter().filter(|m| m.refines())).collect();
-        let mut sum = vec![[0f32; CORRECTION_LEN]; patches.len() / PATCH_LEN];
+        let mut sum = vec![[0f32; CORRECTION_LEN]; patches.len() / self.patch_len()];
         for m in &heads {
             let Some(out) = m.pass_alone(patches, sizes, Output::Corrections) else { return Some(Vec::new()) };
             let flat = Vec::<f32>::try_from(&out.contiguous().view([-1])).expect("float tensor");
@@ -380,15 +387,16 @@ impl GraspNet {
     /// One forward pass of this network alone over `n` patches: [n, 2] logits or [n, 5]
     /// corrections in f32 on the CPU; `None` for no patch.
     fn pass_alone(&self, patches: &[f32], sizes: &[f32], what: Output) -> Option<Tensor> {
-        let n = patches.len() / PATCH_LEN;
-        assert_eq!(patches.len(), n * PATCH_LEN, "patch buffer is not a whole number of patches");
+        let len = self.patch_len();
+        let n = patches.len() / len;
+        assert_eq!(patches.len(), n * len, "patch buffer is not a whole number of patches");
         if n == 0 {
             return None;
         }
         if n < MIN_PASS {
             // Zero patches fill the pass up; their outputs are dropped.
             let mut p = patches.to_vec();
-            p.resize(MIN_PASS * PATCH_LEN, 0.0);
+            p.resize(MIN_PASS * len, 0.0);
             let mut sz = sizes.to_vec();
             sz.resize(sizes.len() / n * MIN_PASS, 0.0);
             return self.pass_alone(&p, &sz, what).map(|t| t.narrow(0, 0, n as i64));

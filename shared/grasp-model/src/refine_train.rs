@@ -11,7 +11,7 @@ use crate::data::{SamplingConfig, TrainImage, mirror_patch};
 use crate::net::{GraspNet, patches_tensor};
 use grasp_core::Grasp;
 use grasp_core::metric::gated_iou;
-use grasp_core::patch::{PATCH, PATCH_LEN, cut_patch_as};
+use grasp_core::patch::{PATCH, cut_patch_as, patch_len};
 use grasp_core::refine::{self, ANGLE_UNIT, CORRECTION_LEN, Correction};
 use grasp_core::rng::Rng;
 use tch::{Device, Kind, Tensor, nn, nn::OptimizerConfig};
@@ -29,11 +29,18 @@ pub struct RefineConfig {
     /// convolutions too, and the classifier is no longer the one trained without a head.
     pub joint: bool,
     pub joint_weight: f64,
+    /// With `joint`, how many convolutions up to the head's tap its loss trains, counted down
+    /// from the tap (1: the tapped one alone); absent: all of them.
+    pub joint_layers: Option<usize>,
+    /// With `joint`, the head's batches run BatchNorm on its running statistics, and leave
+    /// those to the classifier's batches: otherwise the statistics the classifier is scored
+    /// with are a blend of its own batches' and the near copies'.
+    pub joint_frozen_statistics: bool,
 }
 
 impl Default for RefineConfig {
     fn default() -> Self {
-        Self { epochs: 12, lr: 0.01, copies: 12, joint: false, joint_weight: 1.0 }
+        Self { epochs: 12, lr: 0.01, copies: 12, joint: false, joint_weight: 1.0, joint_layers: None, joint_frozen_statistics: false }
     }
 }
 
@@ -43,6 +50,8 @@ pub(crate) struct JointBatches {
     set: RefineSet,
     order: Vec<usize>,
     per_batch: usize,
+    trained_layers: Option<usize>,
+    frozen_statistics: bool,
 }
 
 impl JointBatches {
@@ -51,10 +60,11 @@ impl JointBatches {
         let mut order: Vec<usize> = (0..set.len()).collect();
         rng.shuffle(&mut order);
         let per_batch = set.len().div_ceil(batches.max(1)).max(1);
-        Self { set, order, per_batch }
+        Self { set, order, per_batch, trained_layers: cfg.joint_layers, frozen_statistics: cfg.joint_frozen_statistics }
     }
 
-    /// The head's loss on batch `b` (0 past the epoch's last near copy), the network in training mode.
+    /// The head's loss on batch `b` (0 past the epoch's last near copy), the network in training
+    /// mode (BatchNorm on the running statistics with `joint_frozen_statistics`).
     pub(crate) fn loss(&self, net: &GraspNet, b: usize, dev: Device) -> Tensor {
         let lo = (b * self.per_batch).min(self.order.len());
         let idx = &self.order[lo..(lo + self.per_batch).min(self.order.len())];
@@ -62,7 +72,7 @@ impl JointBatches {
             return Tensor::from(0f32).to_device(dev);
         }
         let (x, s, t) = batch(&self.set, idx, dev);
-        refine_loss(&net.net.refine_from(&net.net.refine_input(&x, Some(&s), true)), &t)
+        refine_loss(&net.net.refine_from(&net.net.refine_input_training(&x, Some(&s), !self.frozen_statistics, self.trained_layers)), &t)
     }
 }
 
@@ -86,6 +96,11 @@ struct RefineSet {
 impl RefineSet {
     fn len(&self) -> usize {
         self.corrections.len()
+    }
+
+    /// f32 values per patch (3 or 6 channels of 24 x 24).
+    fn patch_len(&self) -> usize {
+        self.patches.len() / self.len().max(1)
     }
 }
 
@@ -115,8 +130,10 @@ fn nearest_label<'a>(img: &'a TrainImage, g: &Grasp, source: &'a Grasp) -> &'a G
 /// random (its correction with it), as the classifier's patches are.
 fn refine_set(images: &[TrainImage], c: &SamplingConfig, copies: usize, flip: bool, rng: &mut Rng) -> RefineSet {
     let mut set = RefineSet::default();
-    let (mut patch, mut tmp) = (vec![0f32; PATCH_LEN], vec![0f32; PATCH_LEN]);
+    let (mut patch, mut tmp) = (Vec::new(), Vec::new());
     for img in images {
+        patch.resize(patch_len(img.input), 0.0);
+        tmp.resize(patch.len(), 0.0);
         for g in &img.positives {
             for _ in 0..copies {
                 let n = near_copy(g, c, rng);
@@ -189,9 +206,10 @@ pub fn train_refinement_head(
 
 /// The batch `idx` of `set`: patches, size features, corrections.
 fn batch(set: &RefineSet, idx: &[usize], dev: Device) -> (Tensor, Tensor, Tensor) {
-    let (mut p, mut s, mut c) = (Vec::with_capacity(idx.len() * PATCH_LEN), Vec::new(), Vec::new());
+    let len = set.patch_len();
+    let (mut p, mut s, mut c) = (Vec::with_capacity(idx.len() * len), Vec::new(), Vec::new());
     for &i in idx {
-        p.extend_from_slice(&set.patches[i * PATCH_LEN..(i + 1) * PATCH_LEN]);
+        p.extend_from_slice(&set.patches[i * len..(i + 1) * len]);
         s.extend_from_slice(&set.sizes[i * 2..i * 2 + 2]);
         c.extend_from_slice(&set.corrections[i]);
     }
@@ -222,6 +240,7 @@ fn validate(net: &GraspNet, val: &[TrainImage], sampling: &SamplingConfig, seed:
 #[cfg(test)]
 mod tests {
     use super::*;
+    use grasp_core::patch::PATCH_LEN;
 
     #[test]
     fn a_mirrored_patch_is_its_rows_or_columns_reversed() {

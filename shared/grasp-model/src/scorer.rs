@@ -4,7 +4,7 @@
 //! scored the same way wherever it runs.
 
 use crate::net::GraspNet;
-use grasp_core::patch::{PATCH, PATCH_LEN, cut_patch_as, cut_patches_into_as};
+use grasp_core::patch::{PATCH, cut_patch_as, cut_patches_into_as};
 use grasp_core::pso::{BatchScorer, ScoreError};
 use grasp_core::refine;
 use grasp_core::search::{FrameBatch, MergedScorer, StageTimes};
@@ -36,16 +36,17 @@ impl GraspNet {
         let t0 = Instant::now();
         let total: usize = batches.iter().map(|(_, g)| g.len()).sum();
         let input = self.meta.spec.input;
-        buf.patches.resize(total * PATCH_LEN, 0.0);
+        let len = self.patch_len();
+        buf.patches.resize(total * len, 0.0);
         buf.sizes.clear();
         let mut at = 0;
         for (frame, grasps) in batches {
-            let n = grasps.len() * PATCH_LEN;
+            let n = grasps.len() * len;
             let out = &mut buf.patches[at..at + n];
             match cutting {
                 Cutting::Parallel => cut_patches_into_as(input, frame, grasps, out),
                 Cutting::Serial => {
-                    for (o, g) in out.chunks_exact_mut(PATCH_LEN).zip(grasps.iter()) {
+                    for (o, g) in out.chunks_exact_mut(len).zip(grasps.iter()) {
                         cut_patch_as(input, frame, g, o);
                     }
                 }
@@ -55,11 +56,12 @@ impl GraspNet {
         }
         if self.flip_tta {
             // Each patch's mirror across its long axis (rows reversed) after the originals.
-            let n = total * PATCH_LEN;
+            let n = total * len;
+            let row = PATCH * input.channels();
             buf.patches.resize(2 * n, 0.0);
             let (orig, mirrored) = buf.patches.split_at_mut(n);
-            for (o, m) in orig.chunks_exact(PATCH_LEN).zip(mirrored.chunks_exact_mut(PATCH_LEN)) {
-                for (src, dst) in o.chunks_exact(PATCH * 3).zip(m.chunks_exact_mut(PATCH * 3).rev()) {
+            for (o, m) in orig.chunks_exact(len).zip(mirrored.chunks_exact_mut(len)) {
+                for (src, dst) in o.chunks_exact(row).zip(m.chunks_exact_mut(row).rev()) {
                     dst.copy_from_slice(src);
                 }
             }
@@ -70,7 +72,7 @@ impl GraspNet {
         if self.flip_tta {
             let (a, b) = scores.split_at(total);
             scores = a.iter().zip(b).map(|(x, y)| 0.5 * (x + y)).collect();
-            buf.patches.truncate(total * PATCH_LEN);
+            buf.patches.truncate(total * len);
         }
         buf.cut_s += (t1 - t0).as_secs_f64();
         buf.forward_s += t1.elapsed().as_secs_f64();
@@ -87,8 +89,8 @@ impl GraspNet {
         let mut moved = grasps.to_vec();
         for _ in 0..steps {
             let t0 = Instant::now();
-            buf.patches.resize(moved.len() * PATCH_LEN, 0.0);
-            for (o, g) in buf.patches.chunks_exact_mut(PATCH_LEN).zip(&moved) {
+            buf.patches.resize(moved.len() * self.patch_len(), 0.0);
+            for (o, g) in buf.patches.chunks_exact_mut(self.patch_len()).zip(&moved) {
                 cut_patch_as(self.meta.spec.input, frame, g, o);
             }
             buf.sizes.clear();

@@ -8,7 +8,7 @@ use crate::data::{PatchSet, SamplingConfig, TrainImage, epoch_set, validation_se
 use crate::net::GraspNet;
 use crate::refine_train::{JointBatches, RefineConfig, RefineReport, train_refinement_head};
 use crate::scorer::CnnScorer;
-use grasp_core::patch::{PATCH, PATCH_LEN};
+use grasp_core::patch::PATCH;
 use grasp_core::pso::{PsoConfig, run};
 use grasp_core::rng::{Rng, frame_seed};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -113,13 +113,13 @@ pub struct TrainReport {
 
 /// A batch's patches, size features, labels, targets and image indices as tensors.
 fn batch_tensors(set: &PatchSet, idx: &[usize], dev: Device) -> (Tensor, Tensor, Tensor, Tensor, Tensor) {
-    let s = PATCH as i64;
-    let mut p = Vec::with_capacity(idx.len() * PATCH_LEN);
+    let (s, len) = (PATCH as i64, set.patch_len());
+    let mut p = Vec::with_capacity(idx.len() * len);
     let mut sz = Vec::with_capacity(idx.len() * 2);
     let mut l = Vec::with_capacity(idx.len());
     let mut t = Vec::with_capacity(idx.len());
     for &i in idx {
-        p.extend_from_slice(&set.patches[i * PATCH_LEN..(i + 1) * PATCH_LEN]);
+        p.extend_from_slice(&set.patches[i * len..(i + 1) * len]);
         sz.extend_from_slice(&set.sizes[i * 2..i * 2 + 2]);
         l.push(set.labels[i]);
         t.push(set.targets[i]);
@@ -169,7 +169,7 @@ pub fn score_set(net: &GraspNet, set: &PatchSet) -> Vec<f32> {
     let mut out = Vec::with_capacity(set.len());
     for lo in (0..set.len()).step_by(512) {
         let hi = (lo + 512).min(set.len());
-        out.extend(net.score_patches(&set.patches[lo * PATCH_LEN..hi * PATCH_LEN], &set.sizes[lo * 2..hi * 2]));
+        out.extend(net.score_patches(&set.patches[lo * set.patch_len()..hi * set.patch_len()], &set.sizes[lo * 2..hi * 2]));
     }
     out
 }

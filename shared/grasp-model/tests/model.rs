@@ -374,3 +374,49 @@ fn a_refinement_head_learns_to_move_rectangles_onto_the_labels_and_leaves_the_sc
     assert_eq!(hybrid.refine_frame(&val[0].frame.image, &[g], 2, &mut buf), net.refine_frame(&val[0].frame.image, &[g], 2, &mut buf));
     assert_eq!(score_set(&hybrid, &set), score_set(&plain, &set), "the refiner scores nothing");
 }
+
+#[test]
+fn a_context_model_reads_six_channels_trains_and_scores_in_every_precision() {
+    let _g = lock();
+    use grasp_core::InputChannels::RgdContext;
+    let d = tempfile::tempdir().unwrap();
+    generate(&d.path().join("data"), &SyntheticSpec { images: 6, objects: 3, seed: 21, first_number: 100 }).unwrap();
+    let ds = Dataset::open(&d.path().join("data")).unwrap();
+    let load = |s: &grasp_data::Sample| s.load_rgbd(&Default::default(), true).unwrap();
+    let mut imgs: Vec<TrainImage> = ds.samples.iter().map(|s| TrainImage::new(&load(s), CenterSource::Image, true, RgdContext).unwrap()).collect();
+    let cfg = TrainConfig { spec: ModelSpec { input: RgdContext, ..tiny().spec }, epochs: 3, ..tiny() };
+    let (mut net, report) = train(&mut imgs, &[], &cfg, &Default::default(), true);
+    assert!(report.epochs.last().unwrap().loss < report.epochs[0].loss, "loss falls: {:?}", report.epochs);
+    let set = validation_set(&imgs, &SamplingConfig::default(), 3);
+    assert_eq!(set.patch_len(), 2 * PATCH_LEN, "six channels per pixel");
+    let f32_scores = score_set(&net, &set);
+    // The context view is read: blanking its channels (3-5 of every pixel) moves the scores.
+    let mut blind = set.patches.clone();
+    for px in blind.chunks_exact_mut(6) {
+        px[3..].fill(0.0);
+    }
+    let blinded = net.score_patches(&blind, &set.sizes);
+    assert!(f32_scores.iter().zip(&blinded).any(|(a, b)| (a - b).abs() > 1e-3), "scores ignore the context view");
+    // score_frames cuts the same six-channel patches the training set holds.
+    let grasps = &imgs[0].positives;
+    let mut buf = grasp_model::ScoreBuffers::default();
+    let framed = net.score_frames(&[(&imgs[0].frame.image, &grasps[..])], grasp_model::Cutting::Parallel, &mut buf);
+    let mut patches = vec![0f32; grasps.len() * 2 * PATCH_LEN];
+    grasp_core::patch::cut_patches_into_as(RgdContext, &imgs[0].frame.image, grasps, &mut patches);
+    assert_eq!(framed, net.score_patches(&patches, &GraspNet::size_features(grasps)));
+    // Every precision runs the six-channel conv1, close to f32.
+    let calibration = grasp_model::calibrate::calibrate(&net, &set.patches, imgs.len()).unwrap();
+    net.set_int8_calibration(calibration).unwrap();
+    for precision in [Precision::Bf16, Precision::Int8] {
+        net.set_precision(precision).unwrap();
+        let s = score_set(&net, &set);
+        let worst = s.iter().zip(&f32_scores).map(|(a, b)| (a - b).abs()).fold(0f32, f32::max);
+        assert!(worst < 0.1, "{precision}: scores differ from f32 by up to {worst}");
+    }
+    net.set_precision(Precision::F32).unwrap();
+    let path = d.path().join("context.gnet");
+    net.save(&path).unwrap();
+    let back = GraspNet::load(&path).unwrap();
+    assert_eq!(back.meta.spec.input, RgdContext);
+    assert_eq!(score_set(&back, &set), f32_scores, "bit-identical scores after the round trip");
+}
