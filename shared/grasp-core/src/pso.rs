@@ -90,7 +90,9 @@ impl SizeLimits {
 #[serde(default, deny_unknown_fields)]
 pub struct PsoConfig {
     pub swarm_size: usize,
-    /// Search-loop iterations after initialisation.
+    /// Search-loop iterations after initialisation. 11 by default: the global best is flat
+    /// after about 8, and 11 instead of 15 cut 18% of the evaluations at the same
+    /// cross-validated accuracy (models/MODEL_CARD.md, "Search length").
     pub max_iter: usize,
     /// Initialisation tries (each re-draws the whole swarm).
     pub max_init: usize,
@@ -130,7 +132,7 @@ impl Default for PsoConfig {
     fn default() -> Self {
         Self {
             swarm_size: 48,
-            max_iter: 15,
+            max_iter: 11,
             max_init: 5,
             init_threshold: 0.7,
             prob_threshold: 1.01,
