@@ -39,6 +39,10 @@ fn run(args: &Args) -> Result<(), ServiceError> {
     let mut held: Option<(PreparedHeader, Vec<u8>, Instant)> = None;
     let mut backgrounds = Backgrounds::new();
     let mut idle = Idle::new(Duration::from_micros(50), Duration::from_micros(200), Duration::from_millis(2));
+    // While a prepared frame waits for room, the orchestrator already holds the frame before
+    // it in its one-frame buffer and takes one about every 30 ms: checking every 2 ms would be
+    // a dozen wake-ups per frame on a scorer's core, for nothing.
+    let mut held_idle = Idle::new(Duration::ZERO, Duration::from_millis(1), Duration::from_millis(8));
     tracing::info!(cell = cfg.cell, "preprocess ready");
     loop {
         // Jobs first: a job is published to every stage at once, so draining jobs before
@@ -67,7 +71,8 @@ fn run(args: &Args) -> Result<(), ServiceError> {
                 }
                 held = None;
                 idle.worked();
-            } else if idle.pause(&t).is_err() {
+                held_idle.worked();
+            } else if held_idle.pause(&t).is_err() {
                 return Ok(());
             }
             continue;
