@@ -9,14 +9,29 @@ use common::{grasp, json, ok, shared_datasets};
 /// with the swarm kept at full size: which particles a shrinking swarm keeps turns on small
 /// score differences, and a different cut redraws the rest of the path like another PSO seed
 /// does (int8 with shrinking agrees on 55-65 of 66 over seeds 0-3), so the comparison would
-/// measure the search's sensitivity, not the scorer's precision.
+/// measure the search's sensitivity, not the scorer's precision. For the same reason the search
+/// runs its full 15 iterations, not the default 11: a shorter search ends less converged, and
+/// the swarm's path moves the verdict as much as the scores do (BENCHMARKS.md, "The detector and
+/// the cell on an AVX2-only CPU: 11 search iterations").
 fn top1_agreement_with_f32(precision: &str) -> usize {
     let data = shared_datasets().join("cornell-sample");
     let d = tempfile::tempdir().unwrap();
     let run = |precision: &str| {
         let p = d.path().join(format!("{precision}.json"));
-        let args =
-            ["eval", "--dataset", data.to_str().unwrap(), "--precision", precision, "--shrink-after", "0", "--json", p.to_str().unwrap(), "--quiet"];
+        let args = [
+            "eval",
+            "--dataset",
+            data.to_str().unwrap(),
+            "--precision",
+            precision,
+            "--shrink-after",
+            "0",
+            "--max-iter",
+            "15",
+            "--json",
+            p.to_str().unwrap(),
+            "--quiet",
+        ];
         ok(&grasp(&args));
         json(&p)
     };
