@@ -25,16 +25,16 @@ fn long_axis(g: &Grasp) -> ((f64, f64), f64, f64) {
 /// so theta = 0 gives the unrotated image); each output pixel samples the frame bilinearly at
 /// its centre.
 pub fn cut_patch(frame: &RgbImage, g: &Grasp, out: &mut [f32]) {
-    let (_, long, short) = long_axis(g);
-    cut_view(frame, g, long, short / 2.0, out);
+    let (axis, long, short) = long_axis(g);
+    cut_view(frame, g, axis, long, short / 2.0, out);
 }
 
-/// The square of side `side` around the rectangle, on its axes, sampled 24 x 24; rows farther
-/// than `half_keep` from the long axis are zero. A patch is `side` = the long side and
-/// `half_keep` = half the short side; the context view ([`CONTEXT_SCALE`]) keeps every row.
-fn cut_view(frame: &RgbImage, g: &Grasp, side: f64, half_keep: f64, out: &mut [f32]) {
+/// The square of side `side` around the rectangle, on its long `axis` (from [`long_axis`],
+/// computed once per rectangle by the caller), sampled 24 x 24; rows farther than `half_keep`
+/// from the long axis are zero. A patch is `side` = the long side and `half_keep` = half the
+/// short side; the context view ([`CONTEXT_SCALE`]) keeps every row.
+fn cut_view(frame: &RgbImage, g: &Grasp, (ex, ey): (f64, f64), side: f64, half_keep: f64, out: &mut [f32]) {
     assert_eq!(out.len(), PATCH_LEN, "patch buffer must hold 3 x 24 x 24 values");
-    let ((ex, ey), _, _) = long_axis(g);
     let (px, py) = (-ey, ex);
     let step = side / PATCH as f64;
     let offset = |i: usize| (i as f64 + 0.5) * step - side / 2.0;
@@ -87,18 +87,19 @@ pub fn cut_patch_as(input: InputChannels, frame: &RgbImage, g: &Grasp, out: &mut
     match input {
         InputChannels::Rgb | InputChannels::RgdFrame => cut_patch(frame, g, out),
         InputChannels::Rgd => {
-            cut_patch(frame, g, out);
-            relative_depth(g, out);
+            let (axis, long, short) = long_axis(g);
+            cut_view(frame, g, axis, long, short / 2.0, out);
+            relative_depth(long, short, out);
         }
         InputChannels::RgdContext => {
             assert_eq!(out.len(), 2 * PATCH_LEN, "an rgd-context patch holds 6 x 24 x 24 values");
             let (mut near, mut wide) = ([0f32; PATCH_LEN], [0f32; PATCH_LEN]);
-            cut_patch(frame, g, &mut near);
-            let (_, long, _) = long_axis(g);
-            cut_view(frame, g, CONTEXT_SCALE * long, f64::INFINITY, &mut wide);
-            if let Some(mean) = relative_depth(g, &mut near) {
+            let (axis, long, short) = long_axis(g);
+            cut_view(frame, g, axis, long, short / 2.0, &mut near);
+            cut_view(frame, g, axis, CONTEXT_SCALE * long, f64::INFINITY, &mut wide);
+            if let Some(mean) = relative_depth(long, short, &mut near) {
                 for px in wide.chunks_exact_mut(3) {
-                    px[2] = (px[2] - mean) * RELATIVE_DEPTH_GAIN + 0.5;
+                    px[2] = relative(px[2], mean);
                 }
             }
             for (o, (a, b)) in out.chunks_exact_mut(6).zip(near.chunks_exact(3).zip(wide.chunks_exact(3))) {
@@ -113,10 +114,15 @@ pub fn cut_patch_as(input: InputChannels, frame: &RgbImage, g: &Grasp, out: &mut
 /// centimetres of relief span it.
 const RELATIVE_DEPTH_GAIN: f32 = 4.0;
 
-/// The depth channel of the rows inside the jaw, as offsets from their mean around 0.5; the
-/// zero-filled rows outside stay zero. Returns the mean (none for a patch without such rows).
-fn relative_depth(g: &Grasp, out: &mut [f32]) -> Option<f32> {
-    let (_, long, short) = long_axis(g);
+/// A depth value as its offset from `mean`, scaled, around 0.5.
+fn relative(d: f32, mean: f32) -> f32 {
+    (d - mean) * RELATIVE_DEPTH_GAIN + 0.5
+}
+
+/// The depth channel of the rows inside the jaw (of a rectangle with sides `long` and
+/// `short`), as offsets from their mean around 0.5; the zero-filled rows outside stay zero.
+/// Returns the mean (none for a patch without such rows).
+fn relative_depth(long: f64, short: f64, out: &mut [f32]) -> Option<f32> {
     let step = long / PATCH as f64;
     let inside = |v: &usize| ((*v as f64 + 0.5) * step - long / 2.0).abs() <= short / 2.0;
     let (mut sum, mut n) = (0f32, 0usize);
@@ -133,7 +139,7 @@ fn relative_depth(g: &Grasp, out: &mut [f32]) -> Option<f32> {
     for v in (0..PATCH).filter(inside) {
         for u in 0..PATCH {
             let d = &mut out[(v * PATCH + u) * 3 + 2];
-            *d = (*d - mean) * RELATIVE_DEPTH_GAIN + 0.5;
+            *d = relative(*d, mean);
         }
     }
     Some(mean)

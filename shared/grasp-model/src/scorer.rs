@@ -89,8 +89,9 @@ impl GraspNet {
         let mut moved = grasps.to_vec();
         for _ in 0..steps {
             let t0 = Instant::now();
-            buf.patches.resize(moved.len() * self.patch_len(), 0.0);
-            for (o, g) in buf.patches.chunks_exact_mut(self.patch_len()).zip(&moved) {
+            let len = self.patch_len();
+            buf.patches.resize(moved.len() * len, 0.0);
+            for (o, g) in buf.patches.chunks_exact_mut(len).zip(&moved) {
                 cut_patch_as(self.meta.spec.input, frame, g, o);
             }
             buf.sizes.clear();
